@@ -1,0 +1,47 @@
+"""Pinhole camera (eqs 5-7) and the intrinsic parameter vector θ of eq 13.
+
+Intrinsics are carried as a flat vector ``[fx, fy, u0, v0]`` so that they vmap and
+serialise trivially; ``intrinsic_matrix`` builds A of eq 7 from it.
+"""
+
+import jax.numpy as jnp
+from jaxtyping import Array, Float
+
+INTRINSIC_NAMES = ("fx", "fy", "u0", "v0")
+THETA_NAMES = ("1/fx", "u0/fx", "v0/fx", "1/fy", "u0/fy", "v0/fy")
+
+
+def intrinsic_matrix(k: Float[Array, "4"]) -> Float[Array, "3 3"]:
+    """A of eq 7 from ``k = [fx, fy, u0, v0]``."""
+    fx, fy, u0, v0 = k[0], k[1], k[2], k[3]
+    zero, one = jnp.zeros_like(fx), jnp.ones_like(fx)
+    return jnp.array([[fx, zero, u0], [zero, fy, v0], [zero, zero, one]])
+
+
+def project(k: Float[Array, "4"], m: Float[Array, "3"]) -> Float[Array, "2"]:
+    """Pinhole projection p = A m / Z (eq 6); returns the inhomogeneous (px, py)."""
+    ph = intrinsic_matrix(k) @ m / m[2]
+    return ph[:2]
+
+
+def back_project(k: Float[Array, "4"], p: Float[Array, "2"]) -> Float[Array, "3"]:
+    """The bearing A⁻¹ [px, py, 1] with Z = 1 (inverse of eq 6 up to depth)."""
+    fx, fy, u0, v0 = k[0], k[1], k[2], k[3]
+    return jnp.stack([(p[0] - u0) / fx, (p[1] - v0) / fy, jnp.ones_like(fx)])
+
+
+def theta_from_intrinsics(k: Float[Array, "4"]) -> Float[Array, "6"]:
+    """The constant part of the state, x_{2N-1}..x_{2N+4} of eq 13."""
+    fx, fy, u0, v0 = k[..., 0], k[..., 1], k[..., 2], k[..., 3]
+    return jnp.stack([1 / fx, u0 / fx, v0 / fx, 1 / fy, u0 / fy, v0 / fy], axis=-1)
+
+
+def intrinsics_from_theta(
+    theta: Float[Array, "*batch 6"],
+) -> tuple[Float[Array, "*batch 4"], Float[Array, "*batch 2"]]:
+    """Invert eq 13: ``[fx, fy, u0, v0]`` from the fx row of θ, and the redundant
+    ``[u0, v0]`` from the fy row (u0 = θ5/θ4, v0 = θ6/θ4)."""
+    t1, t2, t3, t4, t5, t6 = (theta[..., j] for j in range(6))
+    k = jnp.stack([1 / t1, 1 / t4, t2 / t1, t3 / t1], axis=-1)
+    alt = jnp.stack([t5 / t4, t6 / t4], axis=-1)
+    return k, alt

@@ -1,0 +1,87 @@
+"""Angular-velocity profiles (eq 27, multisine, user samples) and intrinsics
+schedules (constant, the ramp of eq 29). Each is a value: call it at t."""
+
+import abc
+
+import equinox as eqx
+import jax.numpy as jnp
+from jaxtyping import Array, Float
+
+
+class AbstractAngularVelocity(eqx.Module):
+    """ω(t) in rad/s in the camera frame, shape (3,)."""
+
+    @abc.abstractmethod
+    def __call__(self, t: Float[Array, ""]) -> Float[Array, "3"]: ...
+
+
+class PaperAngularVelocity(AbstractAngularVelocity):
+    """Eq 27: ωx = 0.07 sin 0.8t, ωy = 0.12 sin 1.6t, ωz = 0; ``scale`` multiplies both."""
+
+    scale: Float[Array, ""] | float = 1.0
+
+    def __call__(self, t):
+        t = jnp.asarray(t)
+        return self.scale * jnp.stack(
+            [0.07 * jnp.sin(0.8 * t), 0.12 * jnp.sin(1.6 * t), jnp.zeros_like(t)]
+        )
+
+
+class MultisineAngularVelocity(AbstractAngularVelocity):
+    """ω_a(t) = Σ_j amplitude[a, j] sin(2π frequency[a, j] t + phase[a, j])."""
+
+    amplitude: Float[Array, "3 J"]
+    frequency: Float[Array, "3 J"]
+    phase: Float[Array, "3 J"]
+
+    def __call__(self, t):
+        arg = 2 * jnp.pi * self.frequency * t + self.phase
+        return jnp.sum(self.amplitude * jnp.sin(arg), axis=-1)
+
+
+class SampledAngularVelocity(AbstractAngularVelocity):
+    """User-supplied samples, linearly interpolated and held constant outside."""
+
+    ts: Float[Array, " S"]
+    omega: Float[Array, "S 3"]
+
+    def __init__(self, ts, omega):
+        ts = jnp.asarray(ts, float)
+        omega = jnp.asarray(omega, float)
+        if omega.ndim != 2 or omega.shape[1] not in (2, 3):
+            raise ValueError(f"omega samples must have shape (S, 2) or (S, 3), got {omega.shape}")
+        if omega.shape[1] == 2:
+            omega = jnp.concatenate([omega, jnp.zeros_like(omega[:, :1])], axis=1)
+        if ts.shape != omega.shape[:1]:
+            raise ValueError(f"ts has shape {ts.shape} but omega has {omega.shape[0]} samples")
+        self.ts, self.omega = ts, omega
+
+    def __call__(self, t):
+        return jnp.stack([jnp.interp(t, self.ts, self.omega[:, a]) for a in range(3)])
+
+
+class AbstractIntrinsicsSchedule(eqx.Module):
+    """True intrinsics ``[fx, fy, u0, v0]`` as a function of time."""
+
+    @abc.abstractmethod
+    def __call__(self, t: Float[Array, ""]) -> Float[Array, "4"]: ...
+
+
+class ConstantIntrinsics(AbstractIntrinsicsSchedule):
+    value: Float[Array, "4"]
+
+    def __call__(self, t):
+        return self.value + 0.0 * t
+
+
+class RampIntrinsics(AbstractIntrinsicsSchedule):
+    """Eq 29: each intrinsic grows at ``rate`` px/s between ``start`` and ``stop``."""
+
+    value: Float[Array, "4"]
+    rate: Float[Array, "4"]
+    start: float = 6.0
+    stop: float = 10.0
+
+    def __call__(self, t):
+        elapsed = jnp.clip(t - self.start, 0.0, self.stop - self.start)
+        return self.value + self.rate * elapsed

@@ -1,0 +1,171 @@
+"""Ground truth for a scenario, independent of the observer's equations.
+
+Static 3-D points are rotated exactly (the quaternion kinematics of ω, integrated
+with RK4 substeps whose error is at round-off level for these rates) and
+projected with the possibly time-varying A(t). Nothing here uses eq 11."""
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Bool, Float
+
+from ._camera import project
+from ._kinematics import quaternion_rate, rotation_from_quaternion
+from ._motion import AbstractAngularVelocity, AbstractIntrinsicsSchedule, ConstantIntrinsics, PaperAngularVelocity
+from ._scene import check_assumption_1, collinearity_margin, random_bearings
+
+
+class Scenario(eqx.Module):
+    """A pan-tilt run: true intrinsics schedule, body rates, points at t = 0
+    (camera frame, metres), image size in px, frame rate and duration."""
+
+    intrinsics: AbstractIntrinsicsSchedule
+    omega: AbstractAngularVelocity
+    points: Float[Array, "N 3"]
+    image_size: tuple[int, int] = eqx.field(static=True, default=(780, 582))
+    fps: float = eqx.field(static=True, default=30.0)
+    duration: float = eqx.field(static=True, default=10.0)
+
+    @property
+    def n_frames(self) -> int:
+        return int(round(self.duration * self.fps)) + 1
+
+    def frame_times(self) -> Float[Array, " T"]:
+        return jnp.arange(self.n_frames) / self.fps
+
+
+class Truth(eqx.Module):
+    """True pixels, body rates and intrinsics at the frame times."""
+
+    ts: Float[Array, " T"]
+    pixels: Float[Array, "T N 2"]
+    omega: Float[Array, "T 3"]
+    intrinsics: Float[Array, "T 4"]
+    visible: Bool[Array, "T N"]
+    image_size: tuple[int, int] = eqx.field(static=True)
+
+
+def frame_rotations(omega: AbstractAngularVelocity, ts, substeps: int = 16):
+    """Q(t_k) with Q' = -[ω]× Q, Q(0) = I, by RK4 on the unit quaternion."""
+
+    def rk4(q, t, h):
+        k1 = quaternion_rate(q, omega(t))
+        k2 = quaternion_rate(q + 0.5 * h * k1, omega(t + 0.5 * h))
+        k3 = quaternion_rate(q + 0.5 * h * k2, omega(t + 0.5 * h))
+        k4 = quaternion_rate(q + h * k3, omega(t + h))
+        q = q + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        return q / jnp.linalg.norm(q)
+
+    def frame(q, interval):
+        t0, t1 = interval
+        h = (t1 - t0) / substeps
+
+        def sub(j, q):
+            return rk4(q, t0 + j * h, h)
+
+        q = jax.lax.fori_loop(0, substeps, sub, q)
+        return q, q
+
+    q0 = jnp.array([1.0, 0.0, 0.0, 0.0])
+    _, qs = jax.lax.scan(frame, q0, (ts[:-1], ts[1:]))
+    qs = jnp.concatenate([q0[None], qs])
+    return jax.vmap(rotation_from_quaternion)(qs)
+
+
+def _project_all(scenario: Scenario, rotations, ts):
+    ks = jax.vmap(scenario.intrinsics)(ts)
+    cam = jnp.einsum("tij,nj->tni", rotations, scenario.points)
+    pixels = jax.vmap(lambda k, ms: jax.vmap(lambda m: project(k, m))(ms))(ks, cam)
+    w, h = scenario.image_size
+    visible = (
+        (cam[..., 2] > 0)
+        & (pixels[..., 0] >= 0) & (pixels[..., 0] <= w)
+        & (pixels[..., 1] >= 0) & (pixels[..., 1] <= h)
+    )
+    return pixels, ks, visible
+
+
+@eqx.filter_jit
+def simulate_truth(scenario: Scenario, substeps: int = 16) -> Truth:
+    """Exact-rotation truth at the frame times of ``scenario``."""
+    ts = scenario.frame_times()
+    rotations = frame_rotations(scenario.omega, ts, substeps)
+    pixels, ks, visible = _project_all(scenario, rotations, ts)
+    omega = jax.vmap(scenario.omega)(ts)
+    return Truth(ts, pixels, omega, ks, visible, scenario.image_size)
+
+
+def check_scenario(scenario: Scenario) -> Truth:
+    """Simulate and enforce Assumption 1 at t = 0 and visibility throughout."""
+    pts = np.asarray(scenario.points)
+    if pts.ndim != 2 or pts.shape[1] != 3:
+        raise ValueError(f"scene points must have shape (N, 3), got {pts.shape}")
+    if np.any(pts[:, 2] <= 0):
+        raise ValueError("scene points must lie in front of the camera (Z > 0) at t = 0")
+    truth = simulate_truth(scenario)
+    check_assumption_1(truth.pixels[0], what="scene points")
+    vis = np.asarray(truth.visible)
+    if not vis.all():
+        bad = sorted(set(np.nonzero(~vis)[1].tolist()))
+        first = float(truth.ts[np.nonzero(~vis.all(axis=1))[0][0]])
+        raise ValueError(
+            f"scene points {[b + 1 for b in bad]} leave the {scenario.image_size[0]}x"
+            f"{scenario.image_size[1]} image (first at t = {first:.3f} s)"
+        )
+    return truth
+
+
+@eqx.filter_jit
+def random_scene(
+    key,
+    scenario: Scenario,
+    n_points: int,
+    *,
+    candidates: int = 16,
+    region: float = 0.4,
+    depth_range: tuple[float, float] = (2.0, 5.0),
+    min_margin: float = 0.05,
+):
+    """A random scene that satisfies Assumption 1 and stays in view throughout.
+
+    Draws ``candidates`` point sets (pixels uniform in the central ``region`` of the
+    frame at t = 0) and keeps the first that is visible at every frame and has a
+    collinearity margin above ``min_margin``. Returns ``(points, ok)``; vmap over
+    ``key`` for many scenes. ``scenario.points`` is ignored."""
+    ts = scenario.frame_times()
+    rotations = frame_rotations(scenario.omega, ts)
+    k0 = scenario.intrinsics(0.0)
+    keys = jax.random.split(key, candidates)
+    cands = jax.vmap(
+        lambda kk: random_bearings(kk, n_points, k0, scenario.image_size, region=region,
+                                   depth_range=depth_range)
+    )(keys)
+
+    def score(points):
+        sc = eqx.tree_at(lambda s: s.points, scenario, points)
+        pixels, _, visible = _project_all(sc, rotations, ts)
+        return jnp.all(visible) & (collinearity_margin(pixels[0]) > min_margin)
+
+    good = jax.vmap(score)(cands)
+    idx = jnp.argmax(good)
+    return cands[idx], good[idx]
+
+
+def paper_scenario(points=None, *, key=None, n_points: int = 4, duration: float = 10.0,
+                   intrinsics: AbstractIntrinsicsSchedule | None = None) -> Scenario:
+    """Section 4's setting (eqs 26-27): 780×582, (fx, fy, u0, v0) = (710, 700, 390, 290),
+    30 fps. ``points`` (N, 3), or a random valid scene from ``key``."""
+    if intrinsics is None:
+        intrinsics = ConstantIntrinsics(jnp.array([710.0, 700.0, 390.0, 290.0]))
+    sc = Scenario(intrinsics, PaperAngularVelocity(),
+                  jnp.zeros((n_points, 3)) if points is None else jnp.asarray(points, float),
+                  (780, 582), 30.0, duration)
+    if points is None:
+        if key is None:
+            raise ValueError("paper_scenario needs either points or key")
+        pts, ok = random_scene(key, sc, n_points)
+        if not bool(ok):
+            raise ValueError("no valid random scene found; try another key")
+        sc = eqx.tree_at(lambda s: s.points, sc, pts)
+    return sc

@@ -1,0 +1,136 @@
+"""The diffrax driver: measurements + estimator -> ObserverSolution.
+
+Samples become a continuous path by interpolation between frames ("linear":
+piecewise linear, causal; "cubic": Catmull-Rom, one frame of look-ahead). The
+default solver is RK4 stepping exactly onto every frame time with ``substeps``
+equal steps per frame interval (``diffrax.StepTo``), and saving at frame times."""
+
+import diffrax
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+from jaxtyping import Array, Bool, Float, Int
+
+from ._camera import theta_from_intrinsics
+from ._estimators import AbstractEstimator
+from ._measurements import Measurements
+from ._regressor import output_from_pixels, split_state
+from ._solvers import RK4
+
+
+class FramePath(eqx.Module):
+    """Frame samples as a function of time (pixels, ω, mask)."""
+
+    ts: Float[Array, " T"]
+    pixels: Float[Array, "T N 2"]
+    omega: Float[Array, "T 2"]
+    mask: Bool[Array, "T N"]
+    kind: str = eqx.field(static=True, default="linear")
+
+    def evaluate(self, t):
+        n_frames = self.ts.shape[0]
+        k = jnp.clip(jnp.searchsorted(self.ts, t, side="right") - 1, 0, n_frames - 2)
+        t0, t1 = self.ts[k], self.ts[k + 1]
+        s = (t - t0) / (t1 - t0)
+        mask = self.mask[k] & self.mask[k + 1]
+        if self.kind == "linear":
+            pixels = (1 - s) * self.pixels[k] + s * self.pixels[k + 1]
+            omega = (1 - s) * self.omega[k] + s * self.omega[k + 1]
+        else:
+            pixels = self._hermite(self.pixels, k, s)
+            omega = self._hermite(self.omega, k, s)
+        return pixels, omega, mask
+
+    def _hermite(self, x, k, s):
+        n = self.ts.shape[0]
+        km, kp = jnp.maximum(k - 1, 0), jnp.minimum(k + 2, n - 1)
+        h = self.ts[k + 1] - self.ts[k]
+        m0 = (x[k + 1] - x[km]) / (self.ts[k + 1] - self.ts[km]) * h
+        m1 = (x[kp] - x[k]) / (self.ts[kp] - self.ts[k]) * h
+        s2, s3 = s * s, s * s * s
+        return ((2 * s3 - 3 * s2 + 1) * x[k] + (s3 - 2 * s2 + s) * m0
+                + (-2 * s3 + 3 * s2) * x[k + 1] + (s3 - s2) * m1)
+
+
+class ObserverSolution(eqx.Module):
+    """Result of :func:`solve_observer`; every array is indexed by frame first."""
+
+    ts: Float[Array, " T"]
+    state: Float[Array, "T 2N+4"]
+    theta: Float[Array, "T 6"]
+    intrinsics: Float[Array, "T 4"]
+    principal_point_alt: Float[Array, "T 2"]
+    output_error: Float[Array, "T 2N-2"]
+    result: diffrax.RESULTS
+    num_steps: Int[Array, ""]
+
+    @property
+    def successful(self):
+        return self.result == diffrax.RESULTS.successful
+
+
+def _vector_field(t, state, args):
+    estimator, path = args
+    pixels, omega, mask = path.evaluate(t)
+    return estimator.vector_field(t, state, pixels, omega, mask)
+
+
+def step_grid(ts: Float[Array, " T"], substeps: int) -> Float[Array, " S"]:
+    """Every frame time, with ``substeps`` equal steps in each interval."""
+    frac = jnp.arange(substeps) / substeps
+    inner = ts[:-1, None] + (ts[1:] - ts[:-1])[:, None] * frac
+    return jnp.concatenate([inner.reshape(-1), ts[-1:]])
+
+
+@eqx.filter_jit
+def _solve(estimator, meas, theta0, solver, substeps, interpolation, adjoint, throw):
+    path = FramePath(meas.ts, meas.pixels, meas.omega, meas.mask, interpolation)
+    y0 = estimator.init(meas.pixels[0], theta0)
+    grid = step_grid(meas.ts, substeps)
+    sol = diffrax.diffeqsolve(
+        diffrax.ODETerm(_vector_field),
+        solver,
+        t0=meas.ts[0],
+        t1=meas.ts[-1],
+        dt0=None,
+        y0=y0,
+        args=(estimator, path),
+        saveat=diffrax.SaveAt(ts=meas.ts),
+        stepsize_controller=diffrax.StepTo(grid),
+        max_steps=grid.shape[0],
+        adjoint=adjoint,
+        throw=throw,
+    )
+    state = jax.vmap(estimator.paper_state)(sol.ys)
+    y_hat, theta, k, alt = split_state(state)
+    rows = jnp.repeat(meas.mask[:, 1:] & meas.mask[:, :1], 2, axis=1)
+    y_meas = jax.vmap(output_from_pixels)(meas.pixels)
+    err = jnp.where(rows, y_meas - y_hat, jnp.nan)
+    return ObserverSolution(meas.ts, state, theta, k, alt, err, sol.result, sol.stats["num_steps"])
+
+
+def solve_observer(
+    estimator: AbstractEstimator,
+    measurements: Measurements,
+    initial_intrinsics: Float[Array, "4"],
+    *,
+    solver: diffrax.AbstractSolver = RK4(),
+    substeps: int = 10,
+    interpolation: str = "linear",
+    adjoint: diffrax.AbstractAdjoint = diffrax.RecursiveCheckpointAdjoint(),
+    throw: bool = True,
+) -> ObserverSolution:
+    """Run an online estimator over recorded or simulated measurements.
+
+    ``initial_intrinsics`` is ``[fx, fy, u0, v0]`` (eq 28 in the paper's runs); the
+    output states start from the first frame's measured pixels. vmap-friendly over
+    every array argument (gains, measurements, initial guess). For gradients use
+    ``adjoint=diffrax.ForwardMode()`` (forward mode) or check reverse mode against
+    finite differences (see docs)."""
+    if interpolation not in ("linear", "cubic"):
+        raise ValueError(f"interpolation must be 'linear' or 'cubic', got {interpolation!r}")
+    if substeps < 1:
+        raise ValueError(f"substeps must be >= 1, got {substeps}")
+    estimator.check(measurements.n_points)
+    theta0 = theta_from_intrinsics(jnp.asarray(initial_intrinsics, float))
+    return _solve(estimator, measurements, theta0, solver, substeps, interpolation, adjoint, throw)
