@@ -1,0 +1,87 @@
+"""`simulate` against a plain NumPy RK4 of eqs 16-18 written out term by term."""
+
+import numpy as np
+
+from camobs_jax.cli import main
+
+
+def _eq16_18(xhat, px, py, w, k):
+    """X̂' = α(X̂, Y) ω + β(X̂, Y, ω), 1-based indices as printed (eq 18 typo fixed)."""
+    n = px.shape[0]
+    X = np.concatenate([[np.nan], xhat])  # X[j] is x̂_j
+    K = np.concatenate([[np.nan], k])
+    y = np.full(2 * n - 1, np.nan)
+    for i in range(2, n + 1):
+        y[2 * i - 3] = px[i - 1] - px[0]
+        y[2 * i - 2] = py[i - 1] - py[0]
+    e = np.full(2 * n - 1, np.nan)
+    e[1:] = y[1:] - X[1 : 2 * n - 1]
+    pxi = lambda i: px[i - 1]
+    pyi = lambda i: py[i - 1]
+    prod = lambda i: pxi(i) * pyi(i) - px[0] * py[0]
+    N = n
+    alpha = np.zeros((2 * N + 5, 3))
+    beta = np.zeros(2 * N + 5)
+    for i in range(2, N + 1):
+        alpha[2 * i - 3, 1] = prod(i) * X[2 * N + 2] - y[2 * i - 3] * X[2 * N + 4] - y[2 * i - 2] * X[2 * N + 3]
+        alpha[2 * i - 3, 2] = -y[2 * i - 3] * X[2 * N - 1] * (pxi(i) + px[0]) + 2 * y[2 * i - 3] * X[2 * N]
+        alpha[2 * i - 2, 1] = (pyi(i) + py[0]) * y[2 * i - 2] * X[2 * N + 2] - 2 * y[2 * i - 2] * X[2 * N + 4]
+        alpha[2 * i - 2, 2] = -prod(i) * X[2 * N - 1] + y[2 * i - 2] * X[2 * N] + y[2 * i - 3] * X[2 * N + 1]
+        beta[2 * i - 3] = K[2 * i - 3] * e[2 * i - 3]
+        beta[2 * i - 2] = K[2 * i - 2] * e[2 * i - 2]
+    js = range(2, N + 1)
+    wx, wy = w
+    beta[2 * N - 1] = K[2 * N - 1] * wy * sum(
+        -y[2 * j - 3] * (pxi(j) + px[0]) * e[2 * j - 3] - prod(j) * e[2 * j - 2] for j in js)
+    beta[2 * N] = K[2 * N] * wy * sum(2 * y[2 * j - 3] * e[2 * j - 3] + y[2 * j - 2] * e[2 * j - 2] for j in js)
+    beta[2 * N + 1] = K[2 * N + 1] * wy * sum(y[2 * j - 3] * e[2 * j - 2] for j in js)
+    beta[2 * N + 2] = K[2 * N + 2] * wx * sum(
+        prod(j) * e[2 * j - 3] + (pyi(j) + py[0]) * y[2 * j - 2] * e[2 * j - 2] for j in js)
+    beta[2 * N + 3] = K[2 * N + 3] * wx * sum(-y[2 * j - 2] * e[2 * j - 3] for j in js)
+    beta[2 * N + 4] = K[2 * N + 4] * wx * sum(-y[2 * j - 3] * e[2 * j - 3] - 2 * y[2 * j - 2] * e[2 * j - 2] for j in js)
+    return (alpha[1:, 1] * wx + alpha[1:, 2] * wy + beta[1:])
+
+
+def _numpy_rk4(ts, pixels, omega, x0, k, substeps=10):
+    def sample(t, a):
+        j = min(max(np.searchsorted(ts, t, side="right") - 1, 0), len(ts) - 2)
+        s = (t - ts[j]) / (ts[j + 1] - ts[j])
+        return (1 - s) * a[j] + s * a[j + 1]
+
+    def f(t, x):
+        p = sample(t, pixels)
+        return _eq16_18(x, p[:, 0], p[:, 1], sample(t, omega), k)
+
+    out = [x0]
+    x = x0.copy()
+    for a in range(len(ts) - 1):
+        h = (ts[a + 1] - ts[a]) / substeps
+        for b in range(substeps):
+            t = ts[a] + (ts[a + 1] - ts[a]) * b / substeps
+            k1 = f(t, x)
+            k2 = f(t + h / 2, x + h / 2 * k1)
+            k3 = f(t + h / 2, x + h / 2 * k2)
+            k4 = f(t + h, x + h * k3)
+            x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        out.append(x)
+    return np.array(out)
+
+
+def test_simulate_matches_numpy_rk4_of_eqs_16_18(tmp_path):
+    out = tmp_path / "run.npz"
+    assert main(["simulate", "examples/paper_noise_off.toml", "--out", str(out)]) == 0
+    d = np.load(out)
+    ts, pixels, omega = d["t"], d["pixels"], d["omega"]
+    assert d["state_hat"].shape == (301, 12) and d["intrinsics_hat"].shape == (301, 4)
+    guess = np.array([500.0, 510.0, 400.0, 300.0])
+    fx, fy, u0, v0 = guess
+    theta0 = np.array([1 / fx, u0 / fx, v0 / fx, 1 / fy, u0 / fy, v0 / fy])
+    y0 = (pixels[0, 1:] - pixels[0, 0]).reshape(-1)
+    k = np.concatenate([np.full(6, 20.0), [2e-8, 1e-3, 1e-3, 2e-8, 1e-3, 1e-3]])
+    ref = _numpy_rk4(ts, pixels, omega, np.concatenate([y0, theta0]), k)
+    theta_hat = d["state_hat"][:, -6:]
+    # the observer moved: θ̂ is not just its initial value
+    assert np.max(np.abs(theta_hat[-1] - theta0) / np.abs(theta0)) > 1e-3
+    np.testing.assert_allclose(theta_hat, ref[:, -6:], rtol=1e-6)
+    np.testing.assert_allclose(d["state_hat"][:, :6], ref[:, :6], rtol=1e-6, atol=1e-9)
+    np.testing.assert_allclose(d["intrinsics_true"][0], [710, 700, 390, 290])
