@@ -14,7 +14,15 @@ import numpy as np
 from ._errors import CamobsInputError
 from ._estimators import AbstractEstimator, Fang2011Observer
 from ._gains import PAPER_K_OUTPUT, PAPER_K_PARAM, RECOMMENDED_K_OUTPUT, RECOMMENDED_RATE, gramian_gain
-from ._measurements import GaussianNoise, LowPassFilter, Measurements, NoNoise, PaperGlobalNoise, StepNoise, measure
+from ._measurements import (
+    GaussianNoise,
+    LowPassFilter,
+    Measurements,
+    NoNoise,
+    PaperGlobalNoise,
+    StepNoise,
+    measure,
+)
 from ._motion import (
     ConstantIntrinsics,
     MultisineAngularVelocity,

@@ -12,7 +12,12 @@ from jaxtyping import Array, Bool, Float
 
 from ._camera import project
 from ._kinematics import quaternion_rate, rotation_from_quaternion
-from ._motion import AbstractAngularVelocity, AbstractIntrinsicsSchedule, ConstantIntrinsics, PaperAngularVelocity
+from ._motion import (
+    AbstractAngularVelocity,
+    AbstractIntrinsicsSchedule,
+    ConstantIntrinsics,
+    PaperAngularVelocity,
+)
 from ._scene import check_assumption_1, collinearity_margin, random_bearings
 
 

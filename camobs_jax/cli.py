@@ -9,7 +9,7 @@ import sys
 from ._errors import CamobsInputError
 
 # One module per subcommand, in help order.
-_COMMANDS = ("_cmd_simulate",)
+_COMMANDS = ("_cmd_simulate", "_cmd_figures")
 
 
 def build_parser() -> argparse.ArgumentParser:

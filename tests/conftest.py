@@ -1,7 +1,8 @@
-import camobs_jax  # noqa: F401  (enables float64)
 import jax
 import numpy as np
 import pytest
+
+import camobs_jax  # noqa: F401  (enables float64)
 
 PAPER_POINTS = [[-0.3, 0.2, 3.0], [0.4, -0.1, 2.5], [0.1, 0.35, 4.0], [-0.2, -0.3, 3.5]]
 PAPER_K = np.array([710.0, 700.0, 390.0, 290.0])

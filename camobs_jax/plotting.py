@@ -1,0 +1,76 @@
+"""Matplotlib figures, one function per figure kind. Inputs are NumPy arrays."""
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+COLORS = ("tab:orange", "tab:blue", "tab:green", "tab:red")
+NAMES = ("f_x", "f_y", "u_0", "v_0")
+
+
+def _mark(ax, events):
+    for t, text in events:
+        ax.axvline(t, color="0.6", lw=0.8, ls=":")
+        ax.text(t, 1.0, f" {text}", transform=ax.get_xaxis_transform(), va="top", fontsize=7, color="0.4")
+
+
+def plot_output_errors(ts, errors: dict, title: str, path, *, events=(), band=None):
+    """One panel per output-state error e_j = x_j - x̂_j (px) against time, one line per estimator."""
+    m = next(iter(errors.values())).shape[1]
+    cols = 2
+    rows = int(np.ceil(m / cols))
+    fig, axes = plt.subplots(rows, cols, figsize=(10, 2.1 * rows + 0.6), sharex=True, squeeze=False)
+    for j, ax in enumerate(axes.flat):
+        if j >= m:
+            ax.axis("off")
+            continue
+        for (label, e), c in zip(errors.items(), COLORS):
+            ax.plot(ts, e[:, j], color=c, lw=1.0, label=label)
+        ax.axhline(0.0, color="k", lw=0.8, ls="--", label="truth (zero error)")
+        if band is not None:
+            ax.axhspan(-band, band, color="0.9", zorder=0)
+        lim = max(3.0, np.percentile(np.abs(np.concatenate([e[:, j] for e in errors.values()])), 99) * 1.2)
+        ax.set_ylim(-lim, lim)
+        ax.set_ylabel(f"$e_{{{j + 1}}}$ (px)")
+        _mark(ax, events)
+    for ax in axes[-1]:
+        ax.set_xlabel("time (s)")
+    handles, labels = axes.flat[0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", ncol=len(labels), fontsize=8, frameon=False)
+    fig.suptitle(title, fontsize=11)
+    fig.tight_layout(rect=(0, 0.05, 1, 0.97))
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def plot_intrinsics(ts, truth, estimates: dict, title: str, path, *, alt=None, events=()):
+    """fx, fy, u0, v0 estimates (px) against time beside the truth; the redundant
+    principal point from the fy row of θ is drawn thin and dotted."""
+    fig, axes = plt.subplots(2, 2, figsize=(10, 6.4), sharex=True)
+    for j, ax in enumerate(axes.flat):
+        ax.plot(ts, truth[:, j], color="k", lw=1.6, ls="--", label="truth")
+        for (label, k), c in zip(estimates.items(), COLORS):
+            ax.plot(ts, k[:, j], color=c, lw=1.2, label=label)
+            if alt is not None and j >= 2:
+                ax.plot(ts, alt[label][:, j - 2], color=c, lw=0.7, ls=":",
+                        label=f"{label.split(':')[0]}: {NAMES[j].replace('_', '')} from $f_y$ row")
+        lo, hi = truth[:, j].min(), truth[:, j].max()
+        span = max(0.35 * lo, hi - lo)
+        ax.set_ylim(lo - span, hi + span)
+        ax.set_ylabel(f"${NAMES[j]}$ (px)")
+        _mark(ax, events)
+        ax.legend(fontsize=7, loc="lower right")
+    for ax in axes[-1]:
+        ax.set_xlabel("time (s)")
+    fig.suptitle(title + "  (axes clipped to truth ± 35 %)", fontsize=11)
+    fig.tight_layout(rect=(0, 0, 1, 0.96))
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def write_csv(path, columns: dict):
+    names = list(columns)
+    data = np.column_stack([np.asarray(columns[n], float) for n in names])
+    np.savetxt(path, data, delimiter=",", header=",".join(names), comments="", fmt="%.10g")
