@@ -15,7 +15,7 @@ from ._camera import INTRINSIC_NAMES
 from ._estimators import Fang2011Observer
 from ._gains import predicted_pixels, regressor_gramian
 from ._measurements import LowPassFilter, NoNoise, PaperGlobalNoise, StepNoise, measure
-from ._metrics_basic import relative_error, settle_time
+from ._metrics import relative_error, settle_time
 from ._motion import ConstantIntrinsics, RampIntrinsics
 from ._regressor import output_from_pixels
 from ._simulate import paper_scenario, simulate_truth

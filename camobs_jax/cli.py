@@ -9,7 +9,7 @@ import sys
 from ._errors import CamobsInputError
 
 # One module per subcommand, in help order.
-_COMMANDS = ("_cmd_simulate", "_cmd_figures")
+_COMMANDS = ("_cmd_simulate", "_cmd_figures", "_cmd_estimate", "_cmd_sweep", "_cmd_plot")
 
 
 def build_parser() -> argparse.ArgumentParser:

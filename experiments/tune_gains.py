@@ -15,7 +15,7 @@ import numpy as np
 
 import camobs_jax as cj
 from camobs_jax._gains import gramian_gain, regressor_gramian
-from camobs_jax._metrics_basic import relative_error, settle_time
+from camobs_jax._metrics import relative_error, settle_time
 
 POINTS = [[-0.3, 0.2, 3.0], [0.4, -0.1, 2.5], [0.1, 0.35, 4.0], [-0.2, -0.3, 3.5]]
 GUESS = jnp.array([500.0, 510.0, 400.0, 300.0])

@@ -1,6 +1,5 @@
 """The paper's observer (eqs 16-18) and its error system (eqs 20-21)."""
 
-import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -12,9 +11,25 @@ from ._base import AbstractEstimator
 
 
 def _row_mask(mask: Bool[Array, " N"]) -> Float[Array, " 2N-2"]:
-    """Rows of y (and W) that are observed: point i and reference point 1."""
-    both = mask[1:] & mask[0]
-    return jnp.repeat(both, 2).astype(float)
+    """Rows of y that carry an innovation: point i observed, and some point observed
+    to anchor it (with point 1 lost, another observed track takes its place)."""
+    anchored = mask[1:] & jnp.any(mask)
+    return jnp.repeat(anchored, 2).astype(float)
+
+
+def _completed_pixels(y_hat, pixels, mask):
+    """Pixels with the missing ones predicted from the state, and the anchor p̂_1.
+
+    ŷ estimates p_i - p_1 (eq 13), so any observed track r gives p̂_1 = p_r - ŷ_r
+    (ŷ_1 ≡ 0; with point 1 observed this is p_1 exactly). A missing track i is then
+    at p̂_1 + ŷ_i: its row keeps being predicted by W θ̂ instead of freezing, so the
+    observer survives the loss of any track, point 1 included, and a track that
+    comes back meets a small innovation."""
+    n = pixels.shape[0]
+    rel = jnp.concatenate([jnp.zeros((1, 2), y_hat.dtype), y_hat.reshape(n - 1, 2)])
+    r = jnp.argmax(mask)  # the first observed track (0 when point 1 is seen)
+    anchor = pixels[r] - rel[r]
+    return jnp.where(mask[:, None], pixels, anchor + rel)
 
 
 class Fang2011Observer(AbstractEstimator):
@@ -67,18 +82,36 @@ class Fang2011Observer(AbstractEstimator):
         return jnp.concatenate([output_from_pixels(pixels0), theta0])
 
     def vector_field(self, t, state, pixels, omega, mask):
-        n = pixels.shape[0]
-        y_hat, theta_hat = state[: 2 * n - 2], state[2 * n - 2 :]
-        rows = _row_mask(mask)
-        y = jnp.where(rows > 0, output_from_pixels(pixels), y_hat)
-        w = regressor(jnp.where(mask[:, None], pixels, 0.0), omega) * rows[:, None]
-        e = y - y_hat
-        dy = w @ theta_hat + self.k_output * e
-        dtheta = self.gain @ (w.T @ e)
-        return jnp.concatenate([dy, dtheta])
+        """Eqs 16-18. With every track observed this is the printed observer (r = 1,
+        p̂_1 = p_1, W_pair = W); with tracks missing see ``_vector_field``."""
+        return _vector_field(self.k_output, self.gain, state, pixels, omega, mask)
 
     def paper_state(self, state):
         return state
+
+
+def _vector_field(k_output, gain, state, pixels, omega, mask):
+    """Eqs 16-18 with dropouts. r is the first observed track (r = 1 when
+    point 1 is seen). Observed rows get the innovation of the pair (r, i),
+    e_i = (p_i - p_r) - (ŷ_i - ŷ_r); missing rows are predicted by W θ̂ at the
+    completed pixels (e = 0). The parameter update uses the pair regressors
+    W_i - W_r, which are exactly W of eq 15 for the pair (r, i) whatever p̂_1 is
+    (eq 11's constant terms cancel in any difference), so with point 1 lost θ̂
+    still learns only from measured quantities."""
+    n = pixels.shape[0]
+    y_hat, theta_hat = state[: 2 * n - 2], state[2 * n - 2 :]
+    rows = _row_mask(mask)
+    full = _completed_pixels(y_hat, pixels, mask)
+    y = jnp.where(rows > 0, output_from_pixels(full), y_hat)
+    e = y - y_hat
+    # With no track observed at all there is no anchor: hold everything (W = 0).
+    seen = jnp.any(mask).astype(float)
+    w = regressor(full, omega) * seen
+    w_pts = jnp.concatenate([jnp.zeros((1, 2, 6), w.dtype), w.reshape(n - 1, 2, 6)])
+    w_pair = (w_pts[1:] - w_pts[jnp.argmax(mask)]).reshape(2 * n - 2, 6)
+    dy = w @ theta_hat + k_output * e
+    dtheta = gain @ (w_pair.T @ e)
+    return jnp.concatenate([dy, dtheta])
 
 
 def error_dynamics(

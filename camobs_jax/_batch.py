@@ -1,0 +1,353 @@
+"""Batch calibration: maximum likelihood on reprojection error over all frames.
+
+The measurement model (eqs 2, 6 with v = 0): each track n is a static direction;
+with its bearing m_n = [a_n, b_n, 1] in the camera frame at its first observed
+frame r_n, the camera-frame direction at frame t is Q_t Q_{r_n}ᵀ m_n, where
+Q' = -[ω - b]× Q is integrated from the sampled gyro (b: an optional constant gyro
+bias), and the pixel is p = A m / m_z (eq 6). Unknowns: k = [fx, fy, u0, v0], the
+bearings (2 per track), optionally b. Under white Gaussian pixel noise the maximum
+likelihood estimate minimises the sum of squared reprojection errors over the
+observed (mask) entries; it is solved by ``optimistix.LevenbergMarquardt`` in
+Jacobi-scaled coordinates, started from a closed-form guess (``rotation_guess``).
+
+The gyro samples are taken as instantaneous rates at the frame times and are
+interpolated by the quintic through the 6 nearest samples (error O(h⁶): the
+rotations of the paper's motion at 30 fps are then exact to ~1e-11 rad, where a
+cubic leaves 2e-8 rad and linear interpolation 1e-5 rad)."""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import optimistix as optx
+from jaxtyping import Array, Bool, Float, Int
+
+from ._io import Tracks, _is_traced
+from ._kinematics import quaternion_rate, rotation_from_quaternion
+
+DEFAULT_SUBSTEPS = 2
+# Samples per interpolating polynomial of the gyro rates (degree STENCIL - 1).
+STENCIL = 6
+
+
+# ---------------------------------------------------------------------------------
+# Rotations from sampled rates
+
+
+def _lagrange_weights(nodes: Float[Array, " S"], t: Float[Array, " M"]) -> Float[Array, "M S"]:
+    cols = []
+    size = nodes.shape[0]
+    for i in range(size):
+        w = jnp.ones_like(t)
+        for m in range(size):
+            if m != i:
+                w = w * (t - nodes[m]) / (nodes[i] - nodes[m])
+        cols.append(w)
+    return jnp.stack(cols, axis=-1)
+
+
+def interpolate_rates(
+    ts: Float[Array, " T"], omega: Float[Array, "T 3"], substeps: int
+) -> Float[Array, "T-1 2S+1 3"]:
+    """ω at the RK4 stage times t_k + j h_k / (2S), j = 0..2S, of every interval,
+    by the quintic through the ``STENCIL`` = 6 samples nearest the interval
+    (one-sided at the ends)."""
+    n = ts.shape[0]
+    size = min(STENCIL, n)
+    if n < 2:
+        raise ValueError(f"need at least 2 gyro samples, got {n}")
+    k = jnp.arange(n - 1)
+    start = jnp.clip(k - (size // 2 - 1), 0, n - size)
+    idx = start[:, None] + jnp.arange(size)
+    frac = jnp.arange(2 * substeps + 1) / (2 * substeps)
+    t_eval = ts[:-1, None] + (ts[1:] - ts[:-1])[:, None] * frac
+    w = jax.vmap(_lagrange_weights)(ts[idx], t_eval)  # (T-1, 2S+1, STENCIL)
+    return jnp.einsum("kji,kia->kja", w, omega[idx])
+
+
+def _quat_mul(p, q):
+    """Hamilton product p ⊗ q of quaternions [w, x, y, z] (broadcasting)."""
+    pw, px, py, pz = p[..., 0], p[..., 1], p[..., 2], p[..., 3]
+    qw, qx, qy, qz = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    return jnp.stack([
+        pw * qw - px * qx - py * qy - pz * qz,
+        pw * qx + px * qw + py * qz - pz * qy,
+        pw * qy - px * qz + py * qw + pz * qx,
+        pw * qz + px * qy - py * qx + pz * qw,
+    ], axis=-1)
+
+
+def _interval_increment(w, h, substeps: int):
+    """The quaternion φ of one frame interval, φ' = ½ (0, -ω) ⊗ φ from φ = 1, by RK4."""
+    q = jnp.array([1.0, 0.0, 0.0, 0.0], dtype=w.dtype)
+    for j in range(substeps):
+        w0, wm, w1 = w[2 * j], w[2 * j + 1], w[2 * j + 2]
+        k1 = quaternion_rate(q, w0)
+        k2 = quaternion_rate(q + 0.5 * h * k1, wm)
+        k3 = quaternion_rate(q + 0.5 * h * k2, wm)
+        k4 = quaternion_rate(q + h * k3, w1)
+        q = q + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        q = q / jnp.linalg.norm(q)
+    return q
+
+
+def rotations_from_rates(rates: Float[Array, "T-1 2S+1 3"], ts: Float[Array, " T"]) -> Float[Array, "T 3 3"]:
+    """Q(t_k) from the rates at the RK4 stage times (see :func:`interpolate_rates`)."""
+    substeps = (rates.shape[1] - 1) // 2
+    hs = (ts[1:] - ts[:-1]) / substeps
+    phis = jax.vmap(lambda w, h: _interval_increment(w, h, substeps))(rates, hs)
+    # q_k = φ_{k-1} ⊗ ... ⊗ φ_0: later increments multiply on the left.
+    q0 = jnp.array([1.0, 0.0, 0.0, 0.0], dtype=rates.dtype)
+
+    def chain(q, phi):
+        q = _quat_mul(phi, q)
+        return q, q
+
+    _, qs = jax.lax.scan(chain, q0, phis)
+    qs = jnp.concatenate([q0[None], qs])
+    return jax.vmap(rotation_from_quaternion)(qs)
+
+
+def sampled_rotations(
+    ts: Float[Array, " T"], omega: Float[Array, "T 3"], substeps: int = DEFAULT_SUBSTEPS
+) -> Float[Array, "T 3 3"]:
+    """Q(t_k) with Q' = -[ω]× Q, Q(t_0) = I (the convention of ``frame_rotations``),
+    from rate samples: RK4 on the unit quaternion, ``substeps`` steps per frame.
+
+    The ODE is linear, so Q(t_{k+1}) = Φ_k Q(t_k) with Φ_k the interval's own
+    solution from I: the increments are integrated independently (vectorised) and
+    only the products are chained sequentially, which keeps the sequential part
+    (and its derivative in a gyro bias) to one quaternion product per frame.
+    Differentiable in ``omega``."""
+    return rotations_from_rates(interpolate_rates(ts, omega, substeps), ts)
+
+
+# ---------------------------------------------------------------------------------
+# The reprojection model
+
+
+def reference_frames(mask: Bool[Array, "T N"]) -> Int[Array, " N"]:
+    """Each track's first observed frame: the frame its bearing is expressed in."""
+    return jnp.argmax(mask, axis=0)
+
+
+class ReprojectionModel(eqx.Module):
+    """The measurement model shared by the batch fit and the CRLB.
+
+    Parameters are one flat vector ``x = [fx, fy, u0, v0, a_1, b_1, ..., a_N, b_N,
+    bias...]`` with ``n_bias`` gyro-bias components (0, 2 = (bx, by) or 3)."""
+
+    ts: Float[Array, " T"]
+    omega: Float[Array, "T 3"]
+    pixels: Float[Array, "T N 2"]
+    mask: Bool[Array, "T N"]
+    ref: Int[Array, " N"]
+    rates: Float[Array, "T-1 2S+1 3"]
+    rotations0: Float[Array, "T 3 3"]
+    n_bias: int = eqx.field(static=True)
+
+    @classmethod
+    def from_tracks(cls, tracks: Tracks, n_bias: int = 0, substeps: int = DEFAULT_SUBSTEPS):
+        rates = interpolate_rates(tracks.ts, tracks.omega, substeps)
+        rot = rotations_from_rates(rates, tracks.ts)
+        return cls(tracks.ts, tracks.omega, tracks.pixels, tracks.mask, reference_frames(tracks.mask),
+                   rates, rot, n_bias)
+
+    @property
+    def n_tracks(self) -> int:
+        return self.pixels.shape[1]
+
+    @property
+    def n_params(self) -> int:
+        return 4 + 2 * self.n_tracks + self.n_bias
+
+    def pack(self, k, bearings, bias=None) -> Float[Array, " P"]:
+        parts = [jnp.asarray(k, float), jnp.asarray(bearings, float).reshape(-1)]
+        if self.n_bias:
+            parts.append(jnp.zeros(self.n_bias) if bias is None else jnp.asarray(bias, float)[: self.n_bias])
+        return jnp.concatenate(parts)
+
+    def unpack(self, x: Float[Array, " P"]):
+        """``(k (4,), bearings (N, 2), bias (3,))`` (bias components not estimated are 0)."""
+        n = self.n_tracks
+        k, bearings = x[:4], x[4 : 4 + 2 * n].reshape(n, 2)
+        bias = jnp.zeros(3, x.dtype).at[: self.n_bias].set(x[4 + 2 * n :])
+        return k, bearings, bias
+
+    def rotations(self, bias: Float[Array, "3"]) -> Float[Array, "T 3 3"]:
+        if self.n_bias == 0:
+            return self.rotations0
+        # The gyro reads ω + b, so the body rate is the reading minus the bias (the
+        # interpolant of a constant is the constant, so b comes off the rates).
+        return rotations_from_rates(self.rates - bias, self.ts)
+
+    def predict(self, x: Float[Array, " P"]) -> Float[Array, "T N 2"]:
+        """Pixels of every track at every frame (observed or not), eq 6."""
+        k, bearings, bias = self.unpack(x)
+        rot = self.rotations(bias)
+        m0 = jnp.concatenate([bearings, jnp.ones_like(bearings[:, :1])], axis=1)
+        # Direction at the reference frame back to frame 0, then forward to every frame.
+        d0 = jnp.einsum("nji,nj->ni", rot[self.ref], m0)
+        m = jnp.einsum("tij,nj->tni", rot, d0)
+        u = k[0] * m[..., 0] / m[..., 2] + k[2]
+        v = k[1] * m[..., 1] / m[..., 2] + k[3]
+        return jnp.stack([u, v], axis=-1)
+
+    def residuals(self, x: Float[Array, " P"]) -> Float[Array, " 2TN"]:
+        """Observed minus predicted pixels, 0 where a track is missing."""
+        r = jnp.where(self.mask[..., None], self.pixels - self.predict(x), 0.0)
+        return r.reshape(-1)
+
+    def jacobian(self, x: Float[Array, " P"]) -> Float[Array, "2TN P"]:
+        return jax.jacfwd(self.residuals)(x)
+
+    @property
+    def n_observations(self) -> Int[Array, ""]:
+        return 2 * jnp.sum(self.mask)
+
+
+def initial_bearings(k: Float[Array, "4"], model: ReprojectionModel) -> Float[Array, "N 2"]:
+    """Normalised image coordinates of each track's first observation."""
+    first = model.pixels[model.ref, jnp.arange(model.n_tracks)]
+    return jnp.stack([(first[:, 0] - k[2]) / k[0], (first[:, 1] - k[3]) / k[1]], axis=-1)
+
+
+def rotation_guess(model: ReprojectionModel, image_size) -> Float[Array, "4"]:
+    """Closed-form start: (u0, v0) = image centre, and fx, fy from the first-order
+    motion of eq 11, Δu ≈ fx ρy, Δv ≈ -fy ρx (ρ: the rotation vector of each track's
+    relative rotation since its first frame), fitted by least squares over all
+    observations. Falls back to f = image width where a rate is not excited."""
+    w, h = float(image_size[0]), float(image_size[1])
+    rot = model.rotations0
+    rel = jnp.einsum("tij,nkj->tnik", rot, rot[model.ref])
+    rho_x = 0.5 * (rel[..., 2, 1] - rel[..., 1, 2])
+    rho_y = 0.5 * (rel[..., 0, 2] - rel[..., 2, 0])
+    first = model.pixels[model.ref, jnp.arange(model.n_tracks)]
+    dp = jnp.where(model.mask[..., None], model.pixels - first, 0.0)
+    m = model.mask.astype(float)
+    sy, sx = jnp.sum(m * rho_y**2), jnp.sum(m * rho_x**2)
+    fx = jnp.sum(m * dp[..., 0] * rho_y) / jnp.where(sy > 0, sy, 1.0)
+    fy = -jnp.sum(m * dp[..., 1] * rho_x) / jnp.where(sx > 0, sx, 1.0)
+    # A rotation of under ~1e-4 rad rms carries no usable scale.
+    n_obs = jnp.maximum(jnp.sum(m), 1.0)
+    ok_x = (sy / n_obs > 1e-8) & jnp.isfinite(fx) & (fx > 0)
+    ok_y = (sx / n_obs > 1e-8) & jnp.isfinite(fy) & (fy > 0)
+    fx = jnp.where(ok_x, fx, jnp.where(ok_y, fy, w))
+    fy = jnp.where(ok_y, fy, fx)
+    return jnp.stack([fx, fy, jnp.asarray(w / 2), jnp.asarray(h / 2)])
+
+
+# ---------------------------------------------------------------------------------
+# The fit
+
+
+class BatchResult(eqx.Module):
+    """Result of :func:`calibrate_batch`.
+
+    ``intrinsics`` [fx, fy, u0, v0]; ``covariance`` (4, 4) its block of σ̂² (JᵀJ)⁻¹
+    (Gauss-Newton information at the solution, σ̂² = SSR / (2·observed - P));
+    ``std`` its root diagonal; ``bearings`` (N, 2); ``gyro_bias`` (3,) (zeros when
+    not estimated); ``full_covariance`` (P, P) over all parameters; ``residuals``
+    (T, N, 2) observed - predicted (0 where missing); ``residual_rms`` and
+    ``noise_std`` (σ̂) in px; ``num_steps``; ``result`` (``optx.RESULTS``);
+    ``initial_intrinsics`` the start used."""
+
+    intrinsics: Float[Array, "4"]
+    covariance: Float[Array, "4 4"]
+    std: Float[Array, "4"]
+    bearings: Float[Array, "N 2"]
+    gyro_bias: Float[Array, "3"]
+    full_covariance: Float[Array, "P P"]
+    residuals: Float[Array, "T N 2"]
+    residual_rms: Float[Array, ""]
+    noise_std: Float[Array, ""]
+    num_steps: Int[Array, ""]
+    result: optx.RESULTS
+    initial_intrinsics: Float[Array, "4"]
+
+    @property
+    def successful(self) -> Bool[Array, ""]:
+        return (self.result == optx.RESULTS.successful) & jnp.all(jnp.isfinite(self.intrinsics))
+
+
+def gauss_newton_covariance(jac: Float[Array, "M P"], sigma2) -> Float[Array, "P P"]:
+    """σ² (JᵀJ)⁻¹, inverted in Jacobi-scaled form (raw cond is ~1e10)."""
+    d = jnp.sqrt(jnp.sum(jac**2, axis=0))
+    d = jnp.where(d > 0, d, 1.0)
+    js = jac / d
+    info = js.T @ js
+    chol = jax.scipy.linalg.cho_factor(info)
+    inv = jax.scipy.linalg.cho_solve(chol, jnp.eye(info.shape[0], dtype=info.dtype))
+    return sigma2 * inv / (d[:, None] * d[None, :])
+
+
+def _residual_fn(z, args):
+    model, x0, scale = args
+    return model.residuals(x0 + scale * z)
+
+
+@eqx.filter_jit
+def _fit(model: ReprojectionModel, k0, image_size, max_steps: int, rtol: float, atol: float):
+    k_start = rotation_guess(model, image_size) if k0 is None else k0
+    x0 = model.pack(k_start, initial_bearings(k_start, model))
+    # Jacobi scaling: unit Jacobian columns at the start, so that LM's isotropic damping
+    # treats fx (hundreds of px), bearings (~0.1) and bias (~1e-3 rad/s) alike.
+    col = jnp.sqrt(jnp.sum(model.jacobian(x0) ** 2, axis=0))
+    scale = 1.0 / jnp.where(col > 0, col, 1.0)
+    solver = optx.LevenbergMarquardt(rtol=rtol, atol=atol)
+    sol = optx.least_squares(_residual_fn, solver, jnp.zeros_like(x0), args=(model, x0, scale),
+                             max_steps=max_steps, throw=False)
+    x = x0 + scale * sol.value
+    r = model.residuals(x)
+    ssr = jnp.sum(r**2)
+    m = model.n_observations
+    dof = jnp.maximum(m - model.n_params, 1)
+    sigma2 = ssr / dof
+    cov = gauss_newton_covariance(model.jacobian(x), sigma2)
+    k, bearings, bias = model.unpack(x)
+    return BatchResult(
+        intrinsics=k, covariance=cov[:4, :4], std=jnp.sqrt(jnp.diag(cov)[:4]), bearings=bearings,
+        gyro_bias=bias, full_covariance=cov, residuals=r.reshape(model.pixels.shape),
+        residual_rms=jnp.sqrt(ssr / jnp.maximum(m, 1)), noise_std=jnp.sqrt(sigma2),
+        num_steps=sol.stats["num_steps"], result=sol.result, initial_intrinsics=k_start,
+    )
+
+
+def calibrate_batch(
+    tracks: Tracks,
+    *,
+    estimate_gyro_bias: bool = False,
+    initial_intrinsics: Float[Array, "4"] | None = None,
+    substeps: int = DEFAULT_SUBSTEPS,
+    max_steps: int = 200,
+    rtol: float = 1e-10,
+    atol: float = 1e-10,
+) -> BatchResult:
+    """Maximum-likelihood intrinsics from tracks and gyro by Levenberg-Marquardt on
+    the reprojection error (module docstring for the model).
+
+    ``estimate_gyro_bias`` adds a constant gyro bias (bx, by, and bz when the tracks
+    carry ωz) to the unknowns. ``initial_intrinsics`` defaults to
+    :func:`rotation_guess` (image centre, first-order focal lengths): no prior
+    knowledge is needed. Jit- and vmap-friendly: ``eqx.filter_vmap(calibrate_batch)``
+    over stacked :class:`Tracks` works (shapes, hence N, fixed); success is
+    ``result.successful``."""
+    if substeps < 1:
+        raise ValueError(f"substeps must be >= 1, got {substeps}")
+    n_bias = (3 if tracks.has_omega_z else 2) if estimate_gyro_bias else 0
+    model = ReprojectionModel.from_tracks(tracks, n_bias, substeps)
+    k0 = None if initial_intrinsics is None else jnp.asarray(initial_intrinsics, float)
+    if k0 is not None and not _is_traced(k0) and k0.shape != (4,):
+        raise ValueError(f"initial_intrinsics must be [fx, fy, u0, v0], got shape {k0.shape}")
+    return _fit(model, k0, tracks.image_size, max_steps, rtol, atol)
+
+
+def result_name(result) -> str:
+    """The name of a concrete optimistix/lineax/diffrax RESULTS item ("successful",
+    "nonlinear_max_steps_reached", ...)."""
+    try:  # equinox enumerations keep the names privately
+        table = {int(item._value): name for name, item in result._enumeration._name_to_item.items()}
+        return table[int(result._value)]
+    except (AttributeError, KeyError, TypeError):
+        return str(result)

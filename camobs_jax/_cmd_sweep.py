@@ -1,0 +1,60 @@
+"""``camobs-jax sweep SPEC.toml --out DIR``: run or resume a sweep."""
+
+import pathlib
+import sys
+
+
+def register(sub):
+    p = sub.add_parser("sweep", help="run (or resume) a gain / noise / Monte Carlo sweep, chunk by chunk",
+                       description="Run a sweep spec (a run config plus [sweep] and [metrics] tables). "
+                                   "Finished chunks are kept in DIR; running the same command again "
+                                   "resumes where it stopped.")
+    p.add_argument("spec", nargs="?", help="sweep spec (TOML); not needed with --merge")
+    p.add_argument("--out", required=True, help="output directory (chunks, dataset.npz, summary.csv)")
+    p.add_argument("--chunk-size", type=int, default=None,
+                   help="trajectories per chunk (default: [sweep] chunk_size, else sized to device memory)")
+    p.add_argument("--overwrite", action="store_true", help="discard a different sweep already in --out")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
+    p.add_argument("--merge", action="store_true",
+                   help="only merge the chunk files in --out into dataset.npz and summary.csv")
+    g = p.add_argument_group("multi-process (jax.distributed; shared filesystem for --out)")
+    g.add_argument("--coordinator", default=None, help="HOST:PORT of process 0")
+    g.add_argument("--num-processes", type=int, default=None)
+    g.add_argument("--process-id", type=int, default=None)
+    g.add_argument("--init-timeout", type=int, default=300,
+                   help="seconds to wait for all processes (a missing peer aborts the process)")
+    p.set_defaults(func=_main)
+
+
+def _main(args) -> int:
+    from ._errors import CamobsInputError
+
+    dist = (args.coordinator, args.num_processes, args.process_id)
+    if any(x is not None for x in dist) and not all(x is not None for x in dist):
+        raise CamobsInputError("--coordinator, --num-processes and --process-id go together")
+    if args.chunk_size is not None and args.chunk_size < 1:
+        raise CamobsInputError(f"--chunk-size must be >= 1, got {args.chunk_size}")
+    from . import _sweep
+
+    if args.merge:
+        ds = _sweep.merge_sweep(args.out)
+        print(ds.summary_text())
+        print(f"merged {args.out}/dataset.npz and summary.csv")
+        return 0
+    if args.spec is None:
+        raise CamobsInputError("give a sweep spec (or --merge)")
+    spec_path = pathlib.Path(args.spec)
+    spec = _sweep.load_sweep_spec(spec_path)   # validate before starting any runtime
+    if args.coordinator is not None:
+        _sweep.init_distributed(args.coordinator, args.num_processes, args.process_id, args.init_timeout)
+    run = _sweep.run_sweep(spec, args.out, chunk_size=args.chunk_size, progress=not args.no_progress,
+                           overwrite=args.overwrite, spec_text=spec_path.read_text())
+    if run.dataset is not None:
+        print(run.dataset.summary_text())
+        print(f"wrote {args.out}/dataset.npz ({run.n_chunks} chunks; {len(run.skipped)} already done) "
+              f"and {args.out}/summary.csv")
+    elif run.missing:
+        print(f"{len(run.missing)} of {run.n_chunks} chunks not in {args.out} yet "
+              f"(other processes or hosts); merge later with: camobs-jax sweep --merge --out {args.out}",
+              file=sys.stderr)
+    return 0

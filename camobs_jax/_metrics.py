@@ -1,0 +1,151 @@
+"""Per-trajectory metrics of an intrinsics estimate against the truth.
+
+Computed on the device with fixed shapes, so they vmap over trajectories and only
+a few numbers per run leave the accelerator. "Converged" uses a relative band:
+every intrinsic within ``epsilon``·|truth| (the same band for fx, fy, u0, v0)."""
+
+import equinox as eqx
+import jax.numpy as jnp
+from jaxtyping import Array, Bool, Float, Int
+
+from ._errors import CamobsInputError
+
+# Status codes stored with every trajectory (0 = usable).
+STATUS_OK = 0
+STATUS_SOLVER_FAILED = 1    # diffrax did not reach t1 (result code not successful)
+STATUS_NON_FINITE = 2       # an estimate became NaN/inf
+STATUS_HUGE_ERROR = 3       # error beyond ``diverge`` at some frame after the settle time (see below)
+STATUS_NAMES = ("ok", "solver_failed", "non_finite", "huge_error")
+
+# Names and trailing shapes of the fields, in storage order (used by the sweep writer).
+METRIC_FIELDS = {
+    "converge_time": (),
+    "converged": (),
+    "final_error": (4,),
+    "rms_error": (4,),
+    "output_rms": (),
+    "max_rel_error": (),
+    "diverged": (),
+    "status": (),
+}
+
+
+def relative_error(estimate: Float[Array, "T 4"], truth: Float[Array, "T 4"]) -> Float[Array, "T 4"]:
+    return jnp.abs(estimate - truth) / jnp.abs(truth)
+
+
+def settle_time(ts: Float[Array, " T"], within: Bool[Array, " T"], hold: float = 0.0) -> Float[Array, ""]:
+    """First time from which ``within`` holds at every later frame, and at least
+    ``hold`` s before the end; inf if never (holding at the last frame alone does
+    not count as "staying there")."""
+    ok_from = jnp.flip(jnp.cumprod(jnp.flip(within.astype(jnp.int32)))).astype(bool)
+    idx = jnp.argmax(ok_from)
+    ok = ok_from[idx] & (idx < ts.shape[0] - 1) & (ts[idx] <= ts[-1] - hold + 1e-9)
+    return jnp.where(ok, ts[idx], jnp.inf)
+
+
+class MetricSpec(eqx.Module):
+    """What the metrics measure: the band ``epsilon`` (relative), the settle time in
+    s after which steady-state RMS values are taken, the relative error above which a
+    run counts as diverged, and ``hold``: a run counts as converged only if it is in
+    the band for at least ``hold`` s before the end (0 = the bare definition, under
+    which a noisy run that wanders into the band at the last frame "converged")."""
+
+    epsilon: float = eqx.field(static=True, default=0.01)
+    settle: float = eqx.field(static=True, default=5.0)
+    diverge: float = eqx.field(static=True, default=10.0)
+    hold: float = eqx.field(static=True, default=0.0)
+
+    def __check_init__(self):
+        if not (self.epsilon > 0):
+            raise CamobsInputError(f"[metrics] epsilon must be > 0, got {self.epsilon!r}")
+        if not (self.settle >= 0):
+            raise CamobsInputError(f"[metrics] settle must be >= 0 s, got {self.settle!r}")
+        if not (self.hold >= 0):
+            raise CamobsInputError(f"[metrics] hold must be >= 0 s, got {self.hold!r}")
+        if not (self.diverge > self.epsilon):
+            raise CamobsInputError(f"[metrics] diverge ({self.diverge!r}) must exceed epsilon ({self.epsilon!r})")
+
+
+class TrajectoryMetrics(eqx.Module):
+    """One run's summary (add leading batch axes under vmap).
+
+    - ``converge_time``: first frame time from which every intrinsic stays within the
+      ε band until the end of the run (and at least ``hold`` s before it); ``inf``
+      when that never happens.
+    - ``final_error``: estimate − truth at the last frame, px, order (fx, fy, u0, v0).
+    - ``rms_error``: RMS of estimate − truth over frames with t ≥ settle, px.
+    - ``output_rms``: RMS of the output error e = y − ŷ (eq 16) over observed rows of
+      frames with t ≥ settle, px.
+    - ``max_rel_error``: largest |relative error| of any intrinsic over the whole run.
+    - ``diverged``: solver failure, a non-finite estimate or state at any frame, or at
+      some frame with t ≥ settle fx or fy off by more than a factor 1 + ``diverge``
+      (either way) or u0, v0 off by more than ``diverge``·|truth|;
+      ``status`` says which (``STATUS_NAMES``)."""
+
+    converge_time: Float[Array, ""]
+    converged: Bool[Array, ""]
+    final_error: Float[Array, "4"]
+    rms_error: Float[Array, "4"]
+    output_rms: Float[Array, ""]
+    max_rel_error: Float[Array, ""]
+    diverged: Bool[Array, ""]
+    status: Int[Array, ""]
+
+
+def trajectory_metrics(
+    ts: Float[Array, " T"],
+    estimate: Float[Array, "T 4"],
+    truth: Float[Array, "T 4"],
+    output_error: Float[Array, "T M"],
+    successful: Bool[Array, ""] | bool = True,
+    spec: MetricSpec = MetricSpec(),
+    state: Float[Array, "T S"] | None = None,
+) -> TrajectoryMetrics:
+    """Metrics of one run; ``output_error`` may hold NaN for unobserved rows. ``state``
+    (optional, e.g. the observer state) only enters the non-finite check: θ can blow
+    up while 1/θ still reads as a finite (zero) focal length."""
+    if ts.shape[0] < 2 or estimate.shape != (ts.shape[0], 4) or truth.shape != estimate.shape:
+        raise CamobsInputError(
+            f"trajectory_metrics needs ts (T,), estimate and truth (T, 4); got {ts.shape}, "
+            f"{estimate.shape}, {truth.shape}")
+    ts, estimate, truth, output_error = (jnp.asarray(a) for a in (ts, estimate, truth, output_error))
+    err = estimate - truth
+    rel = relative_error(estimate, truth)
+    finite_t = jnp.all(jnp.isfinite(estimate), axis=-1)
+    inside = jnp.all(rel <= spec.epsilon, axis=-1) & finite_t
+    converge_time = settle_time(ts, inside, spec.hold)
+    converged = jnp.isfinite(converge_time)
+
+    after = ts >= ts[0] + spec.settle
+    n_after = jnp.maximum(jnp.sum(after), 1)
+    rms = jnp.sqrt(jnp.sum(jnp.where(after[:, None], err**2, 0.0), axis=0) / n_after)
+    seen = after[:, None] & ~jnp.isnan(output_error)
+    out_rms = jnp.sqrt(jnp.sum(jnp.where(seen, output_error**2, 0.0)) / jnp.maximum(jnp.sum(seen), 1))
+
+    rel_max_t = jnp.max(jnp.where(jnp.isfinite(rel), rel, jnp.inf), axis=-1)
+    max_rel = jnp.max(rel_max_t)
+    # fx, fy are scales: a collapse towards 0 (θ1 or θ4 blowing up) is as bad as a blow-up,
+    # so they must stay within a factor 1 + diverge of the truth; u0, v0 within diverge·|truth|.
+    ratio = estimate[:, :2] / truth[:, :2]
+    bad_t = (jnp.any((ratio > 1 + spec.diverge) | (ratio < 1 / (1 + spec.diverge)), axis=-1)
+             | jnp.any(rel[:, 2:] > spec.diverge, axis=-1))
+    # A transient excursion that recovers is not divergence: judge after the settle time
+    # (the last frame if the run is shorter).
+    steady = after | (jnp.arange(ts.shape[0]) == ts.shape[0] - 1)
+    huge = jnp.any(steady & bad_t)
+    all_finite = jnp.all(finite_t)
+    if state is not None:
+        all_finite = all_finite & jnp.all(jnp.isfinite(jnp.asarray(state)))
+    status = jnp.where(
+        ~jnp.asarray(successful), STATUS_SOLVER_FAILED,
+        jnp.where(~all_finite, STATUS_NON_FINITE, jnp.where(huge, STATUS_HUGE_ERROR, STATUS_OK)),
+    ).astype(jnp.int32)
+    return TrajectoryMetrics(converge_time, converged, err[-1], rms, out_rms, max_rel,
+                             status != STATUS_OK, status)
+
+
+def solution_metrics(solution, truth, spec: MetricSpec = MetricSpec()) -> TrajectoryMetrics:
+    """:func:`trajectory_metrics` of an ``ObserverSolution`` against a ``Truth``."""
+    return trajectory_metrics(solution.ts, solution.intrinsics, truth.intrinsics, solution.output_error,
+                              solution.successful, spec, solution.state)

@@ -1,0 +1,119 @@
+"""Gain-tuning sweep: the paper's diagonal gains against the recommended full gain,
+across gain scale factors (1e-2 … 1e4), noise-free and with σ = 0.03, 0.1, 0.316 px, on
+random 4-point scenes.
+
+Reads examples/sweep_gains.toml, runs it as a resumable sweep (sweeps/gain_sweep[_quick]),
+and writes into paper_figs/:
+
+- gain_sweep_scale.png    RMS error of fx and u0 after 5 s, the fraction converged to
+                          ±1 % and the fraction diverged, against the gain scale
+                          (median, 25-75 % and 5-95 %; one row per noise level)
+- gain_sweep_heatmap.png  median RMS fx error over (gain scale × noise) per gain design
+- gain_sweep_summary.csv  the sweep's summary table
+
+    .venv/bin/python experiments/gain_sweep.py [--quick] [--trajectories R]
+"""
+
+import argparse
+import json
+import pathlib
+import shutil
+import tomllib
+
+import numpy as np
+from matplotlib.colors import LogNorm
+from matplotlib.figure import Figure
+
+import camobs_jax  # noqa: F401  (float64)
+from camobs_jax._sweep import parse_sweep, run_sweep
+from camobs_jax.plotting_sweep import heatmap_values, plot_heatmap, plot_metric_vs_axis
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="16 scenes per point and 7 scale factors (~2 min)")
+    ap.add_argument("--trajectories", type=int, default=None, help="scenes per point (default 64, quick 16)")
+    ap.add_argument("--spec", default=str(ROOT / "examples" / "sweep_gains.toml"))
+    ap.add_argument("--out", default=None, help="sweep directory (default sweeps/gain_sweep[_quick])")
+    ap.add_argument("--figs", default=str(ROOT / "paper_figs"))
+    ap.add_argument("--chunk-size", type=int, default=None)
+    ap.add_argument("--overwrite", action="store_true", help="discard a different sweep in --out")
+    args = ap.parse_args(argv)
+
+    with open(args.spec, "rb") as f:
+        doc = tomllib.load(f)
+    if args.quick:
+        doc["sweep"]["trajectories"] = 16
+        doc["sweep"]["axes"]["observer.gain_scale"] = {"start": 0.01, "stop": 1e4, "num": 7, "log": True}
+    if args.trajectories:
+        doc["sweep"]["trajectories"] = args.trajectories
+    spec = parse_sweep(doc)
+    out = pathlib.Path(args.out or ROOT / "sweeps" / ("gain_sweep_quick" if args.quick else "gain_sweep"))
+    run = run_sweep(spec, out, chunk_size=args.chunk_size, overwrite=args.overwrite)
+    ds = run.dataset
+    print(ds.summary_text(max_rows=100))
+
+    figs = pathlib.Path(args.figs)
+    figs.mkdir(parents=True, exist_ok=True)
+    noise = ds.coords["noise.std"]
+    metrics = ("rms_error.fx", "rms_error.u0", "converged", "diverged")
+    fig = Figure(figsize=(20, 4.0 * len(noise)))
+    for i, s in enumerate(noise):
+        sub = ds.sel({"noise.std": s})
+        for j, m in enumerate(metrics):
+            ax = fig.add_subplot(len(noise), len(metrics), i * len(metrics) + j + 1)
+            plot_metric_vs_axis(sub, m, "observer.gain_scale", by="observer.gains", ax=ax)
+            if m.startswith("rms_error"):
+                c = m.split(".")[1]
+                truth = spec.doc["camera"][c]
+                ax.axhline(0.01 * truth, color="k", ls="--", lw=0.8, label=f"1 % of true {c} ({0.01 * truth:.1f} px)")
+                ax.set_yscale("log")
+                ax.legend(fontsize=7)
+            ax.set_title(f"pixel noise σ = {s} px, {ds.n_trajectories} random scenes per point", fontsize=9)
+    fig.suptitle("Gain scale sweep: paper's diagonal Λ vs recommended Λ = 1.5·20·Ĝ⁻¹ (both × gain scale), "
+                 "K = 20, 10 s of eq 27 motion, initial guess eq 28")
+    fig.tight_layout(rect=(0, 0, 1, 0.97))
+    fig.savefig(figs / "gain_sweep_scale.png", dpi=110)
+
+    fig = Figure(figsize=(19, 5.2))
+    cells = [heatmap_values(ds.sel({"observer.gains": g}), "rms_error.fx", "observer.gain_scale", "noise.std")[0]
+             for g in ds.coords["observer.gains"]]
+    allv = np.concatenate([c[np.isfinite(c)] for c in cells])
+    norm = LogNorm(vmin=allv.min(), vmax=allv.max())     # one colour scale for both designs
+    for k, g in enumerate(ds.coords["observer.gains"]):
+        ax = plot_heatmap(ds.sel({"observer.gains": g}), "rms_error.fx", "observer.gain_scale", "noise.std",
+                          ax=fig.add_subplot(1, 2, k + 1), norm=norm)
+        ax.set_title(f"{g} gains: median RMS fx error after 5 s (px), {ds.n_trajectories} scenes per cell "
+                     "(diverged runs left out; grey: % diverged)", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(figs / "gain_sweep_heatmap.png", dpi=110)
+    shutil.copy(out / "summary.csv", figs / "gain_sweep_summary.csv")
+
+    best = {}
+    for g in ds.coords["observer.gains"]:
+        for s in noise:
+            sub = ds.sel({"observer.gains": g, "noise.std": s})
+            # median over all runs, a diverged run counting as infinitely bad
+            rms = np.where(sub["diverged"], np.inf, sub["rms_error.fx"])
+            med = np.median(rms, axis=-1)
+            i = int(np.argmin(med))
+            best[f"{g}, sigma={s}"] = {
+                "best_gain_scale": sub.coords["observer.gain_scale"][i], "median_rms_fx_px": float(med[i]),
+                "fraction_converged": float(sub["converged"][i].mean()),
+                "fraction_diverged": float(sub["diverged"][i].mean())}
+            conv = sub["converged"].mean(axis=-1)
+            j = int(np.argmax(conv))
+            tc = sub["converge_time"][j][sub["converged"][j]]
+            best[f"{g}, sigma={s}"].update(
+                most_converged_gain_scale=sub.coords["observer.gain_scale"][j],
+                most_converged_fraction=float(conv[j]),
+                most_converged_median_time_s=float(np.median(tc)) if tc.size else None)
+    print(json.dumps(best, indent=1))
+    (figs / "gain_sweep_best.json").write_text(json.dumps(best, indent=1) + "\n")
+    print(f"wrote {figs}/gain_sweep_scale.png, gain_sweep_heatmap.png, gain_sweep_summary.csv, gain_sweep_best.json")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,99 @@
+"""Monte Carlo convergence study: 1000 random 4-point scenes, each observed at six
+pixel-noise levels (σ = 0, 0.01, 0.03, 0.1, 0.316, 1 px on every coordinate), recommended gains.
+
+Reads examples/sweep_mc_convergence.toml, runs it as a resumable sweep
+(sweeps/mc_convergence[_quick]), and writes into paper_figs/:
+
+- mc_convergence_hist.png    histograms of the time to converge to ±1 % per noise level
+- mc_convergence_errors.png  RMS error of fx, fy, u0, v0 after 5 s, fraction converged
+                             and fraction diverged against σ (median, 25-75 %, 5-95 %)
+- mc_convergence_summary.csv the sweep's summary table, mc_convergence.json key numbers
+
+    .venv/bin/python experiments/mc_convergence.py [--quick] [--trajectories R]
+"""
+
+import argparse
+import json
+import pathlib
+import shutil
+import tomllib
+
+import numpy as np
+from matplotlib.figure import Figure
+
+import camobs_jax  # noqa: F401  (float64)
+from camobs_jax._sweep import parse_sweep, run_sweep
+from camobs_jax.plotting_sweep import plot_convergence_histogram, plot_metric_vs_axis
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="100 scenes instead of 1000 (~1 min)")
+    ap.add_argument("--trajectories", type=int, default=None, help="scenes (default 1000, quick 100)")
+    ap.add_argument("--spec", default=str(ROOT / "examples" / "sweep_mc_convergence.toml"))
+    ap.add_argument("--out", default=None, help="sweep directory (default sweeps/mc_convergence[_quick])")
+    ap.add_argument("--figs", default=str(ROOT / "paper_figs"))
+    ap.add_argument("--chunk-size", type=int, default=None)
+    ap.add_argument("--overwrite", action="store_true", help="discard a different sweep in --out")
+    args = ap.parse_args(argv)
+
+    with open(args.spec, "rb") as f:
+        doc = tomllib.load(f)
+    if args.quick:
+        doc["sweep"]["trajectories"] = 100
+    if args.trajectories:
+        doc["sweep"]["trajectories"] = args.trajectories
+    spec = parse_sweep(doc)
+    out = pathlib.Path(args.out or ROOT / "sweeps" / ("mc_convergence_quick" if args.quick else "mc_convergence"))
+    ds = run_sweep(spec, out, chunk_size=args.chunk_size, overwrite=args.overwrite).dataset
+    print(ds.summary_text())
+
+    figs = pathlib.Path(args.figs)
+    figs.mkdir(parents=True, exist_ok=True)
+    n = ds.n_trajectories
+    fig = Figure(figsize=(7.5, 4.5))
+    ax = plot_convergence_histogram(ds, by="noise.std", ax=fig.add_subplot())
+    ax.set_title(f"{n} random 4-point scenes, recommended gains, eq 27 motion, guess eq 28", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(figs / "mc_convergence_hist.png", dpi=120)
+
+    fig = Figure(figsize=(17, 8))
+    for i, c in enumerate(("fx", "fy", "u0", "v0")):
+        ax = plot_metric_vs_axis(ds, f"rms_error.{c}", "noise.std", ax=fig.add_subplot(2, 3, i + 1))
+        band = 0.01 * spec.doc["camera"][c]
+        ax.axhline(band, color="k", ls="--", lw=0.8, label=f"1 % of true {c} ({band:.1f} px)")
+        ax.set_yscale("log")
+        ax.legend(fontsize=7)
+    plot_metric_vs_axis(ds, "converged", "noise.std", ax=fig.add_subplot(2, 3, 5))
+    plot_metric_vs_axis(ds, "diverged", "noise.std", ax=fig.add_subplot(2, 3, 6))
+    fig.suptitle(f"Monte Carlo: {n} random scenes per noise level (the same scenes at every level), "
+                 "errors over 5-10 s of the runs that did not diverge")
+    fig.tight_layout(rect=(0, 0, 1, 0.96))
+    fig.savefig(figs / "mc_convergence_errors.png", dpi=110)
+    shutil.copy(out / "summary.csv", figs / "mc_convergence_summary.csv")
+
+    key = {}
+    for s in ds.coords["noise.std"]:
+        sub = ds.sel({"noise.std": s})
+        ok = ~sub["diverged"]
+        tc = sub["converge_time"][sub["converged"]]
+        key[f"sigma={s}"] = {
+            "scenes": int(sub.done.sum()),
+            "valid_scenes": float(sub["scene_ok"].mean()),
+            "fraction_converged": float(sub["converged"].mean()),
+            "fraction_diverged": float(sub["diverged"].mean()),
+            "converge_time_median_s": float(np.median(tc)) if tc.size else None,
+            "converge_time_p90_s": float(np.percentile(tc, 90)) if tc.size else None,
+            **{f"rms_{c}_median_px": float(np.median(sub[f"rms_error.{c}"][ok])) if ok.any() else None
+               for c in ("fx", "fy", "u0", "v0")},
+        }
+    print(json.dumps(key, indent=1))
+    (figs / "mc_convergence.json").write_text(json.dumps(key, indent=1) + "\n")
+    print(f"wrote {figs}/mc_convergence_hist.png, mc_convergence_errors.png, mc_convergence_summary.csv, "
+          "mc_convergence.json")
+
+
+if __name__ == "__main__":
+    main()

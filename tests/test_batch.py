@@ -1,0 +1,146 @@
+"""Batch maximum-likelihood calibration (optimistix Levenberg-Marquardt)."""
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import camobs_jax as cj
+from camobs_jax._batch import ReprojectionModel, calibrate_batch, sampled_rotations
+from camobs_jax._crlb import crlb
+from camobs_jax._io import tracks_from_arrays, tracks_from_measurements
+from camobs_jax._motion import ConstantIntrinsics, MultisineAngularVelocity
+from camobs_jax._simulate import Scenario, frame_rotations, random_scene
+
+from .conftest import PAPER_K, PAPER_POINTS
+from .test_io import scene_arrays
+
+HARD_K = np.array([1500.0, 1480.0, 660.0, 350.0])
+HARD_SIZE = (1280, 720)
+
+
+@pytest.fixture(scope="module")
+def paper_truth():
+    return cj.simulate_truth(cj.paper_scenario(PAPER_POINTS, duration=5.0))
+
+
+def hard_points(n=8, key=1):
+    sc = Scenario(ConstantIntrinsics(jnp.asarray(HARD_K)), cj.PaperAngularVelocity(), jnp.zeros((n, 3)),
+                  HARD_SIZE, 30.0, 5.0)
+    pts, ok = random_scene(jax.random.PRNGKey(key), sc, n, region=0.6)
+    assert bool(ok)
+    return np.asarray(pts)
+
+
+def hard_dropouts(px, t):
+    px = px.copy()
+    px[t > 2.0, 0] = np.nan  # track 1 ends early
+    px[t < 1.5, 3] = np.nan  # a track starts late
+    px[(t > 1.0) & (t < 3.0), 5] = np.nan  # and one has a gap
+    px[t > 4.0, 6] = np.nan
+    return px
+
+
+def test_sampled_rotations_match_exact():
+    ts = jnp.arange(301) / 30.0
+    omega = cj.PaperAngularVelocity()
+    exact = frame_rotations(omega, ts, substeps=16)
+    approx = sampled_rotations(ts, jax.vmap(omega)(ts))
+    assert float(jnp.max(jnp.abs(exact - approx))) < 1e-9
+    # ... and with a roll rate (ωz is used when given).
+    ms = MultisineAngularVelocity(jnp.array([[0.1], [0.1], [0.2]]), jnp.array([[0.2], [0.3], [0.25]]),
+                                  jnp.zeros((3, 1)))
+    exact = frame_rotations(ms, ts, substeps=16)
+    assert float(jnp.max(jnp.abs(exact - sampled_rotations(ts, jax.vmap(ms)(ts))))) < 1e-9
+
+
+def test_noise_free_recovers_intrinsics_from_default_start(paper_truth):
+    tracks = tracks_from_measurements(cj.measure(paper_truth))
+    res = calibrate_batch(tracks)
+    assert bool(res.successful)
+    # The default start is a closed-form guess, not the truth.
+    assert np.max(np.abs(np.asarray(res.initial_intrinsics) / PAPER_K - 1)) > 0.01
+    np.testing.assert_allclose(np.asarray(res.intrinsics), PAPER_K, rtol=1e-6)
+    assert float(res.residual_rms) < 1e-6
+    assert res.covariance.shape == (4, 4) and res.bearings.shape == (4, 2)
+
+
+def test_hard_scene_with_dropouts_noise_free_and_noisy():
+    """1280×720, intrinsics far from the paper's, 8 tracks that start late / end
+    early (track 1 included)."""
+    pts = hard_points()
+    t, om, px = scene_arrays(pts, HARD_K, HARD_SIZE, duration=5.0)
+    tracks = tracks_from_arrays(t, om[:, :2], hard_dropouts(px, t), HARD_SIZE)
+    res = calibrate_batch(tracks)
+    assert bool(res.successful)
+    np.testing.assert_allclose(np.asarray(res.intrinsics), HARD_K, rtol=1e-6)
+
+    # Pixel noise 0.5 px: within 4 reported std (which count the dropouts).
+    t, om, px = scene_arrays(pts, HARD_K, HARD_SIZE, duration=5.0, key=3, pixel_std=0.5)
+    tracks = tracks_from_arrays(t, om[:, :2], hard_dropouts(px, t), HARD_SIZE)
+    res = calibrate_batch(tracks)
+    assert bool(res.successful) and 0.4 < float(res.noise_std) < 0.6
+    assert np.all(np.abs(np.asarray(res.intrinsics) - HARD_K) < 4 * np.asarray(res.std))
+
+    # Add gyro noise 1e-3 rad/s per sample: the model takes ω as exact, so the error
+    # exceeds the reported std (measured ~3-6 px here), but the fit still converges and
+    # fx, fy stay within 0.5 %.
+    t, om, px = scene_arrays(pts, HARD_K, HARD_SIZE, duration=5.0, key=3, pixel_std=0.5, gyro_std=1e-3)
+    tracks = tracks_from_arrays(t, om[:, :2], hard_dropouts(px, t), HARD_SIZE)
+    res = calibrate_batch(tracks)
+    assert bool(res.successful)
+    np.testing.assert_allclose(np.asarray(res.intrinsics[:2]), HARD_K[:2], rtol=0.005)
+    np.testing.assert_allclose(np.asarray(res.intrinsics[2:]), HARD_K[2:], atol=10.0)
+
+
+def test_gyro_bias(paper_truth):
+    bias = jnp.array([0.01, -0.005])
+    meas = cj.measure(paper_truth, gyro_bias=bias)
+    tracks = tracks_from_measurements(meas)
+    res = calibrate_batch(tracks, estimate_gyro_bias=True)
+    assert bool(res.successful)
+    np.testing.assert_allclose(np.asarray(res.gyro_bias[:2]), np.asarray(bias), rtol=1e-6)
+    assert float(res.gyro_bias[2]) == 0.0  # no ωz in the data: no z bias
+    np.testing.assert_allclose(np.asarray(res.intrinsics), PAPER_K, rtol=1e-6)
+    assert res.full_covariance.shape == (4 + 8 + 2, 4 + 8 + 2)
+    # Ignoring the bias leaves a misfit far above round-off.
+    plain = calibrate_batch(tracks)
+    assert float(plain.residual_rms) > 1e3 * float(res.residual_rms)
+
+
+def test_covariance_matches_monte_carlo_and_crlb(paper_truth):
+    """vmapped fits of 24 noisy runs: the spread matches the reported std, which
+    matches the Cramér-Rao bound at the same noise."""
+    sigma = 0.5
+    keys = jax.random.split(jax.random.PRNGKey(7), 24)
+
+    def fit(key):
+        meas = cj.measure(paper_truth, key, pixel_noise=cj.GaussianNoise(sigma))
+        res = calibrate_batch(tracks_from_measurements(meas))
+        return res.intrinsics, res.std, res.successful
+
+    ks, stds, ok = eqx.filter_jit(eqx.filter_vmap(fit))(keys)
+    assert bool(jnp.all(ok))
+    # vmap changes nothing: two of the runs fitted one by one agree.
+    for i in (0, 5):
+        k_i, std_i, _ = fit(keys[i])
+        np.testing.assert_allclose(np.asarray(k_i), np.asarray(ks[i]), rtol=1e-9)
+        np.testing.assert_allclose(np.asarray(std_i), np.asarray(stds[i]), rtol=1e-6)
+    spread = np.std(np.asarray(ks), axis=0, ddof=1)
+    reported = np.mean(np.asarray(stds), axis=0)
+    # 24 samples: the sample std is within ±40 % of the true one at ~3σ.
+    assert np.all((spread / reported > 0.6) & (spread / reported < 1.4)), (spread, reported)
+    bound = np.asarray(crlb(cj.paper_scenario(PAPER_POINTS, duration=5.0), sigma).std)
+    np.testing.assert_allclose(reported, bound, rtol=0.1)
+    # Unbiased to within the Monte Carlo error.
+    mean_err = np.mean(np.asarray(ks), axis=0) - PAPER_K
+    assert np.all(np.abs(mean_err) < 4 * spread / np.sqrt(24))
+
+
+def test_model_predicts_truth(paper_truth):
+    tracks = tracks_from_measurements(cj.measure(paper_truth))
+    model = ReprojectionModel.from_tracks(tracks)
+    pts = np.asarray(PAPER_POINTS)
+    x = model.pack(PAPER_K, pts[:, :2] / pts[:, 2:])
+    np.testing.assert_allclose(np.asarray(model.predict(x)), np.asarray(paper_truth.pixels), atol=1e-7)

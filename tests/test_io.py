@@ -1,0 +1,246 @@
+"""Tracks files (NPZ/CSV): round trips, each malformed file's own message, and the
+``estimate`` command end to end on small files with dropouts."""
+
+import argparse
+import json
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import camobs_jax as cj
+from camobs_jax import _cmd_estimate
+from camobs_jax._io import (
+    MIN_FRAMES, Tracks, load_tracks, save_tracks, tracks_from_arrays, tracks_from_measurements,
+    tracks_to_measurements,
+)
+from camobs_jax._motion import ConstantIntrinsics
+from camobs_jax._simulate import Scenario
+
+from .conftest import PAPER_K, PAPER_POINTS
+
+PAPER5 = PAPER_POINTS + [[0.25, 0.25, 3.0]]
+
+
+def scene_arrays(points=PAPER_POINTS, k=PAPER_K, image_size=(780, 582), duration=5.0, omega=None,
+                 key=0, pixel_std=0.0, gyro_std=0.0):
+    """(t, omega (T, 3), pixels (T, N, 2)) of a simulated pan-tilt run, as numpy."""
+    sc = Scenario(ConstantIntrinsics(jnp.asarray(k, float)), omega or cj.PaperAngularVelocity(),
+                  jnp.asarray(points, float), image_size, 30.0, duration)
+    truth = cj.check_scenario(sc)
+    meas = cj.measure(truth, jax.random.PRNGKey(key), pixel_noise=cj.GaussianNoise(pixel_std),
+                      gyro_std=gyro_std)
+    om = np.asarray(truth.omega).copy()
+    om[:, :2] = np.asarray(meas.omega)
+    return np.asarray(truth.ts), om, np.asarray(meas.pixels)
+
+
+@pytest.fixture(scope="module")
+def arrays():
+    return scene_arrays(PAPER5)
+
+
+def with_dropouts(pixels, ts):
+    px = pixels.copy()
+    px[ts > 3.0, 0] = np.nan  # reference point 1 ends early
+    px[ts < 1.0, 2] = np.nan  # track 3 starts late
+    px[(ts > 2.0) & (ts < 2.5), 4] = np.nan  # track 5 has a gap
+    px[(ts > 4.0) & (ts < 4.2), 1, 1] = np.nan  # half a position missing = missing
+    return px
+
+
+def test_roundtrip_npz_and_csv(tmp_path, arrays):
+    t, om, px = arrays
+    px = with_dropouts(px, t)
+    for omega in (om, om[:, :2]):
+        tr = tracks_from_arrays(t, omega, px, (780, 582))
+        assert tr.has_omega_z == (omega.shape[1] == 3)
+        for name in ("tracks.npz", "tracks.csv"):
+            save_tracks(tmp_path / name, tr)
+            back = load_tracks(tmp_path / name, image_size=None if name.endswith("npz") else (780, 582))
+            assert back.image_size == (780, 582)
+            assert back.has_omega_z == tr.has_omega_z
+            np.testing.assert_array_equal(np.asarray(back.mask), np.asarray(tr.mask))
+            np.testing.assert_array_equal(np.asarray(back.pixels), np.asarray(tr.pixels))
+            np.testing.assert_array_equal(np.asarray(back.omega), np.asarray(tr.omega))
+    mask = np.asarray(tr.mask)
+    assert not mask[t > 3.0, 0].any() and mask[t <= 3.0, 0].all()
+    assert not mask[(t > 4.0) & (t < 4.2), 1].any()
+    assert np.all(np.asarray(tr.pixels)[~mask] == 0.0)  # NaN never enters the arrays
+    if om.shape[1] == 2:
+        assert np.all(np.asarray(tr.omega)[:, 2] == 0)
+
+
+def test_short_tracks_dropped_and_measurements(arrays):
+    t, om, px = arrays
+    px = np.concatenate([px, np.full_like(px[:, :1], np.nan)], axis=1)
+    px[5, -1] = [100.0, 100.0]  # seen in one frame only: constrains nothing
+    tr = tracks_from_arrays(t, om, px, (780, 582))
+    assert tr.n_tracks == 5
+    np.testing.assert_array_equal(np.asarray(tr.track_ids), np.arange(5))
+    meas = tracks_to_measurements(tr)
+    assert meas.omega.shape == (t.shape[0], 2) and meas.pixels.shape == (t.shape[0], 5, 2)
+    cj.validate_measurements(meas)
+    back = tracks_from_measurements(meas)
+    assert isinstance(back, Tracks) and not back.has_omega_z
+
+
+def _write_npz(path, **arrays):
+    np.savez(path, **arrays)
+    return path
+
+
+def _bad_cases(t, om, px):
+    """name -> (writer(tmp_path) -> (path, image_size), regex of its own message)."""
+    size = np.array([780, 582])
+
+    def npz(**over):
+        def write(tmp):
+            d = {"t": t, "omega": om, "pixels": px, "image_size": size}
+            d.update(over)
+            d = {k: v for k, v in d.items() if v is not None}
+            return _write_npz(tmp / "bad.npz", **d), None
+        return write
+
+    def csv_text(text):
+        def write(tmp):
+            p = tmp / "bad.csv"
+            p.write_text(text)
+            return p, (780, 582)
+        return write
+
+    header = "t,omega_x,omega_y," + ",".join(f"u{i},v{i}" for i in range(1, 5))
+    good_row = lambda k: ",".join(str(v) for v in [t[k], om[k, 0], om[k, 1], *px[k, :4].reshape(-1)])
+    body = "\n".join(good_row(k) for k in range(12))
+    collinear = px.copy()
+    collinear[:, :, 1] = 0.5 * collinear[:, :, 0] + 10.0
+    few = px.copy()
+    few[:, 3:] = np.nan
+    apart = px.copy()  # 5 tracks, but never 4 at once
+    apart[: len(t) // 2, :2] = np.nan
+    apart[len(t) // 2 :, 2:] = np.nan
+    nonfinite_w = om.copy()
+    nonfinite_w[7, 1] = np.nan
+    t_back = t.copy()
+    t_back[9] = t_back[8]
+    inf_px = px.copy()
+    inf_px[3, 1, 0] = np.inf
+    return {
+        "missing array": (npz(pixels=None), r"missing array\(s\) \['pixels'\]"),
+        "t shape": (npz(t=t[:, None]), r"wrong shape: t must be 1-D"),
+        "omega shape": (npz(omega=om[:, :1]), r"wrong shape: omega must have shape"),
+        "omega length": (npz(omega=om[:-1]), r"wrong shape: omega must have shape"),
+        "pixels shape": (npz(pixels=px[..., :1]), r"wrong shape: pixels must have shape"),
+        "image size": (npz(image_size=np.array([780.0, -1.0])), r"image_size must be two positive numbers"),
+        "no image size": (npz(image_size=None), r"no 'image_size' array"),
+        "csv header": (csv_text("t,wx,wy,u1,v1\n0,0,0,1,1\n"), r"CSV header must be"),
+        "csv ragged": (csv_text(header + "\n" + body + "\n1,2,3\n"), r"CSV row 14 has 3 cells"),
+        "csv text": (csv_text(header + "\n" + body.replace(str(px[2, 1, 0]), "abc", 1) + "\n"),
+                     r"not a number: 'abc'"),
+        "non-finite omega": (npz(omega=nonfinite_w), r"omega is not finite at frame 7"),
+        "t not increasing": (npz(t=t_back), r"t is not strictly increasing: t\[9\]"),
+        "too few frames": (npz(t=t[:5], omega=om[:5], pixels=px[:5]), rf"too few frames: 5, need at least {MIN_FRAMES}"),
+        "too few tracks": (npz(pixels=few), r"fewer than 4 usable tracks: 3 of 5"),
+        "never 4 together": (npz(pixels=apart), r"fewer than 4 usable tracks in any one frame"),
+        "collinear": (npz(pixels=collinear), r"Assumption 1 violated: all 5 tracks seen in frame \d+ are collinear"),
+        "inf pixels": (npz(pixels=inf_px), r"pixels contain inf \(frame 3, track 2\)"),
+    }
+
+
+def test_each_malformed_file_has_its_own_message(tmp_path, arrays):
+    t, om, px = arrays
+    cases = _bad_cases(t, om[:, :2], px)
+    messages = {}
+    for name, (write, pattern) in cases.items():
+        path, size = write(tmp_path)
+        with pytest.raises(cj.CamobsInputError, match=pattern) as info:
+            load_tracks(path, image_size=size)
+        messages[name] = str(info.value)
+    assert len(set(messages.values())) == len(messages)
+
+
+def test_csv_needs_image_size_and_unknown_type(tmp_path, arrays):
+    t, om, px = arrays
+    tr = tracks_from_arrays(t, om, px, (780, 582))
+    save_tracks(tmp_path / "a.csv", tr)
+    with pytest.raises(cj.CamobsInputError, match="CSV tracks need the image size"):
+        load_tracks(tmp_path / "a.csv")
+    (tmp_path / "a.txt").write_text("x")
+    with pytest.raises(cj.CamobsInputError, match="unknown tracks file type '.txt'"):
+        load_tracks(tmp_path / "a.txt")
+    with pytest.raises(FileNotFoundError):
+        load_tracks(tmp_path / "nope.npz")
+
+
+# --- the estimate command, end to end ---------------------------------------------
+
+
+def run_estimate(argv):
+    parser = argparse.ArgumentParser()
+    _cmd_estimate.register(parser.add_subparsers(dest="command", required=True))
+    args = parser.parse_args(["estimate", *argv])
+    return args.func(args)
+
+
+@pytest.fixture(scope="module")
+def dropout_files(tmp_path_factory):
+    t, om, px = scene_arrays(PAPER5)
+    px = with_dropouts(px, t)
+    d = tmp_path_factory.mktemp("tracks")
+    tr = tracks_from_arrays(t, om[:, :2], px, (780, 582))
+    save_tracks(d / "tracks.npz", tr)
+    save_tracks(d / "tracks.csv", tr)
+    return d
+
+
+def _read(path):
+    with open(path) as fh:
+        return json.load(fh)
+
+
+def test_estimate_batch_npz(dropout_files, tmp_path, capsys):
+    out = tmp_path / "batch.json"
+    assert run_estimate([str(dropout_files / "tracks.npz"), "--method", "batch", "--out", str(out)]) == 0
+    res = _read(out)
+    assert res["method"] == "batch" and res["status"] == "successful"
+    np.testing.assert_allclose([res[n] for n in ("fx", "fy", "u0", "v0")], PAPER_K, rtol=1e-6)
+    assert all(res[f"{n}_std"] is not None for n in ("fx", "fy", "u0", "v0"))
+    assert res["iterations"] > 0 and res["residual_rms"] < 1e-4
+    assert res["n_tracks"] == 5 and res["image_size"] == [780, 582]
+    assert "batch: fx=" in capsys.readouterr().out
+
+
+def test_estimate_linear_csv(dropout_files, tmp_path):
+    out = tmp_path / "linear.json"
+    rc = run_estimate([str(dropout_files / "tracks.csv"), "--method", "linear", "--image-size", "780", "582",
+                       "--out", str(out)])
+    res = _read(out)
+    assert rc == 0 and res["status"] == "successful" and res["fx_std"] is None
+    np.testing.assert_allclose([res[n] for n in ("fx", "fy", "u0", "v0")], PAPER_K, rtol=1e-4)
+
+
+def test_estimate_observer_survives_loss_of_point_1(tmp_path):
+    t, om, px = scene_arrays(PAPER5, duration=8.0)
+    save_tracks(tmp_path / "long.csv", tracks_from_arrays(t, om[:, :2], with_dropouts(px, t), (780, 582)))
+    out = tmp_path / "observer.json"
+    rc = run_estimate([str(tmp_path / "long.csv"), "--method", "observer", "--image-size", "780", "582",
+                       "--initial", "500", "510", "400", "300", "--out", str(out)])
+    res = _read(out)
+    assert rc == 0 and res["status"] == "successful"
+    assert res["tracks_used"] == [1, 2, 4, 5]  # track 3 starts late
+    k = np.array([res[n] for n in ("fx", "fy", "u0", "v0")])
+    assert np.all(np.isfinite(k))
+    # Point 1 is gone after 3 s of 8 (fy is still ~50 px off then); the estimate keeps
+    # converging from (500, 510, 400, 300) instead of freezing.
+    np.testing.assert_allclose(k[:2], PAPER_K[:2], rtol=0.02)
+    np.testing.assert_allclose(k[2:], PAPER_K[2:], atol=5.0)
+
+
+def test_estimate_rejects_bad_options(dropout_files, tmp_path):
+    with pytest.raises(cj.CamobsInputError, match="--bias is only available"):
+        run_estimate([str(dropout_files / "tracks.npz"), "--method", "linear", "--bias", "--out",
+                      str(tmp_path / "x.json")])
+    with pytest.raises(cj.CamobsInputError, match="CSV tracks need the image size"):
+        run_estimate([str(dropout_files / "tracks.csv"), "--out", str(tmp_path / "x.json")])
