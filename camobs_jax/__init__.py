@@ -5,6 +5,30 @@ import jax
 # The regression is conditioned ~1e9 in raw pixels: float64 is not optional here.
 jax.config.update("jax_enable_x64", True)
 
+from ._batch import BatchResult as BatchResult
+from ._batch import ReprojectionModel as ReprojectionModel
+from ._batch import calibrate_batch as calibrate_batch
+from ._crlb import CRLBResult as CRLBResult
+from ._crlb import crlb as crlb
+from ._dataset import SweepDataset as SweepDataset
+from ._dataset import load_sweep as load_sweep
+from ._io import Tracks as Tracks
+from ._io import load_tracks as load_tracks
+from ._io import save_tracks as save_tracks
+from ._io import tracks_from_arrays as tracks_from_arrays
+from ._io import tracks_from_measurements as tracks_from_measurements
+from ._io import tracks_to_measurements as tracks_to_measurements
+from ._linear import LinearResult as LinearResult
+from ._linear import calibrate_linear as calibrate_linear
+from ._metrics import MetricSpec as MetricSpec
+from ._metrics import TrajectoryMetrics as TrajectoryMetrics
+from ._metrics import relative_error as relative_error
+from ._metrics import settle_time as settle_time
+from ._metrics import solution_metrics as solution_metrics
+from ._metrics import trajectory_metrics as trajectory_metrics
+from ._sweep import SweepSpec as SweepSpec
+from ._sweep import load_sweep_spec as load_sweep_spec
+from ._sweep import run_sweep as run_sweep
 from ._camera import INTRINSIC_NAMES as INTRINSIC_NAMES
 from ._camera import THETA_NAMES as THETA_NAMES
 from ._camera import back_project as back_project
