@@ -14,49 +14,28 @@ and writes into paper_figs/:
     .venv/bin/python experiments/gain_sweep.py [--quick] [--trajectories R]
 """
 
-import argparse
 import json
-import pathlib
 import shutil
-import tomllib
 
 import numpy as np
+from _sweep_experiment import run_experiment
 from matplotlib.colors import LogNorm
 from matplotlib.figure import Figure
 
-import camobs_jax  # noqa: F401  (float64)
-from camobs_jax._sweep import parse_sweep, run_sweep
 from camobs_jax.plotting_sweep import heatmap_values, plot_heatmap, plot_metric_vs_axis
 
-ROOT = pathlib.Path(__file__).resolve().parents[1]
+
+def _quick(doc):
+    doc["sweep"]["trajectories"] = 16
+    doc["sweep"]["axes"]["observer.gain_scale"] = {"start": 0.01, "stop": 1e4, "num": 7, "log": True}
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--quick", action="store_true", help="16 scenes per point and 7 scale factors (~2 min)")
-    ap.add_argument("--trajectories", type=int, default=None, help="scenes per point (default 64, quick 16)")
-    ap.add_argument("--spec", default=str(ROOT / "examples" / "sweep_gains.toml"))
-    ap.add_argument("--out", default=None, help="sweep directory (default sweeps/gain_sweep[_quick])")
-    ap.add_argument("--figs", default=str(ROOT / "paper_figs"))
-    ap.add_argument("--chunk-size", type=int, default=None)
-    ap.add_argument("--overwrite", action="store_true", help="discard a different sweep in --out")
-    args = ap.parse_args(argv)
-
-    with open(args.spec, "rb") as f:
-        doc = tomllib.load(f)
-    if args.quick:
-        doc["sweep"]["trajectories"] = 16
-        doc["sweep"]["axes"]["observer.gain_scale"] = {"start": 0.01, "stop": 1e4, "num": 7, "log": True}
-    if args.trajectories:
-        doc["sweep"]["trajectories"] = args.trajectories
-    spec = parse_sweep(doc)
-    out = pathlib.Path(args.out or ROOT / "sweeps" / ("gain_sweep_quick" if args.quick else "gain_sweep"))
-    run = run_sweep(spec, out, chunk_size=args.chunk_size, overwrite=args.overwrite)
-    ds = run.dataset
+    spec, ds, out, figs = run_experiment(
+        __doc__.splitlines()[0], "gain_sweep", "sweep_gains.toml", "16 scenes per point and 7 scale factors (~2 min)",
+        "scenes per point (default 64, quick 16)", _quick, argv)
     print(ds.summary_text(max_rows=100))
 
-    figs = pathlib.Path(args.figs)
-    figs.mkdir(parents=True, exist_ok=True)
     noise = ds.coords["noise.std"]
     metrics = ("rms_error.fx", "rms_error.u0", "converged", "diverged")
     fig = Figure(figsize=(20, 4.0 * len(noise)))

@@ -12,46 +12,26 @@ Reads examples/sweep_mc_convergence.toml, runs it as a resumable sweep
     .venv/bin/python experiments/mc_convergence.py [--quick] [--trajectories R]
 """
 
-import argparse
 import json
-import pathlib
 import shutil
-import tomllib
 
 import numpy as np
+from _sweep_experiment import run_experiment
 from matplotlib.figure import Figure
 
-import camobs_jax  # noqa: F401  (float64)
-from camobs_jax._sweep import parse_sweep, run_sweep
 from camobs_jax.plotting_sweep import plot_convergence_histogram, plot_metric_vs_axis
 
-ROOT = pathlib.Path(__file__).resolve().parents[1]
+
+def _quick(doc):
+    doc["sweep"]["trajectories"] = 100
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--quick", action="store_true", help="100 scenes instead of 1000 (~1 min)")
-    ap.add_argument("--trajectories", type=int, default=None, help="scenes (default 1000, quick 100)")
-    ap.add_argument("--spec", default=str(ROOT / "examples" / "sweep_mc_convergence.toml"))
-    ap.add_argument("--out", default=None, help="sweep directory (default sweeps/mc_convergence[_quick])")
-    ap.add_argument("--figs", default=str(ROOT / "paper_figs"))
-    ap.add_argument("--chunk-size", type=int, default=None)
-    ap.add_argument("--overwrite", action="store_true", help="discard a different sweep in --out")
-    args = ap.parse_args(argv)
-
-    with open(args.spec, "rb") as f:
-        doc = tomllib.load(f)
-    if args.quick:
-        doc["sweep"]["trajectories"] = 100
-    if args.trajectories:
-        doc["sweep"]["trajectories"] = args.trajectories
-    spec = parse_sweep(doc)
-    out = pathlib.Path(args.out or ROOT / "sweeps" / ("mc_convergence_quick" if args.quick else "mc_convergence"))
-    ds = run_sweep(spec, out, chunk_size=args.chunk_size, overwrite=args.overwrite).dataset
+    spec, ds, out, figs = run_experiment(
+        __doc__.splitlines()[0], "mc_convergence", "sweep_mc_convergence.toml", "100 scenes instead of 1000 (~1 min)",
+        "scenes (default 1000, quick 100)", _quick, argv)
     print(ds.summary_text())
 
-    figs = pathlib.Path(args.figs)
-    figs.mkdir(parents=True, exist_ok=True)
     n = ds.n_trajectories
     fig = Figure(figsize=(7.5, 4.5))
     ax = plot_convergence_histogram(ds, by="noise.std", ax=fig.add_subplot())
