@@ -20,6 +20,10 @@ test: $(STAMP)
 test-all: $(STAMP)
 	$(PY) -m pytest -q -m ""
 
+bench: $(STAMP)
+	$(PY) benchmarks/bench_observer.py --large
+	$(PY) benchmarks/bench_batch_vs_scipy.py
+
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .
 

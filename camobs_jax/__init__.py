@@ -75,3 +75,4 @@ from ._solve import FramePath as FramePath
 from ._solve import ObserverSolution as ObserverSolution
 from ._solve import solve_observer as solve_observer
 from ._solvers import RK4 as RK4
+from ._scan import scan_states as scan_states

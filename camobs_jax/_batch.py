@@ -282,6 +282,12 @@ def gauss_newton_covariance(jac: Float[Array, "M P"], sigma2) -> Float[Array, "P
     return sigma2 * inv / (d[:, None] * d[None, :])
 
 
+@eqx.filter_jit
+def _build_model(tracks: Tracks, n_bias: int, substeps: int) -> ReprojectionModel:
+    # Jitted: op by op, the rate interpolation and rotation chain cost ~0.15 s a call.
+    return ReprojectionModel.from_tracks(tracks, n_bias, substeps)
+
+
 def _residual_fn(z, args):
     model, x0, scale = args
     return model.residuals(x0 + scale * z)
@@ -336,7 +342,7 @@ def calibrate_batch(
     if substeps < 1:
         raise ValueError(f"substeps must be >= 1, got {substeps}")
     n_bias = (3 if tracks.has_omega_z else 2) if estimate_gyro_bias else 0
-    model = ReprojectionModel.from_tracks(tracks, n_bias, substeps)
+    model = _build_model(tracks, n_bias, substeps)
     k0 = None if initial_intrinsics is None else jnp.asarray(initial_intrinsics, float)
     if k0 is not None and not _is_traced(k0) and k0.shape != (4,):
         raise ValueError(f"initial_intrinsics must be [fx, fy, u0, v0], got shape {k0.shape}")

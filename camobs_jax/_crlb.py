@@ -11,7 +11,6 @@ are nuisance parameters, so this is the marginal bound, not (F_kk)⁻¹)."""
 from __future__ import annotations
 
 import equinox as eqx
-import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 

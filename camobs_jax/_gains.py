@@ -17,7 +17,9 @@ from ._motion import SampledAngularVelocity
 from ._regressor import regressor
 from ._simulate import frame_rotations
 
-# Paper-form defaults found by experiments/tune_gains.py (see CLAIMS.md).
+# The paper's diagonal form with the example gains of examples/paper_noise_off.toml. They are
+# weak: fx only moves 500 -> 485 px in 10 s (truth 710). The best diagonal gain found by
+# experiments/tune_gains.py is data-scaled, Λ = 1e5·diag(1/Ĝ_jj), K = 100 (_paper.GAIN_SETS).
 PAPER_K_OUTPUT = 20.0
 PAPER_K_PARAM = (2e-8, 1e-3, 1e-3, 2e-8, 1e-3, 1e-3)
 
@@ -50,7 +52,7 @@ def gramian_gain(
 
 
 def paper_observer(n_points: int, k_output: float = PAPER_K_OUTPUT, k_param=PAPER_K_PARAM) -> Fang2011Observer:
-    """The paper's diagonal form with the defaults above."""
+    """The paper's diagonal form with the (weak) example gains above."""
     return Fang2011Observer.diagonal(jnp.full(2 * n_points - 2, k_output), jnp.asarray(k_param))
 
 

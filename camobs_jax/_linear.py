@@ -33,8 +33,8 @@ import lineax as lx
 import numpy as np
 from jaxtyping import Array, Bool, Float, Int
 
-from ._camera import intrinsics_from_theta
 from ._batch import _lagrange_weights
+from ._camera import intrinsics_from_theta
 from ._io import Tracks
 from ._regressor import regressor
 

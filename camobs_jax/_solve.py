@@ -3,7 +3,12 @@
 Samples become a continuous path by interpolation between frames ("linear":
 piecewise linear, causal; "cubic": Catmull-Rom, one frame of look-ahead). The
 default solver is RK4 stepping exactly onto every frame time with ``substeps``
-equal steps per frame interval (``diffrax.StepTo``), and saving at frame times."""
+equal steps per frame interval (``diffrax.StepTo``), and saving at frame times.
+
+``method="scan"`` integrates the same scheme (RK4, the same step and stage times,
+the same path and masks) as a ``lax.scan`` over frames (``_scan.py``): the same
+answer to round-off, 1.5-4x faster on CPU (benchmarks/bench_observer.py), and
+what the sweeps use."""
 
 import diffrax
 import equinox as eqx
@@ -15,7 +20,10 @@ from ._camera import theta_from_intrinsics
 from ._estimators import AbstractEstimator
 from ._measurements import Measurements
 from ._regressor import output_from_pixels, split_state
+from ._scan import scan_states
 from ._solvers import RK4
+
+METHODS = ("diffrax", "scan")
 
 
 class FramePath(eqx.Module):
@@ -101,12 +109,24 @@ def _solve(estimator, meas, theta0, solver, substeps, interpolation, adjoint, th
         adjoint=adjoint,
         throw=throw,
     )
-    state = jax.vmap(estimator.paper_state)(sol.ys)
+    return _solution(estimator, meas, sol.ys, sol.result, sol.stats["num_steps"])
+
+
+@eqx.filter_jit
+def _solve_scan(estimator, meas, theta0, substeps, interpolation):
+    y0 = estimator.init(meas.pixels[0], theta0)
+    ys = scan_states(estimator, meas, y0, substeps=substeps, interpolation=interpolation)
+    num_steps = jnp.asarray((meas.ts.shape[0] - 1) * substeps)
+    return _solution(estimator, meas, ys, diffrax.RESULTS.successful, num_steps)
+
+
+def _solution(estimator, meas, ys, result, num_steps) -> "ObserverSolution":
+    state = jax.vmap(estimator.paper_state)(ys)
     y_hat, theta, k, alt = split_state(state)
     rows = jnp.repeat(meas.mask[:, 1:] & meas.mask[:, :1], 2, axis=1)
     y_meas = jax.vmap(output_from_pixels)(meas.pixels)
     err = jnp.where(rows, y_meas - y_hat, jnp.nan)
-    return ObserverSolution(meas.ts, state, theta, k, alt, err, sol.result, sol.stats["num_steps"])
+    return ObserverSolution(meas.ts, state, theta, k, alt, err, result, num_steps)
 
 
 def solve_observer(
@@ -119,6 +139,7 @@ def solve_observer(
     interpolation: str = "linear",
     adjoint: diffrax.AbstractAdjoint = diffrax.RecursiveCheckpointAdjoint(),
     throw: bool = True,
+    method: str = "diffrax",
 ) -> ObserverSolution:
     """Run an online estimator over recorded or simulated measurements.
 
@@ -126,11 +147,23 @@ def solve_observer(
     output states start from the first frame's measured pixels. vmap-friendly over
     every array argument (gains, measurements, initial guess). For gradients use
     ``adjoint=diffrax.ForwardMode()`` (forward mode) or check reverse mode against
-    finite differences (see docs)."""
+    finite differences (see docs).
+
+    ``method="scan"`` runs the same RK4 scheme as a ``lax.scan`` over frames (see
+    ``_scan.py``; same answer to round-off, faster, for any estimator). It
+    integrates with classic RK4 only (``solver`` must be ``RK4``); ``adjoint`` and
+    ``throw`` do not apply (JAX differentiates the scan directly, forward or
+    reverse; a fixed-step solve cannot fail, so ``result`` is always successful)."""
+    if method not in METHODS:
+        raise ValueError(f"method must be one of {METHODS}, got {method!r}")
     if interpolation not in ("linear", "cubic"):
         raise ValueError(f"interpolation must be 'linear' or 'cubic', got {interpolation!r}")
     if substeps < 1:
         raise ValueError(f"substeps must be >= 1, got {substeps}")
     estimator.check(measurements.n_points)
     theta0 = theta_from_intrinsics(jnp.asarray(initial_intrinsics, float))
+    if method == "scan":
+        if type(solver) is not RK4:
+            raise ValueError(f"method='scan' integrates with classic RK4 only, got solver={type(solver).__name__}")
+        return _solve_scan(estimator, measurements, theta0, substeps, interpolation)
     return _solve(estimator, measurements, theta0, solver, substeps, interpolation, adjoint, throw)

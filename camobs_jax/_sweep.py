@@ -491,7 +491,7 @@ def _trajectory_fn(cfg: RunConfig, spec: SweepSpec) -> Callable:
         scale = v.get("observer.gain_scale", ob["gain_scale"])
         est = Fang2011Observer(k_out, scale * lam)
         sol = solve_observer(est, meas, initial, substeps=ob["substeps"], interpolation=ob["interpolation"],
-                             throw=False)
+                             throw=False, method="scan")
         m = trajectory_metrics(sol.ts, sol.intrinsics, truth.intrinsics, sol.output_error, sol.successful, mspec,
                                sol.state)
         out = {k: getattr(m, k) for k in METRIC_FIELDS}

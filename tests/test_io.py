@@ -4,7 +4,6 @@
 import argparse
 import json
 
-import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -13,7 +12,12 @@ import pytest
 import camobs_jax as cj
 from camobs_jax import _cmd_estimate
 from camobs_jax._io import (
-    MIN_FRAMES, Tracks, load_tracks, save_tracks, tracks_from_arrays, tracks_from_measurements,
+    MIN_FRAMES,
+    Tracks,
+    load_tracks,
+    save_tracks,
+    tracks_from_arrays,
+    tracks_from_measurements,
     tracks_to_measurements,
 )
 from camobs_jax._motion import ConstantIntrinsics
@@ -244,3 +248,74 @@ def test_estimate_rejects_bad_options(dropout_files, tmp_path):
                       str(tmp_path / "x.json")])
     with pytest.raises(cj.CamobsInputError, match="CSV tracks need the image size"):
         run_estimate([str(dropout_files / "tracks.csv"), "--out", str(tmp_path / "x.json")])
+
+
+# --- a camera unlike the paper's: 1280×720, far intrinsics, dropouts, gyro noise ---
+
+HD_K = np.array([1500.0, 1480.0, 660.0, 350.0])
+HD_SIZE = (1280, 720)
+
+
+def hd_tracks(duration, pixel_std, gyro_std):
+    """8 tracks of a 1280×720 run (track 1 ends at 2 s, track 4 starts at 1.5 s,
+    track 6 has a 2 s gap, track 7 ends at 4 s), gyro (ωx, ωy) with white noise."""
+    sc = Scenario(ConstantIntrinsics(jnp.asarray(HD_K)), cj.PaperAngularVelocity(), jnp.zeros((8, 3)),
+                  HD_SIZE, 30.0, duration)
+    pts, ok = cj.random_scene(jax.random.PRNGKey(1), sc, 8, region=0.6)
+    assert bool(ok)
+    t, om, px = scene_arrays(np.asarray(pts), HD_K, HD_SIZE, duration=duration, key=3, pixel_std=pixel_std,
+                             gyro_std=gyro_std)
+    px = px.copy()
+    px[t > 2.0, 0] = np.nan
+    px[t < 1.5, 3] = np.nan
+    px[(t > 1.0) & (t < 3.0), 5] = np.nan
+    px[t > 4.0, 6] = np.nan
+    return tracks_from_arrays(t, om[:, :2], px, HD_SIZE)
+
+
+@pytest.fixture(scope="module")
+def hd_file(tmp_path_factory):
+    """5 s, pixel noise 0.3 px, gyro noise 1e-3 rad/s, as CSV and NPZ."""
+    d = tmp_path_factory.mktemp("hd")
+    tr = hd_tracks(5.0, 0.3, 1e-3)
+    save_tracks(d / "hd.csv", tr)
+    save_tracks(d / "hd.npz", tr)
+    return d
+
+
+def test_estimate_hd_camera_far_intrinsics_dropouts_gyro_noise(hd_file, tmp_path):
+    out = tmp_path / "batch.json"
+    assert run_estimate([str(hd_file / "hd.csv"), "--method", "batch", "--image-size", "1280", "720",
+                         "--out", str(out)]) == 0
+    res = _read(out)
+    k = np.array([res[n] for n in ("fx", "fy", "u0", "v0")])
+    assert res["status"] == "successful" and res["n_tracks"] == 8 and res["image_size"] == [1280, 720]
+    # The start is closed form from the data (image centre, first-order f), not the paper's.
+    assert res["initial"][2:] == [640.0, 360.0]
+    # Gyro noise is not in the model, so the error can exceed the reported std.
+    np.testing.assert_allclose(k[:2], HD_K[:2], rtol=0.005)
+    np.testing.assert_allclose(k[2:], HD_K[2:], atol=10.0)
+    assert 0.25 < res["noise_std"] < 0.4
+
+    out = tmp_path / "linear.json"
+    assert run_estimate([str(hd_file / "hd.npz"), "--method", "linear", "--out", str(out)]) == 0
+    lin = _read(out)
+    assert lin["status"] == "successful" and lin["image_size"] == [1280, 720]
+    # Closed form, biased by the noise (W is built from noisy pixels): a few %.
+    np.testing.assert_allclose([lin[n] for n in ("fx", "fy")], HD_K[:2], rtol=0.05)
+    np.testing.assert_allclose([lin[n] for n in ("u0", "v0")], HD_K[2:], atol=10.0)
+
+
+def test_estimate_observer_hd_camera_survives_loss_of_track_1(tmp_path):
+    """8 s, exact pixels, gyro noise 1e-3 rad/s; the observer starts 15 % off (f =
+    image width) and its point 1 is lost at 2 s."""
+    save_tracks(tmp_path / "hd8.npz", hd_tracks(8.0, 0.0, 1e-3))
+    out = tmp_path / "observer.json"
+    rc = run_estimate([str(tmp_path / "hd8.npz"), "--method", "observer", "--initial", "1280", "1280", "640", "360",
+                       "--out", str(out)])
+    res = _read(out)
+    assert rc == 0 and res["status"] == "successful" and res["image_size"] == [1280, 720]
+    assert res["tracks_used"] == [1, 2, 3, 5, 6, 7, 8]  # track 4 starts late
+    k = np.array([res[n] for n in ("fx", "fy", "u0", "v0")])
+    np.testing.assert_allclose(k[:2], HD_K[:2], rtol=0.015)
+    np.testing.assert_allclose(k[2:], HD_K[2:], atol=5.0)

@@ -134,13 +134,11 @@ def test_bad_video_input():
         _video.synthesize_video(np.array([600.0, -1.0, 320.0, 240.0]), pan_tilt_profile())
 
 
-def test_estimate_batch_on_tracked_video(video, tracks, tmp_path, capsys):
-    """The whole chain a user would run: video -> LK tracks -> tracks file ->
-    ``camobs-jax estimate --method batch``; fx and fy within 0.5 %."""
+def _estimate_on_tracks(video, pixels, tmp_path, capsys):
     from camobs_jax import cli
 
     path, out = tmp_path / "tracks.npz", tmp_path / "result.json"
-    save_tracks(path, _video.tracks_from_video(video, tracks))
+    save_tracks(path, _video.tracks_from_video(video, pixels))
     rc = cli.main(["estimate", str(path), "--method", "batch", "--out", str(out)])
     assert rc == 0, capsys.readouterr().err
     res = json.loads(out.read_text())
@@ -150,3 +148,18 @@ def test_estimate_batch_on_tracked_video(video, tracks, tmp_path, capsys):
     assert abs(rel[0]) < 5e-3 and abs(rel[1]) < 5e-3
     # The principal point is a few px off at most.
     assert np.all(np.abs(est[2:] - K_TRUE[2:]) < 5.0)
+
+
+def test_estimate_batch_on_tracked_video(video, tracks, tmp_path, capsys):
+    """The whole chain a user would run: video -> LK tracks -> tracks file ->
+    ``camobs-jax estimate --method batch``; fx and fy within 0.5 %. The 24 longest
+    of the ~110 tracks keep it fast (the dense LM costs ~P² per row, P = 4 + 2N)."""
+    obs = np.isfinite(tracks[..., 0]).sum(axis=0)
+    keep = np.sort(np.argsort(-obs, kind="stable")[:24])
+    _estimate_on_tracks(video, tracks[:, keep], tmp_path, capsys)
+
+
+@pytest.mark.slow
+def test_estimate_batch_on_all_tracks_of_video(video, tracks, tmp_path, capsys):
+    """As above with every track (~110 tracks, 226 unknowns; 10-60 s on 2 cores, load-dependent)."""
+    _estimate_on_tracks(video, tracks, tmp_path, capsys)
