@@ -52,6 +52,7 @@ from ._measurements import PaperGlobalNoise as PaperGlobalNoise
 from ._measurements import StepNoise as StepNoise
 from ._measurements import measure as measure
 from ._measurements import validate_measurements as validate_measurements
+from ._measurements import check_excitation as check_excitation
 from ._motion import AbstractAngularVelocity as AbstractAngularVelocity
 from ._motion import AbstractIntrinsicsSchedule as AbstractIntrinsicsSchedule
 from ._motion import ConstantIntrinsics as ConstantIntrinsics

@@ -25,7 +25,7 @@ import numpy as np
 from jaxtyping import Array, Bool, Float, Int
 
 from ._errors import CamobsInputError
-from ._measurements import Measurements
+from ._measurements import Measurements, check_excitation
 from ._scene import check_assumption_1
 
 # Below this many frames no estimator here has anything to average over.
@@ -145,6 +145,7 @@ def validate_tracks(t, omega, pixels, observed, image_size) -> np.ndarray:
         raise CamobsInputError(
             f"omega is not finite at frame {k} (t = {t[k]:g} s); the gyro must cover every frame"
         )
+    check_excitation(t, omega)
     if np.any(np.isinf(pixels)):
         k, n = (int(v) for v in np.argwhere(np.isinf(pixels))[0][:2])
         raise CamobsInputError(f"pixels contain inf (frame {k}, track {n + 1}); use NaN for missing")

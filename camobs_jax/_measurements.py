@@ -28,6 +28,28 @@ class Measurements(eqx.Module):
         return self.pixels.shape[-2]
 
 
+# Rotation range (rad) below which an axis counts as not excited: at f ~ 1000 px it
+# moves the image by about 1 px, far too little to calibrate from.
+MIN_ROTATION_RANGE = 1e-3
+
+
+def check_excitation(ts, omega) -> None:
+    """Raise unless the camera both pans and tilts. In eq 15 the pan rate ωy
+    multiplies every column of θ1..θ3 (1/fx, u0/fx, v0/fx) and the tilt rate ωx every
+    column of θ4..θ6, so a missing axis leaves fx or fy unobservable (persistent
+    excitation, eq 23, fails). Measured by the range of the integrated angle."""
+    ts, omega = np.asarray(ts, float), np.asarray(omega, float)
+    angle = np.concatenate([np.zeros((1, 2)), np.cumsum(0.5 * (omega[1:, :2] + omega[:-1, :2])
+                                                        * np.diff(ts)[:, None], axis=0)])
+    span = angle.max(axis=0) - angle.min(axis=0)
+    for i, (axis, what) in enumerate((("x (tilt)", "fy"), ("y (pan)", "fx"))):
+        if not span[i] >= MIN_ROTATION_RANGE:
+            raise CamobsInputError(
+                f"no excitation: the camera rotates by only {span[i]:.2g} rad about {axis} over "
+                f"{ts[-1] - ts[0]:g} s (need >= {MIN_ROTATION_RANGE:g} rad); {what} is unobservable "
+                "without both pan and tilt motion")
+
+
 def validate_measurements(meas: Measurements) -> None:
     """Host-side checks, each with its own message (shapes, finiteness, time, tracks)."""
     ts, px, om, mask = (np.asarray(a) for a in (meas.ts, meas.pixels, meas.omega, meas.mask))
@@ -46,7 +68,9 @@ def validate_measurements(meas: Measurements) -> None:
     if not np.all(np.isfinite(om)):
         raise CamobsInputError("omega contains non-finite values")
     if not np.all(np.isfinite(px[mask])):
-        raise CamobsInputError("pixels contain NaN/inf in frames marked observed")
+        k, n = (int(v) for v in np.argwhere(mask & ~np.all(np.isfinite(px), axis=-1))[0])
+        raise CamobsInputError(f"pixels contain NaN/inf where marked observed (frame {k}, track {n + 1})")
+    check_excitation(ts, om)
 
 
 class AbstractPixelNoise(eqx.Module):

@@ -18,7 +18,7 @@ from jaxtyping import Array, Bool, Float, Int
 
 from ._camera import theta_from_intrinsics
 from ._estimators import AbstractEstimator
-from ._measurements import Measurements
+from ._measurements import Measurements, validate_measurements
 from ._regressor import output_from_pixels, split_state
 from ._scan import scan_states
 from ._solvers import RK4
@@ -161,6 +161,8 @@ def solve_observer(
     if substeps < 1:
         raise ValueError(f"substeps must be >= 1, got {substeps}")
     estimator.check(measurements.n_points)
+    if not any(isinstance(a, jax.core.Tracer) for a in jax.tree_util.tree_leaves(measurements)):
+        validate_measurements(measurements)   # concrete input: clear errors, not NaNs
     theta0 = theta_from_intrinsics(jnp.asarray(initial_intrinsics, float))
     if method == "scan":
         if type(solver) is not RK4:

@@ -150,6 +150,8 @@ def _bad_cases(t, om, px):
         "never 4 together": (npz(pixels=apart), r"fewer than 4 usable tracks in any one frame"),
         "collinear": (npz(pixels=collinear), r"Assumption 1 violated: all 5 tracks seen in frame \d+ are collinear"),
         "inf pixels": (npz(pixels=inf_px), r"pixels contain inf \(frame 3, track 2\)"),
+        "no rotation": (npz(omega=np.zeros_like(om)), r"no excitation: .* about x \(tilt\).* fy is unobservable"),
+        "tilt only": (npz(omega=om * np.array([1.0, 0.0])), r"no excitation: .* about y \(pan\).* fx is unobservable"),
     }
 
 

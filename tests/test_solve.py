@@ -73,3 +73,20 @@ def test_forward_mode_gradient_matches_finite_differences(truth):
     fd = (final_fx(h) - final_fx(-h)) / (2 * h)
     assert abs(float(g)) > 1e-3
     np.testing.assert_allclose(g, fd, rtol=1e-5)
+
+
+@pytest.mark.parametrize("method", ["diffrax", "scan"])
+def test_bad_measurements_fail_clearly_not_as_nan(truth, method):
+    meas = cj.measure(truth, jax.random.PRNGKey(0))
+    guess = jnp.asarray(PAPER_GUESS)
+    nan_px = meas.pixels.at[5, 2, 0].set(jnp.nan)
+    with pytest.raises(cj.CamobsInputError, match=r"NaN/inf where marked observed \(frame 5, track 3\)"):
+        cj.solve_observer(_obs(1.0), cj.Measurements(meas.ts, nan_px, meas.omega, meas.mask, meas.image_size),
+                          guess, method=method)
+    still = cj.Measurements(meas.ts, meas.pixels, jnp.zeros_like(meas.omega), meas.mask, meas.image_size)
+    with pytest.raises(cj.CamobsInputError, match=r"no excitation: .* about x \(tilt\)"):
+        cj.solve_observer(_obs(1.0), still, guess, method=method)
+    # The same NaN is fine where the track is marked missing.
+    lost = cj.Measurements(meas.ts, nan_px, meas.omega, meas.mask.at[5, 2].set(False), meas.image_size)
+    sol = cj.solve_observer(_obs(1.0), lost, guess, method=method)
+    assert bool(jnp.all(jnp.isfinite(sol.state)))
