@@ -59,6 +59,7 @@ import argparse
 import csv
 import json
 import os
+import pathlib
 import platform
 import time
 
@@ -201,7 +202,24 @@ def summarise(est: dict, truth: np.ndarray, crlb1: np.ndarray, std: float) -> di
     return out
 
 
-def run(n_trials: int, noise_levels, scene_sets, seed: int, paper_gains: str) -> dict:
+def _cached(path, compute):
+    """The estimates of one (scene set, σ) cell: loaded when a previous run (even an
+    interrupted one) finished it, else computed and written atomically."""
+    if path is not None and path.is_file():
+        with np.load(path) as z:
+            return {k: z[k] for k in z.files}, True
+    est = compute()
+    if path is not None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(path.name + ".tmp.npz")
+        np.savez(tmp, **est)
+        os.replace(tmp, path)
+    return est, False
+
+
+def run(n_trials: int, noise_levels, scene_sets, seed: int, paper_gains: str, cache=None) -> dict:
+    """``cache``: a directory keeping each finished (scene set, σ) cell, so that a run
+    that is interrupted resumes where it stopped (cells depend only on the arguments)."""
     results = {"config": {
         "trials": n_trials, "noise_levels_px": list(noise_levels), "scene_sets": list(scene_sets),
         "seed": seed, "guess_observers": np.asarray(GUESS).tolist(), "paper_points": POINTS,
@@ -234,10 +252,14 @@ def run(n_trials: int, noise_levels, scene_sets, seed: int, paper_gains: str) ->
         for l_idx, std in enumerate(noise_levels):
             keys = jax.random.split(jax.random.fold_in(k_noise, l_idx), pts.shape[0])
             sd = jnp.asarray(std, float)
+            cell = None if cache is None else (
+                cache / f"{kind}_trials{n_trials}_seed{seed}_{paper_gains}_sigma{std:g}.npz")
             t0 = time.perf_counter()
-            fast = jax.tree_util.tree_map(np.asarray, fast_estimates(pts, keys, sd, paper_gains))
+            fast, hit = _cached(cell and cell.with_name("fast_" + cell.name), lambda: jax.tree_util.tree_map(
+                np.asarray, fast_estimates(pts, keys, sd, paper_gains)))
             t1 = time.perf_counter()
-            slow = jax.tree_util.tree_map(np.asarray, batch_estimates(pts, keys, sd))
+            slow, hit2 = _cached(cell and cell.with_name("batch_" + cell.name), lambda: jax.tree_util.tree_map(
+                np.asarray, batch_estimates(pts, keys, sd)))
             t2 = time.perf_counter()
             est = {**fast, **slow}
             summary = summarise(est, fast["truth"], crlb1, std)
@@ -247,7 +269,7 @@ def run(n_trials: int, noise_levels, scene_sets, seed: int, paper_gains: str) ->
             rec["levels"][f"{std:g}"] = summary
             rec["timing_s"][f"{std:g}"] = {"linear_and_observers_vmap": t1 - t0, "batch_lax_map": t2 - t1}
             print(f"  [{kind}] σ = {std:g} px: {pts.shape[0]} trials, linear+observers {t1 - t0:.1f} s, "
-                  f"batch {t2 - t1:.1f} s", flush=True)
+                  f"batch {t2 - t1:.1f} s" + (" (from the cache)" if hit and hit2 else ""), flush=True)
         results["scenes"][kind] = rec
     return results
 
@@ -384,6 +406,8 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default=os.path.join(OUT_DIR, "compare_estimators"),
                     help="output path without extension (.json, .csv, .png, _median.png are written)")
     ap.add_argument("--from-json", metavar="JSON", help="re-print and re-plot a saved run instead of running")
+    ap.add_argument("--cache", default=os.path.join(HERE, "..", "runs", "compare_estimators"),
+                    help="directory of finished cells: an interrupted run resumes from it ('' = none; clear it after changing the code)")
     args = ap.parse_args(argv)
     n_trials = 40 if args.quick else args.trials
     if n_trials < 2:
@@ -393,7 +417,8 @@ def main(argv=None) -> int:
             results = json.load(fh)
     else:
         t0 = time.perf_counter()
-        results = run(n_trials, args.noise, args.scenes, args.seed, args.paper_gains)
+        cache = pathlib.Path(args.cache) if args.cache else None
+        results = run(n_trials, args.noise, args.scenes, args.seed, args.paper_gains, cache)
         results["config"]["wall_time_s"] = time.perf_counter() - t0
     verdict = print_table(results)
     results["check_batch_within_1.25_crlb_at_0.316_paper"] = verdict
