@@ -255,13 +255,17 @@ def parse_config(doc: dict) -> RunConfig:
     return RunConfig(k, (width, height), ramp, motion, duration, fps, scene, noise, obs, doc)
 
 
-def load_config(path) -> RunConfig:
+def read_toml(path) -> dict:
+    """A TOML file as a dict; a syntax error names the file."""
     try:
         with open(path, "rb") as f:
-            doc = tomllib.load(f)
+            return tomllib.load(f)
     except tomllib.TOMLDecodeError as e:
         _err(f"{path}: not valid TOML: {e}")
-    return parse_config(doc)
+
+
+def load_config(path) -> RunConfig:
+    return parse_config(read_toml(path))
 
 
 # --- builders: config -> values (array leaves may be overridden for sweeps) ---

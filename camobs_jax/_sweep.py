@@ -27,7 +27,6 @@ import pathlib
 import re
 import sys
 import time
-import tomllib
 from collections.abc import Callable
 
 import jax
@@ -36,7 +35,14 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding
 from jax.sharding import PartitionSpec as P
 
-from ._config import RunConfig, build_intrinsics_schedule, build_measurements, build_omega, parse_config
+from ._config import (
+    RunConfig,
+    build_intrinsics_schedule,
+    build_measurements,
+    build_omega,
+    parse_config,
+    read_toml,
+)
 from ._dataset import SweepDataset, assemble, done_chunks, read_json, write_chunk, write_json
 from ._errors import CamobsInputError
 from ._estimators import Fang2011Observer
@@ -324,12 +330,7 @@ def parse_sweep(doc: dict) -> SweepSpec:
 
 
 def load_sweep_spec(path) -> SweepSpec:
-    try:
-        with open(path, "rb") as f:
-            doc = tomllib.load(f)
-    except tomllib.TOMLDecodeError as e:
-        _err(f"{path}: not valid TOML: {e}")
-    return parse_sweep(doc)
+    return parse_sweep(read_toml(path))
 
 
 # --- groups and chunks ---

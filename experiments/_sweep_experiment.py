@@ -2,9 +2,9 @@
 
 import argparse
 import pathlib
-import tomllib
 
 import camobs_jax  # noqa: F401  (float64)
+from camobs_jax._config import read_toml
 from camobs_jax._sweep import parse_sweep, run_sweep
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
@@ -24,8 +24,7 @@ def run_experiment(description: str, name: str, spec_file: str, quick_help: str,
     ap.add_argument("--overwrite", action="store_true", help="discard a different sweep in --out")
     args = ap.parse_args(argv)
 
-    with open(args.spec, "rb") as f:
-        doc = tomllib.load(f)
+    doc = read_toml(args.spec)
     if args.quick:
         quick(doc)
     if args.trajectories:
