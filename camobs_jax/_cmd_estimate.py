@@ -21,6 +21,7 @@ from ._camera import INTRINSIC_NAMES
 from ._errors import CamobsInputError
 from ._io import Tracks, load_tracks, tracks_to_measurements
 from ._linear import DEFAULT_BANDWIDTH, calibrate_linear
+from ._scene import COLLINEAR_TOL, collinearity_margin
 
 METHODS = ("batch", "linear", "observer")
 
@@ -39,7 +40,7 @@ def register(subparsers) -> None:
     p.add_argument("--bias", action="store_true", help="batch: also estimate a constant gyro bias")
     p.add_argument("--initial", nargs=4, type=float, metavar=("FX", "FY", "U0", "V0"),
                    help="initial intrinsics (default: closed form for batch, linear or generic for observer)")
-    p.add_argument("--bandwidth", type=float, default=DEFAULT_BANDWIDTH,
+    p.add_argument("--bandwidth", type=float, default=None,
                    help=f"linear: filter corner λ in rad/s (default {DEFAULT_BANDWIDTH})")
     p.add_argument("--out", required=True, help="result JSON path")
     p.set_defaults(func=run)
@@ -123,8 +124,12 @@ def estimate_observer(tracks: Tracks, *, initial=None) -> dict:
     from ._gains import recommended_observer
     from ._solve import solve_observer
 
-    mask = np.asarray(tracks.mask)
-    start = int(np.argmax(mask.sum(axis=1) >= 4))
+    mask, px = np.asarray(tracks.mask), np.asarray(tracks.pixels)
+    # The first frame whose seen tracks satisfy Assumption 1 (N >= 4, not collinear).
+    start = next((k for k in range(mask.shape[0]) if mask[k].sum() >= 4
+                  and collinearity_margin(px[k][mask[k]]) >= COLLINEAR_TOL), None)
+    if start is None:
+        raise CamobsInputError("observer: no frame has 4 or more tracks that are not collinear (Assumption 1)")
     sel = np.nonzero(mask[start])[0]
     meas = tracks_to_measurements(tracks)
     meas = type(meas)(meas.ts[start:], meas.pixels[start:, sel], meas.omega[start:],
@@ -138,10 +143,12 @@ def estimate_observer(tracks: Tracks, *, initial=None) -> dict:
     sol = solve_observer(obs, meas, guess, throw=False)
     k = np.asarray(sol.intrinsics[-1])
     ok = bool(sol.successful) and bool(np.all(np.isfinite(k)))
+    sane = ok and plausible(k, tracks.image_size)
     err = np.asarray(sol.output_error)
     rms = float(np.sqrt(np.nanmean(err**2))) if np.any(np.isfinite(err)) else float("nan")
     return {"method": "observer", **_intrinsics_fields(k),
-            "status": "successful" if ok else ("non_finite" if bool(sol.successful) else result_name(sol.result)),
+            "status": "successful" if sane else ("implausible" if ok else (
+                "non_finite" if bool(sol.successful) else result_name(sol.result))),
             "iterations": int(sol.num_steps), "residual_rms": rms,
             "residual_units": "px (output error y - ŷ)",
             "initial": _floats(guess), "initial_source": source,
@@ -173,10 +180,15 @@ def estimate(tracks: Tracks, method: str, *, bias: bool = False, initial=None,
 def run(args) -> int:
     if args.bias and args.method != "batch":
         raise CamobsInputError("--bias is only available with --method batch")
+    if args.bandwidth is not None and args.method != "linear":
+        raise CamobsInputError("--bandwidth is only available with --method linear")
+    if args.bandwidth is not None and not (np.isfinite(args.bandwidth) and args.bandwidth > 0):
+        raise CamobsInputError(f"--bandwidth must be a finite number > 0 rad/s, got {args.bandwidth}")
     if args.initial is not None and (not np.all(np.isfinite(args.initial)) or min(args.initial[:2]) <= 0):
         raise CamobsInputError(f"--initial must be finite with positive focal lengths, got {args.initial}")
     tracks = load_tracks(args.tracks, image_size=args.image_size)
-    out = estimate(tracks, args.method, bias=args.bias, initial=args.initial, bandwidth=args.bandwidth)
+    bandwidth = DEFAULT_BANDWIDTH if args.bandwidth is None else args.bandwidth
+    out = estimate(tracks, args.method, bias=args.bias, initial=args.initial, bandwidth=bandwidth)
     out["input"] = os.path.abspath(args.tracks)
     with open(args.out, "w") as fh:
         json.dump(_json_safe(out), fh, indent=2)

@@ -225,7 +225,9 @@ class SweepDataset:
             row["converged"] = _frac(conv[p][d])
             c = tconv[p][d & conv[p]]
             row["t_conv_median_s"] = float(np.median(c)) if c.size else float("inf")
-            row["t_conv_p90_s"] = float(np.percentile(c, 90)) if c.size and c.size == n else float("inf")
+            # time by which 90 % of all runs converged (never-converged runs count as inf)
+            every = np.where(conv[p][d], tconv[p][d], np.inf)
+            row["t_conv_p90_s"] = float(np.percentile(every, 90, method="higher")) if n else float("inf")
             for j, name in enumerate(INTRINSIC_NAMES):
                 row[f"abs_final_{name}_median_px"] = _med(fin[p][good, j])
             for j, name in enumerate(INTRINSIC_NAMES):

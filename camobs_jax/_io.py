@@ -225,6 +225,8 @@ def _read_csv(path):
             f"{path}: wrong shape: CSV header must be t, omega_x, omega_y[, omega_z], u1, v1, ..., uN, vN; "
             f"got {', '.join(header)}"
         )
+    if len(rows) < 2:
+        raise CamobsInputError(f"{path}: too few frames: the CSV has a header and no data rows")
     values = np.full((len(rows) - 1, len(header)), np.nan)
     for r, row in enumerate(rows[1:], start=2):
         if len(row) != len(header):
@@ -253,7 +255,8 @@ def save_tracks(path, tracks: Tracks) -> None:
     omega = np.asarray(tracks.omega if tracks.has_omega_z else tracks.omega[:, :2])
     pixels = np.asarray(tracks.pixels_nan())
     if ext == ".npz":
-        np.savez(path, t=t, omega=omega, pixels=pixels, image_size=np.array(tracks.image_size))
+        with open(path, "wb") as fh:   # a handle: np.savez would append ".npz" to "x.NPZ"
+            np.savez(fh, t=t, omega=omega, pixels=pixels, image_size=np.array(tracks.image_size))
     elif ext == ".csv":
         names = ["t", "omega_x", "omega_y"] + (["omega_z"] if tracks.has_omega_z else [])
         names += [f"{c}{i}" for i in range(1, pixels.shape[1] + 1) for c in "uv"]

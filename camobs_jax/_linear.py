@@ -35,6 +35,7 @@ from jaxtyping import Array, Bool, Float, Int
 
 from ._batch import _lagrange_weights
 from ._camera import intrinsics_from_theta
+from ._errors import CamobsInputError
 from ._io import Tracks
 from ._regressor import regressor
 
@@ -172,4 +173,6 @@ def calibrate_linear(tracks: Tracks, *, bandwidth: float | Float[Array, ""] = DE
     which W is integrated. The default 2 rad/s sits just above the paper's rates
     (0.8, 1.6 rad/s). Jit/vmap friendly (``eqx.filter_vmap``); check
     ``result.successful``."""
+    if not isinstance(bandwidth, jax.core.Tracer) and not (np.isfinite(bandwidth) and float(bandwidth) > 0):
+        raise CamobsInputError(f"bandwidth λ must be a finite number > 0 rad/s, got {bandwidth!r}")
     return _linear(tracks, bandwidth, pair_indices(tracks.n_tracks))

@@ -10,6 +10,7 @@ import numpy as np
 from jaxtyping import Array, Bool, Float
 
 from ._errors import CamobsInputError
+from ._scene import check_assumption_1
 from ._simulate import Truth
 
 
@@ -70,6 +71,8 @@ def validate_measurements(meas: Measurements) -> None:
     if not np.all(np.isfinite(px[mask])):
         k, n = (int(v) for v in np.argwhere(mask & ~np.all(np.isfinite(px), axis=-1))[0])
         raise CamobsInputError(f"pixels contain NaN/inf where marked observed (frame {k}, track {n + 1})")
+    seen0 = mask[0]
+    check_assumption_1(px[0][seen0], what=f"tracks seen in the first frame ({int(seen0.sum())} of {px.shape[1]})")
     check_excitation(ts, om)
 
 

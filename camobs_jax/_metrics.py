@@ -118,10 +118,14 @@ def trajectory_metrics(
     converged = jnp.isfinite(converge_time)
 
     after = ts >= ts[0] + spec.settle
-    n_after = jnp.maximum(jnp.sum(after), 1)
-    rms = jnp.sqrt(jnp.sum(jnp.where(after[:, None], err**2, 0.0), axis=0) / n_after)
+    n_after = jnp.sum(after)
+    # No frame after the settle time: no steady state to measure (NaN, not a fake 0).
+    rms = jnp.sqrt(jnp.sum(jnp.where(after[:, None], err**2, 0.0), axis=0) / jnp.maximum(n_after, 1))
+    rms = jnp.where(n_after > 0, rms, jnp.nan)
     seen = after[:, None] & ~jnp.isnan(output_error)
-    out_rms = jnp.sqrt(jnp.sum(jnp.where(seen, output_error**2, 0.0)) / jnp.maximum(jnp.sum(seen), 1))
+    n_seen = jnp.sum(seen)
+    out_rms = jnp.sqrt(jnp.sum(jnp.where(seen, output_error**2, 0.0)) / jnp.maximum(n_seen, 1))
+    out_rms = jnp.where(n_seen > 0, out_rms, jnp.nan)
 
     rel_max_t = jnp.max(jnp.where(jnp.isfinite(rel), rel, jnp.inf), axis=-1)
     max_rel = jnp.max(rel_max_t)

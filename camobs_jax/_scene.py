@@ -26,6 +26,22 @@ def collinearity_margin(pixels) -> Float[Array, ""]:
     return jnp.max(jnp.abs(lhs - rhs)) / jnp.maximum(spread, 1e-300)
 
 
+# Above this many points the all-triples margin (O(N³) memory) is replaced by one
+# within a small constant factor of it, from the widest pair's line (O(N)).
+_EXACT_MAX_N = 40
+
+
+def _line_margin(pixels: np.ndarray) -> float:
+    """Largest triangle on the widest pair (s, r) over the spread²: zero iff all
+    points are collinear, and within a constant factor of ``collinearity_margin``."""
+    c = pixels - pixels.mean(0)
+    s = int(np.argmax(np.sum(c**2, -1)))
+    r = int(np.argmax(np.sum((pixels - pixels[s]) ** 2, -1)))
+    d, q = pixels[r] - pixels[s], pixels - pixels[s]
+    area = np.abs(d[0] * q[:, 1] - d[1] * q[:, 0])
+    return float(area.max() / max(np.max(np.sum(c**2, -1)), 1e-300))
+
+
 def check_assumption_1(pixels, *, what: str = "points") -> None:
     """Raise :class:`CamobsInputError` unless N ≥ 4 and eq 12 holds for some triple.
 
@@ -40,7 +56,7 @@ def check_assumption_1(pixels, *, what: str = "points") -> None:
         )
     if not np.all(np.isfinite(pixels)):
         raise CamobsInputError(f"{what}: non-finite pixel coordinates")
-    margin = float(collinearity_margin(pixels))
+    margin = float(collinearity_margin(pixels)) if n <= _EXACT_MAX_N else _line_margin(pixels)
     if margin < COLLINEAR_TOL:
         raise CamobsInputError(
             f"Assumption 1 violated: all {n} {what} are collinear (eq 12 fails for every "

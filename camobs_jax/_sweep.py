@@ -657,8 +657,8 @@ def run_sweep(
     out_dir = pathlib.Path(out_dir)
     devices = list(devices or jax.local_devices())
     plan = _open_plan(spec, out_dir, chunk_size, devices, overwrite)
-    if spec_text is not None and not (out_dir / "spec.toml").exists():
-        (out_dir / "spec.toml").write_text(spec_text)
+    if spec_text is not None and (overwrite or not (out_dir / "spec.toml").exists()):
+        (out_dir / "spec.toml").write_text(spec_text)   # the spec the plan now describes
     pid, nproc = jax.process_index(), jax.process_count()
     mine = [c for c in range(plan["n_chunks"]) if c % nproc == pid]
     have = done_chunks(out_dir)

@@ -250,6 +250,40 @@ def test_estimate_rejects_bad_options(dropout_files, tmp_path):
                       str(tmp_path / "x.json")])
     with pytest.raises(cj.CamobsInputError, match="CSV tracks need the image size"):
         run_estimate([str(dropout_files / "tracks.csv"), "--out", str(tmp_path / "x.json")])
+    npz = str(dropout_files / "tracks.npz")
+    for bad in ("-1", "0", "nan"):   # a negative λ makes the filter unstable: a wrong "success"
+        with pytest.raises(cj.CamobsInputError, match="--bandwidth must be a finite number > 0"):
+            run_estimate([npz, "--method", "linear", "--bandwidth", bad, "--out", str(tmp_path / "x.json")])
+    with pytest.raises(cj.CamobsInputError, match="--bandwidth is only available with --method linear"):
+        run_estimate([npz, "--method", "batch", "--bandwidth", "3", "--out", str(tmp_path / "x.json")])
+
+
+def test_header_only_csv_and_uppercase_npz(tmp_path, arrays):
+    (tmp_path / "empty.csv").write_text("t,omega_x,omega_y,u1,v1,u2,v2,u3,v3,u4,v4\n")
+    with pytest.raises(cj.CamobsInputError, match="too few frames: the CSV has a header and no data rows"):
+        load_tracks(tmp_path / "empty.csv", image_size=(780, 582))
+    t, om, px = arrays
+    tracks = tracks_from_arrays(t, om[:, :2], px, (780, 582))
+    save_tracks(tmp_path / "x.NPZ", tracks)           # not "x.NPZ.npz"
+    back = load_tracks(tmp_path / "x.NPZ")
+    np.testing.assert_array_equal(np.asarray(back.pixels), np.asarray(tracks.pixels))
+
+
+def test_observer_starts_where_assumption_1_holds(tmp_path):
+    """4 collinear tracks (Y = 0) from frame 0 and a 5th from frame 5: the observer
+    must not start on the collinear frames (it used to, and return fy < 0 as a success)."""
+    pts = [[-0.3, 0.0, 3.0], [0.4, 0.0, 2.5], [0.1, 0.0, 4.0], [-0.2, 0.0, 3.5], [0.1, 0.3, 3.0]]
+    truth = cj.simulate_truth(cj.paper_scenario(pts))
+    px = np.array(truth.pixels)
+    px[:5, 4] = np.nan
+    tracks = tracks_from_arrays(truth.ts, np.asarray(truth.omega[:, :2]), px, (780, 582))
+    res = _cmd_estimate.estimate(tracks, "observer")
+    assert res["start_time"] == pytest.approx(float(truth.ts[5]))
+    assert res["tracks_used"] == [1, 2, 3, 4, 5]
+    k = np.array([res[n] for n in ("fx", "fy", "u0", "v0")])
+    assert res["status"] in ("successful", "implausible")
+    if res["status"] == "successful":
+        assert np.all(k[:2] > 0)
 
 
 # --- a camera unlike the paper's: 1280×720, far intrinsics, dropouts, gyro noise ---

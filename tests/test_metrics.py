@@ -141,3 +141,9 @@ def test_focal_length_collapse_and_blown_up_state_count_as_diverged():
     truth = np.broadcast_to(TRUTH, est.shape)
     m = trajectory_metrics(TS, est, truth, np.zeros((TS.size, 6)), True, MetricSpec(), state)
     assert m.diverged and int(m.status) == STATUS_NON_FINITE
+
+
+def test_no_frame_after_settle_gives_nan_not_zero():
+    est = _decay()
+    m = _run(est, spec=MetricSpec(settle=float(TS[-1]) + 1.0))
+    assert np.all(np.isnan(m.rms_error)) and np.isnan(m.output_rms)

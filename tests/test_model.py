@@ -193,3 +193,17 @@ def test_assumption1_collinear():
     pts = np.array([100.0, 50.0]) + t * np.array([300.0, 200.0])
     pts[2, 1] += 5.0
     cj.check_assumption_1(pts)
+
+
+def test_assumption_1_for_many_points_is_linear_time():
+    """Above 40 points the check uses the widest pair's line (the all-triples margin
+    would need O(N³) memory): 2000 collinear points fail, a scattered set passes."""
+    u = np.linspace(0.0, 700.0, 2000)
+    with pytest.raises(cj.CamobsInputError, match="collinear"):
+        cj.check_assumption_1(np.stack([u, 0.3 * u + 20.0], -1))
+    rng = np.random.default_rng(0)
+    cj.check_assumption_1(rng.uniform(0, 700, (2000, 2)))
+    from camobs_jax._scene import _line_margin, collinearity_margin
+    pts = rng.uniform(0, 700, (30, 2))   # within a constant factor of the exact margin
+    exact, fast = float(collinearity_margin(pts)), _line_margin(pts)
+    assert exact / 4 <= fast <= exact * (1 + 1e-12)

@@ -90,3 +90,15 @@ def test_bad_measurements_fail_clearly_not_as_nan(truth, method):
     lost = cj.Measurements(meas.ts, nan_px, meas.omega, meas.mask.at[5, 2].set(False), meas.image_size)
     sol = cj.solve_observer(_obs(1.0), lost, guess, method=method)
     assert bool(jnp.all(jnp.isfinite(sol.state)))
+
+
+def test_solve_checks_assumption_1_at_the_first_frame(truth):
+    meas = cj.measure(truth, jax.random.PRNGKey(0))
+    guess = jnp.asarray(PAPER_GUESS)
+    three = cj.Measurements(meas.ts, meas.pixels[:, :3], meas.omega, meas.mask[:, :3], meas.image_size)
+    with pytest.raises(cj.CamobsInputError, match="need N >= 4"):
+        cj.solve_observer(cj.Fang2011Observer.diagonal(jnp.full(4, 20.0), jnp.ones(6)), three, guess)
+    line = cj.simulate_truth(cj.paper_scenario([[-0.3, 0.0, 3.0], [0.4, 0.0, 2.5], [0.1, 0.0, 4.0],
+                                                [-0.2, 0.0, 3.5]], duration=1.0))
+    with pytest.raises(cj.CamobsInputError, match="collinear"):
+        cj.solve_observer(_obs(1.0), cj.measure(line, jax.random.PRNGKey(0)), guess)
