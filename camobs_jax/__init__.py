@@ -39,6 +39,7 @@ from ._camera import theta_from_intrinsics as theta_from_intrinsics
 from ._errors import CamobsInputError as CamobsInputError
 from ._estimators import AbstractEstimator as AbstractEstimator
 from ._estimators import Fang2011Observer as Fang2011Observer
+from ._estimators import FilteredLeastSquares as FilteredLeastSquares
 from ._estimators import error_dynamics as error_dynamics
 from ._kinematics import image_jacobian as image_jacobian
 from ._kinematics import pan_tilt_pixel_velocity as pan_tilt_pixel_velocity

@@ -11,7 +11,7 @@ import jax.numpy as jnp
 from jaxtyping import Array, Float
 
 from ._camera import back_project, project
-from ._estimators import Fang2011Observer
+from ._estimators import Fang2011Observer, FilteredLeastSquares
 from ._measurements import Measurements
 from ._motion import SampledAngularVelocity
 from ._regressor import regressor
@@ -69,3 +69,18 @@ def recommended_observer(
     n = meas.n_points
     gain = gramian_gain(meas, jnp.asarray(intrinsics_guess, float), rate * k_output)
     return Fang2011Observer(jnp.full(2 * n - 2, k_output), gain)
+
+
+LEAST_SQUARES_K_FILTER = 2.0       # 1/s
+LEAST_SQUARES_PRIOR_SECONDS = 0.05  # the guess weighs as much as this much data
+
+
+def least_squares_estimator(
+    meas: Measurements, intrinsics_guess: Float[Array, "4"], *,
+    k_filter: float = LEAST_SQUARES_K_FILTER, prior_seconds: float = LEAST_SQUARES_PRIOR_SECONDS,
+    forgetting: float = 0.0,
+) -> FilteredLeastSquares:
+    """:class:`FilteredLeastSquares` with P0 = k² / prior_seconds · Ĝ⁻¹: for slowly
+    varying W, Φ ≈ W / k, so the prior counts like ``prior_seconds`` of data."""
+    p0 = gramian_gain(meas, jnp.asarray(intrinsics_guess, float), k_filter**2 / prior_seconds)
+    return FilteredLeastSquares(jnp.asarray(k_filter, float), p0, jnp.asarray(forgetting, float))

@@ -14,6 +14,8 @@ exact; no filter) are fed to
   diag(2e-8, 1e-3, 1e-3, 2e-8, 1e-3, 1e-3), K = 20 I), which barely moves θ̂ in 10 s
   even without noise (fx 500 -> 485 px), so its RMSE is just the initial error;
 - the recommended observer (full gain Λ = 1.5·20·Ĝ⁻¹, ``recommended_observer``);
+- beyond the paper, the online filtered least-squares estimator (``FilteredLeastSquares``
+  via ``least_squares_estimator``: k = 2 1/s, prior worth 0.05 s of data, no forgetting);
 
 the observers start from eq 28's guess (500, 510, 400, 300) and are read at the
 last frame (t = 10 s). No estimator gets a pre-filter: all see the same raw noisy
@@ -71,7 +73,7 @@ import numpy as np
 import camobs_jax as cj
 from camobs_jax._batch import calibrate_batch
 from camobs_jax._crlb import crlb
-from camobs_jax._gains import paper_observer, recommended_observer
+from camobs_jax._gains import least_squares_estimator, paper_observer, recommended_observer
 from camobs_jax._io import tracks_from_measurements
 from camobs_jax._linear import calibrate_linear
 from camobs_jax._paper import GAIN_SETS
@@ -79,18 +81,20 @@ from camobs_jax._paper import GAIN_SETS
 POINTS = [[-0.3, 0.2, 3.0], [0.4, -0.1, 2.5], [0.1, 0.35, 4.0], [-0.2, -0.3, 3.5]]
 GUESS = jnp.array([500.0, 510.0, 400.0, 300.0])  # eq 28
 NOISE_LEVELS = (0.1, 0.316, 1.0, 3.0)
-ESTIMATORS = ("batch", "linear", "paper_observer", "recommended_observer")
+ESTIMATORS = ("batch", "linear", "paper_observer", "recommended_observer", "least_squares")
 LABELS = {
     "batch": "batch LS (optimistix LM)",
     "linear": "linear LS (filtered eq 14-15)",
     "paper_observer": "paper's observer (diagonal Λ)",
     "recommended_observer": "recommended observer (Λ = c·Ĝ⁻¹)",
+    "least_squares": "online filtered LS (beyond the paper)",
 }
 STYLE = {
     "batch": dict(color="tab:blue", marker="o"),
     "linear": dict(color="tab:orange", marker="s"),
     "paper_observer": dict(color="tab:green", marker="^"),
     "recommended_observer": dict(color="tab:red", marker="D"),
+    "least_squares": dict(color="tab:purple", marker="v"),
 }
 TARGET_RATIO = 1.25  # issue 3: batch LS RMSE within 1.25x the CRLB at σ = 0.316 px
 CHECK_LEVEL = "0.316"
@@ -124,11 +128,13 @@ def fast_estimates(points, keys, std, paper_gains: str):
         lin = calibrate_linear(tracks_from_measurements(meas))
         po = cj.solve_observer(_paper_gain_observer(meas, paper_gains), meas, GUESS, throw=False)
         ro = cj.solve_observer(recommended_observer(meas, GUESS), meas, GUESS, throw=False)
+        ls = cj.solve_observer(least_squares_estimator(meas, GUESS), meas, GUESS, throw=False, method="scan")
         return {
             "truth": truth.intrinsics[0],
             "linear": lin.intrinsics, "linear_ok": lin.successful,
             "paper_observer": po.intrinsics[-1], "paper_observer_ok": po.successful,
             "recommended_observer": ro.intrinsics[-1], "recommended_observer_ok": ro.successful,
+            "least_squares": ls.intrinsics[-1], "least_squares_ok": ls.successful,
         }
 
     return jax.vmap(one)(points, keys)

@@ -1,3 +1,4 @@
 from ._base import AbstractEstimator as AbstractEstimator
 from ._fang2011 import Fang2011Observer as Fang2011Observer
 from ._fang2011 import error_dynamics as error_dynamics
+from ._rls import FilteredLeastSquares as FilteredLeastSquares

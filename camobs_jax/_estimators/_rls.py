@@ -1,0 +1,68 @@
+"""Beyond the paper: recursive least squares on the filtered regression (eqs 14-15).
+
+With y_f' = k (y - y_f) and Φ' = -k Φ + W(p, ω) (Φ(0) = 0, y_f(0) = y(0)), eq 14's
+ẏ = W θ gives, for constant θ, the exact linear regression ζ = y - y_f = Φ θ (no
+derivative of y is taken). θ̂ follows it by least squares with forgetting β:
+
+    θ̂' = P Φᵀ (ζ - Φ θ̂),   P' = β P - P Φᵀ Φ P,
+
+so P⁻¹(t) = e^{-βt} P0⁻¹ + ∫ e^{-β(t-s)} Φᵀ Φ ds: the gain adapts to the regression's
+conditioning (~1e8 here) instead of a fixed Λ having to (eq 16-18)."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Float
+
+from .._errors import CamobsInputError
+from .._regressor import output_from_pixels, regressor
+from ._base import AbstractEstimator
+
+
+class FilteredLeastSquares(AbstractEstimator):
+    """Online LS estimate of θ from the regression ζ = Φ θ above.
+
+    ``k_filter`` (1/s) is the filter corner, ``p0`` the initial covariance-like gain
+    (SPD 6×6; see ``_gains.least_squares_estimator`` for a scaled default) and
+    ``forgetting`` β ≥ 0 (1/s; 0 = plain least squares). A track that is not observed
+    is left out of the update while it is missing (its rows get zero weight); the
+    reference point 1 must stay observed."""
+
+    k_filter: Float[Array, ""]
+    p0: Float[Array, "6 6"]
+    forgetting: Float[Array, ""]
+
+    def check(self, n_points: int) -> None:
+        leaves = (self.k_filter, self.p0, self.forgetting)
+        if any(isinstance(x, jax.core.Tracer) for x in leaves):
+            return
+        k, p0, beta = (np.asarray(x, float) for x in leaves)
+        if k.shape != () or not np.isfinite(k) or k <= 0:
+            raise CamobsInputError(f"k_filter must be a positive number, got {k}")
+        if beta.shape != () or not np.isfinite(beta) or beta < 0:
+            raise CamobsInputError(f"forgetting must be >= 0, got {beta}")
+        if p0.shape != (6, 6) or not np.all(np.isfinite(p0)) or not np.allclose(p0, p0.T, rtol=1e-10, atol=0):
+            raise CamobsInputError("p0 must be a finite symmetric 6x6 matrix")
+        if np.linalg.eigvalsh(p0).min() <= 0:
+            raise CamobsInputError("p0 must be positive definite")
+
+    def init(self, pixels0, theta0):
+        y0 = output_from_pixels(pixels0)
+        return (y0, jnp.zeros((y0.shape[0], 6), y0.dtype), theta0, self.p0)
+
+    def vector_field(self, t, state, pixels, omega, mask):
+        y_f, phi, theta, p = state
+        rows = jnp.repeat(mask[1:] & mask[0], 2)
+        y = jnp.where(rows, output_from_pixels(jnp.where(mask[:, None], pixels, 0.0)), y_f)
+        w = regressor(jnp.where(mask[:, None], pixels, 0.0), omega) * rows[:, None]
+        d_yf = self.k_filter * (y - y_f)
+        d_phi = -self.k_filter * phi + w
+        phi_obs = phi * rows[:, None]
+        eps = jnp.where(rows, (y - y_f) - phi @ theta, 0.0)
+        d_theta = p @ (phi_obs.T @ eps)
+        d_p = self.forgetting * p - p @ (phi_obs.T @ phi_obs) @ p
+        return (d_yf, d_phi, d_theta, 0.5 * (d_p + d_p.T))
+
+    def paper_state(self, state):
+        y_f, phi, theta, _ = state
+        return jnp.concatenate([y_f + phi @ theta, theta])
