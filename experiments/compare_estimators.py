@@ -386,7 +386,7 @@ def plot(results: dict, path: str, stat: str = "rmse") -> None:
             if col == 0:
                 ax.set_ylabel(f"{ylab}, {rec['n_trials']} trials")
     handles, labels = axes[0, 0].get_legend_handles_labels()
-    fig.legend(handles, labels, loc="lower center", bbox_to_anchor=(0.5, 0.018), ncol=5, fontsize=10.5, frameon=False)
+    fig.legend(handles, labels, loc="lower center", bbox_to_anchor=(0.5, 0.018), ncol=3, fontsize=10, frameon=False)
     other = "compare_estimators_median.png (median |error|)" if stat == "rmse" else "compare_estimators.png (RMSE)"
     fig.text(0.5, 0.005, "n% beside a marker: share of diverged trials (non-finite, solver failure or an intrinsic "
              f"off by > {100 * DIVERGED_REL:.0f} % of truth), included in the statistic; see also {other}"
@@ -395,7 +395,7 @@ def plot(results: dict, path: str, stat: str = "rmse") -> None:
     what = "RMSE" if stat == "rmse" else "Median |error|"
     fig.suptitle(f"{what} of the intrinsics against pixel noise: 780×582 camera (fx, fy, u0, v0 = 710, 700, 390, "
                  "290), eq 27 motion, 10 s at 30 fps, 4 points; observers from eq 28, read at 10 s", fontsize=12)
-    fig.tight_layout(rect=(0, 0.06, 1, 0.97))
+    fig.tight_layout(rect=(0, 0.09, 1, 0.97))
     fig.savefig(path, dpi=110)
     plt.close(fig)
 
