@@ -21,7 +21,7 @@ from ._camera import INTRINSIC_NAMES
 from ._errors import CamobsInputError
 from ._io import Tracks, load_tracks, tracks_to_measurements
 from ._linear import DEFAULT_BANDWIDTH, calibrate_linear
-from ._scene import COLLINEAR_TOL, collinearity_margin
+from ._scene import COLLINEAR_TOL, assumption_1_margin
 
 METHODS = ("batch", "linear", "observer")
 
@@ -127,7 +127,7 @@ def estimate_observer(tracks: Tracks, *, initial=None) -> dict:
     mask, px = np.asarray(tracks.mask), np.asarray(tracks.pixels)
     # The first frame whose seen tracks satisfy Assumption 1 (N >= 4, not collinear).
     start = next((k for k in range(mask.shape[0]) if mask[k].sum() >= 4
-                  and collinearity_margin(px[k][mask[k]]) >= COLLINEAR_TOL), None)
+                  and assumption_1_margin(px[k][mask[k]]) >= COLLINEAR_TOL), None)
     if start is None:
         raise CamobsInputError("observer: no frame has 4 or more tracks that are not collinear (Assumption 1)")
     sel = np.nonzero(mask[start])[0]

@@ -42,6 +42,13 @@ def _line_margin(pixels: np.ndarray) -> float:
     return float(area.max() / max(np.max(np.sum(c**2, -1)), 1e-300))
 
 
+def assumption_1_margin(pixels) -> float:
+    """Host-side collinearity margin of concrete pixels (N, 2): exact for few points,
+    the O(N) bound above ``_EXACT_MAX_N``; below ``COLLINEAR_TOL`` means collinear."""
+    pixels = np.asarray(pixels, float)
+    return float(collinearity_margin(pixels)) if pixels.shape[0] <= _EXACT_MAX_N else _line_margin(pixels)
+
+
 def check_assumption_1(pixels, *, what: str = "points") -> None:
     """Raise :class:`CamobsInputError` unless N ≥ 4 and eq 12 holds for some triple.
 
@@ -56,7 +63,7 @@ def check_assumption_1(pixels, *, what: str = "points") -> None:
         )
     if not np.all(np.isfinite(pixels)):
         raise CamobsInputError(f"{what}: non-finite pixel coordinates")
-    margin = float(collinearity_margin(pixels)) if n <= _EXACT_MAX_N else _line_margin(pixels)
+    margin = assumption_1_margin(pixels)
     if margin < COLLINEAR_TOL:
         raise CamobsInputError(
             f"Assumption 1 violated: all {n} {what} are collinear (eq 12 fails for every "

@@ -7,7 +7,7 @@ equal steps per frame interval (``diffrax.StepTo``), and saving at frame times.
 
 ``method="scan"`` integrates the same scheme (RK4, the same step and stage times,
 the same path and masks) as a ``lax.scan`` over frames (``_scan.py``): the same
-answer to round-off, 1.5-4x faster on CPU (benchmarks/bench_observer.py), and
+answer to round-off, 1.6-2.2x faster on CPU (benchmarks/bench_observer.py), and
 what the sweeps use."""
 
 import diffrax

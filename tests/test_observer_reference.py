@@ -4,6 +4,8 @@ import numpy as np
 
 from camobs_jax.cli import main
 
+from ._numpy_rk4 import rk4_frames, sample
+
 
 def _eq16_18(xhat, px, py, w, k):
     """X̂' = α(X̂, Y) ω + β(X̂, Y, ω), 1-based indices as printed (eq 18 typo fixed)."""
@@ -43,28 +45,11 @@ def _eq16_18(xhat, px, py, w, k):
 
 
 def _numpy_rk4(ts, pixels, omega, x0, k, substeps=10):
-    def sample(t, a):
-        j = min(max(np.searchsorted(ts, t, side="right") - 1, 0), len(ts) - 2)
-        s = (t - ts[j]) / (ts[j + 1] - ts[j])
-        return (1 - s) * a[j] + s * a[j + 1]
-
     def f(t, x):
-        p = sample(t, pixels)
-        return _eq16_18(x, p[:, 0], p[:, 1], sample(t, omega), k)
+        p = sample(ts, pixels, t)
+        return _eq16_18(x, p[:, 0], p[:, 1], sample(ts, omega, t), k)
 
-    out = [x0]
-    x = x0.copy()
-    for a in range(len(ts) - 1):
-        h = (ts[a + 1] - ts[a]) / substeps
-        for b in range(substeps):
-            t = ts[a] + (ts[a + 1] - ts[a]) * b / substeps
-            k1 = f(t, x)
-            k2 = f(t + h / 2, x + h / 2 * k1)
-            k3 = f(t + h / 2, x + h / 2 * k2)
-            k4 = f(t + h, x + h * k3)
-            x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-        out.append(x)
-    return np.array(out)
+    return rk4_frames(ts, f, x0, substeps)
 
 
 def test_simulate_matches_numpy_rk4_of_eqs_16_18(tmp_path):

@@ -9,6 +9,7 @@ import pytest
 import camobs_jax as cj
 from camobs_jax._gains import least_squares_estimator, recommended_observer
 
+from ._numpy_rk4 import rk4_frames, sample
 from .conftest import PAPER_GUESS, PAPER_POINTS
 
 
@@ -49,10 +50,7 @@ def _numpy_rk4(ts, pixels, omega, est, theta0, substeps=10):
         return np.asarray(cj.regressor(jnp.asarray(p), jnp.asarray(w)))
 
     def f(t, x):
-        j = min(max(np.searchsorted(ts, t, side="right") - 1, 0), len(ts) - 2)
-        s = (t - ts[j]) / (ts[j + 1] - ts[j])
-        p = (1 - s) * pixels[j] + s * pixels[j + 1]
-        w = (1 - s) * omega[j] + s * omega[j + 1]
+        p, w = sample(ts, pixels, t), sample(ts, omega, t)
         m = 2 * n - 2
         yf, phi, th, pm = x[:m], x[m : m + 6 * m].reshape(m, 6), x[7 * m : 7 * m + 6], x[7 * m + 6 :].reshape(6, 6)
         y = (p[1:] - p[0]).reshape(-1)
@@ -63,18 +61,7 @@ def _numpy_rk4(ts, pixels, omega, est, theta0, substeps=10):
 
     m = 2 * n - 2
     x = np.concatenate([(pixels[0, 1:] - pixels[0, 0]).reshape(-1), np.zeros(6 * m), theta0, np.asarray(est.p0).ravel()])
-    out = [x]
-    for a in range(len(ts) - 1):
-        h = (ts[a + 1] - ts[a]) / substeps
-        for b in range(substeps):
-            t = ts[a] + (ts[a + 1] - ts[a]) * b / substeps
-            k1 = f(t, x)
-            k2 = f(t + h / 2, x + h / 2 * k1)
-            k3 = f(t + h / 2, x + h / 2 * k2)
-            k4 = f(t + h, x + h * k3)
-            x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-        out.append(x)
-    return np.array(out)
+    return rk4_frames(ts, f, x, substeps)
 
 
 def test_matches_numpy_reference_both_drivers():
