@@ -45,11 +45,11 @@ import scipy
 from scipy.optimize import least_squares
 
 import camobs_jax as cj
+from camobs_jax import _paper
 from camobs_jax import _batch
 from camobs_jax._batch import ReprojectionModel, calibrate_batch, initial_bearings, rotation_guess
-from camobs_jax._io import tracks_from_measurements
 
-POINTS = [[-0.3, 0.2, 3.0], [0.4, -0.1, 2.5], [0.1, 0.35, 4.0], [-0.2, -0.3, 3.5]]
+POINTS = [list(p) for p in _paper.POINTS]
 SIGMA = 0.316
 TOL = 1e-10
 HERE = os.path.dirname(os.path.abspath(__file__))
@@ -67,7 +67,7 @@ def problems():
     for i, (name, scenario) in enumerate(out.items()):
         truth = cj.simulate_truth(scenario)
         meas = cj.measure(truth, jax.random.PRNGKey(100 + i), pixel_noise=cj.GaussianNoise(SIGMA))
-        res[name] = (tracks_from_measurements(meas), np.asarray(truth.intrinsics[0]))
+        res[name] = (meas, np.asarray(truth.intrinsics[0]))
     return res
 
 

@@ -35,15 +35,17 @@ import resource
 import sys
 import time
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 import camobs_jax as cj
-from camobs_jax._gains import recommended_observer
+from camobs_jax import _paper
+from camobs_jax._estimators import recommended_observer
 
-PAPER_POINTS = [[-0.3, 0.2, 3.0], [0.4, -0.1, 2.5], [0.1, 0.35, 4.0], [-0.2, -0.3, 3.5]]
-GUESS = np.array([500.0, 510.0, 400.0, 300.0])  # eq 28
+PAPER_POINTS = _paper.POINTS
+GUESS = np.array(_paper.GUESS)  # eq 28
 SUBSTEPS = 10
 
 
@@ -67,12 +69,14 @@ def make_batch(batch: int, n_points: int = 4, seed: int = 0):
         return jax.vmap(one)(keys)
 
     meas, obs = build(keys)
-    meas = cj.Measurements(truth.ts, meas.pixels, meas.omega, meas.mask, truth.image_size)
+    meas = eqx.tree_at(lambda m: m.ts, meas, truth.ts)   # one shared time axis
     return meas, obs, guess
 
 
 def meas_axes(meas):
-    return cj.Measurements(None, 0, 0, 0, meas.image_size)
+    """vmap axes of a batch of recordings with a shared time axis."""
+    axes = jax.tree_util.tree_map(lambda _: 0, meas)
+    return eqx.tree_at(lambda m: m.ts, axes, None, is_leaf=lambda x: x is None)
 
 
 def jax_solver(meas, method="scan", substeps=SUBSTEPS):
@@ -137,7 +141,7 @@ def numpy_rk4(meas, obs, guess, substeps=SUBSTEPS):
     """RK4 over the batch with the step and stage times of the diffrax driver."""
     ts = np.asarray(meas.ts)
     px = np.ascontiguousarray(np.transpose(np.asarray(meas.pixels), (1, 2, 3, 0)))  # (T, n, 2, B)
-    om = np.ascontiguousarray(np.transpose(np.asarray(meas.omega), (1, 2, 0)))      # (T, 2, B)
+    om = np.ascontiguousarray(np.transpose(np.asarray(meas.omega)[..., :2], (1, 2, 0)))      # (T, 2, B)
     mk = np.ascontiguousarray(np.transpose(np.asarray(meas.mask), (1, 2, 0)))       # (T, n, B)
     f = NumpyObserver(obs.k_output, obs.gain)
     n_frames, n = px.shape[0], px.shape[1]
@@ -180,7 +184,7 @@ def scipy_solve(meas, obs, guess, b, rtol=1e-10):
 
     ts = np.asarray(meas.ts)
     px = np.asarray(meas.pixels[b])
-    om = np.asarray(meas.omega[b])
+    om = np.asarray(meas.omega[b])[:, :2]
     mk = np.asarray(meas.mask[b])
     f = NumpyObserver(np.asarray(obs.k_output[b])[None], np.asarray(obs.gain[b])[None])
     n = px.shape[1]
@@ -267,7 +271,7 @@ def shard_batch(meas, obs):
     d = max(k for k in range(1, len(devs) + 1) if b % k == 0)
     sh = NamedSharding(Mesh(np.array(devs[:d]), ("batch",)), P("batch"))
     put = lambda x: jax.device_put(x, sh)
-    meas = cj.Measurements(meas.ts, put(meas.pixels), put(meas.omega), put(meas.mask), meas.image_size)
+    meas = eqx.tree_at(lambda m: (m.pixels, m.omega, m.mask), meas, (put(meas.pixels), put(meas.omega), put(meas.mask)))
     return meas, jax.tree_util.tree_map(put, obs), d
 
 

@@ -23,7 +23,8 @@ import jax.numpy as jnp
 import optimistix as optx
 from jaxtyping import Array, Bool, Float, Int
 
-from ._io import Tracks, _is_traced
+from ._recording import Recording, is_traced
+from ._errors import CamobsInputError
 from ._kinematics import quaternion_rate, rotation_from_quaternion
 
 DEFAULT_SUBSTEPS = 2
@@ -56,12 +57,12 @@ def interpolate_rates(
     n = ts.shape[0]
     size = min(STENCIL, n)
     if n < 2:
-        raise ValueError(f"need at least 2 gyro samples, got {n}")
+        raise CamobsInputError(f"need at least 2 gyro samples, got {n}")
     k = jnp.arange(n - 1)
     start = jnp.clip(k - (size // 2 - 1), 0, n - size)
-    idx = start[:, None] + jnp.arange(size)
+    idx = start[:, None] + jnp.arange(size)[None, :]
     frac = jnp.arange(2 * substeps + 1) / (2 * substeps)
-    t_eval = ts[:-1, None] + (ts[1:] - ts[:-1])[:, None] * frac
+    t_eval = ts[:-1, None] + (ts[1:] - ts[:-1])[:, None] * frac[None, :]
     w = jax.vmap(_lagrange_weights)(ts[idx], t_eval)  # (T-1, 2S+1, STENCIL)
     return jnp.einsum("kji,kia->kja", w, omega[idx])
 
@@ -148,19 +149,19 @@ class ReprojectionModel(eqx.Module):
     n_bias: int = eqx.field(static=True)
 
     @classmethod
-    def from_tracks(cls, tracks: Tracks, n_bias: int = 0, substeps: int = DEFAULT_SUBSTEPS):
+    def from_tracks(cls, tracks: Recording, n_bias: int = 0, substeps: int = DEFAULT_SUBSTEPS):
         rates = interpolate_rates(tracks.ts, tracks.omega, substeps)
         rot = rotations_from_rates(rates, tracks.ts)
         return cls(tracks.ts, tracks.omega, tracks.pixels, tracks.mask, reference_frames(tracks.mask),
                    rates, rot, n_bias)
 
     @property
-    def n_tracks(self) -> int:
+    def n_points(self) -> int:
         return self.pixels.shape[1]
 
     @property
     def n_params(self) -> int:
-        return 4 + 2 * self.n_tracks + self.n_bias
+        return 4 + 2 * self.n_points + self.n_bias
 
     def pack(self, k, bearings, bias=None) -> Float[Array, " P"]:
         parts = [jnp.asarray(k, float), jnp.asarray(bearings, float).reshape(-1)]
@@ -170,7 +171,7 @@ class ReprojectionModel(eqx.Module):
 
     def unpack(self, x: Float[Array, " P"]):
         """``(k (4,), bearings (N, 2), bias (3,))`` (bias components not estimated are 0)."""
-        n = self.n_tracks
+        n = self.n_points
         k, bearings = x[:4], x[4 : 4 + 2 * n].reshape(n, 2)
         bias = jnp.zeros(3, x.dtype).at[: self.n_bias].set(x[4 + 2 * n :])
         return k, bearings, bias
@@ -180,7 +181,7 @@ class ReprojectionModel(eqx.Module):
             return self.rotations0
         # The gyro reads ω + b, so the body rate is the reading minus the bias (the
         # interpolant of a constant is the constant, so b comes off the rates).
-        return rotations_from_rates(self.rates - bias, self.ts)
+        return rotations_from_rates(self.rates - bias[None, None, :], self.ts)
 
     def predict(self, x: Float[Array, " P"]) -> Float[Array, "T N 2"]:
         """Pixels of every track at every frame (observed or not), eq 6."""
@@ -209,7 +210,7 @@ class ReprojectionModel(eqx.Module):
 
 def initial_bearings(k: Float[Array, "4"], model: ReprojectionModel) -> Float[Array, "N 2"]:
     """Normalised image coordinates of each track's first observation."""
-    first = model.pixels[model.ref, jnp.arange(model.n_tracks)]
+    first = model.pixels[model.ref, jnp.arange(model.n_points)]
     return jnp.stack([(first[:, 0] - k[2]) / k[0], (first[:, 1] - k[3]) / k[1]], axis=-1)
 
 
@@ -223,8 +224,8 @@ def rotation_guess(model: ReprojectionModel, image_size) -> Float[Array, "4"]:
     rel = jnp.einsum("tij,nkj->tnik", rot, rot[model.ref])
     rho_x = 0.5 * (rel[..., 2, 1] - rel[..., 1, 2])
     rho_y = 0.5 * (rel[..., 0, 2] - rel[..., 2, 0])
-    first = model.pixels[model.ref, jnp.arange(model.n_tracks)]
-    dp = jnp.where(model.mask[..., None], model.pixels - first, 0.0)
+    first = model.pixels[model.ref, jnp.arange(model.n_points)]
+    dp = jnp.where(model.mask[..., None], model.pixels - first[None], 0.0)
     m = model.mask.astype(float)
     sy, sx = jnp.sum(m * rho_y**2), jnp.sum(m * rho_x**2)
     fx = jnp.sum(m * dp[..., 0] * rho_y) / jnp.where(sy > 0, sy, 1.0)
@@ -275,7 +276,7 @@ def gauss_newton_covariance(jac: Float[Array, "M P"], sigma2) -> Float[Array, "P
     """σ² (JᵀJ)⁻¹, inverted in Jacobi-scaled form (raw cond is ~1e10)."""
     d = jnp.sqrt(jnp.sum(jac**2, axis=0))
     d = jnp.where(d > 0, d, 1.0)
-    js = jac / d
+    js = jac / d[None, :]
     info = js.T @ js
     chol = jax.scipy.linalg.cho_factor(info)
     inv = jax.scipy.linalg.cho_solve(chol, jnp.eye(info.shape[0], dtype=info.dtype))
@@ -283,7 +284,7 @@ def gauss_newton_covariance(jac: Float[Array, "M P"], sigma2) -> Float[Array, "P
 
 
 @eqx.filter_jit
-def _build_model(tracks: Tracks, n_bias: int, substeps: int) -> ReprojectionModel:
+def _build_model(tracks: Recording, n_bias: int, substeps: int) -> ReprojectionModel:
     # Jitted: op by op, the rate interpolation and rotation chain cost ~0.15 s a call.
     return ReprojectionModel.from_tracks(tracks, n_bias, substeps)
 
@@ -321,7 +322,7 @@ def _fit(model: ReprojectionModel, k0, image_size, max_steps: int, rtol: float, 
 
 
 def calibrate_batch(
-    tracks: Tracks,
+    tracks: Recording,
     *,
     estimate_gyro_bias: bool = False,
     initial_intrinsics: Float[Array, "4"] | None = None,
@@ -337,15 +338,15 @@ def calibrate_batch(
     carry ωz) to the unknowns. ``initial_intrinsics`` defaults to
     :func:`rotation_guess` (image centre, first-order focal lengths): no prior
     knowledge is needed. Jit- and vmap-friendly: ``eqx.filter_vmap(calibrate_batch)``
-    over stacked :class:`Tracks` works (shapes, hence N, fixed); success is
+    over stacked :class:`Recording` works (shapes, hence N, fixed); success is
     ``result.successful``."""
     if substeps < 1:
-        raise ValueError(f"substeps must be >= 1, got {substeps}")
+        raise CamobsInputError(f"substeps must be >= 1, got {substeps}")
     n_bias = (3 if tracks.has_omega_z else 2) if estimate_gyro_bias else 0
     model = _build_model(tracks, n_bias, substeps)
     k0 = None if initial_intrinsics is None else jnp.asarray(initial_intrinsics, float)
-    if k0 is not None and not _is_traced(k0) and k0.shape != (4,):
-        raise ValueError(f"initial_intrinsics must be [fx, fy, u0, v0], got shape {k0.shape}")
+    if k0 is not None and not is_traced(k0) and k0.shape != (4,):
+        raise CamobsInputError(f"initial_intrinsics must be [fx, fy, u0, v0], got shape {k0.shape}")
     return _fit(model, k0, tracks.image_size, max_steps, rtol, atol)
 
 

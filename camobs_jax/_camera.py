@@ -18,10 +18,13 @@ def intrinsic_matrix(k: Float[Array, "4"]) -> Float[Array, "3 3"]:
     return jnp.array([[fx, zero, u0], [zero, fy, v0], [zero, zero, one]])
 
 
-def project(k: Float[Array, "4"], m: Float[Array, "3"]) -> Float[Array, "2"]:
-    """Pinhole projection p = A m / Z (eq 6); returns the inhomogeneous (px, py)."""
-    ph = intrinsic_matrix(k) @ m / m[2]
-    return ph[:2]
+def project(k: Float[Array, "*batch 4"], m: Float[Array, "*batch 3"]) -> Float[Array, "*batch 2"]:
+    """Pinhole projection p = A m / Z (eq 6); returns the inhomogeneous (px, py).
+
+    Written out (A m / Z = (fx X/Z + u0, fy Y/Z + v0)) so that it broadcasts over any
+    leading axes of ``k`` and ``m`` (give them the same rank)."""
+    z = m[..., 2]
+    return jnp.stack([k[..., 0] * m[..., 0] / z + k[..., 2], k[..., 1] * m[..., 1] / z + k[..., 3]], axis=-1)
 
 
 def back_project(k: Float[Array, "4"], p: Float[Array, "2"]) -> Float[Array, "3"]:

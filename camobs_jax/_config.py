@@ -1,338 +1,357 @@
-"""TOML run configurations ↔ the toolkit's values, with validation.
+"""Run configurations: TOML tables parsed once into frozen, typed values.
 
-A config has the tables [camera] (+ [camera.ramp]), [motion], [scene], [noise] and
-[observer]; every key is documented in README.md. Unknown keys are errors."""
+A config has the tables ``[camera]`` (+ ``[camera.ramp]``), ``[motion]``,
+``[scene]``, ``[noise]`` and ``[observer]``; every key is documented in README.md
+(the table there is generated from the declarations below: ``config_reference``).
+Where a key selects a variant the table parses into one of several types:
+``[motion] profile``, ``[scene]`` (``points`` or ``n_points``), ``[noise] kind``,
+``[observer] kind`` (any registered estimator) and, for the paper's observer,
+``[observer] gains``. Unknown keys, and keys of another variant, are errors."""
+
+from __future__ import annotations
 
 import dataclasses
 import tomllib
-from typing import Any
 
-import jax
-import jax.numpy as jnp
 import numpy as np
 
+from . import _paper
 from ._errors import CamobsInputError
-from ._estimators import AbstractEstimator, Fang2011Observer
-from ._gains import PAPER_K_OUTPUT, PAPER_K_PARAM, RECOMMENDED_K_OUTPUT, RECOMMENDED_RATE, gramian_gain
-from ._measurements import (
-    GaussianNoise,
-    LowPassFilter,
-    Measurements,
-    NoNoise,
-    PaperGlobalNoise,
-    StepNoise,
-    measure,
-)
-from ._motion import (
-    ConstantIntrinsics,
-    MultisineAngularVelocity,
-    PaperAngularVelocity,
-    RampIntrinsics,
-    SampledAngularVelocity,
-)
-from ._simulate import Scenario, check_scenario, random_scene
-
-_KEYS = {
-    "camera": {"fx", "fy", "u0", "v0", "width", "height", "ramp"},
-    "camera.ramp": {"start", "stop", "rate"},
-    "motion": {"profile", "duration", "fps", "amplitude", "frequency", "phase", "t", "omega"},
-    "scene": {"points", "n_points", "seed", "region", "depth"},
-    "noise": {"kind", "std", "variance", "time", "seed", "filter_hz", "gyro_std"},
-    "observer": {"initial", "k_output", "k_param", "lambda_matrix", "gains", "rate", "k",
-                 "gain_scale", "substeps", "interpolation"},
-}
-_TOP = {"camera", "motion", "scene", "noise", "observer"}
-_NOISE_KINDS = ("off", "paper", "step", "gaussian")
-_PROFILES = ("paper", "multisine", "samples")
+from ._estimators import DEFAULT_KIND, KINDS, EstimatorOptions, Intrinsics
+from ._options import table, Options, Variants, as_doc, fail, option, parse_options, variants
 
 
-def _err(msg):
-    raise CamobsInputError(msg)
+# --- [camera] ---
+
+@table
+class RampOptions(Options):
+    """Eq 29: each intrinsic grows at ``rate`` px/s between ``start`` and ``stop``."""
+
+    start: float = option(_paper.RAMP_START, unit="s", doc="ramp start")
+    stop: float = option(_paper.RAMP_STOP, unit="s", doc="ramp stop")
+    rate: np.ndarray = option([_paper.RAMP_RATE] * 4, shape=(4,), unit="px/s",
+                              doc="one number for all, or { fx, fy, u0, v0 } (missing = 0)")
+
+    def check(self, where):
+        if not self.stop > self.start:
+            fail(where, "stop", f"({self.stop:g} s) must be after start ({self.start:g} s)")
 
 
-def _check_keys(table: dict, name: str, allowed: set) -> None:
-    if not isinstance(table, dict):
-        _err(f"[{name}] must be a table")
-    unknown = sorted(set(table) - allowed)
-    if unknown:
-        _err(f"unknown key(s) in [{name}]: {', '.join(unknown)} (allowed: {', '.join(sorted(allowed))})")
+def _ramp_table(table):
+    """``rate`` may be one number or a table { fx, fy, u0, v0 }."""
+    rate = table.get("rate")
+    if isinstance(rate, dict):
+        unknown = sorted(set(rate) - {"fx", "fy", "u0", "v0"})
+        if unknown:
+            fail("camera.ramp", "rate", f"unknown key(s) {', '.join(unknown)} (allowed: fx, fy, u0, v0)")
+        return dict(table, rate=[rate.get(n, 0.0) for n in ("fx", "fy", "u0", "v0")])
+    if isinstance(rate, (int, float)) and not isinstance(rate, bool):
+        return dict(table, rate=[rate] * 4)
+    return table
 
 
-def _num(table, key, name, default=None, *, positive=False):
-    if key not in table:
-        if default is None:
-            _err(f"[{name}] is missing required key '{key}'")
-        return float(default)
-    v = table[key]
-    if isinstance(v, bool) or not isinstance(v, (int, float)):
-        _err(f"[{name}] {key} must be a number, got {v!r}")
-    if not np.isfinite(v) or (positive and v <= 0):
-        _err(f"[{name}] {key} must be {'positive' if positive else 'finite'}, got {v!r}")
-    return float(v)
+@table
+class CameraOptions(Options):
+    fx: float = option(lo=0, lo_open=True, unit="px", doc="true focal length along x at t = 0")
+    fy: float = option(lo=0, lo_open=True, unit="px", doc="true focal length along y at t = 0")
+    u0: float = option(unit="px", doc="true principal point, x")
+    v0: float = option(unit="px", doc="true principal point, y")
+    width: int = option(_paper.IMAGE_SIZE[0], lo=1, traced=False, unit="px", doc="image width")
+    height: int = option(_paper.IMAGE_SIZE[1], lo=1, traced=False, unit="px", doc="image height")
+    ramp: RampOptions | None = option(None, doc="the eq 29 ramp ([camera.ramp] table)")
+
+    @property
+    def image_size(self) -> tuple[int, int]:
+        return (self.width, self.height)
+
+    def intrinsics(self):
+        import jax.numpy as jnp
+
+        return jnp.stack([jnp.asarray(v, float) for v in (self.fx, self.fy, self.u0, self.v0)])
 
 
-def _array(v, name, shape=None):
-    try:
-        a = np.asarray(v, dtype=float)
-    except (TypeError, ValueError):
-        _err(f"{name} must be numeric, got {v!r}")
-    if shape is not None and a.shape != shape:
-        _err(f"{name} must have shape {shape}, got {a.shape}")
-    if not np.all(np.isfinite(a)):
-        _err(f"{name} has non-finite values")
-    return a
+# --- [motion] ---
+
+@table
+class _Motion(Options):
+    duration: float = option(_paper.DURATION, lo=0, lo_open=True, traced=False, unit="s", doc="run length")
+    fps: float = option(_paper.FPS, lo=0, lo_open=True, traced=False, unit="1/s", doc="frame rate")
+
+    @property
+    def n_frames(self) -> int:
+        return int(round(self.duration * self.fps)) + 1
 
 
-@dataclasses.dataclass(frozen=True)
-class RunConfig:
-    """A validated configuration (plain Python/NumPy values, host side)."""
+@table
+class PaperMotion(_Motion):
+    """Eq 27 times ``amplitude``."""
 
-    intrinsics: np.ndarray               # [fx, fy, u0, v0] at t = 0
-    image_size: tuple[int, int]
-    ramp: dict | None                    # {"start", "stop", "rate" (4,)}
-    motion: dict                         # profile and its parameters
-    duration: float
-    fps: float
-    scene: dict                          # {"points"} or {"n_points", "seed", ...}
-    noise: dict                          # {"kind", ...}
-    observer: dict
-    raw: dict = dataclasses.field(repr=False, default_factory=dict)
+    TAG = "paper"
+    amplitude: float = option(1.0, lo=0, lo_open=True, doc="scale on eq 27")
+
+
+@table
+class MultisineMotion(_Motion):
+    """ω_a(t) = Σ_j amplitude[a, j] sin(2π frequency[a, j] t + phase[a, j]); 2 rows
+    (ωx, ωy; ωz = 0) or 3."""
+
+    TAG = "multisine"
+    amplitude: np.ndarray = option(shape=("2|3", "J"), unit="rad/s", doc="2 x J or 3 x J amplitudes")
+    frequency: np.ndarray = option(shape=("2|3", "J"), traced=False, unit="Hz", doc="same shape")
+    phase: np.ndarray | None = option(None, shape=("2|3", "J"), traced=False, unit="rad", doc="same shape (0)")
+
+    def check(self, where):
+        if np.shape(self.amplitude)[0] not in (2, 3):
+            fail(where, "amplitude", f"must be a 2 x J or 3 x J nested list, got shape {np.shape(self.amplitude)}")
+        for key in ("frequency", "phase"):
+            v = getattr(self, key)
+            if v is not None and np.shape(v) != np.shape(self.amplitude):
+                fail(where, key, f"must have the shape of amplitude {np.shape(self.amplitude)}, got {np.shape(v)}")
+
+
+@table
+class SampledMotion(_Motion):
+    """Rates at given times, linearly interpolated (held outside)."""
+
+    TAG = "samples"
+    t: np.ndarray = option(shape=("S",), traced=False, unit="s", doc="sample times")
+    omega: np.ndarray = option(shape=("S", "2|3"), unit="rad/s", doc="S x 2 or S x 3 rates")
+
+    def check(self, where):
+        if np.shape(self.omega) != (np.shape(self.t)[0], np.shape(self.omega)[1]) or np.shape(self.omega)[1] not in (2, 3):
+            fail(where, "omega", f"must be S x 2 or S x 3 with S = len(t), got {np.shape(self.omega)}")
+        if not np.all(np.diff(self.t) > 0):
+            fail(where, "t", "must be strictly increasing")
+
+
+MOTIONS = Variants("profile", (PaperMotion, MultisineMotion, SampledMotion), default="paper")
+
+
+# --- [scene] ---
+
+@table
+class ExplicitScene(Options):
+    TAG = "points"
+    points: np.ndarray = option(shape=("N", 3), traced=False, unit="m", doc="camera-frame points at t = 0")
 
     @property
     def n_points(self) -> int:
-        s = self.scene
-        return len(s["points"]) if "points" in s else int(s["n_points"])
+        return int(np.shape(self.points)[0])
+
+    def check(self, where):
+        if self.n_points < 4:
+            fail(where, "points", f"Assumption 1 violated: need N >= 4 feature points, got N = {self.n_points}")
+        if np.any(np.asarray(self.points)[:, 2] <= 0):
+            fail(where, "points", "every point must lie in front of the camera (Z > 0) at t = 0")
+
+
+@table
+class RandomScene(Options):
+    TAG = "random"
+    n_points: int = option(lo=4, traced=False, why="Assumption 1 needs N >= 4 feature points",
+                           doc="a random scene that satisfies Assumption 1 and stays in view")
+    seed: int = option(0, lo=0, doc="PRNG seed of the scene")
+    region: float = option(0.4, lo=0, lo_open=True, hi=1, doc="fraction of the image the t = 0 pixels cover")
+    depth: np.ndarray = option([2.0, 5.0], shape=(2,), lo=0, lo_open=True, traced=False, unit="m",
+                               doc="depth range")
+
+    def check(self, where):
+        if not self.depth[1] >= self.depth[0]:
+            fail(where, "depth", f"must be [near, far] with far >= near, got {self.depth.tolist()}")
+
+
+def _scene_kind(table, where):
+    if ("points" in table) == ("n_points" in table):
+        fail(where, None, "needs exactly one of 'points' or 'n_points'")
+    return "points" if "points" in table else "random"
+
+
+SCENES = Variants(None, (ExplicitScene, RandomScene), select=_scene_kind)
+
+
+# --- [noise] ---
+
+@table
+class _Noise(Options):
+    seed: int = option(0, lo=0, doc="PRNG seed of the noise")
+    gyro_std: float = option(0.0, lo=0, unit="rad/s", doc="white gyro noise on ωx, ωy, per sample")
+    filter_hz: float = option(0.0, lo=0, traced=False, unit="Hz",
+                              doc="causal 2nd-order low-pass on pixels and gyro alike; 0 = off")
+
+
+@table
+class NoNoiseOptions(_Noise):
+    TAG = "off"
+
+
+@table
+class PaperNoiseOptions(_Noise):
+    """Experiment 1: variance on x of odd and y of even points, then the filter."""
+
+    TAG = "paper"
+    variance: float = option(_paper.EXP1_VARIANCE, lo=0, lo_open=True, unit="px²", doc="pixel-noise variance")
+    filter_hz: float = option(_paper.EXP1_FILTER_HZ, lo=0, traced=False, unit="Hz",
+                              doc="causal 2nd-order low-pass on pixels and gyro alike; 0 = off")
+
+
+@table
+class StepNoiseOptions(_Noise):
+    """Experiment 2: one frame of noise."""
+
+    TAG = "step"
+    std: float = option(_paper.EXP2_STD, lo=0, unit="px", doc="std of the disturbed frame")
+    time: float = option(_paper.EXP2_TIME, traced=False, unit="s", doc="time of the disturbed frame")
+
+
+@table
+class GaussianNoiseOptions(_Noise):
+    """White noise on every coordinate of every frame."""
+
+    TAG = "gaussian"
+    std: float = option(lo=0, unit="px", doc="pixel-noise std")
+
+
+NOISES = Variants("kind", (NoNoiseOptions, PaperNoiseOptions, StepNoiseOptions, GaussianNoiseOptions), default="off")
+OBSERVERS = Variants("kind", tuple(KINDS.values()), default=DEFAULT_KIND)
+
+
+@table
+class RunConfig(Options):
+    """A validated configuration: one frozen value per table."""
+
+    camera: CameraOptions = option(doc="[camera]")
+    motion: _Motion = variants(MOTIONS, default=PaperMotion())
+    scene: ExplicitScene | RandomScene = variants(SCENES)
+    noise: _Noise = variants(NOISES, default=NoNoiseOptions())
+    observer: EstimatorOptions = variants(OBSERVERS, default=KINDS[DEFAULT_KIND]())
+
+    @property
+    def n_points(self) -> int:
+        return self.scene.n_points
+
+    @property
+    def image_size(self) -> tuple[int, int]:
+        return self.camera.image_size
+
+    def check(self, where):
+        self.observer.check_points(self.n_points, "observer")
+
+    def to_doc(self) -> dict:
+        return as_doc(self)
 
 
 def parse_config(doc: dict) -> RunConfig:
-    """Validate a config mapping (as read from TOML)."""
-    _check_keys(doc, "top level", _TOP)
-    cam = doc.get("camera")
-    if cam is None:
-        _err("missing [camera] table")
-    _check_keys(cam, "camera", _KEYS["camera"])
-    k = np.array([_num(cam, n, "camera", positive=n in ("fx", "fy")) for n in ("fx", "fy", "u0", "v0")])
-    width = int(_num(cam, "width", "camera", 780, positive=True))
-    height = int(_num(cam, "height", "camera", 582, positive=True))
-    ramp = None
-    if "ramp" in cam:
-        r = cam["ramp"]
-        _check_keys(r, "camera.ramp", _KEYS["camera.ramp"])
-        rate = r.get("rate", 6.0)
-        if isinstance(rate, dict):
-            _check_keys(rate, "camera.ramp.rate", {"fx", "fy", "u0", "v0"})
-            rate = [rate.get(n, 0.0) for n in ("fx", "fy", "u0", "v0")]
-        elif isinstance(rate, (int, float)) and not isinstance(rate, bool):
-            rate = [rate] * 4
-        rate = _array(rate, "[camera.ramp] rate", (4,))
-        start = _num(r, "start", "camera.ramp", 6.0)
-        stop = _num(r, "stop", "camera.ramp", 10.0)
-        if stop <= start:
-            _err(f"[camera.ramp] stop ({stop}) must be after start ({start})")
-        ramp = {"start": start, "stop": stop, "rate": rate}
-
-    mot = doc.get("motion", {})
-    _check_keys(mot, "motion", _KEYS["motion"])
-    profile = mot.get("profile", "paper")
-    if profile not in _PROFILES:
-        _err(f"[motion] profile must be one of {_PROFILES}, got {profile!r}")
-    duration = _num(mot, "duration", "motion", 10.0, positive=True)
-    fps = _num(mot, "fps", "motion", 30.0, positive=True)
-    motion = {"profile": profile}
-    if profile == "paper":
-        motion["amplitude"] = _num(mot, "amplitude", "motion", 1.0, positive=True)
-    elif profile == "multisine":
-        for key in ("amplitude", "frequency"):
-            if key not in mot:
-                _err(f"[motion] profile 'multisine' needs '{key}' (3 x J nested list, rad/s and Hz)")
-        amp = _array(mot["amplitude"], "[motion] amplitude")
-        if amp.ndim != 2 or amp.shape[0] not in (2, 3):
-            _err(f"[motion] amplitude must be a 2 x J or 3 x J nested list, got shape {amp.shape}")
-        freq = _array(mot["frequency"], "[motion] frequency", amp.shape)
-        phase = _array(mot.get("phase", np.zeros(amp.shape)), "[motion] phase", amp.shape)
-        pad = ((0, 3 - amp.shape[0]), (0, 0))
-        motion.update(amplitude=np.pad(amp, pad), frequency=np.pad(freq, pad), phase=np.pad(phase, pad))
-    else:
-        if "t" not in mot or "omega" not in mot:
-            _err("[motion] profile 'samples' needs 't' (S,) and 'omega' (S x 2 or S x 3, rad/s)")
-        motion.update(t=_array(mot["t"], "[motion] t"), omega=_array(mot["omega"], "[motion] omega"))
-        if motion["omega"].ndim != 2 or motion["omega"].shape != (motion["t"].shape[0], motion["omega"].shape[1]) \
-                or motion["omega"].shape[1] not in (2, 3):
-            _err(f"[motion] omega must be S x 2 or S x 3 with S = len(t), got {motion['omega'].shape}")
-        if not np.all(np.diff(motion["t"]) > 0):
-            _err("[motion] t must be strictly increasing")
-
-    sc = doc.get("scene")
-    if sc is None:
-        _err("missing [scene] table (give points = [[X, Y, Z], ...] or n_points)")
-    _check_keys(sc, "scene", _KEYS["scene"])
-    if ("points" in sc) == ("n_points" in sc):
-        _err("[scene] needs exactly one of 'points' or 'n_points'")
-    if "points" in sc:
-        pts = _array(sc["points"], "[scene] points")
-        if pts.ndim != 2 or pts.shape[1] != 3:
-            _err(f"[scene] points must be a list of [X, Y, Z], got shape {pts.shape}")
-        scene = {"points": pts}
-    else:
-        n = sc["n_points"]
-        if isinstance(n, bool) or not isinstance(n, int):
-            _err(f"[scene] n_points must be an integer, got {n!r}")
-        depth = _array(sc.get("depth", [2.0, 5.0]), "[scene] depth", (2,))
-        scene = {"n_points": n, "seed": int(sc.get("seed", 0)),
-                 "region": _num(sc, "region", "scene", 0.4, positive=True), "depth": depth}
-    n_points = len(scene["points"]) if "points" in scene else scene["n_points"]
-    if n_points < 4:
-        _err(f"Assumption 1 violated: need N >= 4 feature points, got N = {n_points}")
-
-    nz = doc.get("noise", {"kind": "off"})
-    _check_keys(nz, "noise", _KEYS["noise"])
-    kind = nz.get("kind", "off")
-    if kind not in _NOISE_KINDS:
-        _err(f"[noise] kind must be one of {_NOISE_KINDS}, got {kind!r}")
-    noise = {"kind": kind, "seed": int(nz.get("seed", 0)),
-             "gyro_std": _num(nz, "gyro_std", "noise", 0.0)}
-    if noise["gyro_std"] < 0:
-        _err("[noise] gyro_std must be >= 0")
-    if kind == "paper":
-        noise["variance"] = _num(nz, "variance", "noise", 0.1, positive=True)
-    if kind in ("gaussian", "step"):
-        noise["std"] = _num(nz, "std", "noise", 3.0 if kind == "step" else None)
-        if noise["std"] < 0:
-            _err("[noise] std must be >= 0")
-    if kind == "step":
-        noise["time"] = _num(nz, "time", "noise", 6.0)
-    noise["filter_hz"] = _num(nz, "filter_hz", "noise", 5.0 if kind == "paper" else 0.0)
-    if noise["filter_hz"] < 0:
-        _err("[noise] filter_hz must be >= 0 (0 disables the filter)")
-
-    ob = doc.get("observer", {})
-    _check_keys(ob, "observer", _KEYS["observer"])
-    init = ob.get("initial", {"fx": 500.0, "fy": 510.0, "u0": 400.0, "v0": 300.0})
-    _check_keys(init, "observer.initial", {"fx", "fy", "u0", "v0"})
-    initial = np.array([_num(init, n, "observer.initial", positive=n in ("fx", "fy"))
-                        for n in ("fx", "fy", "u0", "v0")])
-    obs = {"initial": initial,
-           "gain_scale": _num(ob, "gain_scale", "observer", 1.0, positive=True),
-           "substeps": int(_num(ob, "substeps", "observer", 10, positive=True)),
-           "interpolation": ob.get("interpolation", "linear")}
-    if obs["interpolation"] not in ("linear", "cubic"):
-        _err(f"[observer] interpolation must be 'linear' or 'cubic', got {obs['interpolation']!r}")
-    gains = ob.get("gains", "recommended" if not ({"k_param", "lambda_matrix"} & set(ob)) else "explicit")
-    if gains not in ("paper", "recommended", "explicit"):
-        _err(f"[observer] gains must be 'paper', 'recommended' or omitted, got {gains!r}")
-    if "k_param" in ob and "lambda_matrix" in ob:
-        _err("[observer] give either k_param (diagonal Λ) or lambda_matrix, not both")
-    m = 2 * n_points - 2
-    if "k_output" in ob:
-        ko = _array(ob["k_output"], "[observer] k_output")
-        if ko.shape != (m,):
-            _err(f"[observer] k_output needs 2N-2 = {m} values for N = {n_points} points, got {ko.size}")
-    else:
-        ko = np.full(m, float(ob.get("k", PAPER_K_OUTPUT if gains == "paper" else RECOMMENDED_K_OUTPUT)))
-    if np.any(ko <= 0):
-        _err(f"[observer] output gains k_output must be positive, got {ko.tolist()}")
-    obs["k_output"] = ko
-    if gains == "explicit":
-        if "k_param" in ob:
-            kp = _array(ob["k_param"], "[observer] k_param")
-            if kp.shape != (6,):
-                _err(f"[observer] k_param needs 6 values, got {kp.size}")
-            if np.any(kp <= 0):
-                _err(f"[observer] parameter gains k_param must be positive, got {kp.tolist()}")
-            lam = np.diag(kp)
-        else:
-            lam = _array(ob["lambda_matrix"], "[observer] lambda_matrix", (6, 6))
-            if not np.allclose(lam, lam.T, rtol=1e-10, atol=0):
-                _err("[observer] lambda_matrix must be symmetric")
-            if np.linalg.eigvalsh(lam).min() <= 0:
-                _err("[observer] lambda_matrix must be positive definite")
-        obs["lambda"] = lam
-    elif gains == "paper":
-        obs["lambda"] = np.diag(PAPER_K_PARAM)
-    else:
-        obs["rate"] = _num(ob, "rate", "observer", RECOMMENDED_RATE, positive=True)
-    obs["gains"] = gains
-    return RunConfig(k, (width, height), ramp, motion, duration, fps, scene, noise, obs, doc)
+    """Validate a config mapping (as read from TOML) in one pass."""
+    if not isinstance(doc, dict):
+        raise CamobsInputError("a config must be a table")
+    unknown = sorted(set(doc) - {"camera", "motion", "scene", "noise", "observer"})
+    if unknown:
+        raise CamobsInputError(f"unknown table(s) or key(s) at the top level: {', '.join(unknown)} "
+                               "(allowed: camera, motion, scene, noise, observer)")
+    if "camera" not in doc:
+        raise CamobsInputError("missing [camera] table (fx, fy, u0, v0)")
+    if "scene" not in doc:
+        raise CamobsInputError("missing [scene] table (give points = [[X, Y, Z], ...] or n_points)")
+    doc = dict(doc)
+    cam = doc["camera"]
+    if isinstance(cam, dict) and isinstance(cam.get("ramp"), dict):
+        doc["camera"] = dict(cam, ramp=_ramp_table(cam["ramp"]))
+    return parse_options(RunConfig, doc, "")
 
 
 def read_toml(path) -> dict:
-    """A TOML file as a dict; a syntax error names the file."""
+    """A TOML file as a dict; a missing file or a syntax error names the file."""
     try:
         with open(path, "rb") as f:
             return tomllib.load(f)
+    except FileNotFoundError:
+        raise CamobsInputError(f"{path}: no such file") from None
     except tomllib.TOMLDecodeError as e:
-        _err(f"{path}: not valid TOML: {e}")
+        raise CamobsInputError(f"{path}: not valid TOML: {e}") from None
 
 
 def load_config(path) -> RunConfig:
     return parse_config(read_toml(path))
 
 
-# --- builders: config -> values (array leaves may be overridden for sweeps) ---
-
-def build_omega(cfg: RunConfig, amplitude: Any = None):
-    m = cfg.motion
-    if m["profile"] == "paper":
-        return PaperAngularVelocity(m["amplitude"] if amplitude is None else amplitude)
-    if m["profile"] == "multisine":
-        scale = 1.0 if amplitude is None else amplitude
-        return MultisineAngularVelocity(scale * jnp.asarray(m["amplitude"]), jnp.asarray(m["frequency"]),
-                                        jnp.asarray(m["phase"]))
-    om = jnp.asarray(m["omega"]) * (1.0 if amplitude is None else amplitude)
-    return SampledAngularVelocity(m["t"], om)
-
-
-def build_intrinsics_schedule(cfg: RunConfig):
-    k = jnp.asarray(cfg.intrinsics)
-    if cfg.ramp is None:
-        return ConstantIntrinsics(k)
-    return RampIntrinsics(k, jnp.asarray(cfg.ramp["rate"]), cfg.ramp["start"], cfg.ramp["stop"])
-
-
-def build_scenario(cfg: RunConfig, *, key=None, amplitude=None, check: bool = True) -> Scenario:
-    """The scenario; a random scene (``n_points``) draws from ``key`` or the config seed."""
-    omega = build_omega(cfg, amplitude)
-    sched = build_intrinsics_schedule(cfg)
-    if "points" in cfg.scene:
-        pts = jnp.asarray(cfg.scene["points"])
-        sc = Scenario(sched, omega, pts, cfg.image_size, cfg.fps, cfg.duration)
-        if check:
-            check_scenario(sc)
-        return sc
-    n = cfg.scene["n_points"]
-    sc = Scenario(sched, omega, jnp.zeros((n, 3)), cfg.image_size, cfg.fps, cfg.duration)
-    key = jax.random.PRNGKey(cfg.scene["seed"]) if key is None else key
-    pts, ok = random_scene(key, sc, n, region=cfg.scene["region"],
-                           depth_range=tuple(float(d) for d in cfg.scene["depth"]))
-    if check and not bool(ok):
-        _err(f"no random scene of {n} points stays in the {cfg.image_size[0]}x{cfg.image_size[1]} image "
-             "for the whole run; reduce [motion] amplitude or [scene] region")
-    return Scenario(sched, omega, pts, cfg.image_size, cfg.fps, cfg.duration)
-
-
-def noise_model(cfg: RunConfig, std=None):
-    nz = cfg.noise
-    if nz["kind"] == "off":
-        return NoNoise()
-    if nz["kind"] == "paper":
-        return PaperGlobalNoise(nz["variance"] if std is None else std**2)
-    if nz["kind"] == "gaussian":
-        return GaussianNoise(nz["std"] if std is None else std)
-    return StepNoise(nz["time"], nz["std"] if std is None else std)
-
-
-def build_measurements(cfg: RunConfig, truth, *, key=None, std=None) -> Measurements:
-    nz = cfg.noise
-    key = jax.random.PRNGKey(nz["seed"]) if key is None else key
-    filt = LowPassFilter(nz["filter_hz"]) if nz["filter_hz"] > 0 else None
-    return measure(truth, key, pixel_noise=noise_model(cfg, std), gyro_std=nz["gyro_std"], filter=filt)
-
-
-def build_estimator(cfg: RunConfig, meas: Measurements, *, gain_scale=None) -> AbstractEstimator:
-    ob = cfg.observer
-    scale = ob["gain_scale"] if gain_scale is None else gain_scale
-    if ob["gains"] == "recommended":
-        lam = gramian_gain(meas, jnp.asarray(ob["initial"]), ob["rate"] * float(np.mean(ob["k_output"])))
+def _default_text(f) -> str:
+    if f.default is not dataclasses.MISSING:
+        v = f.default
+    elif f.default_factory is not dataclasses.MISSING:
+        v = f.default_factory()
     else:
-        lam = jnp.asarray(ob["lambda"])
-    return Fang2011Observer(jnp.asarray(ob["k_output"]), scale * lam)
+        return "required"
+    if v is None:
+        return "—"
+    if isinstance(v, np.ndarray):
+        v = v.tolist()
+    if dataclasses.is_dataclass(v):
+        v = as_doc(v)
+        return "{ " + ", ".join(f"{k} = {x:g}" for k, x in v.items()) + " }"
+    if isinstance(v, str):
+        return f'`"{v}"`'
+    if isinstance(v, float):
+        return f"{v:g}"
+    return f"`{v}`"
+
+
+def config_reference() -> str:
+    """The README's table of every config key, generated from the declarations: the
+    keys every variant of a table shares once, then each variant's own keys (and the
+    shared keys whose default it changes), with unit, meaning, default and whether a
+    sweep vmaps it (``value``) or compiles each value apart (``static``)."""
+    from ._options import _base_type
+
+    rows = ["| table | key | applies to | meaning | unit | default | sweep axis |", "|---|---|---|---|---|---|---|"]
+
+    def fields(cls):
+        hints = typing_hints(cls)
+        for f in dataclasses.fields(cls):
+            base, _ = _base_type(hints[f.name])
+            if f.metadata.get("variants") is None and not (isinstance(base, type) and issubclass(base, Options)):
+                yield f
+
+    def emit(table, cls, where, base=None):
+        shared = {f.name: _default_text(f) for f in fields(base)} if base is not None else {}
+        for f in fields(cls):
+            if f.name in shared and shared[f.name] == _default_text(f):
+                continue
+            m = f.metadata
+            rows.append(f"| `[{table}]` | `{f.name}` | {where} | {m.get('doc', '')} | {m.get('unit', '')} | "
+                        f"{_default_text(f)} | {'value' if m.get('traced', True) else 'static'} |")
+
+    def common(classes):
+        bases = [b for b in classes[0].__mro__[1:] if isinstance(b, type) and issubclass(b, Options)
+                 and b is not Options and all(issubclass(c, b) for c in classes)]
+        return bases[0] if bases else None
+
+    emit("camera", CameraOptions, "")
+    emit("camera.ramp", RampOptions, "")
+    for spec, table in ((MOTIONS, "motion"), (SCENES, "scene"), (NOISES, "noise"), (OBSERVERS, "observer")):
+        base = common(spec.classes)
+        if spec.tag:
+            rows.append(f"| `[{table}]` | `{spec.tag}` | | selects the variant: "
+                        + ", ".join(f'`"{c.TAG}"`' for c in spec.classes) + f" | | `\"{spec.default}\"` | static |")
+        if base is not None:
+            emit(table, base, "every " + (f"`{spec.tag}`" if spec.tag else "kind"))
+            if table == "observer":
+                emit("observer.initial", Intrinsics, "every `kind`")
+        for cls in spec.classes:
+            emit(table, cls, f"`{spec.tag} = \"{cls.TAG}\"`" if spec.tag else f"{cls.TAG} scene", base)
+            for f in dataclasses.fields(cls):
+                sub = f.metadata.get("variants")
+                if sub is not None and sub.flatten:
+                    gbase = common(sub.classes)
+                    rows.append(f"| `[{table}]` | `{sub.tag}` | `{spec.tag} = \"{cls.TAG}\"` | selects the gain design: "
+                                + ", ".join(f'`"{g.TAG}"`' for g in sub.classes)
+                                + f" (`explicit` is implied by `k_param` or `lambda_matrix`) | | `\"{sub.default}\"` | static |")
+                    emit(table, gbase, f"`{spec.tag} = \"{cls.TAG}\"`, every `{sub.tag}`")
+                    for g in sub.classes:
+                        emit(table, g, f"`{spec.tag} = \"{cls.TAG}\"`, `{sub.tag} = \"{g.TAG}\"`", gbase)
+    return "\n".join(rows)
+
+
+def typing_hints(cls) -> dict:
+    import typing
+
+    return typing.get_type_hints(cls)

@@ -15,7 +15,8 @@ import jax.numpy as jnp
 from jaxtyping import Array, Float
 
 from ._batch import DEFAULT_SUBSTEPS, ReprojectionModel, gauss_newton_covariance, initial_bearings
-from ._io import Tracks
+from ._errors import CamobsInputError
+from ._recording import Recording
 from ._simulate import Scenario, simulate_truth
 
 
@@ -31,16 +32,6 @@ class CRLBResult(eqx.Module):
     parameters: Float[Array, " P"]
 
 
-def tracks_from_truth(truth, has_omega_z: bool = False) -> Tracks:
-    """Noise-free tracks of a :class:`Truth` (mask = visibility). The rotations use
-    the true ω including its ωz; ``has_omega_z`` only labels whether the gyro is
-    taken to measure ωz (then a bias estimate has a z component), matching
-    ``tracks_from_measurements(measure(truth))`` by default."""
-    pixels = jnp.where(truth.visible[..., None], truth.pixels, 0.0)
-    ids = jnp.arange(pixels.shape[-2])
-    return Tracks(truth.ts, truth.omega, pixels, truth.visible, ids, truth.image_size, has_omega_z)
-
-
 @eqx.filter_jit
 def _crlb(model: ReprojectionModel, x: Float[Array, " P"], pixel_std) -> CRLBResult:
     jac = model.jacobian(x)
@@ -51,7 +42,7 @@ def _crlb(model: ReprojectionModel, x: Float[Array, " P"], pixel_std) -> CRLBRes
 
 
 def crlb(
-    source: Scenario | Tracks,
+    source: Scenario | Recording,
     pixel_std: float | Float[Array, ""],
     *,
     intrinsics: Float[Array, "4"] | None = None,
@@ -64,7 +55,7 @@ def crlb(
     - ``source`` a :class:`Scenario`: its noise-free truth (all frames, visible points)
       at its intrinsics at t = 0 (a time-varying schedule is not modelled), with the
       true bearings of its points.
-    - ``source`` :class:`Tracks`: evaluated at ``intrinsics`` (required; e.g. a batch
+    - ``source`` :class:`Recording`: evaluated at ``intrinsics`` (required; e.g. a batch
       estimate) and ``bearings`` (default: the first observation of each track
       back-projected with ``intrinsics``, exact on noise-free tracks).
 
@@ -73,14 +64,14 @@ def crlb(
     Jit/vmap friendly: ``eqx.filter_vmap(lambda s: crlb(s, 0.316))(scenarios)``."""
     if isinstance(source, Scenario):
         truth = simulate_truth(source)
-        tracks = tracks_from_truth(truth)
+        tracks = truth.recording()
         k = source.intrinsics(truth.ts[0]) if intrinsics is None else jnp.asarray(intrinsics, float)
-    elif isinstance(source, Tracks):
+    elif isinstance(source, Recording):
         if intrinsics is None:
-            raise ValueError("crlb on tracks needs intrinsics= (the point to evaluate the bound at)")
+            raise CamobsInputError("crlb on a recording needs intrinsics= (the point to evaluate the bound at)")
         tracks, k = source, jnp.asarray(intrinsics, float)
     else:
-        raise TypeError(f"crlb needs a Scenario or Tracks, got {type(source).__name__}")
+        raise CamobsInputError(f"crlb needs a Scenario or a Recording, got {type(source).__name__}")
     n_bias = (3 if tracks.has_omega_z else 2) if estimate_gyro_bias else 0
     model = ReprojectionModel.from_tracks(tracks, n_bias, substeps)
     if bearings is None:

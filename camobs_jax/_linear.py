@@ -36,7 +36,7 @@ from jaxtyping import Array, Bool, Float, Int
 from ._batch import _lagrange_weights
 from ._camera import intrinsics_from_theta
 from ._errors import CamobsInputError
-from ._io import Tracks
+from ._recording import Recording
 from ._regressor import regressor
 
 DEFAULT_BANDWIDTH = 2.0  # λ, rad/s; see the docstring of calibrate_linear
@@ -103,8 +103,8 @@ def interval_integrals(ts, w, valid):
     trap = 0.5 * h[:, None, None, None] * (w[:-1] + w[1:])
     if n < 4:
         return trap
-    idx = jnp.clip(j - 1, 0, n - 4)[:, None] + jnp.arange(4)
-    t_eval = ts[:-1, None] + h[:, None] * _GAUSS_X
+    idx = jnp.clip(j - 1, 0, n - 4)[:, None] + jnp.arange(4)[None, :]
+    t_eval = ts[:-1, None] + h[:, None] * _GAUSS_X[None, :]
     basis = jax.vmap(_lagrange_weights)(ts[idx], t_eval)  # (T-1, 3, 4)
     quad = h[:, None] * jnp.einsum("g,kgi->ki", _GAUSS_W, basis)  # (T-1, 4)
     cubic = jnp.einsum("ki,kipac->kpac", quad, w[idx])
@@ -112,7 +112,7 @@ def interval_integrals(ts, w, valid):
     return jnp.where(ok[:, :, None, None], cubic, trap)
 
 
-def filtered_regression(tracks: Tracks, bandwidth, pairs: np.ndarray):
+def filtered_regression(tracks: Recording, bandwidth, pairs: np.ndarray):
     """Rows (lhs (T-1, P, 2), rhs (T-1, P, 2, C), weight (T-1, P)) of the filtered
     regression in the module docstring, one per frame after the first."""
     with_roll = tracks.has_omega_z
@@ -142,7 +142,7 @@ def filtered_regression(tracks: Tracks, bandwidth, pairs: np.ndarray):
 
 
 @eqx.filter_jit
-def _linear(tracks: Tracks, bandwidth, pairs: np.ndarray):
+def _linear(tracks: Recording, bandwidth, pairs: np.ndarray):
     lhs, rhs, weight = filtered_regression(tracks, bandwidth, pairs)
     n_cols = rhs.shape[-1]
     wt = weight.astype(float)[..., None]
@@ -151,7 +151,7 @@ def _linear(tracks: Tracks, bandwidth, pairs: np.ndarray):
     # Jacobi scaling: θ's columns differ by ~1e5 in raw pixels (cond ~1e9).
     d = jnp.sqrt(jnp.sum(a**2, axis=0))
     d = jnp.where(d > 0, d, 1.0)
-    a_aug = jnp.concatenate([a / d, np.sqrt(RIDGE) * jnp.eye(n_cols)])
+    a_aug = jnp.concatenate([a / d[None, :], np.sqrt(RIDGE) * jnp.eye(n_cols)])
     b_aug = jnp.concatenate([b, jnp.zeros(n_cols)])
     sol = lx.linear_solve(lx.MatrixLinearOperator(a_aug), b_aug, lx.QR(), throw=False)
     params = sol.value / d
@@ -164,7 +164,7 @@ def _linear(tracks: Tracks, bandwidth, pairs: np.ndarray):
     return LinearResult(k, theta, alt, roll, rms, n_rows, sol.result, valid)
 
 
-def calibrate_linear(tracks: Tracks, *, bandwidth: float | Float[Array, ""] = DEFAULT_BANDWIDTH) -> LinearResult:
+def calibrate_linear(tracks: Recording, *, bandwidth: float | Float[Array, ""] = DEFAULT_BANDWIDTH) -> LinearResult:
     """Closed-form intrinsics from the filtered regression of eq 14-15 (module
     docstring), solved by ``lineax.QR`` after Jacobi column scaling.
 
@@ -175,4 +175,4 @@ def calibrate_linear(tracks: Tracks, *, bandwidth: float | Float[Array, ""] = DE
     ``result.successful``."""
     if not isinstance(bandwidth, jax.core.Tracer) and not (np.isfinite(bandwidth) and float(bandwidth) > 0):
         raise CamobsInputError(f"bandwidth λ must be a finite number > 0 rad/s, got {bandwidth!r}")
-    return _linear(tracks, bandwidth, pair_indices(tracks.n_tracks))
+    return _linear(tracks, bandwidth, pair_indices(tracks.n_points))

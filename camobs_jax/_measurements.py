@@ -1,79 +1,18 @@
-"""What the observer sees: pixels sampled at the frame rate, the gyro, noise
-models (section 4's experiments 1 and 2, plain Gaussian) and the linear filter."""
+"""What the estimators see: the truth sampled as a camera and gyro would, with the
+noise models of section 4 (experiments 1 and 2, plain Gaussian), gyro noise and
+bias, and the paper's "linear filter". The result is a
+:class:`~camobs_jax._recording.Recording`, the same type recorded tracks load into."""
 
 import abc
 
 import equinox as eqx
 import jax
 import jax.numpy as jnp
-import numpy as np
-from jaxtyping import Array, Bool, Float
+from jaxtyping import Array, Float
 
-from ._errors import CamobsInputError
-from ._scene import check_assumption_1
+from . import _paper
+from ._recording import Recording
 from ._simulate import Truth
-
-
-class Measurements(eqx.Module):
-    """Sampled data: ``ts`` (T,), ``pixels`` (T, N, 2), ``omega`` (T, 2) = (ωx, ωy)
-    in rad/s, ``mask`` (T, N) true where a track is observed."""
-
-    ts: Float[Array, " T"]
-    pixels: Float[Array, "T N 2"]
-    omega: Float[Array, "T 2"]
-    mask: Bool[Array, "T N"]
-    image_size: tuple[int, int] = eqx.field(static=True, default=(780, 582))
-
-    @property
-    def n_points(self) -> int:
-        return self.pixels.shape[-2]
-
-
-# Rotation range (rad) below which an axis counts as not excited: at f ~ 1000 px it
-# moves the image by about 1 px, far too little to calibrate from.
-MIN_ROTATION_RANGE = 1e-3
-
-
-def check_excitation(ts, omega) -> None:
-    """Raise unless the camera both pans and tilts. In eq 15 the pan rate ωy
-    multiplies every column of θ1..θ3 (1/fx, u0/fx, v0/fx) and the tilt rate ωx every
-    column of θ4..θ6, so a missing axis leaves fx or fy unobservable (persistent
-    excitation, eq 23, fails). Measured by the range of the integrated angle."""
-    ts, omega = np.asarray(ts, float), np.asarray(omega, float)
-    angle = np.concatenate([np.zeros((1, 2)), np.cumsum(0.5 * (omega[1:, :2] + omega[:-1, :2])
-                                                        * np.diff(ts)[:, None], axis=0)])
-    span = angle.max(axis=0) - angle.min(axis=0)
-    for i, (axis, what) in enumerate((("x (tilt)", "fy"), ("y (pan)", "fx"))):
-        if not span[i] >= MIN_ROTATION_RANGE:
-            raise CamobsInputError(
-                f"no excitation: the camera rotates by only {span[i]:.2g} rad about {axis} over "
-                f"{ts[-1] - ts[0]:g} s (need >= {MIN_ROTATION_RANGE:g} rad); {what} is unobservable "
-                "without both pan and tilt motion")
-
-
-def validate_measurements(meas: Measurements) -> None:
-    """Host-side checks, each with its own message (shapes, finiteness, time, tracks)."""
-    ts, px, om, mask = (np.asarray(a) for a in (meas.ts, meas.pixels, meas.omega, meas.mask))
-    if ts.ndim != 1:
-        raise CamobsInputError(f"t must be 1-D, got shape {ts.shape}")
-    if px.ndim != 3 or px.shape[0] != ts.shape[0] or px.shape[2] != 2:
-        raise CamobsInputError(f"pixels must have shape (T={ts.shape[0]}, N, 2), got {px.shape}")
-    if om.shape != (ts.shape[0], 2):
-        raise CamobsInputError(f"omega must have shape (T={ts.shape[0]}, 2), got {om.shape}")
-    if mask.shape != px.shape[:2]:
-        raise CamobsInputError(f"mask must have shape {px.shape[:2]}, got {mask.shape}")
-    if ts.shape[0] < 3:
-        raise CamobsInputError(f"too few frames: {ts.shape[0]} (need at least 3)")
-    if not np.all(np.isfinite(ts)) or not np.all(np.diff(ts) > 0):
-        raise CamobsInputError("t must be finite and strictly increasing")
-    if not np.all(np.isfinite(om)):
-        raise CamobsInputError("omega contains non-finite values")
-    if not np.all(np.isfinite(px[mask])):
-        k, n = (int(v) for v in np.argwhere(mask & ~np.all(np.isfinite(px), axis=-1))[0])
-        raise CamobsInputError(f"pixels contain NaN/inf where marked observed (frame {k}, track {n + 1})")
-    seen0 = mask[0]
-    check_assumption_1(px[0][seen0], what=f"tracks seen in the first frame ({int(seen0.sum())} of {px.shape[1]})")
-    check_excitation(ts, om)
 
 
 class AbstractPixelNoise(eqx.Module):
@@ -101,21 +40,21 @@ class PaperGlobalNoise(AbstractPixelNoise):
     """Experiment 1: zero-mean Gaussian of variance ``variance`` px² on x of points
     1, 3, 5, … and on y of points 2, 4, 6, … (the paper names points 1-4)."""
 
-    variance: Float[Array, ""] | float = 0.1
+    variance: Float[Array, ""] | float = _paper.EXP1_VARIANCE
 
     def sample(self, key, ts, shape):
         n = shape[1]
         odd = (jnp.arange(n) % 2 == 0)  # point 1, 3, ... (1-based)
         sel = jnp.stack([odd, ~odd], axis=-1).astype(float)
-        return jnp.sqrt(self.variance) * sel * jax.random.normal(key, shape)
+        return jnp.sqrt(self.variance) * sel[None] * jax.random.normal(key, shape)
 
 
 class StepNoise(AbstractPixelNoise):
     """Experiment 2: Gaussian of std ``std`` px on every coordinate of the one frame
     nearest to ``time`` s."""
 
-    time: float = 6.0
-    std: Float[Array, ""] | float = 3.0
+    time: float = _paper.EXP2_TIME
+    std: Float[Array, ""] | float = _paper.EXP2_STD
 
     def sample(self, key, ts, shape):
         frame = jnp.argmin(jnp.abs(ts - self.time))
@@ -131,7 +70,7 @@ class LowPassFilter(eqx.Module):
     start-up transient. It filters pixels *and* gyro alike so that both carry the
     same lag and the regression ẏ = Wθ stays consistent."""
 
-    cutoff_hz: float = 5.0
+    cutoff_hz: Float[Array, ""] | float = _paper.EXP1_FILTER_HZ
 
     def __call__(self, ts, x):
         dt = jnp.diff(ts, prepend=ts[0])
@@ -154,18 +93,27 @@ def measure(
     *,
     pixel_noise: AbstractPixelNoise = NoNoise(),
     gyro_std: float | Float[Array, ""] = 0.0,
-    gyro_bias: Float[Array, "2"] | None = None,
+    gyro_bias: Float[Array, "3"] | None = None,
     filter: LowPassFilter | None = None,
-) -> Measurements:
-    """Sample the truth as a camera and gyro would: noise, then the optional filter."""
+    has_omega_z: bool = False,
+) -> Recording:
+    """Sample the truth as a camera and gyro would: noise, then the optional filter.
+
+    The gyro reads ω + bias + white noise of std ``gyro_std`` (rad/s) per sample. A
+    pan-tilt gyro (``has_omega_z`` false, the paper's eq 10) measures ωx, ωy only and
+    its ωz column is 0; with ``has_omega_z`` it measures all three."""
     if key is None:
         key = jax.random.PRNGKey(0)
     kp, kg = jax.random.split(key)
     pixels = truth.pixels + pixel_noise.sample(kp, truth.ts, truth.pixels.shape)
-    omega = truth.omega[:, :2] + gyro_std * jax.random.normal(kg, truth.omega[:, :2].shape)
+    omega = truth.omega + gyro_std * jax.random.normal(kg, truth.omega.shape)
     if gyro_bias is not None:
-        omega = omega + gyro_bias
+        bias = jnp.asarray(gyro_bias, float)
+        omega = omega + (jnp.concatenate([bias, jnp.zeros(1)]) if bias.shape == (2,) else bias)[None, :]
+    if not has_omega_z:
+        omega = omega.at[:, 2].set(0.0)
     if filter is not None:
         pixels = filter(truth.ts, pixels)
         omega = filter(truth.ts, omega)
-    return Measurements(truth.ts, pixels, omega, truth.visible, truth.image_size)
+    return Recording(truth.ts, jnp.where(truth.mask[..., None], pixels, 0.0), omega, truth.mask,
+                     image_size=truth.image_size, has_omega_z=has_omega_z)

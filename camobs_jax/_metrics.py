@@ -9,13 +9,11 @@ import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float, Int
 
 from ._errors import CamobsInputError
+from ._results import NAMES, RESULTS, as_result, result_index
 
-# Status codes stored with every trajectory (0 = usable).
-STATUS_OK = 0
-STATUS_SOLVER_FAILED = 1    # diffrax did not reach t1 (result code not successful)
-STATUS_NON_FINITE = 2       # an estimate became NaN/inf
-STATUS_HUGE_ERROR = 3       # error beyond ``diverge`` at some frame after the settle time (see below)
-STATUS_NAMES = ("ok", "solver_failed", "non_finite", "huge_error")
+# Every trajectory stores its result as an index into ``STATUS_NAMES`` (0 = successful).
+STATUS_NAMES = NAMES
+DIVERGE_BAND = 0.5   # d: the one divergence band of sweeps, experiments and metrics (50 %)
 
 # Names and trailing shapes of the fields, in storage order (used by the sweep writer).
 METRIC_FIELDS = {
@@ -53,7 +51,7 @@ class MetricSpec(eqx.Module):
 
     epsilon: float = eqx.field(static=True, default=0.01)
     settle: float = eqx.field(static=True, default=5.0)
-    diverge: float = eqx.field(static=True, default=10.0)
+    diverge: float = eqx.field(static=True, default=DIVERGE_BAND)
     hold: float = eqx.field(static=True, default=0.0)
 
     def __check_init__(self):
@@ -78,10 +76,11 @@ class TrajectoryMetrics(eqx.Module):
     - ``output_rms``: RMS of the output error e = y − ŷ (eq 16) over observed rows of
       frames with t ≥ settle, px.
     - ``max_rel_error``: largest |relative error| of any intrinsic over the whole run.
-    - ``diverged``: solver failure, a non-finite estimate or state at any frame, or at
-      some frame with t ≥ settle fx or fy off by more than a factor 1 + ``diverge``
-      (either way) or u0, v0 off by more than ``diverge``·|truth|;
-      ``status`` says which (``STATUS_NAMES``)."""
+    - ``diverged``: the run's result was not successful (solver failure, a non-finite
+      estimate or state, an invalid traced input, no scene), or at some frame with
+      t ≥ settle fx or fy was off by more than a factor 1 + ``diverge`` (either way) or
+      u0, v0 by more than ``diverge``·|truth| (``RESULTS.diverged``); ``status`` is the
+      result's index in ``STATUS_NAMES``."""
 
     converge_time: Float[Array, ""]
     converged: Bool[Array, ""]
@@ -98,7 +97,7 @@ def trajectory_metrics(
     estimate: Float[Array, "T 4"],
     truth: Float[Array, "T 4"],
     output_error: Float[Array, "T M"],
-    successful: Bool[Array, ""] | bool = True,
+    result: RESULTS | None = None,
     spec: MetricSpec = MetricSpec(),
     state: Float[Array, "T S"] | None = None,
 ) -> TrajectoryMetrics:
@@ -141,15 +140,15 @@ def trajectory_metrics(
     all_finite = jnp.all(finite_t)
     if state is not None:
         all_finite = all_finite & jnp.all(jnp.isfinite(jnp.asarray(state)))
-    status = jnp.where(
-        ~jnp.asarray(successful), STATUS_SOLVER_FAILED,
-        jnp.where(~all_finite, STATUS_NON_FINITE, jnp.where(huge, STATUS_HUGE_ERROR, STATUS_OK)),
-    ).astype(jnp.int32)
+    res = RESULTS.successful if result is None else as_result(result)
+    res = RESULTS.where((res == RESULTS.successful) & ~all_finite, RESULTS.non_finite, res)
+    res = RESULTS.where((res == RESULTS.successful) & huge, RESULTS.diverged, res)
+    status = result_index(res).astype(jnp.int32)
     return TrajectoryMetrics(converge_time, converged, err[-1], rms, out_rms, max_rel,
-                             status != STATUS_OK, status)
+                             res != RESULTS.successful, status)
 
 
 def solution_metrics(solution, truth, spec: MetricSpec = MetricSpec()) -> TrajectoryMetrics:
     """:func:`trajectory_metrics` of an ``ObserverSolution`` against a ``Truth``."""
     return trajectory_metrics(solution.ts, solution.intrinsics, truth.intrinsics, solution.output_error,
-                              solution.successful, spec, solution.state)
+                              solution.result, spec, solution.state)

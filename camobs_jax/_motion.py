@@ -7,6 +7,9 @@ import equinox as eqx
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
+from . import _paper
+from ._errors import CamobsInputError
+
 
 class AbstractAngularVelocity(eqx.Module):
     """ω(t) in rad/s in the camera frame, shape (3,)."""
@@ -22,9 +25,8 @@ class PaperAngularVelocity(AbstractAngularVelocity):
 
     def __call__(self, t):
         t = jnp.asarray(t)
-        return self.scale * jnp.stack(
-            [0.07 * jnp.sin(0.8 * t), 0.12 * jnp.sin(1.6 * t), jnp.zeros_like(t)]
-        )
+        (ax, ay), (fx, fy) = _paper.OMEGA_AMPLITUDE, _paper.OMEGA_FREQUENCY
+        return self.scale * jnp.stack([ax * jnp.sin(fx * t), ay * jnp.sin(fy * t), jnp.zeros_like(t)])
 
 
 class MultisineAngularVelocity(AbstractAngularVelocity):
@@ -49,11 +51,11 @@ class SampledAngularVelocity(AbstractAngularVelocity):
         ts = jnp.asarray(ts, float)
         omega = jnp.asarray(omega, float)
         if omega.ndim != 2 or omega.shape[1] not in (2, 3):
-            raise ValueError(f"omega samples must have shape (S, 2) or (S, 3), got {omega.shape}")
+            raise CamobsInputError(f"omega samples must have shape (S, 2) or (S, 3), got {omega.shape}")
         if omega.shape[1] == 2:
             omega = jnp.concatenate([omega, jnp.zeros_like(omega[:, :1])], axis=1)
         if ts.shape != omega.shape[:1]:
-            raise ValueError(f"ts has shape {ts.shape} but omega has {omega.shape[0]} samples")
+            raise CamobsInputError(f"ts has shape {ts.shape} but omega has {omega.shape[0]} samples")
         self.ts, self.omega = ts, omega
 
     def __call__(self, t):
@@ -79,8 +81,8 @@ class RampIntrinsics(AbstractIntrinsicsSchedule):
 
     value: Float[Array, "4"]
     rate: Float[Array, "4"]
-    start: float = 6.0
-    stop: float = 10.0
+    start: float = _paper.RAMP_START
+    stop: float = _paper.RAMP_STOP
 
     def __call__(self, t):
         elapsed = jnp.clip(t - self.start, 0.0, self.stop - self.start)

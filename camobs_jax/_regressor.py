@@ -10,7 +10,7 @@ from ._camera import intrinsics_from_theta, theta_from_intrinsics
 
 def output_from_pixels(pixels: Float[Array, "N 2"]) -> Float[Array, " 2N-2"]:
     """y = (x_1..x_{2N-2}) of eq 13-14: pixels of points 2..N relative to point 1."""
-    return (pixels[1:] - pixels[0]).reshape(-1)
+    return (pixels[1:] - pixels[0][None, :]).reshape(-1)
 
 
 def state_from_pixels(

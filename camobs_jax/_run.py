@@ -1,26 +1,166 @@
-"""One entry point for a configured run: scenario -> truth -> measurements -> observer."""
+"""One pipeline for a configured run: config -> scenario -> truth -> measurements ->
+estimator -> solution -> metrics.
+
+Each step has one builder. The builders read every value from the config with JAX
+operations, so any traceable key may carry a traced value (a sweep replaces keys
+with :func:`camobs_jax._options.with_values` and vmaps): :func:`simulate_run` is the
+one function behind both ``run_config`` (``camobs-jax simulate``) and every sweep
+trajectory."""
+
+from __future__ import annotations
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
+import numpy as np
 
-from ._config import RunConfig, build_estimator, build_measurements, build_scenario
-from ._measurements import Measurements
-from ._simulate import Truth, simulate_truth
+from ._config import (
+    ExplicitScene,
+    GaussianNoiseOptions,
+    MultisineMotion,
+    PaperMotion,
+    PaperNoiseOptions,
+    RunConfig,
+    SampledMotion,
+    StepNoiseOptions,
+)
+from ._errors import CamobsInputError
+from ._measurements import GaussianNoise, LowPassFilter, NoNoise, PaperGlobalNoise, StepNoise, measure
+from ._metrics import MetricSpec, TrajectoryMetrics, solution_metrics
+from ._motion import (
+    ConstantIntrinsics,
+    MultisineAngularVelocity,
+    PaperAngularVelocity,
+    RampIntrinsics,
+    SampledAngularVelocity,
+)
+from ._recording import Recording
+from ._results import RESULTS
+from ._simulate import Scenario, Truth, check_scenario, random_scene, simulate_truth
 from ._solve import ObserverSolution, solve_observer
 
 
+def build_omega(cfg: RunConfig):
+    """ω(t) of ``[motion]`` (eq 27, a multisine, or samples)."""
+    m = cfg.motion
+    if isinstance(m, PaperMotion):
+        return PaperAngularVelocity(m.amplitude)
+    if isinstance(m, MultisineMotion):
+        amp = jnp.asarray(m.amplitude, float)
+        freq = jnp.asarray(m.frequency, float)
+        phase = jnp.zeros_like(amp) if m.phase is None else jnp.asarray(m.phase, float)
+        pad = ((0, 3 - amp.shape[0]), (0, 0))
+        return MultisineAngularVelocity(jnp.pad(amp, pad), jnp.pad(freq, pad), jnp.pad(phase, pad))
+    if isinstance(m, SampledMotion):
+        return SampledAngularVelocity(m.t, m.omega)
+    raise TypeError(f"unknown motion {type(m).__name__}")  # pragma: no cover - MOTIONS lists them
+
+
+def build_intrinsics_schedule(cfg: RunConfig):
+    """The true [fx, fy, u0, v0](t): constant, or the eq 29 ramp of ``[camera.ramp]``."""
+    cam = cfg.camera
+    k = cam.intrinsics()
+    if cam.ramp is None:
+        return ConstantIntrinsics(k)
+    return RampIntrinsics(k, jnp.asarray(cam.ramp.rate, float), cam.ramp.start, cam.ramp.stop)
+
+
+def build_scenario(cfg: RunConfig, scene_key) -> tuple[Scenario, jax.Array]:
+    """The scenario and whether its scene is valid (always, for explicit points; for a
+    random scene, whether one satisfying Assumption 1 and staying in view was found)."""
+    omega, sched = build_omega(cfg), build_intrinsics_schedule(cfg)
+    sc = cfg.scene
+    if isinstance(sc, ExplicitScene):
+        pts = jnp.asarray(sc.points, float)
+        return Scenario(sched, omega, pts, cfg.image_size, cfg.motion.fps, cfg.motion.duration), jnp.asarray(True)
+    base = Scenario(sched, omega, jnp.zeros((sc.n_points, 3)), cfg.image_size, cfg.motion.fps,
+                    cfg.motion.duration)
+    pts, ok = random_scene(scene_key, base, sc.n_points, region=sc.region,
+                           depth_range=(sc.depth[0], sc.depth[1]))
+    return eqx.tree_at(lambda s: s.points, base, pts), ok
+
+
+def build_noise(cfg: RunConfig):
+    """The pixel-noise model of ``[noise]``."""
+    nz = cfg.noise
+    if isinstance(nz, PaperNoiseOptions):
+        return PaperGlobalNoise(nz.variance)
+    if isinstance(nz, GaussianNoiseOptions):
+        return GaussianNoise(nz.std)
+    if isinstance(nz, StepNoiseOptions):
+        return StepNoise(nz.time, nz.std)
+    return NoNoise()
+
+
+def build_measurements(cfg: RunConfig, truth: Truth, noise_key) -> Recording:
+    """The truth as the camera and gyro see it: ``[noise]`` (pixel noise, gyro noise,
+    the optional filter)."""
+    nz = cfg.noise
+    filt = LowPassFilter(nz.filter_hz) if nz.filter_hz > 0 else None
+    return measure(truth, noise_key, pixel_noise=build_noise(cfg), gyro_std=nz.gyro_std, filter=filt)
+
+
+def build_estimator(cfg: RunConfig, rec: Recording):
+    """The ``[observer]`` estimator designed for ``rec`` (its kind's ``design``)."""
+    return cfg.observer.design(rec)
+
+
+def config_keys(cfg: RunConfig):
+    """(scene key, noise key) from the config's seeds, as ``camobs-jax simulate`` uses them."""
+    seed = getattr(cfg.scene, "seed", 0)
+    return jax.random.PRNGKey(seed), jax.random.PRNGKey(cfg.noise.seed)
+
+
 class RunResult(eqx.Module):
+    """Everything one configured run produced."""
+
     truth: Truth
-    measurements: Measurements
+    measurements: Recording
     solution: ObserverSolution
+    scene_ok: jax.Array
+
+    def metrics(self, spec: MetricSpec = MetricSpec()) -> TrajectoryMetrics:
+        return solution_metrics(self.solution, self.truth, spec)
 
 
-def run_config(cfg: RunConfig) -> RunResult:
-    """Simulate the configured scenario and run the configured observer on it."""
-    scenario = build_scenario(cfg)
+def simulate_run(cfg: RunConfig, scene_key, noise_key) -> RunResult:
+    """The pipeline, traceable end to end (jit, vmap, traced config values). A random
+    scene that was not found gives ``RESULTS.no_scene``."""
+    scenario, ok = build_scenario(cfg, scene_key)
     truth = simulate_truth(scenario)
-    meas = build_measurements(cfg, truth)
+    ok = ok & jnp.all(truth.mask)
+    meas = build_measurements(cfg, truth, noise_key)
+    ob = cfg.observer
     est = build_estimator(cfg, meas)
-    sol = solve_observer(est, meas, jnp.asarray(cfg.observer["initial"]),
-                         substeps=cfg.observer["substeps"], interpolation=cfg.observer["interpolation"])
-    return RunResult(truth, meas, sol)
+    sol = solve_observer(est, meas, ob.initial.array(), substeps=ob.substeps, interpolation=ob.interpolation,
+                         method=ob.driver, throw=False)
+    sol = eqx.tree_at(lambda s: s.result, sol, RESULTS.where(ok, sol.result, RESULTS.no_scene))
+    return RunResult(truth, meas, sol, ok)
+
+
+_simulate_run_jit = eqx.filter_jit(simulate_run)
+
+
+def run_config(cfg: RunConfig, *, keys=None, check: bool = True) -> RunResult:
+    """Run a configured scenario and estimator (keys default to the config's seeds).
+
+    With ``check`` the scenario is validated on the host first (Assumption 1, every
+    point in view, a random scene found), so bad input is an error before any compute."""
+    scene_key, noise_key = config_keys(cfg) if keys is None else keys
+    if check:
+        scenario, ok = build_scenario(cfg, scene_key)
+        if not bool(ok):
+            raise CamobsInputError(
+                f"[scene] no random scene of {cfg.n_points} points stays in the {cfg.image_size[0]}x"
+                f"{cfg.image_size[1]} image for the whole run; reduce [motion] amplitude or [scene] region")
+        try:
+            check_scenario(scenario)
+        except CamobsInputError as err:
+            raise CamobsInputError(f"[scene] points: {err}") from None
+        est = cfg.observer
+        k0 = np.asarray(est.initial.array())
+        w, h = cfg.image_size
+        if not (0 <= k0[2] <= w and 0 <= k0[3] <= h):
+            raise CamobsInputError(f"[observer] initial: the principal point ({k0[2]:g}, {k0[3]:g}) lies outside "
+                                   f"the {w}x{h} image")
+    return _simulate_run_jit(cfg, scene_key, noise_key)

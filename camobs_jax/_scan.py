@@ -20,7 +20,7 @@ import jax.numpy as jnp
 from jaxtyping import Array, Float, PyTree
 
 from ._estimators import AbstractEstimator
-from ._measurements import Measurements
+from ._recording import Recording
 
 
 def _tangents(ts, x):
@@ -34,7 +34,7 @@ def _tangents(ts, x):
     return m0, m1
 
 
-def _frame_inputs(meas: Measurements, interpolation: str):
+def _frame_inputs(meas: Recording, interpolation: str):
     """Per-interval scan inputs: end times, samples (and tangents), and the masks of
     the interior stages (interval k) and of the stage on the next frame."""
     ts, px, om, mask = meas.ts, meas.pixels, meas.omega, meas.mask
@@ -96,7 +96,7 @@ def _rk4_step(estimator, y, t0, t1, xs, interpolation, last):
 
 def scan_states(
     estimator: AbstractEstimator,
-    meas: Measurements,
+    meas: Recording,
     y0: PyTree,
     *,
     substeps: int = 10,
@@ -131,7 +131,7 @@ def scan_states(
 
 
 def scan_paper_states(
-    estimator: AbstractEstimator, meas: Measurements, theta0: Float[Array, "6"], *,
+    estimator: AbstractEstimator, meas: Recording, theta0: Float[Array, "6"], *,
     substeps: int = 10, interpolation: str = "linear",
 ) -> Float[Array, "T 2N+4"]:
     """:func:`scan_states` from ``estimator.init``, as the paper's state X̂ per frame."""

@@ -22,7 +22,7 @@ def collinearity_margin(pixels) -> Float[Array, ""]:
     r, s, t = pixels[triples[:, 0]], pixels[triples[:, 1]], pixels[triples[:, 2]]
     lhs = (r[:, 0] - s[:, 0]) * (s[:, 1] - t[:, 1])
     rhs = (r[:, 1] - s[:, 1]) * (s[:, 0] - t[:, 0])
-    spread = jnp.max(jnp.sum((pixels - jnp.mean(pixels, 0)) ** 2, -1))
+    spread = jnp.max(jnp.sum((pixels - jnp.mean(pixels, 0, keepdims=True)) ** 2, -1))
     return jnp.max(jnp.abs(lhs - rhs)) / jnp.maximum(spread, 1e-300)
 
 
@@ -81,7 +81,7 @@ def random_bearings(
     w, h = image_size
     half = 0.5 * region * jnp.array([w, h], float)
     centre = jnp.array([w, h], float) / 2
-    pix = centre + jax.random.uniform(kp, (n_points, 2), minval=-1.0, maxval=1.0) * half
+    pix = centre[None, :] + jax.random.uniform(kp, (n_points, 2), minval=-1.0, maxval=1.0) * half[None, :]
     z = jax.random.uniform(kz, (n_points,), minval=depth_range[0], maxval=depth_range[1])
     x = (pix[:, 0] - k[2]) / k[0] * z
     y = (pix[:, 1] - k[3]) / k[1] * z

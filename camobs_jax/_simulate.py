@@ -10,7 +10,9 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Float
 
+from . import _paper
 from ._camera import project
+from ._errors import CamobsInputError
 from ._kinematics import quaternion_rate, rotation_from_quaternion
 from ._motion import (
     AbstractAngularVelocity,
@@ -18,6 +20,7 @@ from ._motion import (
     ConstantIntrinsics,
     PaperAngularVelocity,
 )
+from ._recording import Recording
 from ._scene import check_assumption_1, collinearity_margin, random_bearings
 
 
@@ -41,14 +44,31 @@ class Scenario(eqx.Module):
 
 
 class Truth(eqx.Module):
-    """True pixels, body rates and intrinsics at the frame times."""
+    """True pixels, body rates and intrinsics at the frame times: the fields of a
+    :class:`~camobs_jax._recording.Recording` (``mask`` = in front of the camera and
+    inside the image) plus ``intrinsics`` (T, 4) = [fx, fy, u0, v0](t)."""
 
     ts: Float[Array, " T"]
     pixels: Float[Array, "T N 2"]
     omega: Float[Array, "T 3"]
+    mask: Bool[Array, "T N"]
     intrinsics: Float[Array, "T 4"]
-    visible: Bool[Array, "T N"]
     image_size: tuple[int, int] = eqx.field(static=True)
+
+    @property
+    def n_frames(self) -> int:
+        return self.ts.shape[-1]
+
+    @property
+    def n_points(self) -> int:
+        return self.pixels.shape[-2]
+
+    def recording(self, *, has_omega_z: bool = False) -> Recording:
+        """The noise-free recording: true pixels (0 where not visible) and true rates.
+        ``has_omega_z`` only labels whether ωz counts as measured."""
+        pixels = jnp.where(self.mask[..., None], self.pixels, 0.0)
+        return Recording(self.ts, pixels, self.omega, self.mask, image_size=self.image_size,
+                         has_omega_z=has_omega_z)
 
 
 def frame_rotations(omega: AbstractAngularVelocity, ts, substeps: int = 16):
@@ -81,7 +101,7 @@ def frame_rotations(omega: AbstractAngularVelocity, ts, substeps: int = 16):
 def _project_all(scenario: Scenario, rotations, ts):
     ks = jax.vmap(scenario.intrinsics)(ts)
     cam = jnp.einsum("tij,nj->tni", rotations, scenario.points)
-    pixels = jax.vmap(lambda k, ms: jax.vmap(lambda m: project(k, m))(ms))(ks, cam)
+    pixels = project(ks[:, None, :], cam)
     w, h = scenario.image_size
     visible = (
         (cam[..., 2] > 0)
@@ -98,23 +118,23 @@ def simulate_truth(scenario: Scenario, substeps: int = 16) -> Truth:
     rotations = frame_rotations(scenario.omega, ts, substeps)
     pixels, ks, visible = _project_all(scenario, rotations, ts)
     omega = jax.vmap(scenario.omega)(ts)
-    return Truth(ts, pixels, omega, ks, visible, scenario.image_size)
+    return Truth(ts, pixels, omega, visible, ks, scenario.image_size)
 
 
 def check_scenario(scenario: Scenario) -> Truth:
     """Simulate and enforce Assumption 1 at t = 0 and visibility throughout."""
     pts = np.asarray(scenario.points)
     if pts.ndim != 2 or pts.shape[1] != 3:
-        raise ValueError(f"scene points must have shape (N, 3), got {pts.shape}")
+        raise CamobsInputError(f"scene points must have shape (N, 3), got {pts.shape}")
     if np.any(pts[:, 2] <= 0):
-        raise ValueError("scene points must lie in front of the camera (Z > 0) at t = 0")
+        raise CamobsInputError("scene points must lie in front of the camera (Z > 0) at t = 0")
     truth = simulate_truth(scenario)
     check_assumption_1(truth.pixels[0], what="scene points")
-    vis = np.asarray(truth.visible)
+    vis = np.asarray(truth.mask)
     if not vis.all():
         bad = sorted(set(np.nonzero(~vis)[1].tolist()))
         first = float(truth.ts[np.nonzero(~vis.all(axis=1))[0][0]])
-        raise ValueError(
+        raise CamobsInputError(
             f"scene points {[b + 1 for b in bad]} leave the {scenario.image_size[0]}x"
             f"{scenario.image_size[1]} image (first at t = {first:.3f} s)"
         )
@@ -135,9 +155,12 @@ def random_scene(
     """A random scene that satisfies Assumption 1 and stays in view throughout.
 
     Draws ``candidates`` point sets (pixels uniform in the central ``region`` of the
-    frame at t = 0) and keeps the first that is visible at every frame and has a
-    collinearity margin above ``min_margin``. Returns ``(points, ok)``; vmap over
-    ``key`` for many scenes. ``scenario.points`` is ignored."""
+    frame at t = 0) and keeps the first that has a collinearity margin above
+    ``min_margin`` and is visible at about 40 evenly spaced frames (screening every
+    frame of every candidate costs more than observing the scene); the chosen one is
+    then checked at every frame, and ``ok`` is false if it leaves the image between
+    the screened frames. Returns ``(points, ok)``; vmap over ``key`` for many scenes.
+    ``scenario.points`` is ignored."""
     ts = scenario.frame_times()
     rotations = frame_rotations(scenario.omega, ts)
     k0 = scenario.intrinsics(0.0)
@@ -146,31 +169,39 @@ def random_scene(
         lambda kk: random_bearings(kk, n_points, k0, scenario.image_size, region=region,
                                    depth_range=depth_range)
     )(keys)
+    stride = max(1, ts.shape[0] // 40)
+    sub = np.unique(np.append(np.arange(0, ts.shape[0], stride), ts.shape[0] - 1))
+
+    def visible_at(points, frames):
+        sc = eqx.tree_at(lambda s: s.points, scenario, points)
+        pixels, _, visible = _project_all(sc, rotations[frames], ts[frames])
+        return pixels, visible
 
     def score(points):
-        sc = eqx.tree_at(lambda s: s.points, scenario, points)
-        pixels, _, visible = _project_all(sc, rotations, ts)
+        pixels, visible = visible_at(points, sub)
         return jnp.all(visible) & (collinearity_margin(pixels[0]) > min_margin)
 
     good = jax.vmap(score)(cands)
     idx = jnp.argmax(good)
-    return cands[idx], good[idx]
+    chosen = cands[idx]
+    return chosen, good[idx] & jnp.all(visible_at(chosen, np.arange(ts.shape[0]))[1])
 
 
-def paper_scenario(points=None, *, key=None, n_points: int = 4, duration: float = 10.0,
+def paper_scenario(points=_paper.POINTS, *, key=None, n_points: int = 4, duration: float = _paper.DURATION,
                    intrinsics: AbstractIntrinsicsSchedule | None = None) -> Scenario:
     """Section 4's setting (eqs 26-27): 780×582, (fx, fy, u0, v0) = (710, 700, 390, 290),
-    30 fps. ``points`` (N, 3), or a random valid scene from ``key``."""
+    30 fps, eq 27 motion. ``points`` (N, 3) (default: the toolkit's 4-point paper scene,
+    ``_paper.POINTS``), or ``points=None`` and a random valid scene from ``key``."""
     if intrinsics is None:
-        intrinsics = ConstantIntrinsics(jnp.array([710.0, 700.0, 390.0, 290.0]))
+        intrinsics = ConstantIntrinsics(jnp.asarray(_paper.INTRINSICS))
     sc = Scenario(intrinsics, PaperAngularVelocity(),
                   jnp.zeros((n_points, 3)) if points is None else jnp.asarray(points, float),
-                  (780, 582), 30.0, duration)
+                  _paper.IMAGE_SIZE, _paper.FPS, duration)
     if points is None:
         if key is None:
-            raise ValueError("paper_scenario needs either points or key")
+            raise CamobsInputError("paper_scenario needs either points or key")
         pts, ok = random_scene(key, sc, n_points)
         if not bool(ok):
-            raise ValueError("no valid random scene found; try another key")
+            raise CamobsInputError("no valid random scene found; try another key")
         sc = eqx.tree_at(lambda s: s.points, sc, pts)
     return sc

@@ -14,12 +14,17 @@ import diffrax
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array, Bool, Float, Int
+
+from ._errors import CamobsInputError
 
 from ._camera import theta_from_intrinsics
 from ._estimators import AbstractEstimator
-from ._measurements import Measurements, validate_measurements
+from ._recording import Recording, is_traced, validate_recording
 from ._regressor import output_from_pixels, split_state
+from ._results import RESULTS, judge, raise_if_failed
+from ._scene import check_assumption_1
 from ._scan import scan_states
 from ._solvers import RK4
 
@@ -31,7 +36,7 @@ class FramePath(eqx.Module):
 
     ts: Float[Array, " T"]
     pixels: Float[Array, "T N 2"]
-    omega: Float[Array, "T 2"]
+    omega: Float[Array, "T 3"]
     mask: Bool[Array, "T N"]
     kind: str = eqx.field(static=True, default="linear")
 
@@ -69,12 +74,13 @@ class ObserverSolution(eqx.Module):
     intrinsics: Float[Array, "T 4"]
     principal_point_alt: Float[Array, "T 2"]
     output_error: Float[Array, "T 2N-2"]
-    result: diffrax.RESULTS
+    result: RESULTS
     num_steps: Int[Array, ""]
 
     @property
-    def successful(self):
-        return self.result == diffrax.RESULTS.successful
+    def successful(self) -> Bool[Array, ""]:
+        """The solve succeeded and every estimate is finite (``result`` says which failed)."""
+        return self.result == RESULTS.successful
 
 
 def _vector_field(t, state, args):
@@ -86,12 +92,12 @@ def _vector_field(t, state, args):
 def step_grid(ts: Float[Array, " T"], substeps: int) -> Float[Array, " S"]:
     """Every frame time, with ``substeps`` equal steps in each interval."""
     frac = jnp.arange(substeps) / substeps
-    inner = ts[:-1, None] + (ts[1:] - ts[:-1])[:, None] * frac
+    inner = ts[:-1, None] + (ts[1:] - ts[:-1])[:, None] * frac[None, :]
     return jnp.concatenate([inner.reshape(-1), ts[-1:]])
 
 
 @eqx.filter_jit
-def _solve(estimator, meas, theta0, solver, substeps, interpolation, adjoint, throw):
+def _solve(estimator, meas, theta0, solver, substeps, interpolation, adjoint):
     path = FramePath(meas.ts, meas.pixels, meas.omega, meas.mask, interpolation)
     y0 = estimator.init(meas.pixels[0], theta0)
     grid = step_grid(meas.ts, substeps)
@@ -107,7 +113,7 @@ def _solve(estimator, meas, theta0, solver, substeps, interpolation, adjoint, th
         stepsize_controller=diffrax.StepTo(grid),
         max_steps=grid.shape[0],
         adjoint=adjoint,
-        throw=throw,
+        throw=False,
     )
     return _solution(estimator, meas, sol.ys, sol.result, sol.stats["num_steps"])
 
@@ -117,7 +123,7 @@ def _solve_scan(estimator, meas, theta0, substeps, interpolation):
     y0 = estimator.init(meas.pixels[0], theta0)
     ys = scan_states(estimator, meas, y0, substeps=substeps, interpolation=interpolation)
     num_steps = jnp.asarray((meas.ts.shape[0] - 1) * substeps)
-    return _solution(estimator, meas, ys, diffrax.RESULTS.successful, num_steps)
+    return _solution(estimator, meas, ys, RESULTS.successful, num_steps)
 
 
 def _solution(estimator, meas, ys, result, num_steps) -> "ObserverSolution":
@@ -126,12 +132,14 @@ def _solution(estimator, meas, ys, result, num_steps) -> "ObserverSolution":
     rows = jnp.repeat(meas.mask[:, 1:] & meas.mask[:, :1], 2, axis=1)
     y_meas = jax.vmap(output_from_pixels)(meas.pixels)
     err = jnp.where(rows, y_meas - y_hat, jnp.nan)
+    result = judge(result, k, state)
+    result = RESULTS.where(estimator.valid(), result, RESULTS.invalid_input)
     return ObserverSolution(meas.ts, state, theta, k, alt, err, result, num_steps)
 
 
 def solve_observer(
     estimator: AbstractEstimator,
-    measurements: Measurements,
+    measurements: Recording,
     initial_intrinsics: Float[Array, "4"],
     *,
     solver: diffrax.AbstractSolver = RK4(),
@@ -151,21 +159,37 @@ def solve_observer(
 
     ``method="scan"`` runs the same RK4 scheme as a ``lax.scan`` over frames (see
     ``_scan.py``; same answer to round-off, faster, for any estimator). It
-    integrates with classic RK4 only (``solver`` must be ``RK4``); ``adjoint`` and
-    ``throw`` do not apply (JAX differentiates the scan directly, forward or
-    reverse; a fixed-step solve cannot fail, so ``result`` is always successful)."""
+    integrates with classic RK4 only (``solver`` must be ``RK4``); ``adjoint`` does not
+    apply (JAX differentiates the scan directly, forward or reverse).
+
+    ``result`` is a :class:`~camobs_jax._results.RESULTS`: the solver's code, or
+    ``non_finite`` when an estimate is not finite, or ``invalid_input`` when the
+    estimator's traced checks (``valid``) fail. With ``throw`` (concrete calls only)
+    an unsuccessful result raises ``EstimationError``."""
     if method not in METHODS:
-        raise ValueError(f"method must be one of {METHODS}, got {method!r}")
+        raise CamobsInputError(f"method must be one of {METHODS}, got {method!r}")
     if interpolation not in ("linear", "cubic"):
-        raise ValueError(f"interpolation must be 'linear' or 'cubic', got {interpolation!r}")
+        raise CamobsInputError(f"interpolation must be 'linear' or 'cubic', got {interpolation!r}")
     if substeps < 1:
-        raise ValueError(f"substeps must be >= 1, got {substeps}")
+        raise CamobsInputError(f"substeps must be >= 1, got {substeps}")
     estimator.check(measurements.n_points)
-    if not any(isinstance(a, jax.core.Tracer) for a in jax.tree_util.tree_leaves(measurements)):
-        validate_measurements(measurements)   # concrete input: clear errors, not NaNs
-    theta0 = theta_from_intrinsics(jnp.asarray(initial_intrinsics, float))
+    k0 = jnp.asarray(initial_intrinsics, float)
+    if k0.shape[-1:] != (4,):
+        raise CamobsInputError(f"initial_intrinsics must be [fx, fy, u0, v0], got shape {k0.shape}")
+    concrete = not is_traced(measurements, k0)
+    if concrete:   # clear errors, not NaNs
+        validate_recording(measurements, min_frames=3)
+        seen0 = np.asarray(measurements.mask[0])
+        check_assumption_1(np.asarray(measurements.pixels[0])[seen0],
+                           what=f"tracks seen in the first frame ({int(seen0.sum())} of {seen0.size})")
+    theta0 = theta_from_intrinsics(k0)
     if method == "scan":
         if type(solver) is not RK4:
-            raise ValueError(f"method='scan' integrates with classic RK4 only, got solver={type(solver).__name__}")
-        return _solve_scan(estimator, measurements, theta0, substeps, interpolation)
-    return _solve(estimator, measurements, theta0, solver, substeps, interpolation, adjoint, throw)
+            raise CamobsInputError(
+                f"method='scan' integrates with classic RK4 only, got solver={type(solver).__name__}")
+        sol = _solve_scan(estimator, measurements, theta0, substeps, interpolation)
+    else:
+        sol = _solve(estimator, measurements, theta0, solver, substeps, interpolation, adjoint)
+    if throw and concrete:
+        raise_if_failed(sol.result, "solve_observer")
+    return sol

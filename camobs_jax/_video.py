@@ -30,7 +30,7 @@ import numpy as np
 from jaxtyping import Array, Float
 
 from ._errors import CamobsInputError
-from ._io import Tracks, tracks_from_arrays
+from ._recording import Recording, recording_from_arrays
 from ._motion import AbstractAngularVelocity
 from ._simulate import frame_rotations
 
@@ -274,10 +274,10 @@ def track_features(
     return np.stack(columns, axis=1)
 
 
-def tracks_from_video(video: SyntheticVideo, pixels: np.ndarray, *, with_omega_z: bool = True) -> Tracks:
-    """The tracks of ``camobs-jax estimate`` (:class:`Tracks`, validated by
-    ``tracks_from_arrays``) from tracked ``pixels`` (T, N, 2, NaN where missing) and
+def tracks_from_video(video: SyntheticVideo, pixels: np.ndarray, *, with_omega_z: bool = True) -> Recording:
+    """The tracks of ``camobs-jax estimate`` (a :class:`Recording`, validated by
+    ``recording_from_arrays``) from tracked ``pixels`` (T, N, 2, NaN where missing) and
     the video's gyro: (ωx, ωy, ωz) as a 3-axis gyro reads them, or (ωx, ωy) with
     ``with_omega_z=False``. Save with ``save_tracks(path, tracks)``."""
     omega = video.omega if with_omega_z else video.omega[:, :2]
-    return tracks_from_arrays(video.ts, omega, pixels, video.image_size)
+    return recording_from_arrays(video.ts, omega, pixels, video.image_size)

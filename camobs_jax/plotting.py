@@ -74,3 +74,36 @@ def write_csv(path, columns: dict):
     names = list(columns)
     data = np.column_stack([np.asarray(columns[n], float) for n in names])
     np.savetxt(path, data, delimiter=",", header=",".join(names), comments="", fmt="%.10g")
+
+
+def plot_run_file(path, out_dir=None, *, fmt: str = "png") -> list:
+    """The figures of one ``camobs-jax simulate`` output: intrinsics beside the truth
+    and the output errors; returns the files written."""
+    import json
+    import os
+
+    from ._errors import CamobsInputError
+
+    try:
+        run = np.load(path, allow_pickle=False)
+    except Exception as err:  # zip/format errors: name the file
+        raise CamobsInputError(f"{path}: not a readable RUN.npz ({err})") from err
+    with run:
+        need = {"t", "intrinsics_hat", "intrinsics_true", "output_error"}
+        if not need <= set(run.files):
+            raise CamobsInputError(f"{path}: not a RUN.npz of camobs-jax simulate (missing {sorted(need - set(run.files))})")
+        ts, k_hat, k_true, err = (run[k] for k in ("t", "intrinsics_hat", "intrinsics_true", "output_error"))
+        alt = run["principal_point_alt_hat"] if "principal_point_alt_hat" in run.files else None
+        kind = json.loads(str(run["config"])).get("observer", {}).get("kind", "estimator") \
+            if "config" in run.files else "estimator"
+        status = str(run["result"]) if "result" in run.files else ""
+    out_dir = out_dir or os.path.dirname(os.path.abspath(path))
+    os.makedirs(out_dir, exist_ok=True)
+    stem = os.path.splitext(os.path.basename(path))[0]
+    label = f"{kind} ({status})" if status else kind
+    p1 = os.path.join(out_dir, f"{stem}_intrinsics.{fmt}")
+    plot_intrinsics(ts, k_true, {label: k_hat}, f"{stem}: intrinsics", p1,
+                    alt=None if alt is None else {label: alt})
+    p2 = os.path.join(out_dir, f"{stem}_output_errors.{fmt}")
+    plot_output_errors(ts, {label: np.nan_to_num(err)}, f"{stem}: output errors y - ŷ (measured)", p2)
+    return [p1, p2]

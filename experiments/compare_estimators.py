@@ -8,9 +8,9 @@ exact; no filter) are fed to
   optimistix Levenberg-Marquardt from its closed-form start);
 - linear LS: the filtered regression of eq 14-15 (``calibrate_linear``);
 - the paper's observer (eqs 16-18 with a diagonal gain Λ, the paper's form): by
-  default the tuned diagonal gain set of ``make figures`` (``_paper.GAIN_SETS``,
+  default the tuned diagonal gains (``gains = "tuned-diagonal"``,
   Λ = 1e5·diag(1/Ĝ_jj), K = 100 I, which converges noise-free in 5.7 s);
-  ``--paper-gains defaults`` uses ``_gains.paper_observer()`` as it stands (Λ =
+  ``--paper-gains defaults`` uses the example gains (``gains = "paper"``, Λ =
   diag(2e-8, 1e-3, 1e-3, 2e-8, 1e-3, 1e-3), K = 20 I), which barely moves θ̂ in 10 s
   even without noise (fx 500 -> 485 px), so its RMSE is just the initial error;
 - the recommended observer (full gain Λ = 1.5·20·Ĝ⁻¹, ``recommended_observer``);
@@ -73,13 +73,20 @@ import numpy as np
 import camobs_jax as cj
 from camobs_jax._batch import calibrate_batch
 from camobs_jax._crlb import crlb
-from camobs_jax._gains import least_squares_estimator, paper_observer, recommended_observer
-from camobs_jax._io import tracks_from_measurements
+from camobs_jax import _paper
+from camobs_jax._estimators import (
+    ExampleGains,
+    Fang2011Options,
+    Intrinsics,
+    TunedDiagonalGains,
+    least_squares_estimator,
+    recommended_observer,
+)
 from camobs_jax._linear import calibrate_linear
-from camobs_jax._paper import GAIN_SETS
+from camobs_jax._metrics import DIVERGE_BAND
 
-POINTS = [[-0.3, 0.2, 3.0], [0.4, -0.1, 2.5], [0.1, 0.35, 4.0], [-0.2, -0.3, 3.5]]
-GUESS = jnp.array([500.0, 510.0, 400.0, 300.0])  # eq 28
+POINTS = [list(p) for p in _paper.POINTS]
+GUESS = jnp.asarray(_paper.GUESS)  # eq 28
 NOISE_LEVELS = (0.1, 0.316, 1.0, 3.0)
 ESTIMATORS = ("batch", "linear", "paper_observer", "recommended_observer", "least_squares")
 LABELS = {
@@ -98,7 +105,7 @@ STYLE = {
 }
 TARGET_RATIO = 1.25  # issue 3: batch LS RMSE within 1.25x the CRLB at σ = 0.316 px
 CHECK_LEVEL = "0.316"
-DIVERGED_REL = 0.5  # |error| above 50 % of the true value counts as diverged
+DIVERGED_REL = DIVERGE_BAND  # the toolkit's one divergence band (|error| above 50 % of the truth)
 HERE = os.path.dirname(os.path.abspath(__file__))
 OUT_DIR = os.path.join(HERE, "..", "paper_figs")
 
@@ -114,9 +121,8 @@ def _measure(points, key, std):
 
 
 def _paper_gain_observer(meas, gains: str):
-    if gains == "defaults":
-        return paper_observer(meas.n_points)
-    return GAIN_SETS[0].observer(meas, GUESS)  # "diagonal": the tuned paper form
+    design = ExampleGains() if gains == "defaults" else TunedDiagonalGains()   # "tuned": the data-scaled form
+    return Fang2011Options(initial=Intrinsics.of(GUESS), gains=design).design(meas)
 
 
 @eqx.filter_jit
@@ -125,7 +131,7 @@ def fast_estimates(points, keys, std, paper_gains: str):
 
     def one(pts, key):
         truth, meas = _measure(pts, key, std)
-        lin = calibrate_linear(tracks_from_measurements(meas))
+        lin = calibrate_linear(meas)
         po = cj.solve_observer(_paper_gain_observer(meas, paper_gains), meas, GUESS, throw=False)
         ro = cj.solve_observer(recommended_observer(meas, GUESS), meas, GUESS, throw=False)
         ls = cj.solve_observer(least_squares_estimator(meas, GUESS), meas, GUESS, throw=False, method="scan")
@@ -147,7 +153,7 @@ def batch_estimates(points, keys, std):
     def one(args):
         pts, key = args
         _, meas = _measure(pts, key, std)
-        res = calibrate_batch(tracks_from_measurements(meas))
+        res = calibrate_batch(meas)
         return {"batch": res.intrinsics, "batch_ok": res.successful, "batch_steps": res.num_steps,
                 "batch_noise_std": res.noise_std}
 
@@ -232,10 +238,10 @@ def run(n_trials: int, noise_levels, scene_sets, seed: int, paper_gains: str, ca
         "scenario": "780x582, fx fy u0 v0 = 710 700 390 290, eq 27 motion, 30 fps, 10 s; "
                     "pixel noise white Gaussian of std sigma on every coordinate of every frame; "
                     "gyro exact; no filter",
-        "paper_observer_gains": "tuned: _paper.GAIN_SETS['diagonal'] (Lambda = 1e5 diag(1/G_jj), K = 100 I)"
-        if paper_gains == "tuned" else "defaults: _gains.paper_observer() (Lambda = diag(2e-8, 1e-3, 1e-3, "
+        "paper_observer_gains": "tuned: gains = 'tuned-diagonal' (Lambda = 1e5 diag(1/G_jj), K = 100 I)"
+        if paper_gains == "tuned" else "defaults: gains = 'paper', the example gains (Lambda = diag(2e-8, 1e-3, 1e-3, "
                                        "2e-8, 1e-3, 1e-3), K = 20 I)",
-        "recommended_observer_gains": "_gains.recommended_observer (Lambda = 1.5*20*inv(G_hat), K = 20 I)",
+        "recommended_observer_gains": "gains = 'recommended' (Lambda = 1.5*20*inv(G_hat), K = 20 I)",
         "observers_read_at": "last frame (t = 10 s)",
         "crlb_definition": "paper: sqrt(diag(CRLB)); random: sqrt(mean over scenes of diag(CRLB_scene))",
         "rmse_definition": "sqrt(mean over trials with a finite estimate of (estimate - truth)^2), "

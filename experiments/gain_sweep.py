@@ -22,7 +22,8 @@ from _sweep_experiment import run_experiment
 from matplotlib.colors import LogNorm
 from matplotlib.figure import Figure
 
-from camobs_jax.plotting_sweep import heatmap_values, plot_heatmap, plot_metric_vs_axis
+from camobs_jax import sweeps
+from camobs_jax.sweeps._plotting import heatmap_values, plot_heatmap, plot_metric_vs_axis
 
 
 def _quick(doc):
@@ -34,13 +35,15 @@ def main(argv=None):
     spec, ds, out, figs = run_experiment(
         __doc__.splitlines()[0], "gain_sweep", "sweep_gains.toml", "16 scenes per point and 7 scale factors (~2 min)",
         "scenes per point (default 64, quick 16)", _quick, argv)
-    print(ds.summary_text(max_rows=100))
+    print(sweeps.summary_text(ds, max_rows=100))
 
-    noise = ds.coords["noise.std"]
+    noise = ds["noise.std"].values.tolist()
+    gains = ds["observer.gains"].values.tolist()
+    n_traj = ds.sizes["trajectory"]
     metrics = ("rms_error.fx", "rms_error.u0", "converged", "diverged")
     fig = Figure(figsize=(20, 4.0 * len(noise)))
     for i, s in enumerate(noise):
-        sub = ds.sel({"noise.std": s})
+        sub = sweeps.select(ds, {"noise.std": s})
         for j, m in enumerate(metrics):
             ax = fig.add_subplot(len(noise), len(metrics), i * len(metrics) + j + 1)
             plot_metric_vs_axis(sub, m, "observer.gain_scale", by="observer.gains", ax=ax)
@@ -50,43 +53,45 @@ def main(argv=None):
                 ax.axhline(0.01 * truth, color="k", ls="--", lw=0.8, label=f"1 % of true {c} ({0.01 * truth:.1f} px)")
                 ax.set_yscale("log")
                 ax.legend(fontsize=7)
-            ax.set_title(f"pixel noise σ = {s} px, {ds.n_trajectories} random scenes per point", fontsize=9)
+            ax.set_title(f"pixel noise σ = {s} px, {n_traj} random scenes per point", fontsize=9)
     fig.suptitle("Gain scale sweep: paper's diagonal Λ vs recommended Λ = 1.5·20·Ĝ⁻¹ (both × gain scale), "
                  "K = 20, 10 s of eq 27 motion, initial guess eq 28")
     fig.tight_layout(rect=(0, 0, 1, 0.97))
     fig.savefig(figs / "gain_sweep_scale.png", dpi=110)
 
     fig = Figure(figsize=(19, 5.2))
-    cells = [heatmap_values(ds.sel({"observer.gains": g}), "rms_error.fx", "observer.gain_scale", "noise.std")[0]
-             for g in ds.coords["observer.gains"]]
+    cells = [heatmap_values(sweeps.select(ds, {"observer.gains": g}), "rms_error.fx", "observer.gain_scale",
+                            "noise.std")[0] for g in gains]
     allv = np.concatenate([c[np.isfinite(c)] for c in cells])
     norm = LogNorm(vmin=allv.min(), vmax=allv.max())     # one colour scale for both designs
-    for k, g in enumerate(ds.coords["observer.gains"]):
-        ax = plot_heatmap(ds.sel({"observer.gains": g}), "rms_error.fx", "observer.gain_scale", "noise.std",
+    for k, g in enumerate(gains):
+        ax = plot_heatmap(sweeps.select(ds, {"observer.gains": g}), "rms_error.fx", "observer.gain_scale", "noise.std",
                           ax=fig.add_subplot(1, 2, k + 1), norm=norm)
-        ax.set_title(f"{g} gains: median RMS fx error after 5 s (px), {ds.n_trajectories} scenes per cell "
+        ax.set_title(f"{g} gains: median RMS fx error after 5 s (px), {n_traj} scenes per cell "
                      "(diverged runs left out; grey: % diverged)", fontsize=9)
     fig.tight_layout()
     fig.savefig(figs / "gain_sweep_heatmap.png", dpi=110)
     shutil.copy(out / "summary.csv", figs / "gain_sweep_summary.csv")
 
     best = {}
-    for g in ds.coords["observer.gains"]:
+    for g in gains:
         for s in noise:
-            sub = ds.sel({"observer.gains": g, "noise.std": s})
+            sub = sweeps.select(ds, {"observer.gains": g, "noise.std": s})
+            scales = sub["observer.gain_scale"].values.tolist()
+            div, conv_all = sub["diverged"].values, sub["converged"].values
             # median over all runs, a diverged run counting as infinitely bad
-            rms = np.where(sub["diverged"], np.inf, sub["rms_error.fx"])
+            rms = np.where(div, np.inf, sub["rms_error"].sel(intrinsic="fx").values)
             med = np.median(rms, axis=-1)
             i = int(np.argmin(med))
             best[f"{g}, sigma={s}"] = {
-                "best_gain_scale": sub.coords["observer.gain_scale"][i], "median_rms_fx_px": float(med[i]),
-                "fraction_converged": float(sub["converged"][i].mean()),
-                "fraction_diverged": float(sub["diverged"][i].mean())}
-            conv = sub["converged"].mean(axis=-1)
+                "best_gain_scale": scales[i], "median_rms_fx_px": float(med[i]),
+                "fraction_converged": float(conv_all[i].mean()),
+                "fraction_diverged": float(div[i].mean())}
+            conv = conv_all.mean(axis=-1)
             j = int(np.argmax(conv))
-            tc = sub["converge_time"][j][sub["converged"][j]]
+            tc = sub["converge_time"].values[j][conv_all[j]]
             best[f"{g}, sigma={s}"].update(
-                most_converged_gain_scale=sub.coords["observer.gain_scale"][j],
+                most_converged_gain_scale=scales[j],
                 most_converged_fraction=float(conv[j]),
                 most_converged_median_time_s=float(np.median(tc)) if tc.size else None)
     print(json.dumps(best, indent=1))

@@ -19,7 +19,8 @@ import numpy as np
 from _sweep_experiment import run_experiment
 from matplotlib.figure import Figure
 
-from camobs_jax.plotting_sweep import plot_convergence_histogram, plot_metric_vs_axis
+from camobs_jax import sweeps
+from camobs_jax.sweeps._plotting import plot_convergence_histogram, plot_metric_vs_axis
 
 
 def _quick(doc):
@@ -30,9 +31,9 @@ def main(argv=None):
     spec, ds, out, figs = run_experiment(
         __doc__.splitlines()[0], "mc_convergence", "sweep_mc_convergence.toml", "100 scenes instead of 1000 (~1 min)",
         "scenes (default 1000, quick 100)", _quick, argv)
-    print(ds.summary_text())
+    print(sweeps.summary_text(ds))
 
-    n = ds.n_trajectories
+    n = ds.sizes["trajectory"]
     fig = Figure(figsize=(7.5, 4.5))
     ax = plot_convergence_histogram(ds, by="noise.std", ax=fig.add_subplot())
     ax.set_title(f"{n} random 4-point scenes, recommended gains, eq 27 motion, guess eq 28", fontsize=9)
@@ -55,18 +56,18 @@ def main(argv=None):
     shutil.copy(out / "summary.csv", figs / "mc_convergence_summary.csv")
 
     key = {}
-    for s in ds.coords["noise.std"]:
-        sub = ds.sel({"noise.std": s})
-        ok = ~sub["diverged"]
-        tc = sub["converge_time"][sub["converged"]]
+    for s in ds["noise.std"].values.tolist():
+        sub = sweeps.select(ds, {"noise.std": s})
+        ok = ~sub["diverged"].values
+        tc = sub["converge_time"].values[sub["converged"].values]
         key[f"sigma={s}"] = {
-            "scenes": int(sub.done.sum()),
-            "valid_scenes": float(sub["scene_ok"].mean()),
-            "fraction_converged": float(sub["converged"].mean()),
-            "fraction_diverged": float(sub["diverged"].mean()),
+            "scenes": int(sub["done"].values.sum()),
+            "valid_scenes": float(sub["scene_ok"].values.mean()),
+            "fraction_converged": float(sub["converged"].values.mean()),
+            "fraction_diverged": float(sub["diverged"].values.mean()),
             "converge_time_median_s": float(np.median(tc)) if tc.size else None,
             "converge_time_p90_s": float(np.percentile(tc, 90)) if tc.size else None,
-            **{f"rms_{c}_median_px": float(np.median(sub[f"rms_error.{c}"][ok])) if ok.any() else None
+            **{f"rms_{c}_median_px": float(np.median(sub["rms_error"].sel(intrinsic=c).values[ok])) if ok.any() else None
                for c in ("fx", "fy", "u0", "v0")},
         }
     print(json.dumps(key, indent=1))

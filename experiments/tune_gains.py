@@ -14,11 +14,12 @@ import jax.numpy as jnp
 import numpy as np
 
 import camobs_jax as cj
+from camobs_jax import _paper
 from camobs_jax._gains import gramian_gain, regressor_gramian
 from camobs_jax._metrics import relative_error, settle_time
 
-POINTS = [[-0.3, 0.2, 3.0], [0.4, -0.1, 2.5], [0.1, 0.35, 4.0], [-0.2, -0.3, 3.5]]
-GUESS = jnp.array([500.0, 510.0, 400.0, 300.0])
+POINTS = _paper.POINTS
+GUESS = jnp.asarray(_paper.GUESS)
 
 
 def score(obs_batch, meas, truth):
@@ -36,7 +37,7 @@ def main():
     args = ap.parse_args()
     truth = cj.simulate_truth(cj.paper_scenario(POINTS))
     clean = cj.measure(truth)
-    g = np.asarray(regressor_gramian(truth.pixels, truth.omega[:, :2]))
+    g = np.asarray(regressor_gramian(truth.pixels, truth.omega))
     print(f"mean WᵀW: condition {np.linalg.cond(g):.3g}; Jacobi-scaled "
           f"{np.linalg.cond(g / np.sqrt(np.outer(np.diag(g), np.diag(g)))):.3g}")
 

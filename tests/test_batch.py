@@ -9,11 +9,11 @@ import pytest
 import camobs_jax as cj
 from camobs_jax._batch import ReprojectionModel, calibrate_batch, sampled_rotations
 from camobs_jax._crlb import crlb
-from camobs_jax._io import tracks_from_arrays, tracks_from_measurements
+from camobs_jax._recording import recording_from_arrays as tracks_from_arrays
 from camobs_jax._motion import ConstantIntrinsics, MultisineAngularVelocity
 from camobs_jax._simulate import Scenario, frame_rotations, random_scene
 
-from .conftest import PAPER_K, PAPER_POINTS
+from .helpers import PAPER_K, PAPER_POINTS
 from .test_io import scene_arrays
 
 HARD_K = np.array([1500.0, 1480.0, 660.0, 350.0])
@@ -56,7 +56,7 @@ def test_sampled_rotations_match_exact():
 
 
 def test_noise_free_recovers_intrinsics_from_default_start(paper_truth):
-    tracks = tracks_from_measurements(cj.measure(paper_truth))
+    tracks = cj.measure(paper_truth)
     res = calibrate_batch(tracks)
     assert bool(res.successful)
     # The default start is a closed-form guess, not the truth.
@@ -97,7 +97,7 @@ def test_hard_scene_with_dropouts_noise_free_and_noisy():
 def test_gyro_bias(paper_truth):
     bias = jnp.array([0.01, -0.005])
     meas = cj.measure(paper_truth, gyro_bias=bias)
-    tracks = tracks_from_measurements(meas)
+    tracks = meas
     res = calibrate_batch(tracks, estimate_gyro_bias=True)
     assert bool(res.successful)
     np.testing.assert_allclose(np.asarray(res.gyro_bias[:2]), np.asarray(bias), rtol=1e-6)
@@ -117,7 +117,7 @@ def test_covariance_matches_monte_carlo_and_crlb(paper_truth):
 
     def fit(key):
         meas = cj.measure(paper_truth, key, pixel_noise=cj.GaussianNoise(sigma))
-        res = calibrate_batch(tracks_from_measurements(meas))
+        res = calibrate_batch(meas)
         return res.intrinsics, res.std, res.successful
 
     ks, stds, ok = eqx.filter_jit(eqx.filter_vmap(fit))(keys)
@@ -139,7 +139,7 @@ def test_covariance_matches_monte_carlo_and_crlb(paper_truth):
 
 
 def test_model_predicts_truth(paper_truth):
-    tracks = tracks_from_measurements(cj.measure(paper_truth))
+    tracks = cj.measure(paper_truth)
     model = ReprojectionModel.from_tracks(tracks)
     pts = np.asarray(PAPER_POINTS)
     x = model.pack(PAPER_K, pts[:, :2] / pts[:, 2:])

@@ -26,22 +26,22 @@ def _run(tmp_path, text, capsys):
 
 
 BAD = [
-    ("three points", BASE.replace(", [-0.2, -0.3, 3.5]]", "]"), "N >= 4"),
+    ("three points", BASE.replace(", [-0.2, -0.3, 3.5]]", "]"), "[scene] points: Assumption 1 violated: need N >= 4"),
     ("collinear", BASE.replace(
         "points = [[-0.3, 0.2, 3.0], [0.4, -0.1, 2.5], [0.1, 0.35, 4.0], [-0.2, -0.3, 3.5]]",
-        "points = [[-0.3, 0.0, 3.0], [-0.1, 0.0, 3.0], [0.1, 0.0, 3.0], [0.3, 0.0, 3.0]]"), "collinear"),
-    ("zero output gain", BASE.replace("k_output = [20.0, 20.0,", "k_output = [0.0, 20.0,"), "positive"),
-    ("negative param gain", BASE.replace("k_param = [2e-8,", "k_param = [-2e-8,"), "positive"),
+        "points = [[-0.3, 0.0, 3.0], [-0.1, 0.0, 3.0], [0.1, 0.0, 3.0], [0.3, 0.0, 3.0]]"), "[scene] points: Assumption 1 violated: all 4 scene points are collinear"),
+    ("zero output gain", BASE.replace("k_output = [20.0, 20.0,", "k_output = [0.0, 20.0,"), "[observer] k_output: values must be > 0"),
+    ("negative param gain", BASE.replace("k_param = [2e-8,", "k_param = [-2e-8,"), "[observer] k_param: values must be > 0"),
     ("short gain list", BASE.replace("k_output = [20.0, 20.0, 20.0, 20.0, 20.0, 20.0]",
-                                     "k_output = [20.0, 20.0, 20.0, 20.0, 20.0]"), "2N-2 = 6"),
-    ("unknown key", BASE.replace("fps = 30.0", "fps = 30.0\nspeed = 2.0"), "unknown key"),
-    ("unknown table", BASE + "\n[extra]\na = 1\n", "unknown key"),
-    ("bad noise kind", BASE.replace('kind = "off"', 'kind = "loud"'), "kind must be one of"),
+                                     "k_output = [20.0, 20.0, 20.0, 20.0, 20.0]"), "[observer] k_output: needs 2N-2 = 6"),
+    ("unknown key", BASE.replace("fps = 30.0", "fps = 30.0\nspeed = 2.0"), "[motion] speed: unknown key"),
+    ("unknown table", BASE + "\n[extra]\na = 1\n", "unknown table(s) or key(s) at the top level: extra"),
+    ("bad noise kind", BASE.replace('kind = "off"', 'kind = "loud"'), "[noise] kind: must be one of"),
     ("not toml", "[camera\nfx = 1", "not valid TOML"),
     ("non-SPD lambda", BASE.replace("k_param = [2e-8, 1e-3, 1e-3, 2e-8, 1e-3, 1e-3]",
                                     "lambda_matrix = [[1,2,0,0,0,0],[2,1,0,0,0,0],[0,0,1,0,0,0],"
-                                    "[0,0,0,1,0,0],[0,0,0,0,1,0],[0,0,0,0,0,1]]"), "positive definite"),
-    ("point leaves image", BASE.replace("[-0.3, 0.2, 3.0]", "[-1.3, 0.2, 3.0]"), "leave the 780x582 image"),
+                                    "[0,0,0,1,0,0],[0,0,0,0,1,0],[0,0,0,0,0,1]]"), "[observer] lambda_matrix: must be positive definite"),
+    ("point leaves image", BASE.replace("[-0.3, 0.2, 3.0]", "[-1.3, 0.2, 3.0]"), "[scene] points: scene points [1] leave the 780x582 image"),
 ]
 
 
@@ -77,13 +77,13 @@ def test_every_documented_option_parses():
     doc["camera"]["ramp"] = {"start": 6.0, "stop": 10.0, "rate": {"fx": 6, "fy": 6, "u0": 6, "v0": 6}}
     doc["noise"] = {"kind": "paper", "variance": 0.1, "filter_hz": 5.0, "seed": 3, "gyro_std": 1e-3}
     cfg = parse_config(doc)
-    assert cfg.ramp["rate"].tolist() == [6, 6, 6, 6]
+    assert cfg.camera.ramp.rate.tolist() == [6, 6, 6, 6]
     doc["scene"] = {"n_points": 6, "seed": 2}
     doc["observer"] = {"gains": "recommended", "rate": 1.0, "k": 10.0}
     doc["motion"] = {"profile": "multisine", "amplitude": [[0.05, 0.02], [0.08, 0.01]],
                      "frequency": [[0.2, 0.5], [0.1, 0.4]]}
     cfg = parse_config(doc)
-    assert cfg.n_points == 6 and cfg.observer["k_output"].shape == (10,)
+    assert cfg.n_points == 6 and cfg.observer.gains.output_gain(cfg.n_points).shape == (10,)
     doc["motion"] = {"profile": "samples", "t": [0.0, 5.0, 10.0], "omega": [[0.0, 0.1], [0.1, 0.0], [0.0, 0.0]]}
     parse_config(doc)
 

@@ -8,9 +8,9 @@ import numpy as np
 
 import camobs_jax as cj
 from camobs_jax._batch import ReprojectionModel
-from camobs_jax._crlb import crlb, tracks_from_truth
+from camobs_jax._crlb import crlb
 
-from .conftest import PAPER_K, PAPER_POINTS
+from .helpers import PAPER_K, PAPER_POINTS
 from .test_io import PAPER5
 
 SIGMA = 0.316
@@ -22,7 +22,7 @@ def _paper(points=PAPER_POINTS):
 
 def _model_and_truth(points=PAPER_POINTS, n_bias=0):
     truth = cj.simulate_truth(_paper(points))
-    model = ReprojectionModel.from_tracks(tracks_from_truth(truth), n_bias)
+    model = ReprojectionModel.from_tracks(truth.recording(), n_bias)
     pts = np.asarray(points)
     x = model.pack(PAPER_K, pts[:, :2] / pts[:, 2:], jnp.zeros(3))
     return model, x
@@ -62,7 +62,7 @@ def test_fisher_identity():
 def test_scenario_and_tracks_paths_agree():
     sc = _paper()
     a = crlb(sc, SIGMA)
-    b = crlb(tracks_from_truth(cj.simulate_truth(sc)), SIGMA, intrinsics=PAPER_K)
+    b = crlb((cj.simulate_truth(sc)).recording(), SIGMA, intrinsics=PAPER_K)
     np.testing.assert_allclose(np.asarray(a.covariance), np.asarray(b.covariance), rtol=1e-8)
     assert a.covariance.shape == (4, 4) and a.fisher.shape == (12, 12)
 

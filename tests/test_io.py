@@ -10,20 +10,15 @@ import numpy as np
 import pytest
 
 import camobs_jax as cj
-from camobs_jax import _cmd_estimate
-from camobs_jax._io import (
-    MIN_FRAMES,
-    Tracks,
-    load_tracks,
-    save_tracks,
-    tracks_from_arrays,
-    tracks_from_measurements,
-    tracks_to_measurements,
-)
+from camobs_jax._estimate import estimate
 from camobs_jax._motion import ConstantIntrinsics
+from camobs_jax._recording import MIN_FRAMES, Recording
+from camobs_jax._recording import recording_from_arrays as tracks_from_arrays
 from camobs_jax._simulate import Scenario
+from camobs_jax._tracks import load_tracks, save_tracks
+from camobs_jax.cli import _estimate as cli_estimate
 
-from .conftest import PAPER_K, PAPER_POINTS
+from .helpers import PAPER_K, PAPER_POINTS
 
 PAPER5 = PAPER_POINTS + [[0.25, 0.25, 3.0]]
 
@@ -37,7 +32,7 @@ def scene_arrays(points=PAPER_POINTS, k=PAPER_K, image_size=(780, 582), duration
     meas = cj.measure(truth, jax.random.PRNGKey(key), pixel_noise=cj.GaussianNoise(pixel_std),
                       gyro_std=gyro_std)
     om = np.asarray(truth.omega).copy()
-    om[:, :2] = np.asarray(meas.omega)
+    om[:, :2] = np.asarray(meas.omega)[:, :2]
     return np.asarray(truth.ts), om, np.asarray(meas.pixels)
 
 
@@ -77,18 +72,19 @@ def test_roundtrip_npz_and_csv(tmp_path, arrays):
         assert np.all(np.asarray(tr.omega)[:, 2] == 0)
 
 
-def test_short_tracks_dropped_and_measurements(arrays):
+def test_short_tracks_dropped_and_one_recording_type(arrays):
     t, om, px = arrays
     px = np.concatenate([px, np.full_like(px[:, :1], np.nan)], axis=1)
     px[5, -1] = [100.0, 100.0]  # seen in one frame only: constrains nothing
     tr = tracks_from_arrays(t, om, px, (780, 582))
-    assert tr.n_tracks == 5
+    assert tr.n_points == 5
     np.testing.assert_array_equal(np.asarray(tr.track_ids), np.arange(5))
-    meas = tracks_to_measurements(tr)
-    assert meas.omega.shape == (t.shape[0], 2) and meas.pixels.shape == (t.shape[0], 5, 2)
-    cj.validate_measurements(meas)
-    back = tracks_from_measurements(meas)
-    assert isinstance(back, Tracks) and not back.has_omega_z
+    cj.validate_recording(tr)
+    # Simulated measurements are the same type, with the same field names and shapes.
+    meas = cj.measure(cj.simulate_truth(cj.paper_scenario(PAPER5, n_points=5, duration=5.0)))
+    assert isinstance(tr, Recording) and isinstance(meas, Recording)
+    assert meas.omega.shape == tr.omega.shape == (t.shape[0], 3) and meas.mask.shape == tr.mask.shape
+    assert meas.n_points == tr.n_points and not meas.has_omega_z
 
 
 def _write_npz(path, **arrays):
@@ -176,7 +172,7 @@ def test_csv_needs_image_size_and_unknown_type(tmp_path, arrays):
     (tmp_path / "a.txt").write_text("x")
     with pytest.raises(cj.CamobsInputError, match="unknown tracks file type '.txt'"):
         load_tracks(tmp_path / "a.txt")
-    with pytest.raises(FileNotFoundError):
+    with pytest.raises(cj.CamobsInputError, match="not found"):
         load_tracks(tmp_path / "nope.npz")
 
 
@@ -185,7 +181,7 @@ def test_csv_needs_image_size_and_unknown_type(tmp_path, arrays):
 
 def run_estimate(argv):
     parser = argparse.ArgumentParser()
-    _cmd_estimate.register(parser.add_subparsers(dest="command", required=True))
+    cli_estimate.register(parser.add_subparsers(dest="command", required=True))
     args = parser.parse_args(["estimate", *argv])
     return args.func(args)
 
@@ -214,7 +210,7 @@ def test_estimate_batch_npz(dropout_files, tmp_path, capsys):
     np.testing.assert_allclose([res[n] for n in ("fx", "fy", "u0", "v0")], PAPER_K, rtol=1e-6)
     assert all(res[f"{n}_std"] is not None for n in ("fx", "fy", "u0", "v0"))
     assert res["iterations"] > 0 and res["residual_rms"] < 1e-4
-    assert res["n_tracks"] == 5 and res["image_size"] == [780, 582]
+    assert res["n_points"] == 5 and res["image_size"] == [780, 582]
     assert "batch: fx=" in capsys.readouterr().out
 
 
@@ -245,7 +241,7 @@ def test_estimate_observer_survives_loss_of_point_1(tmp_path):
 
 
 def test_estimate_rejects_bad_options(dropout_files, tmp_path):
-    with pytest.raises(cj.CamobsInputError, match="--bias is only available"):
+    with pytest.raises(cj.CamobsInputError, match="--bias .*only estimated by --method batch"):
         run_estimate([str(dropout_files / "tracks.npz"), "--method", "linear", "--bias", "--out",
                       str(tmp_path / "x.json")])
     with pytest.raises(cj.CamobsInputError, match="CSV tracks need the image size"):
@@ -277,13 +273,12 @@ def test_observer_starts_where_assumption_1_holds(tmp_path):
     px = np.array(truth.pixels)
     px[:5, 4] = np.nan
     tracks = tracks_from_arrays(truth.ts, np.asarray(truth.omega[:, :2]), px, (780, 582))
-    res = _cmd_estimate.estimate(tracks, "observer")
-    assert res["start_time"] == pytest.approx(float(truth.ts[5]))
-    assert res["tracks_used"] == [1, 2, 3, 4, 5]
-    k = np.array([res[n] for n in ("fx", "fy", "u0", "v0")])
-    assert res["status"] in ("successful", "implausible")
-    if res["status"] == "successful":
-        assert np.all(k[:2] > 0)
+    res = estimate(tracks, "observer")
+    assert res.details["start_time"] == pytest.approx(float(truth.ts[5]))
+    assert res.details["tracks_used"] == [1, 2, 3, 4, 5]
+    assert res.status in ("successful", "implausible", "not_converged")
+    if res.successful:
+        assert np.all(res.intrinsics[:2] > 0)
 
 
 # --- a camera unlike the paper's: 1280×720, far intrinsics, dropouts, gyro noise ---
@@ -325,7 +320,7 @@ def test_estimate_hd_camera_far_intrinsics_dropouts_gyro_noise(hd_file, tmp_path
                          "--out", str(out)]) == 0
     res = _read(out)
     k = np.array([res[n] for n in ("fx", "fy", "u0", "v0")])
-    assert res["status"] == "successful" and res["n_tracks"] == 8 and res["image_size"] == [1280, 720]
+    assert res["status"] == "successful" and res["n_points"] == 8 and res["image_size"] == [1280, 720]
     # The start is closed form from the data (image centre, first-order f), not the paper's.
     assert res["initial"][2:] == [640.0, 360.0]
     # Gyro noise is not in the model, so the error can exceed the reported std.

@@ -6,11 +6,11 @@ import jax.numpy as jnp
 import numpy as np
 
 import camobs_jax as cj
-from camobs_jax._io import tracks_from_arrays, tracks_from_measurements
+from camobs_jax._recording import recording_from_arrays as tracks_from_arrays
 from camobs_jax._linear import calibrate_linear, filtered_regression, pair_indices
 from camobs_jax._motion import MultisineAngularVelocity
 
-from .conftest import PAPER_K, PAPER_POINTS
+from .helpers import PAPER_K, PAPER_POINTS
 from .test_io import PAPER5, scene_arrays, with_dropouts
 
 ROLL = MultisineAngularVelocity(
@@ -69,7 +69,7 @@ def test_vmap_matches_single_runs():
     truth = cj.simulate_truth(cj.paper_scenario(PAPER_POINTS, duration=5.0))
     keys = jax.random.split(jax.random.PRNGKey(0), 3)
     tracks = eqx.filter_vmap(
-        lambda k: tracks_from_measurements(cj.measure(truth, k, pixel_noise=cj.GaussianNoise(0.316))))(keys)
+        lambda k: cj.measure(truth, k, pixel_noise=cj.GaussianNoise(0.316)))(keys)
     batched = eqx.filter_vmap(calibrate_linear)(tracks)
     for i in range(3):
         one = calibrate_linear(jax.tree_util.tree_map(lambda x: x[i], tracks))

@@ -6,14 +6,13 @@ import pytest
 
 import camobs_jax  # noqa: F401  (float64)
 from camobs_jax._errors import CamobsInputError
-from camobs_jax._metrics import (
-    STATUS_HUGE_ERROR,
-    STATUS_NON_FINITE,
-    STATUS_OK,
-    STATUS_SOLVER_FAILED,
-    MetricSpec,
-    trajectory_metrics,
-)
+from camobs_jax._metrics import STATUS_NAMES, MetricSpec, trajectory_metrics
+from camobs_jax._results import RESULTS
+
+STATUS_OK = STATUS_NAMES.index("successful")
+STATUS_SOLVER_FAILED = STATUS_NAMES.index("max_steps_reached")
+STATUS_NON_FINITE = STATUS_NAMES.index("non_finite")
+STATUS_HUGE_ERROR = STATUS_NAMES.index("diverged")
 
 TRUTH = np.array([710.0, 700.0, 390.0, 290.0])
 TS = np.linspace(0.0, 10.0, 301)
@@ -22,7 +21,8 @@ TS = np.linspace(0.0, 10.0, 301)
 def _run(est, out=None, ok=True, spec=MetricSpec(epsilon=0.01, settle=5.0)):
     truth = np.broadcast_to(TRUTH, est.shape)
     out = np.zeros((TS.size, 6)) if out is None else out
-    return jax.tree.map(np.asarray, trajectory_metrics(TS, est, truth, out, ok, spec))
+    result = RESULTS.successful if ok else RESULTS.max_steps_reached
+    return jax.tree.map(np.asarray, trajectory_metrics(TS, est, truth, out, result, spec))
 
 
 def _reference_converge_time(ts, est, truth, eps):
@@ -101,7 +101,7 @@ def test_divergence_flags(case, status):
 def test_vmaps_over_trajectories():
     ests = np.stack([_decay(rate=r) for r in (0.5, 1.0, 2.0)])
     truth = np.broadcast_to(TRUTH, ests.shape)
-    f = jax.vmap(lambda e, t: trajectory_metrics(TS, e, t, np.zeros((TS.size, 6)), True, MetricSpec()))
+    f = jax.vmap(lambda e, t: trajectory_metrics(TS, e, t, np.zeros((TS.size, 6)), None, MetricSpec()))
     mb = f(ests, truth)
     for i in range(3):
         mi = _run(ests[i], spec=MetricSpec())
@@ -116,6 +116,7 @@ def test_bad_spec_and_shapes_raise():
         MetricSpec(settle=-1.0)
     with pytest.raises(CamobsInputError, match="diverge"):
         MetricSpec(epsilon=0.5, diverge=0.1)
+    assert MetricSpec().diverge == 0.5   # the one divergence band (50 %)
     with pytest.raises(CamobsInputError, match="estimate and truth"):
         trajectory_metrics(TS, np.zeros((TS.size, 3)), np.zeros((TS.size, 3)), np.zeros((TS.size, 6)))
 
@@ -139,7 +140,7 @@ def test_focal_length_collapse_and_blown_up_state_count_as_diverged():
     state = np.zeros((TS.size, 14))
     state[100, 9] = np.inf                 # the state blew up although the intrinsics look finite
     truth = np.broadcast_to(TRUTH, est.shape)
-    m = trajectory_metrics(TS, est, truth, np.zeros((TS.size, 6)), True, MetricSpec(), state)
+    m = trajectory_metrics(TS, est, truth, np.zeros((TS.size, 6)), None, MetricSpec(), state)
     assert m.diverged and int(m.status) == STATUS_NON_FINITE
 
 

@@ -8,7 +8,7 @@ import pytest
 import camobs_jax as cj
 from camobs_jax._kinematics import quaternion_rate, rotation_from_quaternion
 
-from .conftest import PAPER_K, PAPER_POINTS
+from .helpers import PAPER_K, PAPER_POINTS
 
 
 def _random_setup(rng, n=5):
@@ -176,7 +176,7 @@ def test_random_scene_valid():
     import equinox as eqx
     for p in pts:
         tr = cj.check_scenario(eqx.tree_at(lambda s: s.points, sc, p))
-        assert bool(np.all(tr.visible))
+        assert bool(np.all(tr.mask))
 
 
 @pytest.mark.parametrize("n", [3, 2])

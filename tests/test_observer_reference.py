@@ -1,10 +1,14 @@
 """`simulate` against a plain NumPy RK4 of eqs 16-18 written out term by term."""
 
+import pathlib
+
 import numpy as np
 
 from camobs_jax.cli import main
 
 from ._numpy_rk4 import rk4_frames, sample
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
 
 
 def _eq16_18(xhat, px, py, w, k):
@@ -53,10 +57,17 @@ def _numpy_rk4(ts, pixels, omega, x0, k, substeps=10):
 
 
 def test_simulate_matches_numpy_rk4_of_eqs_16_18(tmp_path):
+    """``camobs-jax simulate`` with the paper's diagonal gain form (the example gains,
+    the diffrax driver) against eqs 16-18 transcribed term by term into NumPy."""
+    text = (ROOT / "examples" / "paper_noise_off.toml").read_text().replace(
+        'gains = "recommended"', 'driver = "diffrax"\nk_output = [20.0, 20.0, 20.0, 20.0, 20.0, 20.0]\n'
+        'k_param = [2e-8, 1e-3, 1e-3, 2e-8, 1e-3, 1e-3]')
+    (tmp_path / "c.toml").write_text(text)
     out = tmp_path / "run.npz"
-    assert main(["simulate", "examples/paper_noise_off.toml", "--out", str(out)]) == 0
+    assert main(["simulate", str(tmp_path / "c.toml"), "--out", str(out)]) == 0
     d = np.load(out)
-    ts, pixels, omega = d["t"], d["pixels"], d["omega"]
+    assert str(d["result"]) == "successful"
+    ts, pixels, omega = d["t"], d["pixels"], d["omega"][:, :2]
     assert d["state_hat"].shape == (301, 12) and d["intrinsics_hat"].shape == (301, 4)
     guess = np.array([500.0, 510.0, 400.0, 300.0])
     fx, fy, u0, v0 = guess

@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 
 import camobs_jax as cj
-from camobs_jax._gains import least_squares_estimator, recommended_observer
+from camobs_jax._estimators import least_squares_estimator, recommended_observer
 
 from ._numpy_rk4 import rk4_frames, sample
-from .conftest import PAPER_GUESS, PAPER_POINTS
+from .helpers import PAPER_GUESS, PAPER_POINTS
 
 
 @pytest.fixture(scope="module")

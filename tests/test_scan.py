@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 
 import camobs_jax as cj
-from camobs_jax._gains import recommended_observer
+from camobs_jax._estimators import recommended_observer
 from camobs_jax._scan import scan_states
 
-from .conftest import PAPER_GUESS, PAPER_POINTS
+from .helpers import PAPER_GUESS, PAPER_POINTS
 
 RTOL = 1e-10
 
@@ -103,7 +103,7 @@ def test_vmapped_batch_equals_diffrax_and_loop(truth, guess):
         one = cj.solve_observer(jax.tree_util.tree_map(lambda x: x[i], obs),
                                 jax.tree_util.tree_map(lambda x: x[i], meas), guess, method="scan")
         np.testing.assert_allclose(scan.state[i], one.state, rtol=1e-12, atol=1e-12)
-    assert bool(jnp.all(scan.result == diffrax.RESULTS.successful))
+    assert bool(jnp.all(scan.result == cj.RESULTS.successful))
 
 
 class _PyTreeObserver(cj.AbstractEstimator):

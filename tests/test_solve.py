@@ -9,7 +9,7 @@ import pytest
 
 import camobs_jax as cj
 
-from .conftest import PAPER_GUESS, PAPER_POINTS
+from .helpers import PAPER_GUESS, PAPER_POINTS
 
 
 @pytest.fixture(scope="module")
@@ -32,7 +32,7 @@ def test_vmap_over_gains_and_noise_equals_loop(truth):
         m_i = jax.tree_util.tree_map(lambda a: a[i], meas)
         single = cj.solve_observer(_obs(scales[i]), m_i, guess)
         np.testing.assert_allclose(batched.state[i], single.state, rtol=1e-12, atol=1e-12)
-    assert bool(jnp.all(batched.result == diffrax.RESULTS.successful))
+    assert bool(jnp.all(batched.result == cj.RESULTS.successful))
     assert batched.intrinsics.shape == (3, truth.ts.shape[0], 4)
     # different gains give different answers: the vmap did not collapse the batch
     assert float(jnp.abs(batched.theta[0, -1] - batched.theta[2, -1]).max()) > 1e-9
@@ -80,14 +80,14 @@ def test_bad_measurements_fail_clearly_not_as_nan(truth, method):
     meas = cj.measure(truth, jax.random.PRNGKey(0))
     guess = jnp.asarray(PAPER_GUESS)
     nan_px = meas.pixels.at[5, 2, 0].set(jnp.nan)
-    with pytest.raises(cj.CamobsInputError, match=r"NaN/inf where marked observed \(frame 5, track 3\)"):
-        cj.solve_observer(_obs(1.0), cj.Measurements(meas.ts, nan_px, meas.omega, meas.mask, meas.image_size),
+    with pytest.raises(cj.CamobsInputError, match=r"NaN where marked observed \(frame 5, track 3\)"):
+        cj.solve_observer(_obs(1.0), cj.Recording(meas.ts, nan_px, meas.omega, meas.mask, image_size=meas.image_size),
                           guess, method=method)
-    still = cj.Measurements(meas.ts, meas.pixels, jnp.zeros_like(meas.omega), meas.mask, meas.image_size)
+    still = cj.Recording(meas.ts, meas.pixels, jnp.zeros_like(meas.omega), meas.mask, image_size=meas.image_size)
     with pytest.raises(cj.CamobsInputError, match=r"no excitation: .* about x \(tilt\)"):
         cj.solve_observer(_obs(1.0), still, guess, method=method)
     # The same NaN is fine where the track is marked missing.
-    lost = cj.Measurements(meas.ts, nan_px, meas.omega, meas.mask.at[5, 2].set(False), meas.image_size)
+    lost = cj.Recording(meas.ts, nan_px, meas.omega, meas.mask.at[5, 2].set(False), image_size=meas.image_size)
     sol = cj.solve_observer(_obs(1.0), lost, guess, method=method)
     assert bool(jnp.all(jnp.isfinite(sol.state)))
 
@@ -95,8 +95,8 @@ def test_bad_measurements_fail_clearly_not_as_nan(truth, method):
 def test_solve_checks_assumption_1_at_the_first_frame(truth):
     meas = cj.measure(truth, jax.random.PRNGKey(0))
     guess = jnp.asarray(PAPER_GUESS)
-    three = cj.Measurements(meas.ts, meas.pixels[:, :3], meas.omega, meas.mask[:, :3], meas.image_size)
-    with pytest.raises(cj.CamobsInputError, match="need N >= 4"):
+    three = cj.Recording(meas.ts, meas.pixels[:, :3], meas.omega, meas.mask[:, :3], image_size=meas.image_size)
+    with pytest.raises(cj.CamobsInputError, match="N >= 4"):
         cj.solve_observer(cj.Fang2011Observer.diagonal(jnp.full(4, 20.0), jnp.ones(6)), three, guess)
     line = cj.simulate_truth(cj.paper_scenario([[-0.3, 0.0, 3.0], [0.4, 0.0, 2.5], [0.1, 0.0, 4.0],
                                                 [-0.2, 0.0, 3.5]], duration=1.0))

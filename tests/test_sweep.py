@@ -22,9 +22,16 @@ import numpy as np
 import pytest
 
 import camobs_jax  # noqa: F401  (float64)
-from camobs_jax._dataset import done_chunks, load_sweep
+from camobs_jax import sweeps
+from camobs_jax._config import parse_config
 from camobs_jax._errors import CamobsInputError
-from camobs_jax._sweep import _open_plan, _Progress, chunk_items, make_plan, parse_sweep
+from camobs_jax._options import value_paths
+from camobs_jax._run import run_config
+from camobs_jax.sweeps import chunk_items, load_sweep, make_plan, parse_sweep
+from camobs_jax.sweeps._dataset import chunk_path, done_chunks
+from camobs_jax.sweeps._driver import _open_plan
+from camobs_jax.sweeps._spec import set_dotted
+from camobs_jax.sweeps._trajectory import trajectory_keys
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 WORKER = ROOT / "tests" / "_sweep_worker.py"
@@ -113,17 +120,17 @@ def test_plan_covers_every_item_once_and_groups_static_axes():
 @pytest.mark.parametrize(
     "change, match",
     [
-        ({"sweep": {"trajectories": 2, "bogus": 1}}, "unknown key.*bogus"),
-        ({"metrics": {"epsilon": 0.01, "setle": 2.0}}, "unknown key.*setle"),
+        ({"sweep": {"trajectories": 2, "bogus": 1}}, "bogus: unknown key"),
+        ({"metrics": {"epsilon": 0.01, "setle": 2.0}}, "setle: unknown key"),
         ({"axes": {"noise.std": [-0.1]}}, "noise.std.*>= 0"),
         ({"axes": {"observer.gain_scale": [0.0, 1.0]}}, "gain_scale.*> 0"),
-        ({"axes": {"observer.rate": [1.0]}, "observer": {"gains": "paper"}}, "rate.*recommended"),
-        ({"axes": {"observer.k_param[0]": [1e-8]}}, "diagonal"),
-        ({"axes": {"noise.std": [0.1]}, "noise": {"kind": "off"}}, "noise.std.*kind"),
-        ({"axes": {"scene.n_points": [3]}}, "scene.n_points.*= 3.*N >= 4"),
+        ({"axes": {"observer.rate": [1.0]}, "observer": {"gains": "paper"}}, "observer.rate.*not a key of gains = 'paper'"),
+        ({"axes": {"observer.k_param[0]": [1e-8]}}, r"no k_param\[0\]"),
+        ({"axes": {"noise.std": [0.1]}, "noise": {"kind": "off"}}, "noise.std.*unknown key for 'off'"),
+        ({"axes": {"scene.n_points": [3]}}, "scene.n_points.*= 3.*must be >= 4.*N >= 4"),
         ({"axes": {"observer.bogus": [1]}}, "observer.bogus.*unknown key"),
         ({"axes": {"scene.seed": [1]}, "scene": {"points": [[0, 0, 3], [0.2, 0, 3], [0, 0.2, 3], [0.2, 0.3, 4]]}},
-         "scene.seed.*random scene"),
+         "scene.seed.*unknown key for 'points'"),
         ({"sweep": {"trajectories": 2, "mode": "random"}}, "samples"),
         ({"sweep": {"trajectories": 0}}, "trajectories"),
         ({"metrics": {"settle": 5.0}}, "settle.*shorter than the run"),
@@ -150,15 +157,6 @@ def test_resume_refuses_a_different_spec(tmp_path):
     assert _open_plan(a, tmp_path, 3, None, overwrite=False)["chunk_size"] == plan["chunk_size"] == 2
     with pytest.raises(CamobsInputError, match="different sweep"):
         _open_plan(b, tmp_path, 2, None, overwrite=False)
-
-
-def test_progress_bar_shows_counts_and_eta():
-    s = io.StringIO()
-    bar = _Progress(4, 1, True, stream=s)
-    for _ in range(3):
-        bar.update()
-    out = s.getvalue()
-    assert "1/4 chunks" in out and "4/4 chunks" in out and "elapsed" in out and "done" in out
 
 
 # --- real runs in subprocesses ---
@@ -195,11 +193,13 @@ def work(tmp_path_factory):
 
 
 def _assert_same(ds, ref):
-    assert ds.dims == ref.dims and ds.coords == ref.coords
-    assert set(ds.data) == set(ref.data)
-    for k, a in ref.data.items():
-        b = ds.data[k]
-        assert a.shape == b.shape and a.dtype == b.dtype, k
+    assert dict(ds.sizes) == dict(ref.sizes) and set(ds.coords) == set(ref.coords)
+    for c in ref.coords:
+        np.testing.assert_array_equal(ds[c].values, ref[c].values, err_msg=c)
+    assert set(ds.data_vars) == set(ref.data_vars)
+    for k in ref.data_vars:
+        a, b = ref[k].values, ds[k].values
+        assert ds[k].dims == ref[k].dims and a.shape == b.shape and a.dtype == b.dtype, k
         if a.dtype.kind == "f":
             # bit-for-bit is what we see; 1e-12 is what we promise
             np.testing.assert_allclose(b, a, rtol=1e-12, atol=0, equal_nan=True, err_msg=k)
@@ -209,20 +209,25 @@ def _assert_same(ds, ref):
 
 def test_reference_dataset_is_complete_and_labelled(work):
     ref = work["ref"]
-    assert ref.complete and ref.shape == (2, 2, 3)
-    assert ref.coords["noise.std"] == [0.0, 0.5] and ref.coords["observer.gain_scale"] == [0.5, 2.0]
-    assert ref["rms_error.fx"].shape == (2, 2, 3) and ref["final_error"].shape == (2, 2, 3, 4)
+    assert ref.attrs["complete"] and ref["done"].shape == (2, 2, 3)
+    assert ref["done"].dims == ("noise.std", "observer.gain_scale", "trajectory")
+    assert ref["noise.std"].values.tolist() == [0.0, 0.5] and ref["observer.gain_scale"].values.tolist() == [0.5, 2.0]
+    assert ref["final_error"].dims[-1] == "intrinsic" and ref["intrinsic"].values.tolist() == ["fx", "fy", "u0", "v0"]
+    fx = ref["final_error"].sel(intrinsic="fx").values
+    assert ref["rms_error"].sel(intrinsic="fx").shape == (2, 2, 3) and ref["final_error"].shape == (2, 2, 3, 4)
     assert np.all(ref["scene_ok"])
     # one fixed scene: noise-free trajectories repeat, noisy ones differ (fresh noise per trajectory)
-    assert len(np.unique(ref["final_error.fx"][0, 0])) == 1
-    assert len(np.unique(ref["final_error.fx"][1, 0])) == 3
-    assert not np.array_equal(ref["final_error"][0, 0], ref["final_error"][0, 1])   # gain scale acts
-    rows = ref.summary()
+    assert len(np.unique(fx[0, 0])) == 1
+    assert len(np.unique(fx[1, 0])) == 3
+    assert not np.array_equal(ref["final_error"].values[0, 0], ref["final_error"].values[0, 1])   # gain scale acts
+    sel = ref.sel({"noise.std": 0.0, "observer.gain_scale": 2.0})
+    np.testing.assert_array_equal(sel["final_error"].values, ref["final_error"].values[0, 1])
+    rows = sweeps.summary(ref)
     assert len(rows) == 4 and rows[1]["noise.std"] == 0.0 and rows[1]["observer.gain_scale"] == 2.0
-    conv = ref["converged"][0, 1] & ~ref["diverged"][0, 1]
-    assert rows[1]["converged"] == pytest.approx(ref["converged"][0, 1].mean())
+    conv = ref["converged"].values[0, 1]
+    assert rows[1]["converged"] == pytest.approx(conv.mean())
     if conv.any():
-        assert rows[1]["t_conv_median_s"] == pytest.approx(np.median(ref["converge_time"][0, 1][ref["converged"][0, 1]]))
+        assert rows[1]["t_conv_median_s"] == pytest.approx(np.median(ref["converge_time"].values[0, 1][conv]))
     csv = (work["dir"] / "reference" / "summary.csv").read_text().splitlines()
     assert len(csv) == 5 and csv[0].startswith("noise.std,observer.gain_scale,n,")
 
@@ -245,22 +250,53 @@ def test_sigkill_then_resume_equals_uninterrupted_run(work):
     assert p.returncode == -signal.SIGKILL
     before = sorted(done_chunks(out))
     assert 2 <= len(before) < N_ITEMS // CHUNK
-    stamps = {c: (out / "chunks" / f"c{c:06d}.npz").stat().st_mtime_ns for c in before}
+    stamps = {c: chunk_path(out, c).stat().st_mtime_ns for c in before}
     partial = load_sweep(out)
-    assert not partial.complete and int(partial.done.sum()) == CHUNK * len(before)
+    assert not partial.attrs["complete"] and int(partial["done"].sum()) == CHUNK * len(before)
     assert not (out / "dataset.npz").exists()
 
     r = _check(_sweep_cmd(work["spec"], out), env)      # resume: stored chunking, no --chunk-size
     assert f"{len(before)} already done" in r.stdout
     for c, ns in stamps.items():                        # done chunks were skipped, not redone
-        assert (out / "chunks" / f"c{c:06d}.npz").stat().st_mtime_ns == ns
+        assert chunk_path(out, c).stat().st_mtime_ns == ns
     _assert_same(load_sweep(out), work["ref"])
+
+
+def test_damaged_chunk_is_named_and_recomputed(work):
+    """A chunk file truncated after it was written (its checksum no longer matches)
+    is named on the next run and recomputed; the dataset equals the reference."""
+    out = work["dir"] / "damaged"
+    env = _env(work["cache"])
+    _check(_sweep_cmd(work["spec"], out, "--chunk-size", str(CHUNK)), env)
+    victim = chunk_path(out, 1)
+    victim.write_bytes(victim.read_bytes()[:200])       # truncated: no longer a valid NPZ
+    other = chunk_path(out, 3)
+    raw = bytearray(other.read_bytes())
+    raw[-30] ^= 0xFF                                    # one flipped byte: the checksum catches it
+    other.write_bytes(bytes(raw))
+    (out / "dataset.npz").unlink()
+    assert done_chunks(out) == set(range(N_ITEMS // CHUNK)) - {1, 3}
+    r = _check(_sweep_cmd(work["spec"], out), env)
+    assert "chunk 1" in r.stderr and "chunk 3" in r.stderr and "damaged" in r.stderr
+    assert f"{N_ITEMS // CHUNK - 2} already done" in r.stdout
+    _assert_same(load_sweep(out), work["ref"])
+
+
+def test_progress_bar_and_errors_before_compute(work, tmp_path):
+    r = _check(_sweep_cmd(work["spec"], tmp_path / "bar", "--chunk-size", str(CHUNK))[:-1] if False else
+               [sys.executable, str(WORKER), "sweep", str(work["spec"]), "--out", str(tmp_path / "bar")],
+               _env(work["cache"]))
+    assert "traj" in r.stderr and "100%" in r.stderr and f"{N_ITEMS}/{N_ITEMS}" in r.stderr
+    (tmp_path / "file").write_text("x")
+    bad = subprocess.run([sys.executable, str(WORKER), "sweep", str(work["spec"]), "--out", str(tmp_path / "file")],
+                         env=_env(work["cache"]), capture_output=True, text=True, timeout=120)
+    assert bad.returncode == 2 and "is not a folder" in bad.stderr
 
 
 def test_four_devices_equal_one_device(work):
     out = work["dir"] / "four"
     _check(_sweep_cmd(work["spec"], out, "--chunk-size", "5"), _env(work["cache"], devices=4))
-    with np.load(out / "chunks" / "c000000.npz") as z:
+    with np.load(chunk_path(out, 0)) as z:
         assert int(z["n_devices"]) == 4
     _assert_same(load_sweep(out), work["ref"])
 
@@ -288,14 +324,14 @@ def test_two_processes_equal_one_process(work):
         assert p.returncode == 0, f"process failed ({p.returncode}):\n{o}\n{e[-3000:]}"
     by_proc = set()
     for c in done_chunks(out):
-        with np.load(out / "chunks" / f"c{c:06d}.npz") as z:
+        with np.load(chunk_path(out, c)) as z:
             by_proc.add(int(z["process"]))
     assert by_proc == {0, 1}
     _assert_same(load_sweep(out), work["ref"])
 
 
 def test_plots_of_a_sweep(work, tmp_path):
-    from camobs_jax.plotting_sweep import plot_heatmap, plot_sweep
+    from camobs_jax.sweeps._plotting import plot_heatmap, plot_sweep
 
     ref = work["ref"]
     paths = plot_sweep(work["dir"] / "reference", tmp_path)
@@ -303,81 +339,150 @@ def test_plots_of_a_sweep(work, tmp_path):
     assert {"vs_noise_std.png", "vs_observer_gain_scale.png", "convergence_time_hist.png",
             "heatmap_noise_std__observer_gain_scale.png"} <= names
     assert all(p.stat().st_size > 10_000 for p in paths)
+    rms = ref["rms_error"].sel(intrinsic="fx").values
+    div = ref["diverged"].values
     ax = plot_heatmap(ref, "rms_error.fx", "observer.gain_scale", "noise.std")
     cells = np.ma.filled(ax.images[0].get_array(), np.nan)
     for i in range(2):
         for j in range(2):
-            v = ref["rms_error.fx"][i, j][~ref["diverged"][i, j]]
+            v = rms[i, j][~div[i, j]]
             expect = np.median(v) if v.size >= 3 else np.nan      # documented: >= 3 (and 10 %) runs left
             np.testing.assert_allclose(cells[i, j], expect, rtol=1e-12, equal_nan=True)
     ax = plot_heatmap(ref, "converged", "observer.gain_scale", "noise.std")
     cells = np.ma.filled(ax.images[0].get_array(), np.nan)
     for i in range(2):
         for j in range(2):
-            expect = ref["converged"][i, j].mean()
-            np.testing.assert_allclose(cells[i, j], expect, rtol=1e-12, equal_nan=True)
+            np.testing.assert_allclose(cells[i, j], ref["converged"].values[i, j].mean(), rtol=1e-12)
+    sel = plot_sweep(work["dir"] / "reference", tmp_path / "sel", select={"noise.std": 0.5})
+    assert {p.name for p in sel} >= {"vs_observer_gain_scale.png", "convergence_time_hist.png"}
 
 
-def _direct_run(doc, overrides, seed, point, traj, crn=False, scene_seed=None):
-    """One sweep item recomputed through the config builders, without vmap."""
-    import jax
-    import jax.numpy as jnp
+# --- a sweep item is run_config of the config with the item's values ---
 
-    import camobs_jax as cj
-    from camobs_jax._config import build_estimator, build_measurements, build_scenario, parse_config
-    from camobs_jax._metrics import MetricSpec, solution_metrics
-    from camobs_jax._sweep import _set_dotted
-
+def _item_reference(doc, spec, values, point, traj):
+    """The item through the TOML path: set each value in the config document, parse,
+    and run_config with the item's keys (no traced overrides, no vmap)."""
     base = {k: v for k, v in doc.items() if k not in ("sweep", "metrics")}
-    for k, v in overrides.items():
-        base = _set_dotted(base, k, v)
+    for k, v in values.items():
+        if k not in ("scene.seed", "noise.seed"):
+            base = set_dotted(base, k, v)
     cfg = parse_config(base)
-    kt = jax.random.fold_in(jax.random.fold_in(jax.random.PRNGKey(seed), 0 if crn else point), traj)
-    scene_key = jax.random.fold_in(kt, 0)
-    if scene_seed is not None:   # a scene.seed axis: the scene depends on (seed value, r) only
-        scene_key = jax.random.fold_in(jax.random.fold_in(jax.random.PRNGKey(scene_seed), traj), 0)
-    truth = cj.simulate_truth(build_scenario(cfg, key=scene_key))
-    meas = build_measurements(cfg, truth, key=jax.random.fold_in(kt, 1))
-    sol = cj.solve_observer(build_estimator(cfg, meas), meas, jnp.asarray(cfg.observer["initial"]))
-    return solution_metrics(sol, truth, MetricSpec(**doc.get("metrics", {})))
+    keys = trajectory_keys(spec, values, point, traj)
+    return run_config(cfg, keys=keys, check=False).metrics(spec.metrics)
 
 
-def test_a_sweep_item_equals_a_direct_configured_run(work):
-    """The vmapped item (noise.std = 0.5, gain_scale = 2, r = 1) against the config
-    builders with the same keys: the sweep adds batching, not different physics."""
+def test_a_sweep_item_equals_run_config(work):
+    """The vmapped item (noise.std = 0.5, gain_scale = 2, r = 1) against run_config:
+    the sweep adds batching, not different physics."""
     ref = work["ref"]
     doc = ref.attrs["spec"]
-    m = _direct_run(doc, {"noise.std": 0.5, "observer.gain_scale": 2.0}, seed=7, point=3, traj=1)
-    np.testing.assert_allclose(np.asarray(m.final_error), ref["final_error"][1, 1, 1], rtol=1e-8)
-    np.testing.assert_allclose(np.asarray(m.rms_error), ref["rms_error"][1, 1, 1], rtol=1e-8)
-    assert bool(m.diverged) == bool(ref["diverged"][1, 1, 1])
-
-
-@pytest.mark.slow
-def test_every_value_axis_acts_like_the_config_key(tmp_path):
-    """Random samples over all value axes at once; each item equals a direct run of
-    the config with those keys set (k_param[0] edits the explicit diagonal)."""
-    from camobs_jax._sweep import run_sweep
-
-    doc = json.loads(json.dumps(BASE))
-    doc["observer"] = {"k_param": [2e-8, 1e-3, 1e-3, 2e-8, 1e-3, 1e-3],
-                       "initial": {"fx": 500.0, "fy": 510.0, "u0": 400.0, "v0": 300.0}}
-    axes = {"observer.k": {"min": 10.0, "max": 30.0}, "observer.k_param[0]": {"min": 1e-8, "max": 4e-8},
-            "observer.initial.fx": {"min": 480.0, "max": 520.0}, "camera.fx": {"min": 700.0, "max": 720.0},
-            "motion.amplitude": {"min": 0.8, "max": 1.2}, "noise.gyro_std": [0.0, 0.001],
-            "noise.std": {"min": 0.0, "max": 0.2}, "scene.seed": [3, 4],
-            "observer.gain_scale": {"min": 0.5, "max": 2.0}}
-    doc["sweep"] = {"trajectories": 1, "seed": 5, "mode": "random", "samples": 3, "axes": axes}
-    doc["metrics"] = {"settle": 1.0}
     spec = parse_sweep(doc)
-    ds = run_sweep(spec, tmp_path / "all", progress=False).dataset
-    for p in range(3):
-        v = {a: spec.points[a][p] for a in spec.axes}
-        kp = list(doc["observer"]["k_param"])
-        kp[0] = v.pop("observer.k_param[0]")
-        fx0 = v.pop("observer.initial.fx")
-        over = dict(v, **{"observer.k_param": kp, "observer.initial": dict(doc["observer"]["initial"], fx=fx0)})
-        scene_seed = over.pop("scene.seed")
-        m = _direct_run(doc, over, seed=5, point=p, traj=0, scene_seed=scene_seed)
-        np.testing.assert_allclose(np.asarray(m.final_error), ds["final_error"][p, 0], rtol=1e-8)
-        np.testing.assert_allclose(np.asarray(m.rms_error), ds["rms_error"][p, 0], rtol=1e-8)
+    m = _item_reference(doc, spec, {"noise.std": 0.5, "observer.gain_scale": 2.0}, point=3, traj=1)
+    for name in ("final_error", "rms_error", "converge_time", "output_rms", "max_rel_error"):
+        np.testing.assert_allclose(np.asarray(getattr(m, name)), ref[name].values[1, 1, 1], rtol=1e-12, err_msg=name)
+    assert bool(m.diverged) == bool(ref["diverged"].values[1, 1, 1])
+
+
+_RANDOM = {"camera": {"fx": 710.0, "fy": 700.0, "u0": 390.0, "v0": 290.0}, "motion": {"duration": 1.5},
+           "scene": {"n_points": 4}, "noise": {"kind": "gaussian", "std": 0.1, "gyro_std": 1e-3},
+           "observer": {"gains": "recommended"}}
+_EXPLICIT = {"camera": {"fx": 710.0, "fy": 700.0, "u0": 390.0, "v0": 290.0,
+                        "ramp": {"start": 0.5, "stop": 1.0, "rate": 6.0}},
+             "motion": {"duration": 1.5}, "scene": {"points": [list(p) for p in camobs_jax._paper.POINTS]},
+             "noise": {"kind": "paper"}, "observer": {"k_param": [2e-8, 1e-3, 1e-3, 2e-8, 1e-3, 1e-3],
+                                                      "k_output": [20.0] * 6}}
+_LS = {"camera": {"fx": 710.0, "fy": 700.0, "u0": 390.0, "v0": 290.0},
+       "motion": {"profile": "multisine", "duration": 1.5, "amplitude": [[0.07, 0.02], [0.1, 0.03]],
+                  "frequency": [[0.13, 0.4], [0.25, 0.5]]},
+       "scene": {"points": [list(p) for p in camobs_jax._paper.POINTS]}, "noise": {"kind": "step", "time": 1.0},
+       "observer": {"kind": "filtered-ls"}}
+_TUNED = {"camera": {"fx": 710.0, "fy": 700.0, "u0": 390.0, "v0": 290.0},
+          "motion": {"profile": "samples", "duration": 1.5, "t": [0.0, 0.7, 1.5],
+                     "omega": [[0.05, 0.1], [-0.05, 0.08], [0.02, -0.1]]},
+          "scene": {"points": [list(p) for p in camobs_jax._paper.POINTS]}, "noise": {"kind": "off"},
+          "observer": {"gains": "tuned-diagonal"}}
+BASES = {"random": _RANDOM, "explicit": _EXPLICIT, "filtered-ls": _LS, "tuned": _TUNED}
+
+
+def _axis_cases():
+    """(base, axis) for every traceable key of every base config; each key appears once."""
+    seen, cases = set(), []
+    for name, doc in BASES.items():
+        for axis in value_paths(parse_config(doc)):
+            if axis not in seen:
+                seen.add(axis)
+                cases.append((name, axis))
+    return cases
+
+
+def _perturb(meta, axis, value):
+    """A second value for ``axis`` (same shape, inside its bounds)."""
+    if meta.get("integer"):
+        return int(value) + 3
+    a = np.asarray(value, float)
+    new = a * 1.07 + (0.02 if meta.get("lo") is None else 0.0)
+    if meta.get("hi") is not None:
+        new = np.minimum(new, meta["hi"] * 0.999)
+    if meta.get("lo") is not None and not np.all(a > 0):
+        new = a + 0.01
+    return new.tolist() if new.ndim else float(new)
+
+
+@pytest.fixture(scope="module")
+def value_axis_sweeps():
+    """One random-mode sweep per base config over all its traceable keys at once
+    (2 samples, 1 trajectory): each compiled once, checked per axis below."""
+    out = {}
+    cases = _axis_cases()
+    for name, doc in BASES.items():
+        cfg = parse_config(doc)
+        paths = value_paths(cfg)
+        axes = {}
+        for base_name, axis in cases:
+            if base_name != name:
+                continue
+            meta = paths[axis]
+            current = _current(cfg, axis)
+            axes[axis] = [_to_toml(current), _perturb(meta, axis, current)]
+        for seed in range(10_000):   # a random-mode list is a uniform choice: find a draw where all differ
+            spec_doc = dict(doc, sweep={"trajectories": 1, "seed": seed, "mode": "random", "samples": 2,
+                                        "axes": axes}, metrics={"settle": 0.5})
+            spec = parse_sweep(spec_doc)
+            if all(spec.points[a][0] != spec.points[a][1] for a in spec.axes):
+                break
+        run = sweeps.run_sweep(spec, pathlib.Path(f"/tmp/camobs_axes_{os.getpid()}_{name}"), progress=False,
+                               overwrite=True)
+        out[name] = (spec_doc, spec, run.dataset)
+    return out
+
+
+def _current(cfg, axis):
+    from camobs_jax._options import field_of
+
+    return field_of(cfg, axis)[1]
+
+
+def _to_toml(v):
+    a = np.asarray(v)
+    return a.tolist() if a.ndim else (int(a) if a.dtype.kind in "iu" else float(a))
+
+
+@pytest.mark.parametrize("base,axis", _axis_cases(), ids=[f"{b}:{a}" for b, a in _axis_cases()])
+def test_every_value_axis_equals_run_config(value_axis_sweeps, base, axis):
+    """For each traceable key: sweep item p (all that base's keys at sample p's values)
+    equals run_config of the config with those values set through the TOML path, to
+    1e-12 — and the key acts (changing only it changes the run)."""
+    spec_doc, spec, ds = value_axis_sweeps[base]
+    for p in range(2):
+        values = {a: spec.points[a][p] for a in spec.axes}
+        m = _item_reference(spec_doc, spec, values, point=p, traj=0)
+        for name in ("final_error", "rms_error", "output_rms", "max_rel_error"):
+            np.testing.assert_allclose(np.asarray(getattr(m, name)), ds[name].values[p, 0], rtol=1e-12, atol=1e-9,
+                                       err_msg=f"{axis} sample {p}: {name}")
+    values = {a: spec.points[a][0] for a in spec.axes}
+    changed = dict(values, **{axis: spec.points[axis][1]})
+    assert spec.points[axis][0] != spec.points[axis][1]
+    m0 = _item_reference(spec_doc, spec, values, point=0, traj=0)
+    m1 = _item_reference(spec_doc, spec, changed, point=0, traj=0)
+    assert not np.allclose(np.asarray(m0.final_error), np.asarray(m1.final_error), rtol=1e-13, atol=0), \
+        f"{axis} does not change the run"

@@ -14,7 +14,7 @@ cv2 = pytest.importorskip("cv2")
 pytest.importorskip("skimage")
 
 from camobs_jax import _video  # noqa: E402
-from camobs_jax._io import load_tracks, save_tracks  # noqa: E402
+from camobs_jax._tracks import load_tracks, save_tracks  # noqa: E402
 
 # Deliberately not the paper's camera (eq 26): another size, focal ratio and principal point.
 K_TRUE = np.array([600.0, 590.0, 330.0, 235.0])
@@ -119,7 +119,7 @@ def test_tracks_file_format(video, tracks, tmp_path):
     kept = np.isfinite(tracks[..., 0]).sum(axis=0) >= 2
     np.testing.assert_array_equal(data["pixels"], tracks[:, kept])
     back = load_tracks(path)
-    assert back.n_tracks == kept.sum() and back.has_omega_z and back.image_size == IMAGE_SIZE
+    assert back.n_points == kept.sum() and back.has_omega_z and back.image_size == IMAGE_SIZE
     np.testing.assert_array_equal(np.asarray(back.mask), np.isfinite(tracks[:, kept, 0]))
     pan_tilt = _video.tracks_from_video(video, tracks, with_omega_z=False)
     assert not pan_tilt.has_omega_z and np.all(np.asarray(pan_tilt.omega[:, 2]) == 0)
@@ -134,7 +134,7 @@ def test_bad_video_input():
         _video.synthesize_video(np.array([600.0, -1.0, 320.0, 240.0]), pan_tilt_profile())
 
 
-def _estimate_on_tracks(video, pixels, tmp_path, capsys):
+def _estimate_on_points(video, pixels, tmp_path, capsys):
     from camobs_jax import cli
 
     path, out = tmp_path / "tracks.npz", tmp_path / "result.json"
@@ -156,10 +156,10 @@ def test_estimate_batch_on_tracked_video(video, tracks, tmp_path, capsys):
     of the ~110 tracks keep it fast (the dense LM costs ~P² per row, P = 4 + 2N)."""
     obs = np.isfinite(tracks[..., 0]).sum(axis=0)
     keep = np.sort(np.argsort(-obs, kind="stable")[:24])
-    _estimate_on_tracks(video, tracks[:, keep], tmp_path, capsys)
+    _estimate_on_points(video, tracks[:, keep], tmp_path, capsys)
 
 
 @pytest.mark.slow
 def test_estimate_batch_on_all_tracks_of_video(video, tracks, tmp_path, capsys):
     """As above with every track (~110 tracks, 226 unknowns; 10-60 s on 2 cores, load-dependent)."""
-    _estimate_on_tracks(video, tracks, tmp_path, capsys)
+    _estimate_on_points(video, tracks, tmp_path, capsys)

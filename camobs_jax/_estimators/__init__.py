@@ -1,4 +1,26 @@
+"""Online estimators: one module per estimator, each with its options class.
+
+A new estimator kind is one module (the estimator, an ``EstimatorOptions`` subclass
+with its ``TAG`` and ``design``) plus one entry in ``KINDS`` below; config, sweeps,
+``simulate``, ``estimate`` and ``figures`` reach it from there."""
+
 from ._base import AbstractEstimator as AbstractEstimator
+from ._base import EstimatorOptions as EstimatorOptions
+from ._base import Intrinsics as Intrinsics
+from ._fang2011 import ExampleGains as ExampleGains
+from ._fang2011 import ExplicitGains as ExplicitGains
 from ._fang2011 import Fang2011Observer as Fang2011Observer
+from ._fang2011 import Fang2011Options as Fang2011Options
+from ._fang2011 import RecommendedGains as RecommendedGains
+from ._fang2011 import TunedDiagonalGains as TunedDiagonalGains
 from ._fang2011 import error_dynamics as error_dynamics
+from ._fang2011 import recommended_observer as recommended_observer
 from ._rls import FilteredLeastSquares as FilteredLeastSquares
+from ._rls import FilteredLSOptions as FilteredLSOptions
+from ._rls import least_squares_estimator as least_squares_estimator
+
+# The registry: ``[observer] kind`` -> options class (the first is the default kind).
+KINDS = {cls.TAG: cls for cls in (Fang2011Options, FilteredLSOptions)}
+DEFAULT_KIND = "fang2011"
+# What ``estimate --method observer`` means: the recommended online estimator.
+RECOMMENDED_KIND = "fang2011"

@@ -1,13 +1,17 @@
 """The paper's observer (eqs 16-18) and its error system (eqs 20-21)."""
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Float
 
+from .. import _gains
 from .._errors import CamobsInputError
+from .._options import table, Options, Variants, fail, option, variants
 from .._regressor import output_from_pixels, regressor
-from ._base import AbstractEstimator
+from ._base import AbstractEstimator, EstimatorOptions, Intrinsics
 
 
 def _row_mask(mask: Bool[Array, " N"]) -> Float[Array, " 2N-2"]:
@@ -29,7 +33,7 @@ def _completed_pixels(y_hat, pixels, mask):
     rel = jnp.concatenate([jnp.zeros((1, 2), y_hat.dtype), y_hat.reshape(n - 1, 2)])
     r = jnp.argmax(mask)  # the first observed track (0 when point 1 is seen)
     anchor = pixels[r] - rel[r]
-    return jnp.where(mask[:, None], pixels, anchor + rel)
+    return jnp.where(mask[:, None], pixels, anchor[None, :] + rel)
 
 
 class Fang2011Observer(AbstractEstimator):
@@ -78,6 +82,12 @@ class Fang2011Observer(AbstractEstimator):
                 f"parameter gain Λ must be positive definite (smallest eigenvalue {eig.min():.3e})"
             )
 
+    def valid(self):
+        lam = 0.5 * (self.gain + self.gain.T)
+        return (jnp.all(jnp.isfinite(self.k_output)) & jnp.all(self.k_output > 0) & jnp.all(jnp.isfinite(self.gain))
+                & jnp.allclose(self.gain, self.gain.T, rtol=1e-10, atol=0)
+                & (jnp.min(jnp.linalg.eigvalsh(jnp.where(jnp.isfinite(lam), lam, 0.0))) > 0))
+
     def init(self, pixels0, theta0):
         return jnp.concatenate([output_from_pixels(pixels0), theta0])
 
@@ -108,7 +118,7 @@ def _vector_field(k_output, gain, state, pixels, omega, mask):
     seen = jnp.any(mask).astype(float)
     w = regressor(full, omega) * seen
     w_pts = jnp.concatenate([jnp.zeros((1, 2, 6), w.dtype), w.reshape(n - 1, 2, 6)])
-    w_pair = (w_pts[1:] - w_pts[jnp.argmax(mask)]).reshape(2 * n - 2, 6)
+    w_pair = (w_pts[1:] - w_pts[jnp.argmax(mask)][None]).reshape(2 * n - 2, 6)
     dy = w @ theta_hat + k_output * e
     dtheta = gain @ (w_pair.T @ e)
     return jnp.concatenate([dy, dtheta])
@@ -126,3 +136,128 @@ def error_dynamics(
     e_y, e_theta = error[: 2 * n - 2], error[2 * n - 2 :]
     w = regressor(pixels, omega)
     return jnp.concatenate([w @ e_theta - k_output * e_y, -gain @ (w.T @ e_y)])
+
+
+# --- options: the [observer] table of kind = "fang2011" ---
+
+@table
+class _Gains(Options):
+    """What every gain design shares: the output gain K = k·I, or diag(k_output)."""
+
+    k: float = option(_gains.RECOMMENDED_K_OUTPUT, lo=0, lo_open=True, unit="1/s", doc="output gain, K = k·I")
+    k_output: np.ndarray | None = option(None, shape=("2N-2",), lo=0, lo_open=True, unit="1/s",
+                                         doc="K = diag(k_output), 2N-2 values (instead of k)")
+
+    @classmethod
+    def check_table(cls, table, where):
+        if "k" in table and "k_output" in table:
+            fail(where, "k", "give k (K = k·I) or k_output (K = diag(k_output)), not both")
+
+    def inactive(self):
+        return {"k"} if self.k_output is not None else set()
+
+    def output_gain(self, n_points: int) -> Float[Array, " 2*N-2"]:
+        if self.k_output is not None:
+            return jnp.asarray(self.k_output, float)
+        return jnp.full(2 * n_points - 2, 1.0) * self.k
+
+    def parameter_gain(self, rec, initial, k_output) -> Float[Array, "6 6"]:
+        raise NotImplementedError
+
+
+@table
+class RecommendedGains(_Gains):
+    """Λ = rate·k·Ĝ⁻¹ from the predicted regressor Gramian (``_gains.gramian_gain``):
+    on the slow manifold e_y ≈ W e_θ / k the parameter error decays at ~``rate`` 1/s."""
+
+    TAG = "recommended"
+    rate: float = option(_gains.RECOMMENDED_RATE, lo=0, lo_open=True, unit="1/s", doc="design decay rate of Λ")
+
+    def parameter_gain(self, rec, initial, k_output):
+        return _gains.gramian_gain(rec, initial, self.rate * jnp.mean(k_output))
+
+
+@table
+class ExampleGains(_Gains):
+    """The paper's diagonal form with example values Λ = diag(2e-8, 1e-3, 1e-3, 2e-8,
+    1e-3, 1e-3), K = 20·I. They are not the paper's (it gives none) and they are weak:
+    fx moves from 500 to 485 px in 10 s (truth 710)."""
+
+    TAG = "paper"
+    k: float = option(_gains.EXAMPLE_K_OUTPUT, lo=0, lo_open=True, unit="1/s", doc="output gain, K = k·I")
+
+    def parameter_gain(self, rec, initial, k_output):
+        return jnp.diag(jnp.asarray(_gains.EXAMPLE_K_PARAM))
+
+
+@table
+class TunedDiagonalGains(_Gains):
+    """The paper's diagonal form scaled by the data: Λ = c·diag(1/Ĝ_jj), K = k·I (the
+    best diagonal gain found by ``experiments/tune_gains.py`` on the paper scene)."""
+
+    TAG = "tuned-diagonal"
+    k: float = option(_gains.TUNED_DIAGONAL_K, lo=0, lo_open=True, unit="1/s", doc="output gain, K = k·I")
+    c: float = option(_gains.TUNED_DIAGONAL_C, lo=0, lo_open=True, doc="Λ = c·diag(1/Ĝ_jj)")
+
+    def parameter_gain(self, rec, initial, k_output):
+        g = _gains.regressor_gramian(_gains.predicted_pixels(rec, initial), rec.omega)
+        return jnp.diag(self.c / jnp.diag(g))
+
+
+@table
+class ExplicitGains(_Gains):
+    """Given gains: Λ = diag(k_param) (the paper's form, k_{2N-1}..k_{2N+4}) or any
+    symmetric positive definite ``lambda_matrix`` (Lemma 1)."""
+
+    TAG = "explicit"
+    k_param: np.ndarray | None = option(None, shape=(6,), lo=0, lo_open=True, doc="Λ = diag(k_param)")
+    lambda_matrix: np.ndarray | None = option(None, shape=(6, 6), traced=False, doc="any SPD 6x6 Λ")
+
+    def check(self, where):
+        if (self.k_param is None) == (self.lambda_matrix is None):
+            fail(where, None, "gains = 'explicit' needs exactly one of k_param (diagonal Λ) or lambda_matrix")
+        if self.lambda_matrix is not None:
+            lam = np.asarray(self.lambda_matrix)
+            if not np.allclose(lam, lam.T, rtol=1e-10, atol=0):
+                fail(where, "lambda_matrix", "must be symmetric")
+            if np.linalg.eigvalsh(lam).min() <= 0:
+                fail(where, "lambda_matrix", "must be positive definite")
+
+    def parameter_gain(self, rec, initial, k_output):
+        if self.k_param is not None:
+            return jnp.diag(jnp.asarray(self.k_param, float))
+        return jnp.asarray(self.lambda_matrix, float)
+
+
+def _implied_gains(table: dict):
+    return "explicit" if {"k_param", "lambda_matrix"} & set(table) else None
+
+
+@table
+class Fang2011Options(EstimatorOptions):
+    """``[observer] kind = "fang2011"``: the paper's observer (eqs 16-18) with a gain
+    design chosen by ``gains`` (``recommended``, ``paper``, ``tuned-diagonal`` or
+    ``explicit``, implied by ``k_param``/``lambda_matrix``), times ``gain_scale``."""
+
+    TAG = "fang2011"
+    gains: _Gains = variants(Variants("gains", (RecommendedGains, ExampleGains, TunedDiagonalGains, ExplicitGains),
+                                      default="recommended", implied=_implied_gains, flatten=True),
+                             default=RecommendedGains())
+    gain_scale: float = option(1.0, lo=0, lo_open=True, doc="multiplies Λ")
+
+    def check_points(self, n_points, where):
+        ko = self.gains.k_output
+        if ko is not None and np.shape(ko) != (2 * n_points - 2,):
+            fail(where, "k_output", f"needs 2N-2 = {2 * n_points - 2} values for N = {n_points} points, "
+                                    f"got {np.size(ko)}")
+
+    def design(self, rec) -> Fang2011Observer:
+        k_out = self.gains.output_gain(rec.n_points)
+        lam = self.gains.parameter_gain(rec, self.initial.array(), k_out)
+        return Fang2011Observer(k_out, self.gain_scale * lam)
+
+
+def recommended_observer(rec, initial, *, rate=_gains.RECOMMENDED_RATE,
+                         k_output=_gains.RECOMMENDED_K_OUTPUT) -> Fang2011Observer:
+    """K = k·I, Λ = rate·k·Ĝ⁻¹ (:class:`RecommendedGains`) for recording ``rec``."""
+    return Fang2011Options(initial=Intrinsics.of(initial), gains=RecommendedGains(k=k_output, rate=rate)).design(rec)

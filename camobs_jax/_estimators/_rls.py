@@ -9,21 +9,25 @@ derivative of y is taken). θ̂ follows it by least squares with forgetting β:
 so P⁻¹(t) = e^{-βt} P0⁻¹ + ∫ e^{-β(t-s)} Φᵀ Φ ds: the gain adapts to the regression's
 conditioning (~1e8 here) instead of a fixed Λ having to (eq 16-18)."""
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
+from .. import _gains
 from .._errors import CamobsInputError
+from .._options import table, option
 from .._regressor import output_from_pixels, regressor
-from ._base import AbstractEstimator
+from ._base import AbstractEstimator, EstimatorOptions, Intrinsics
 
 
 class FilteredLeastSquares(AbstractEstimator):
     """Online LS estimate of θ from the regression ζ = Φ θ above.
 
     ``k_filter`` (1/s) is the filter corner, ``p0`` the initial covariance-like gain
-    (SPD 6×6; see ``_gains.least_squares_estimator`` for a scaled default) and
+    (SPD 6×6; :class:`FilteredLSOptions` scales a default from the data) and
     ``forgetting`` β ≥ 0 (1/s; 0 = plain least squares). A track that is not observed
     is left out of the update while it is missing (its rows get zero weight); the
     reference point 1 must stay observed."""
@@ -46,6 +50,11 @@ class FilteredLeastSquares(AbstractEstimator):
         if np.linalg.eigvalsh(p0).min() <= 0:
             raise CamobsInputError("p0 must be positive definite")
 
+    def valid(self):
+        p0 = 0.5 * (self.p0 + self.p0.T)
+        return ((self.k_filter > 0) & (self.forgetting >= 0) & jnp.all(jnp.isfinite(self.p0))
+                & (jnp.min(jnp.linalg.eigvalsh(jnp.where(jnp.isfinite(p0), p0, 0.0))) > 0))
+
     def init(self, pixels0, theta0):
         y0 = output_from_pixels(pixels0)
         return (y0, jnp.zeros((y0.shape[0], 6), y0.dtype), theta0, self.p0)
@@ -66,3 +75,29 @@ class FilteredLeastSquares(AbstractEstimator):
     def paper_state(self, state):
         y_f, phi, theta, _ = state
         return jnp.concatenate([y_f + phi @ theta, theta])
+
+
+@table
+class FilteredLSOptions(EstimatorOptions):
+    """``[observer] kind = "filtered-ls"``: :class:`FilteredLeastSquares` with
+    P0 = k² / prior_seconds · Ĝ⁻¹ (for slowly varying W, Φ ≈ W / k, so the guess counts
+    like ``prior_seconds`` of data)."""
+
+    TAG = "filtered-ls"
+    k_filter: float = option(_gains.LEAST_SQUARES_K_FILTER, lo=0, lo_open=True, unit="1/s",
+                             doc="filter corner k of y_f' = k (y - y_f)")
+    prior_seconds: float = option(_gains.LEAST_SQUARES_PRIOR_SECONDS, lo=0, lo_open=True, unit="s",
+                                  doc="weight of the initial guess, in seconds of data")
+    forgetting: float = option(0.0, lo=0, unit="1/s", doc="forgetting rate β (0: plain least squares)")
+
+    def design(self, rec) -> FilteredLeastSquares:
+        k = jnp.asarray(self.k_filter, float)
+        p0 = _gains.gramian_gain(rec, self.initial.array(), k**2 / self.prior_seconds)
+        return FilteredLeastSquares(k, p0, jnp.asarray(self.forgetting, float))
+
+
+def least_squares_estimator(rec, initial, *, k_filter=_gains.LEAST_SQUARES_K_FILTER,
+                            prior_seconds=_gains.LEAST_SQUARES_PRIOR_SECONDS, forgetting=0.0):
+    """:class:`FilteredLSOptions` ``.design(rec)`` with the given keys."""
+    return FilteredLSOptions(initial=Intrinsics.of(initial), k_filter=k_filter, prior_seconds=prior_seconds,
+                             forgetting=forgetting).design(rec)

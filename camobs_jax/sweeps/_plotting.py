@@ -13,7 +13,48 @@ import pathlib
 import numpy as np
 from matplotlib.figure import Figure
 
-from ._dataset import SweepDataset, load_sweep
+from .._camera import INTRINSIC_NAMES
+from .._errors import CamobsInputError
+from ._dataset import load_sweep, point_view
+
+
+class _View:
+    """An ``xarray.Dataset`` of a sweep seen as points × trajectories (what the
+    figures pool over), with metric names such as ``rms_error.fx``."""
+
+    def __init__(self, ds):
+        self.ds = ds
+        self.coords_at, self._flat, self.n_points = point_view(ds)
+        self.attrs = ds.attrs
+        self.mode = ds.attrs["mode"]
+        self.axes = tuple(ds.attrs["axes"])
+        self.n_trajectories = ds.sizes["trajectory"]
+
+    def metric_names(self) -> list[str]:
+        out = []
+        for k, v in self.ds.data_vars.items():
+            if k == "done" or "time" in v.dims:
+                continue
+            out += [f"{k}.{c}" for c in INTRINSIC_NAMES] if "intrinsic" in v.dims else [k]
+        return out
+
+    def __contains__(self, name) -> bool:
+        return name in self.metric_names() or name in ("done",)
+
+    def flat(self, name: str) -> np.ndarray:
+        base, _, comp = name.rpartition(".")
+        if name not in self.ds and base in self.ds and comp in INTRINSIC_NAMES:
+            return self._flat(base)[..., INTRINSIC_NAMES.index(comp)]
+        return self._flat(name)
+
+    def point_coords(self, axis: str) -> list:
+        if axis not in self.coords_at:
+            raise CamobsInputError(f"no axis {axis!r} (axes: {', '.join(self.axes)})")
+        return self.coords_at[axis]
+
+
+def _view(ds) -> _View:
+    return ds if isinstance(ds, _View) else _View(ds)
 
 _AXIS_LABELS = {
     "noise.std": "pixel noise σ (px)",
@@ -52,7 +93,7 @@ def axis_label(axis: str) -> str:
     return axis
 
 
-def metric_label(metric: str, ds: SweepDataset | None = None) -> str:
+def metric_label(metric: str, ds=None) -> str:
     eps = ""
     if ds is not None and "metrics" in ds.attrs:
         eps = f" ±{100 * ds.attrs['metrics']['epsilon']:g} %"
@@ -72,7 +113,7 @@ def _is_num(v) -> bool:
     return isinstance(v, (int, float)) and not isinstance(v, bool)
 
 
-def _axis_groups(ds: SweepDataset, axis: str, max_levels: int = 20):
+def _axis_groups(ds, axis: str, max_levels: int = 20):
     """[(x value or label, boolean mask over points)] in axis order; a random-mode
     axis with more than ``max_levels`` distinct values is cut into 10 quantile bins
     (grid axes keep every level)."""
@@ -97,7 +138,7 @@ def _axis_groups(ds: SweepDataset, axis: str, max_levels: int = 20):
     return [(k, np.array([str(v) == k for v in vals])) for k in keys], False
 
 
-def _values(ds: SweepDataset, metric: str, mask) -> np.ndarray:
+def _values(ds, metric: str, mask) -> np.ndarray:
     x = ds.flat(metric)[mask]
     done = ds.flat("done")[mask]
     return x[done]
@@ -118,7 +159,7 @@ def _logscale(values) -> bool:
     return v.size > 1 and np.all(v > 0) and v.max() / v.min() >= 20
 
 
-def plot_metric_vs_axis(ds: SweepDataset, metric: str, axis: str, *, by: str | None = None, ax=None,
+def plot_metric_vs_axis(ds, metric: str, axis: str, *, by: str | None = None, ax=None,
                         exclude_diverged: bool = True, min_runs: int = 3, min_fraction: float = 0.1):
     """Median and spread of ``metric`` against ``axis`` (one line per ``by`` value).
 
@@ -126,6 +167,7 @@ def plot_metric_vs_axis(ds: SweepDataset, metric: str, axis: str, *, by: str | N
     ``diverged`` metric for those); a point is left out when fewer than ``min_runs``
     or ``min_fraction`` of its runs remain. How many non-diverged runs had no finite
     value (for ``converge_time``: never converged) is written next to each point."""
+    ds = _view(ds)
     if ax is None:
         ax = Figure(figsize=(6, 4)).add_subplot()
     series = [(None, np.ones(ds.n_points, bool))]
@@ -214,11 +256,12 @@ def plot_metric_vs_axis(ds: SweepDataset, metric: str, axis: str, *, by: str | N
     return ax
 
 
-def heatmap_values(ds: SweepDataset, metric: str, x_axis: str, y_axis: str, stat: str | None = None,
+def heatmap_values(ds, metric: str, x_axis: str, y_axis: str, stat: str | None = None,
                    min_runs: int = 3, min_fraction: float = 0.1):
     """The cells of :func:`plot_heatmap`: ``(z (ny, nx), diverged fraction (ny, nx),
     x groups, y groups, stat)``; an error-metric cell is NaN when fewer than
     ``min_runs`` or ``min_fraction`` of its runs did not diverge."""
+    ds = _view(ds)
     is_frac = metric in _FRACTIONS
     stat = stat or ("mean" if is_frac else "median")
     gx, _ = _axis_groups(ds, x_axis)
@@ -250,7 +293,7 @@ def _tick(v) -> str:
     return f"{v:.2g}".replace("e+0", "e").replace("e-0", "e-").replace("e+", "e")
 
 
-def plot_heatmap(ds: SweepDataset, metric: str, x_axis: str, y_axis: str, *, stat: str | None = None, ax=None,
+def plot_heatmap(ds, metric: str, x_axis: str, y_axis: str, *, stat: str | None = None, ax=None,
                  norm=None):
     """``stat`` (median; mean for fractions) of ``metric`` on the (x_axis, y_axis) grid,
     pooled over other axes and trajectories; cells print their value. Error metrics
@@ -258,6 +301,7 @@ def plot_heatmap(ds: SweepDataset, metric: str, x_axis: str, y_axis: str, *, sta
     prints the diverged percentage instead. For ``converge_time`` the median counts
     every run, those that never converged as ∞ (grey cells). Pass a shared ``norm``
     to compare panels."""
+    ds = _view(ds)
     if ax is None:
         ax = Figure(figsize=(6, 4.5)).add_subplot()
     z, div_frac, gx, gy, stat = heatmap_values(ds, metric, x_axis, y_axis, stat)
@@ -291,9 +335,10 @@ def plot_heatmap(ds: SweepDataset, metric: str, x_axis: str, y_axis: str, *, sta
     return ax
 
 
-def plot_convergence_histogram(ds: SweepDataset, *, by: str | None = None, ax=None, bins: int = 30):
+def plot_convergence_histogram(ds, *, by: str | None = None, ax=None, bins: int = 30):
     """Histogram of the time to converge over converged runs, one step curve per
     ``by`` value; the legend gives the fraction converged."""
+    ds = _view(ds)
     if ax is None:
         ax = Figure(figsize=(6, 4)).add_subplot()
     series = [(None, np.ones(ds.n_points, bool))] if by is None else _axis_groups(ds, by)[0]
@@ -324,15 +369,23 @@ def plot_convergence_histogram(ds: SweepDataset, *, by: str | None = None, ax=No
 DEFAULT_METRICS = ("converge_time", "converged", "rms_error.fx", "rms_error.u0", "output_rms", "diverged")
 
 
-def plot_sweep(sweep_dir, out_dir=None, *, metrics=None, fmt: str = "png") -> list[pathlib.Path]:
-    """The standard figures of a sweep directory; returns the files written."""
-    ds = load_sweep(sweep_dir)
+def plot_sweep(sweep_dir, out_dir=None, *, metrics=None, fmt: str = "png", select=None) -> list[pathlib.Path]:
+    """The standard figures of a sweep directory (``select``: axes fixed to a value
+    first, see ``_dataset.select``); returns the files written. Each figure's title
+    says which axes it fixed and which it pooled."""
+    from ._dataset import select as _select
+
+    raw = load_sweep(sweep_dir) if isinstance(sweep_dir, (str, pathlib.Path)) else sweep_dir
+    if select:
+        raw = _select(raw, select)
+    ds = _view(raw)
+    fixed = ", ".join(f"{a} = {v}" for a, v in ds.attrs.get("fixed", {}).items())
     out = pathlib.Path(out_dir) if out_dir is not None else pathlib.Path(sweep_dir) / "figures"
     out.mkdir(parents=True, exist_ok=True)
     metrics = list(metrics or DEFAULT_METRICS)
     for m in metrics:
         if m not in ds:
-            raise KeyError(f"no metric {m!r} in {sweep_dir} (have: {', '.join(ds.metric_names())})")
+            raise CamobsInputError(f"no metric {m!r} in {sweep_dir} (have: {', '.join(ds.metric_names())})")
     levels = {a: len(_axis_groups(ds, a)[0]) for a in ds.axes}
     varied = [a for a in ds.axes if levels[a] > 1]
     written = []
@@ -351,8 +404,11 @@ def plot_sweep(sweep_dir, out_dir=None, *, metrics=None, fmt: str = "png") -> li
         fig = Figure(figsize=(5.2 * ncol, 3.8 * nrow))
         for i, m in enumerate(metrics):
             plot_metric_vs_axis(ds, m, axis, by=by, ax=fig.add_subplot(nrow, ncol, i + 1))
-        fig.suptitle(f"{pathlib.Path(sweep_dir).name}: metrics vs {axis} "
-                     f"({ds.n_trajectories} trajectories per point)")
+        pooled = [a for a in varied if a not in (axis, by)]
+        fig.suptitle(f"{pathlib.Path(sweep_dir).name}: metrics vs {axis}"
+                     + (f" by {by}" if by else "") + f" ({ds.n_trajectories} trajectories per point"
+                     + (f"; pooled over {', '.join(pooled)}" if pooled else "")
+                     + (f"; fixed {fixed}" if fixed else "") + ")")
         fig.tight_layout()
         save(fig, f"vs_{_safe(axis)}")
     if ds.mode == "grid" and len(varied) >= 2:

@@ -1,7 +1,12 @@
 """``camobs-jax sweep SPEC.toml --out DIR``: run or resume a sweep."""
 
+from __future__ import annotations
+
+import os
 import pathlib
 import sys
+
+from ._io import check_output_dir
 
 
 def register(sub):
@@ -10,13 +15,13 @@ def register(sub):
                                    "Finished chunks are kept in DIR; running the same command again "
                                    "resumes where it stopped.")
     p.add_argument("spec", nargs="?", help="sweep spec (TOML); not needed with --merge")
-    p.add_argument("--out", required=True, help="output directory (chunks, dataset.npz, summary.csv)")
+    p.add_argument("--out", required=True, help="output directory (chunks, dataset, summary.csv)")
     p.add_argument("--chunk-size", type=int, default=None,
                    help="trajectories per chunk (default: [sweep] chunk_size, else sized to device memory)")
     p.add_argument("--overwrite", action="store_true", help="discard a different sweep already in --out")
     p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
     p.add_argument("--merge", action="store_true",
-                   help="only merge the chunk files in --out into dataset.npz and summary.csv")
+                   help="only merge the chunk files in --out into the dataset and summary.csv")
     g = p.add_argument_group("multi-process (jax.distributed; shared filesystem for --out)")
     g.add_argument("--coordinator", default=None, help="HOST:PORT of process 0")
     g.add_argument("--num-processes", type=int, default=None)
@@ -26,31 +31,43 @@ def register(sub):
     p.set_defaults(func=_main)
 
 
-def _main(args) -> int:
-    from ._errors import CamobsInputError
+def use_all_cores() -> None:
+    """On a CPU host, one JAX device per core, so that the sweep's sharded batches use
+    every core (XLA reads this when the backend starts, i.e. at the first computation).
+    An ``XLA_FLAGS`` that already sets the device count is left alone."""
+    flags = os.environ.get("XLA_FLAGS", "")
+    if "xla_force_host_platform_device_count" not in flags:
+        n = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+        os.environ["XLA_FLAGS"] = f"{flags} --xla_force_host_platform_device_count={n}".strip()
 
+
+def _main(args) -> int:
+    from .._errors import CamobsInputError
+
+    use_all_cores()
     dist = (args.coordinator, args.num_processes, args.process_id)
     if any(x is not None for x in dist) and not all(x is not None for x in dist):
         raise CamobsInputError("--coordinator, --num-processes and --process-id go together")
     if args.chunk_size is not None and args.chunk_size < 1:
         raise CamobsInputError(f"--chunk-size must be >= 1, got {args.chunk_size}")
-    from . import _sweep
+    check_output_dir(args.out)
+    from .. import sweeps
 
     if args.merge:
-        ds = _sweep.merge_sweep(args.out)
-        print(ds.summary_text())
+        ds = sweeps.merge_sweep(args.out)
+        print(sweeps.summary_text(ds))
         print(f"merged {args.out}/dataset.npz and summary.csv")
         return 0
     if args.spec is None:
         raise CamobsInputError("give a sweep spec (or --merge)")
     spec_path = pathlib.Path(args.spec)
-    spec = _sweep.load_sweep_spec(spec_path)   # validate before starting any runtime
+    spec = sweeps.load_sweep_spec(spec_path)   # validate before starting any runtime
     if args.coordinator is not None:
-        _sweep.init_distributed(args.coordinator, args.num_processes, args.process_id, args.init_timeout)
-    run = _sweep.run_sweep(spec, args.out, chunk_size=args.chunk_size, progress=not args.no_progress,
+        sweeps.init_distributed(args.coordinator, args.num_processes, args.process_id, args.init_timeout)
+    run = sweeps.run_sweep(spec, args.out, chunk_size=args.chunk_size, progress=not args.no_progress,
                            overwrite=args.overwrite, spec_text=spec_path.read_text())
     if run.dataset is not None:
-        print(run.dataset.summary_text())
+        print(sweeps.summary_text(run.dataset))
         print(f"wrote {args.out}/dataset.npz ({run.n_chunks} chunks; {len(run.skipped)} already done) "
               f"and {args.out}/summary.csv")
     elif run.missing:

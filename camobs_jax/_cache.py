@@ -1,0 +1,38 @@
+"""JAX's persistent compilation cache for the command line: a repeated call on
+same-shaped data loads its compiled programs instead of compiling them again.
+
+The folder is ``$CAMOBS_JAX_CACHE_DIR`` if set (``off`` disables the cache), else
+``$XDG_CACHE_HOME/camobs-jax/jax`` (``~/.cache/camobs-jax/jax``)."""
+
+from __future__ import annotations
+
+import os
+import pathlib
+
+ENV = "CAMOBS_JAX_CACHE_DIR"
+
+
+def cache_dir() -> pathlib.Path | None:
+    value = os.environ.get(ENV)
+    if value is not None:
+        return None if value.strip().lower() in ("", "off", "none", "0") else pathlib.Path(value).expanduser()
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return pathlib.Path(base) / "camobs-jax" / "jax"
+
+
+def enable_compilation_cache(path=None) -> pathlib.Path | None:
+    """Point JAX's persistent cache at ``path`` (default :func:`cache_dir`), caching
+    every program however fast it compiled. Returns the folder, or None when off."""
+    import jax
+
+    folder = pathlib.Path(path) if path is not None else cache_dir()
+    if folder is None:
+        return None
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError:
+        return None   # a read-only home: run without the cache rather than fail
+    jax.config.update("jax_compilation_cache_dir", str(folder))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+    jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+    return folder

@@ -1,0 +1,198 @@
+"""Intrinsics from a recording, by any method: the job behind ``camobs-jax estimate``.
+
+One entry function, :func:`estimate`, for the batch fit (maximum likelihood), the
+closed-form linear fit (eqs 14-15) and every registered online estimator
+(``observer`` is the recommended one). It returns an :class:`Estimate` whose
+``result`` (a :class:`~camobs_jax._results.RESULTS`) says whether the numbers can
+be trusted: besides the solver's own code, an estimate that is not finite, is
+implausible for the image, never moved from its start, or still moves at the end
+is not ``successful``."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax.numpy as jnp
+import numpy as np
+
+from ._errors import CamobsInputError
+from ._estimators import KINDS, RECOMMENDED_KIND, Intrinsics
+from ._recording import Recording
+from ._results import RESULTS, result_name
+from ._scene import COLLINEAR_TOL, assumption_1_margin
+
+METHODS = ("batch", "linear", "observer") + tuple(KINDS)
+# An online estimate counts as still moving when it changes by more than this
+# (relative) over the last WANDER_WINDOW seconds, and as unmoved below UNMOVED.
+WANDER_TOL, WANDER_WINDOW, UNMOVED = 0.01, 1.0, 1e-9
+
+
+@dataclasses.dataclass
+class Estimate:
+    """``intrinsics`` [fx, fy, u0, v0]; ``std`` (4,) or None when the method gives none;
+    ``result``; ``details`` method-specific, JSON-ready."""
+
+    method: str
+    intrinsics: np.ndarray
+    std: np.ndarray | None
+    result: RESULTS
+    details: dict
+
+    @property
+    def status(self) -> str:
+        return result_name(self.result)
+
+    @property
+    def message(self) -> str:
+        return RESULTS[self.result]
+
+    @property
+    def successful(self) -> bool:
+        return self.status == "successful"
+
+
+def plausibility(k, image_size) -> RESULTS:
+    """``implausible`` unless f is within (0.05, 20) image widths and the principal
+    point lies in the image; ``non_finite`` for NaN/inf."""
+    k = np.asarray(k, float)
+    w, h = image_size
+    if not np.all(np.isfinite(k)):
+        return RESULTS.non_finite
+    ok = 0.05 * w < k[0] < 20 * w and 0.05 * w < k[1] < 20 * w and 0 <= k[2] <= w and 0 <= k[3] <= h
+    return RESULTS.successful if ok else RESULTS.implausible
+
+
+def _worst(*results) -> RESULTS:
+    for r in results:
+        if result_name(r) != "successful":
+            return r
+    return RESULTS.successful
+
+
+def settling(ts, ks, k0) -> RESULTS:
+    """``not_converged`` when an online estimate never moved from its start ``k0`` or
+    still changes by more than ``WANDER_TOL`` over the last ``WANDER_WINDOW`` s."""
+    ts, ks, k0 = np.asarray(ts), np.asarray(ks), np.asarray(k0)
+    if np.all(np.abs(ks[-1] - k0) <= UNMOVED * np.abs(k0)):
+        return RESULTS.not_converged
+    last = ts >= ts[-1] - WANDER_WINDOW
+    if last.sum() >= 2:
+        spread = (ks[last].max(0) - ks[last].min(0)) / np.abs(ks[-1])
+        if np.any(spread > WANDER_TOL):
+            return RESULTS.not_converged
+    return RESULTS.successful
+
+
+def start_frame(rec: Recording) -> tuple[int, np.ndarray]:
+    """The first frame whose observed tracks satisfy Assumption 1 (N >= 4, not
+    collinear), and those tracks: an online estimator follows them from there."""
+    mask, px = np.asarray(rec.mask), np.asarray(rec.pixels)
+    for k in range(mask.shape[0]):
+        if mask[k].sum() >= 4 and assumption_1_margin(px[k][mask[k]]) >= COLLINEAR_TOL:
+            return k, np.nonzero(mask[k])[0]
+    raise CamobsInputError("no frame has 4 or more tracks that are not collinear (Assumption 1)")
+
+
+def online_guess(rec: Recording) -> tuple[np.ndarray, str]:
+    """The start of an online estimator: the linear estimate when plausible, else the
+    generic guess (f = image width, principal point = image centre)."""
+    from ._linear import calibrate_linear
+
+    w, h = rec.image_size
+    lin = calibrate_linear(rec)
+    if bool(lin.successful) and result_name(plausibility(lin.intrinsics, rec.image_size)) == "successful":
+        return np.asarray(lin.intrinsics, float), "linear"
+    return np.array([w, w, w / 2, h / 2], float), "generic"
+
+
+def _fields(k, std=None) -> dict:
+    return {"intrinsics": np.asarray(k, float), "std": None if std is None else np.asarray(std, float)}
+
+
+def _batch(rec, *, bias, initial):
+    from ._batch import calibrate_batch
+
+    res = calibrate_batch(rec, estimate_gyro_bias=bias, initial_intrinsics=initial)
+    k = np.asarray(res.intrinsics)
+    result = _worst(res.result, plausibility(k, rec.image_size))
+    details = {"iterations": int(res.num_steps), "residual_rms": float(res.residual_rms),
+               "residual_units": "px (reprojection)", "noise_std": float(res.noise_std),
+               "covariance": np.asarray(res.covariance).tolist(),
+               "initial": np.asarray(res.initial_intrinsics).tolist()}
+    if bias:
+        n_b = 3 if rec.has_omega_z else 2
+        details["gyro_bias"] = np.asarray(res.gyro_bias)[:n_b].tolist()
+        details["gyro_bias_std"] = np.sqrt(np.diag(np.asarray(res.full_covariance))[-n_b:]).tolist()
+    return Estimate("batch", k, np.asarray(res.std), result, details)
+
+
+def _linear(rec, *, bandwidth):
+    from ._linear import DEFAULT_BANDWIDTH, calibrate_linear
+
+    bandwidth = DEFAULT_BANDWIDTH if bandwidth is None else bandwidth
+    res = calibrate_linear(rec, bandwidth=bandwidth)
+    k = np.asarray(res.intrinsics)
+    result = _worst(res.result, plausibility(k, rec.image_size))
+    details = {"iterations": 0, "residual_rms": float(res.residual_rms),
+               "residual_units": "px/s (filtered regression)",
+               "principal_point_alt": np.asarray(res.principal_point_alt).tolist(), "bandwidth": float(bandwidth)}
+    return Estimate("linear", k, None, result, details)
+
+
+def _online(rec, method, *, initial, options):
+    from ._solve import solve_observer
+
+    kind = RECOMMENDED_KIND if method == "observer" else method
+    start, sel = start_frame(rec)
+    part = rec.select(slice(start, None), sel)
+    if initial is None:
+        guess, source = online_guess(rec)
+    else:
+        guess, source = np.asarray(initial, float), "given"
+    opts = KINDS[kind]() if options is None else options
+    opts = dataclasses.replace(opts, initial=Intrinsics.of(guess.tolist()))
+    est = opts.design(part)
+    sol = solve_observer(est, part, jnp.asarray(guess), substeps=opts.substeps, interpolation=opts.interpolation,
+                         method=opts.driver, throw=False)
+    ks = np.asarray(sol.intrinsics)
+    k = ks[-1]
+    result = _worst(sol.result, plausibility(k, rec.image_size), settling(sol.ts, ks, guess))
+    err = np.asarray(sol.output_error)
+    rms = float(np.sqrt(np.nanmean(err**2))) if np.any(np.isfinite(err)) else float("nan")
+    details = {"kind": kind, "iterations": int(sol.num_steps), "residual_rms": rms,
+               "residual_units": "px (output error y - ŷ)", "initial": guess.tolist(),
+               "initial_source": source, "start_time": float(part.ts[0]),
+               "tracks_used": [int(rec.track_ids[i]) + 1 for i in sel]}
+    return Estimate(method, k, None, result, details)
+
+
+def estimate(rec: Recording, method: str = "batch", *, initial=None, bias: bool = False,
+             bandwidth: float | None = None, options=None) -> Estimate:
+    """Estimate [fx, fy, u0, v0] from a validated recording.
+
+    ``method``: ``batch`` (maximum likelihood, ``calibrate_batch``; ``bias`` adds a
+    constant gyro bias), ``linear`` (``calibrate_linear``; ``bandwidth`` its filter
+    corner), ``observer`` (the recommended online estimator) or any ``[observer]``
+    kind (``options`` its options; defaults otherwise). ``initial`` is a start
+    [fx, fy, u0, v0] (batch, online). Options that do not apply to the method are
+    errors, not silently ignored."""
+    if method not in METHODS:
+        raise CamobsInputError(f"unknown method {method!r}; choose one of {', '.join(METHODS)}")
+    if bias and method != "batch":
+        raise CamobsInputError("--bias (a gyro bias) is only estimated by --method batch")
+    if bandwidth is not None and method != "linear":
+        raise CamobsInputError("--bandwidth is only available with --method linear")
+    if bandwidth is not None and not (np.isfinite(bandwidth) and bandwidth > 0):
+        raise CamobsInputError(f"--bandwidth must be a finite number > 0 rad/s, got {bandwidth}")
+    if initial is not None:
+        initial = np.asarray(initial, float)
+        if initial.shape != (4,) or not np.all(np.isfinite(initial)) or np.any(initial[:2] <= 0):
+            raise CamobsInputError(f"--initial must be 4 finite values FX FY U0 V0 with FX, FY > 0, "
+                                   f"got {initial.tolist()}")
+        if method == "linear":
+            raise CamobsInputError("--initial has no effect with --method linear (it is closed form)")
+    if method == "batch":
+        return _batch(rec, bias=bias, initial=initial)
+    if method == "linear":
+        return _linear(rec, bandwidth=bandwidth)
+    return _online(rec, method, initial=initial, options=options)

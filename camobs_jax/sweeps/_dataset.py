@@ -1,0 +1,356 @@
+"""A sweep's results on disk, and as a labelled ``xarray.Dataset`` in memory.
+
+Layout of a sweep directory::
+
+    DIR/sweep.json                 the plan: spec, axes, point coordinates, chunks (written first)
+    DIR/spec.toml                  the spec as given
+    DIR/chunks/c000012.npz         one file per finished chunk (atomic rename: never half-written)
+    DIR/chunks/c000012.npz.sha256  its checksum, written after it: a chunk counts as done
+                                   only when the two agree (a damaged file is recomputed)
+    DIR/dataset.npz/.json          the merged arrays and their labels
+    DIR/summary.csv                one row per sweep point
+
+:func:`load_sweep` returns an ``xarray.Dataset``: dimensions are the grid axes in spec
+order (``mode = "grid"``) or ``sample`` (``mode = "random"``, the axes then being
+coordinates along it), then ``trajectory``, and ``intrinsic`` (fx, fy, u0, v0) for
+vector metrics (``time`` too with saved trajectories)."""
+
+from __future__ import annotations
+
+import csv
+import hashlib
+import io
+import json
+import os
+import pathlib
+import sys
+import tempfile
+import zipfile
+
+import numpy as np
+
+from .._camera import INTRINSIC_NAMES
+from .._errors import CamobsInputError
+
+DATASET_VERSION = 2
+_CHUNK_DIR = "chunks"
+
+
+# --- atomic, checked files ---
+
+def _atomic_write(path: pathlib.Path, write) -> None:
+    """Write through a temporary file in the same folder, then rename: a SIGKILL
+    leaves either the old state or the complete new file, never a torn one."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            write(f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def write_json(path, obj) -> None:
+    _atomic_write(pathlib.Path(path), lambda f: f.write(json.dumps(obj, indent=1, sort_keys=True).encode()))
+
+
+def read_json(path) -> dict:
+    with open(path) as f:
+        return json.load(f)
+
+
+def chunk_path(out_dir, chunk_id: int) -> pathlib.Path:
+    return pathlib.Path(out_dir) / _CHUNK_DIR / f"c{chunk_id:06d}.npz"
+
+
+def _digest(path: pathlib.Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def write_chunk(out_dir, chunk_id: int, arrays: dict) -> None:
+    """Store one finished chunk (``arrays`` holds ``index`` (C,) and the metric fields),
+    then its checksum."""
+    path = chunk_path(out_dir, chunk_id)
+    buf = io.BytesIO()
+    np.savez(buf, **arrays)
+    data = buf.getvalue()
+    _atomic_write(path, lambda f: f.write(data))
+    digest = hashlib.sha256(data).hexdigest()
+    _atomic_write(path.with_name(path.name + ".sha256"), lambda f: f.write(digest.encode()))
+
+
+def _chunk_ids(out_dir) -> list[int]:
+    d = pathlib.Path(out_dir) / _CHUNK_DIR
+    if not d.is_dir():
+        return []
+    return sorted(int(p.stem[1:]) for p in d.glob("c*.npz") if p.stem[1:].isdigit())
+
+
+def chunk_problem(out_dir, chunk_id: int) -> str | None:
+    """Why a chunk file on disk cannot be used (None if it is sound)."""
+    path = chunk_path(out_dir, chunk_id)
+    side = path.with_name(path.name + ".sha256")
+    if not side.is_file():
+        return "no checksum beside it (written by an interrupted run or an older version)"
+    if side.read_text().strip() != _digest(path):
+        return "its checksum does not match (truncated or altered after it was written)"
+    try:
+        with np.load(path) as z:
+            z.files  # noqa: B018 - reading the index is the check
+    except (zipfile.BadZipFile, OSError, ValueError) as err:
+        return f"not a readable NPZ file ({err})"
+    return None
+
+
+def done_chunks(out_dir, *, repair: bool = False) -> set[int]:
+    """The chunks on disk that are sound. With ``repair``, a damaged chunk is named on
+    stderr and deleted, so that the caller recomputes it."""
+    good = set()
+    for cid in _chunk_ids(out_dir):
+        problem = chunk_problem(out_dir, cid)
+        if problem is None:
+            good.add(cid)
+        elif repair:
+            path = chunk_path(out_dir, cid)
+            print(f"warning: chunk {cid} ({path}) is damaged: {problem}; recomputing it", file=sys.stderr)
+            path.unlink()
+            side = path.with_name(path.name + ".sha256")
+            if side.exists():
+                side.unlink()
+    return good
+
+
+def read_chunk(out_dir, chunk_id: int) -> dict:
+    with np.load(chunk_path(out_dir, chunk_id)) as z:
+        return {k: z[k] for k in z.files}
+
+
+# --- merging ---
+
+def _fill_value(dtype):
+    if np.issubdtype(dtype, np.floating):
+        return np.nan
+    if np.issubdtype(dtype, np.bool_):
+        return False
+    return -1
+
+
+def assemble_arrays(out_dir, plan: dict) -> dict:
+    """The chunk files under ``out_dir`` merged into arrays of shape (points..., R, ...)
+    (missing items: ``done`` False, NaN/False/-1 elsewhere)."""
+    n_pts, n_traj = plan["n_points"], plan["trajectories"]
+    fields = plan["fields"]
+    n_items = n_pts * n_traj
+    flat = {name: np.full((n_items, *shape), _fill_value(np.dtype(dt)), dtype=dt)
+            for name, (shape, dt) in fields.items()}
+    done = np.zeros(n_items, bool)
+    for cid in sorted(done_chunks(out_dir)):
+        if cid >= plan["n_chunks"]:
+            continue
+        ch = read_chunk(out_dir, cid)
+        idx = ch["index"]
+        for name in fields:
+            flat[name][idx] = ch[name]
+        done[idx] = True
+    lead = tuple(plan["point_shape"]) + (n_traj,)
+    data = {k: v.reshape(lead + v.shape[1:]) for k, v in flat.items()}
+    data["done"] = done.reshape(lead)
+    return data
+
+
+def _coord(values):
+    """A coordinate array: numbers as floats/ints, anything else (lists, tables) as strings."""
+    if all(isinstance(v, bool) for v in values) or not all(isinstance(v, (int, float)) for v in values):
+        return np.asarray([v if isinstance(v, str) else json.dumps(v) for v in values])
+    return np.asarray(values)
+
+
+def to_xarray(data: dict, plan: dict):
+    """Label merged arrays (``assemble_arrays``) as an ``xarray.Dataset``."""
+    import xarray as xr
+
+    lead = list(plan["dims"])
+    coords = {"trajectory": np.arange(plan["trajectories"]), "intrinsic": list(INTRINSIC_NAMES)}
+    if plan["mode"] == "grid":
+        for a in plan["axes"]:
+            coords[a] = _coord(plan["coords"][a])
+    else:
+        coords["sample"] = np.arange(plan["n_points"])
+        for a in plan["axes"]:
+            coords[a] = ("sample", _coord(plan["coords"][a]))
+    if plan.get("ts") is not None:
+        coords["time"] = np.asarray(plan["ts"])
+    variables = {}
+    for name, arr in data.items():
+        extra = arr.ndim - len(lead)
+        dims = lead + (["intrinsic"] if extra == 1 else ["time", "intrinsic"] if extra == 2 else [])
+        variables[name] = (dims, arr)
+    attrs = {"mode": plan["mode"], "axes": list(plan["axes"]), "value_axes": list(plan.get("value_axes", [])),
+             "spec": plan["spec"], "metrics": plan["metrics"], "seed": plan["seed"],
+             "common_random_numbers": plan["common_random_numbers"], "status_names": plan.get("status_names", []),
+             "complete": bool(np.all(data["done"]))}
+    return xr.Dataset(variables, coords=coords, attrs=attrs)
+
+
+def save_arrays(out_dir, data: dict, plan: dict) -> None:
+    out_dir = pathlib.Path(out_dir)
+    meta = {"version": DATASET_VERSION, "plan": {k: v for k, v in plan.items() if k not in ("chunks", "groups")},
+            "variables": {k: list(v.shape) for k, v in data.items()}}
+    buf = io.BytesIO()
+    np.savez(buf, **data)
+    _atomic_write(out_dir / "dataset.npz", lambda f: f.write(buf.getvalue()))
+    write_json(out_dir / "dataset.json", meta)
+    ds = to_xarray(data, plan)
+    rows = summary(ds)
+
+    def write_csv(f):
+        s = io.StringIO()
+        if rows:
+            wr = csv.DictWriter(s, fieldnames=list(rows[0]))
+            wr.writeheader()
+            for r in rows:
+                wr.writerow({k: _csv(v) for k, v in r.items()})
+        f.write(s.getvalue().encode())
+
+    _atomic_write(out_dir / "summary.csv", write_csv)
+
+
+def load_sweep(out_dir):
+    """A sweep directory as an ``xarray.Dataset``: the merged dataset if the sweep
+    finished, else whatever chunks are done so far (``attrs["complete"]`` is False)."""
+    out_dir = pathlib.Path(out_dir)
+    if (out_dir / "dataset.npz").is_file() and (out_dir / "dataset.json").is_file():
+        meta = read_json(out_dir / "dataset.json")
+        if meta.get("version") == DATASET_VERSION:
+            with np.load(out_dir / "dataset.npz") as z:
+                data = {k: z[k] for k in z.files}
+            return to_xarray(data, meta["plan"])
+    if (out_dir / "sweep.json").is_file():
+        plan = read_json(out_dir / "sweep.json")
+        return to_xarray(assemble_arrays(out_dir, plan), plan)
+    raise CamobsInputError(f"{out_dir} is not a sweep directory (no dataset.json or sweep.json)")
+
+
+# --- summary: one row per point ---
+
+def point_view(ds):
+    """(values of every axis at each point, a function giving a variable as (points, R, ...)),
+    points flattened in C order over the grid (or the samples)."""
+    axes = ds.attrs["axes"]
+    lead = [d for d in ds["done"].dims if d != "trajectory"]
+    n_points = int(np.prod([ds.sizes[d] for d in lead])) if lead else 1
+    if ds.attrs["mode"] == "grid":
+        idx = np.unravel_index(np.arange(n_points), [ds.sizes[a] for a in axes]) if axes else ()
+        coords = {a: [ds[a].values[j].item() for j in idx[i]] for i, a in enumerate(axes)}
+    else:
+        coords = {a: [v.item() for v in ds[a].values] for a in axes}
+
+    def flat(name):
+        a = ds[name].values
+        return a.reshape((n_points,) + a.shape[len(lead):])
+
+    return coords, flat, n_points
+
+
+def summary(ds) -> list[dict]:
+    """One row per point: axis values and Monte Carlo statistics (see README)."""
+    coords, flat, n_points = point_view(ds)
+    done, div, conv = flat("done"), flat("diverged"), flat("converged")
+    tconv = flat("converge_time")
+    fin, rms, out = np.abs(flat("final_error")), flat("rms_error"), flat("output_rms")
+    ok = flat("scene_ok")
+    rows = []
+    for p in range(n_points):
+        row = {a: coords[a][p] for a in coords}
+        d = done[p]
+        good = d & ~div[p]
+        n = int(d.sum())
+        row["n"] = n
+        row["scene_ok"] = _frac(ok[p][d])
+        row["diverged"] = _frac(div[p][d])
+        row["converged"] = _frac(conv[p][d])
+        c = tconv[p][d & conv[p]]
+        row["t_conv_median_s"] = float(np.median(c)) if c.size else float("inf")
+        # time by which 90 % of all runs converged (never-converged runs count as inf)
+        every = np.where(conv[p][d], tconv[p][d], np.inf)
+        row["t_conv_p90_s"] = float(np.percentile(every, 90, method="higher")) if n else float("inf")
+        for j, name in enumerate(INTRINSIC_NAMES):
+            row[f"abs_final_{name}_median_px"] = _med(fin[p][good, j])
+        for j, name in enumerate(INTRINSIC_NAMES):
+            row[f"rms_{name}_median_px"] = _med(rms[p][good, j])
+        row["output_rms_median_px"] = _med(out[p][good])
+        rows.append(row)
+    return rows
+
+
+def summary_text(ds, max_rows: int = 40) -> str:
+    rows = summary(ds)
+    if not rows:
+        return "(empty sweep)"
+    cols = list(ds.attrs["axes"]) + ["n", "diverged", "converged", "t_conv_median_s",
+                                     "abs_final_fx_median_px", "rms_fx_median_px", "rms_u0_median_px"]
+    head = {"diverged": "div", "converged": "conv", "t_conv_median_s": "t_conv(s)",
+            "abs_final_fx_median_px": "|fx_end|", "rms_fx_median_px": "rms_fx", "rms_u0_median_px": "rms_u0"}
+    table = [[head.get(c, c) for c in cols]]
+    for r in rows[:max_rows]:
+        table.append([_fmt(r[c]) for c in cols])
+    w = [max(len(t[i]) for t in table) for i in range(len(cols))]
+    lines = ["  ".join(s.rjust(w[i]) for i, s in enumerate(t)) for t in table]
+    if len(rows) > max_rows:
+        lines.append(f"... {len(rows) - max_rows} more rows in summary.csv")
+    return "\n".join(lines)
+
+
+def _frac(x) -> float:
+    return float(np.mean(x)) if np.size(x) else float("nan")
+
+
+def _med(x) -> float:
+    return float(np.median(x)) if np.size(x) else float("nan")
+
+
+def _fmt(v) -> str:
+    if isinstance(v, float):
+        return "inf" if np.isinf(v) else f"{v:.4g}"
+    return str(v)
+
+
+def _csv(v):
+    if isinstance(v, float) and not np.isfinite(v):
+        return "inf" if v > 0 else ("-inf" if v < 0 else "nan")
+    if isinstance(v, (list, tuple)):
+        return json.dumps(v)
+    return v
+
+
+def select(ds, selection: dict):
+    """Fix axes to values, e.g. ``select(ds, {"noise.std": 0.316})``: a grid axis is
+    dropped, a random-mode axis keeps the samples whose value matches. The fixed
+    values are kept in ``attrs["fixed"]`` (plots name them)."""
+    for axis, value in selection.items():
+        if axis not in ds.attrs["axes"]:
+            raise CamobsInputError(f"no axis {axis!r} in this sweep (axes: {', '.join(ds.attrs['axes'])})")
+        vals = ds[axis].values
+        if vals.dtype.kind in "fiu":
+            try:
+                value = float(value)
+            except (TypeError, ValueError):
+                raise CamobsInputError(f"{axis} takes numbers, got {value!r}") from None
+            hits = np.nonzero(np.isclose(vals.astype(float), value, rtol=1e-9, atol=0))[0]
+        else:
+            hits = np.nonzero(vals == (value if isinstance(value, str) else json.dumps(value)))[0]
+        if not hits.size:
+            raise CamobsInputError(f"{axis} = {value!r} is not in the sweep (values: {vals.tolist()})")
+        attrs = dict(ds.attrs, fixed=dict(ds.attrs.get("fixed", {}), **{axis: vals[hits[0]].item()}))
+        if ds.attrs["mode"] == "grid":
+            ds = ds.isel({axis: int(hits[0])}).drop_vars(axis)
+            attrs["axes"] = [a for a in ds.attrs["axes"] if a != axis]
+        else:
+            ds = ds.isel(sample=hits)
+        ds.attrs = attrs
+    return ds

@@ -1,0 +1,223 @@
+"""The sweep driver: plan -> chunks -> sharded vmap -> metrics on device -> written
+chunk by chunk, resumable, over the local devices and several processes or hosts.
+
+Every trajectory draws its randomness from ``fold_in(fold_in(PRNGKey(seed), point), r)``
+(``point`` = 0 with ``common_random_numbers``), never from its position in a chunk, so
+results do not depend on chunk size, device count or process count."""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import pathlib
+import sys
+import time
+from collections.abc import Callable
+
+import jax
+import numpy as np
+from jax.sharding import Mesh, NamedSharding
+from jax.sharding import PartitionSpec as P
+
+from .._errors import CamobsInputError
+from ._dataset import assemble_arrays, done_chunks, read_json, save_arrays, to_xarray, write_chunk, write_json
+from ._plan import auto_chunk_size, chunk_items, make_plan
+from ._spec import SEED_AXES, SweepSpec
+from ._trajectory import trajectory_fn
+
+
+def _err(msg):
+    raise CamobsInputError(msg)
+
+
+def _sharded_batch(fn: Callable, mesh: Mesh) -> Callable:
+    """vmap over the batch, each device running its own slice (no communication)."""
+    mapped = jax.shard_map(jax.vmap(fn), mesh=mesh, in_specs=P("batch"), out_specs=P("batch"),
+                           check_vma=False)
+    return jax.jit(mapped)
+
+
+# --- the driver ---
+
+@dataclasses.dataclass
+class SweepRun:
+    """What :func:`run_sweep` did: chunks run by this process, skipped, still missing,
+    and the merged dataset (process 0, once every chunk exists)."""
+
+    out_dir: pathlib.Path
+    n_chunks: int
+    ran: list[int]
+    skipped: list[int]
+    missing: list[int]
+    dataset: object | None      # xarray.Dataset
+
+
+def code_fingerprint() -> str:
+    """Hash of the package's source files, stored with a plan to flag resumes across code changes."""
+    h = hashlib.sha256()
+    for p in sorted(pathlib.Path(__file__).parents[1].rglob("*.py")):
+        h.update(p.name.encode())
+        h.update(p.read_bytes())
+    return h.hexdigest()[:16]
+
+
+def _open_plan(spec: SweepSpec, out_dir: pathlib.Path, chunk_size: int | None, devices, overwrite: bool) -> dict:
+    """The stored plan when resuming, else a new one. With several processes every one
+    calls the same collectives in the same order (a lone caller would hang), takes
+    process 0's chunk size, and deletes only its own chunk files on ``overwrite``."""
+    pid, nproc = jax.process_index(), jax.process_count()
+    plan_path = out_dir / "sweep.json"
+    stored = None
+    if plan_path.is_file() and not overwrite:
+        stored = read_json(plan_path)
+        if stored.get("fingerprint") != spec.fingerprint():
+            _err(f"{out_dir} holds a different sweep (its spec differs from this one); use another --out, "
+                 "or --overwrite to discard it")
+    # Resume with the stored chunking, whatever this machine would choose now.
+    size = stored["chunk_size"] if stored else (chunk_size or spec.chunk_size or auto_chunk_size(spec, devices))
+    if nproc > 1:
+        from jax.experimental import multihost_utils
+
+        size = int(multihost_utils.broadcast_one_to_all(np.int64(size)))
+        if stored is not None and stored["chunk_size"] != size:
+            _err(f"{out_dir}: this process's stored plan has chunk_size {stored['chunk_size']} but process 0 "
+                 f"uses {size}; the processes see different sweep directories")
+    if stored is not None:
+        if stored.get("code") != code_fingerprint():
+            print(f"warning: camobs_jax changed since {out_dir} was started; the finished chunks came from "
+                  "the older code (use --overwrite to recompute everything)", file=sys.stderr)
+        return stored
+    if overwrite and out_dir.exists():
+        chunk_dir = out_dir / "chunks"
+        for p in sorted(chunk_dir.glob("c*.npz*")) if chunk_dir.is_dir() else []:
+            stem = p.name.split(".")[0]
+            if stem[1:].isdigit() and int(stem[1:]) % nproc == pid:
+                p.unlink()
+        if pid == 0:
+            for name in ("dataset.npz", "dataset.json", "summary.csv"):
+                if (out_dir / name).exists():
+                    (out_dir / name).unlink()
+    plan = make_plan(spec, int(size))
+    plan["code"] = code_fingerprint()
+    out_dir.mkdir(parents=True, exist_ok=True)
+    write_json(plan_path, plan)   # identical in every process; atomic
+    return plan
+
+
+def run_sweep(
+    spec: SweepSpec,
+    out_dir,
+    *,
+    chunk_size: int | None = None,
+    progress: bool = True,
+    devices=None,
+    overwrite: bool = False,
+    on_chunk: Callable[[int], None] | None = None,
+    spec_text: str | None = None,
+) -> SweepRun:
+    """Run (or resume) a sweep into ``out_dir``.
+
+    The items (point, trajectory) are cut into chunks within each static group; this
+    process runs the chunks ``c`` with ``c % process_count == process_index`` that are
+    not on disk yet, each as one vmapped batch padded to a multiple of the local device
+    count and sharded along a ``"batch"`` mesh axis, writing each chunk as it finishes.
+    With several processes (``jax.distributed``) all wait at a barrier; process 0 then
+    merges ``dataset.npz`` and ``summary.csv`` if every chunk is present (shared
+    filesystem), else :func:`merge_sweep` does it later. ``on_chunk(chunk_id)`` is
+    called after each chunk is written."""
+    out_dir = pathlib.Path(out_dir)
+    devices = list(devices or jax.local_devices())
+    plan = _open_plan(spec, out_dir, chunk_size, devices, overwrite)
+    if spec_text is not None and (overwrite or not (out_dir / "spec.toml").exists()):
+        (out_dir / "spec.toml").write_text(spec_text)   # the spec the plan now describes
+    pid, nproc = jax.process_index(), jax.process_count()
+    mine = [c for c in range(plan["n_chunks"]) if c % nproc == pid]
+    have = done_chunks(out_dir, repair=True)     # damaged chunks are named and recomputed
+    todo = [c for c in mine if c not in have]
+    skipped = [c for c in mine if c in have]
+    label = "sweep" if nproc == 1 else f"sweep[{pid}/{nproc}]"
+    sizes = [plan["chunks"][c][2] for c in mine]
+    from tqdm.auto import tqdm
+
+    bar = tqdm(total=sum(sizes), initial=sum(plan["chunks"][c][2] for c in skipped), desc=label,
+               unit="traj", disable=not progress, file=sys.stderr, dynamic_ncols=True, mininterval=1.0)
+
+    mesh = Mesh(np.array(devices), ("batch",))
+    sharding = NamedSharding(mesh, P("batch"))
+    groups = plan["groups"]
+    compiled: dict[int, tuple[Callable, int]] = {}
+    r = plan["trajectories"]
+    ndev = len(devices)
+    clock = {"first_chunk_s": 0.0, "compute_s": 0.0, "write_s": 0.0}   # wall times of this process
+    for i, cid in enumerate(todo):
+        t0 = time.perf_counter()
+        g = plan["chunks"][cid][0]
+        if g not in compiled:
+            cfg = spec.group_config(groups[g]["static"])
+            size = min(plan["chunk_size"], len(groups[g]["points"]) * r)
+            compiled[g] = (_sharded_batch(trajectory_fn(cfg, spec), mesh), -(-size // ndev) * ndev)
+        fn, batch = compiled[g]
+        items = chunk_items(plan, cid)
+        padded = np.concatenate([items, np.full(batch - items.size, items[-1])])
+        point, traj = padded // r, padded % r
+        values = {a: np.asarray([spec.points[a][p] for p in point],
+                                dtype=np.uint32 if a in SEED_AXES else np.float64)
+                  for a in spec.value_axes}
+        args = jax.device_put((values, point.astype(np.uint32), traj.astype(np.uint32)), sharding)
+        out = jax.device_get(fn(*args))
+        t1 = time.perf_counter()
+        arrays = {k: np.asarray(v)[: items.size] for k, v in out.items()}
+        arrays["index"] = items
+        arrays["process"] = np.asarray(pid)
+        arrays["n_devices"] = np.asarray(ndev)
+        write_chunk(out_dir, cid, arrays)
+        clock["first_chunk_s" if i == 0 else "compute_s"] += t1 - t0   # the first one compiles
+        clock["write_s"] += time.perf_counter() - t1
+        bar.update(items.size)
+        if on_chunk is not None:
+            on_chunk(cid)
+
+    if nproc > 1:
+        from jax.experimental import multihost_utils
+
+        multihost_utils.sync_global_devices("camobs_jax.sweep.done")
+    bar.close()
+    missing = sorted(set(range(plan["n_chunks"])) - done_chunks(out_dir))
+    dataset = None
+    if pid == 0 and not missing:
+        t0 = time.perf_counter()
+        data = assemble_arrays(out_dir, plan)
+        save_arrays(out_dir, data, plan)
+        dataset = to_xarray(data, plan)
+        clock["merge_s"] = time.perf_counter() - t0
+    if pid == 0 and todo:
+        write_json(out_dir / "timings.json", dict(clock, chunks_run=len(todo), devices=ndev,
+                                                   trajectories_run=int(sum(plan["chunks"][c][2] for c in todo))))
+    return SweepRun(out_dir, plan["n_chunks"], todo, skipped, missing, dataset)
+
+
+def merge_sweep(out_dir):
+    """Merge the chunk files of a finished sweep (e.g. copied together from hosts
+    without a shared filesystem) into ``dataset.npz`` and ``summary.csv``."""
+    out_dir = pathlib.Path(out_dir)
+    if not (out_dir / "sweep.json").is_file():
+        _err(f"{out_dir} is not a sweep directory (no sweep.json)")
+    plan = read_json(out_dir / "sweep.json")
+    missing = sorted(set(range(plan["n_chunks"])) - done_chunks(out_dir))
+    if missing:
+        shown = ", ".join(map(str, missing[:10])) + (" ..." if len(missing) > 10 else "")
+        _err(f"{out_dir}: {len(missing)} of {plan['n_chunks']} chunks are missing ({shown}); "
+             "run the sweep again to resume")
+    data = assemble_arrays(out_dir, plan)
+    save_arrays(out_dir, data, plan)
+    return to_xarray(data, plan)
+
+
+def init_distributed(coordinator: str, num_processes: int, process_id: int, timeout_s: int = 300) -> None:
+    """``jax.distributed.initialize`` for a multi-process sweep (call before any JAX work).
+
+    A process whose peers never arrive aborts (SIGABRT) after ``timeout_s``."""
+    if num_processes < 1 or not 0 <= process_id < num_processes:
+        _err(f"--process-id must be in [0, {num_processes}), got {process_id}")
+    jax.distributed.initialize(coordinator, num_processes=num_processes, process_id=process_id,
+                               initialization_timeout=int(timeout_s))
