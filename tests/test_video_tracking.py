@@ -38,7 +38,7 @@ def video():
 
 @pytest.fixture(scope="module")
 def tracks(video):
-    return _video.track_features(video.frames, max_corners=60)
+    return _video.track_features(video.frames, max_tracks=60)
 
 
 def track_errors(video, pixels):
