@@ -58,6 +58,8 @@ IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp", ".pgm", ".pp
 GYRO_STENCIL = 6
 # Frame times may lie this far outside the gyro log (rounding of the stamps).
 COVER_TOLERANCE = 1e-6
+# A gyro interval longer than this many median intervals, during the video, is a dropout.
+MAX_GAP = 10.0
 
 
 # ---------------------------------------------------------------------------------
@@ -145,13 +147,26 @@ def write_gyro_csv(path, t, omega) -> None:
 
 
 def check_gyro_covers(gyro_t, t_first: float, t_last: float, *, what: str = "the gyro log") -> None:
-    """Fail unless [t_first, t_last] lies within the gyro log's span (±1 µs)."""
+    """Fail unless [t_first, t_last] lies within the gyro log's span (±1 µs), and
+    unless the log is free of gaps there: no interval between samples around that
+    span longer than ``MAX_GAP`` times the log's median interval (a dropout the
+    interpolation would bridge with a guess)."""
     gyro_t = np.asarray(gyro_t, float)
     if t_first < gyro_t[0] - COVER_TOLERANCE or t_last > gyro_t[-1] + COVER_TOLERANCE:
         raise CamobsInputError(
             f"{what} does not cover the video: gyro samples span {gyro_t[0]:.6g} .. {gyro_t[-1]:.6g} s, "
             f"the frames {t_first:.6g} .. {t_last:.6g} s (same clock); record the gyro from before the "
             "first frame to after the last")
+    dt = np.diff(gyro_t)
+    lo = max(int(np.searchsorted(gyro_t, t_first, side="right")) - 1 - GYRO_STENCIL // 2, 0)
+    hi = min(int(np.searchsorted(gyro_t, t_last, side="left")) + GYRO_STENCIL // 2, len(dt))
+    median = float(np.median(dt))
+    if hi > lo:
+        i = lo + int(np.argmax(dt[lo:hi]))
+        if dt[i] > MAX_GAP * median:
+            raise CamobsInputError(
+                f"{what} has a gap of {dt[i]:.6g} s between t = {gyro_t[i]:.6g} and {gyro_t[i + 1]:.6g} s "
+                f"(samples {i + 1} and {i + 2}; its median interval is {median:.6g} s), within the video")
 
 
 def interpolate_gyro(gyro_t, gyro, t) -> np.ndarray:
@@ -164,9 +179,11 @@ def interpolate_gyro(gyro_t, gyro, t) -> np.ndarray:
     samples h apart: for a 0.5 rad/s, 1 Hz pan logged at 20 Hz that is 6e-3 rad/s,
     more than a good gyro's noise. The local quintic is in error by O(h⁶ |ω⁽⁶⁾|)
     (3e-6 rad/s there), needs no global solve (fine on jittered stamps and long
-    logs) and does not amplify white gyro noise: its weights' sum of squares is at
-    most 1 between the middle samples (0.71 halfway between two samples), so the
-    interpolated noise std is at most the per-sample std. With a gyro much faster
+    logs) and does not amplify white gyro noise: for evenly spaced stamps its
+    weights' sum of squares is at most 1 away from the ends of the log (1 at a
+    sample, 0.71 halfway between two), so the interpolated noise std is at most the
+    per-sample std (at most 1.07 times it with stamps jittered by ±20 % of the
+    period). With a gyro much faster
     than the frames (200 Hz against 30 fps) the choice hardly matters. Times
     outside the log are not extrapolated: see :func:`check_gyro_covers`."""
     gyro_t = np.asarray(gyro_t, float)
@@ -482,15 +499,19 @@ def track_video(
     what = f"{gyro_csv}: the gyro log"
     last = frames.expected_last_time()
     if last is not None and not frames.is_folder:
-        # From the container's frame count: two frame periods of slack before the exact check.
-        last -= 2.0 / (frames.fps or frames.container_fps)
+        # From the container's frame count, which may be approximate: some slack
+        # (2 frame periods and 2 % of the length) before the exact check.
+        last -= 2.0 / (frames.fps or frames.container_fps) + 0.02 * (last - frames.first_time())
     check_gyro_covers(gyro_t, frames.first_time(), frames.first_time() if last is None else last, what=what)
 
     bar = _progress_bar(progress, frames.n_hint, os.path.basename(video.rstrip("/\\")) or video)
     t_start = time.perf_counter()
     try:
         for frame in _prefetched(frames):
-            live = tracker.update(frame)
+            try:
+                live = tracker.update(frame)
+            except CamobsInputError as err:
+                raise CamobsInputError(f"{video}: {err}") from None
             if bar is not None:
                 bar.update(1)
                 if tracker.n_frames % 10 == 0:
