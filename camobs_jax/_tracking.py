@@ -257,6 +257,10 @@ class _Frames:
             cfps = self.cap.get(cv2.CAP_PROP_FPS)
             self.container_fps = float(cfps) if np.isfinite(cfps) and cfps > 0 else None
 
+    def close(self) -> None:
+        if not self.is_folder:
+            self.cap.release()
+
     def first_time(self) -> float:
         if self.fps is not None:
             return 0.0
@@ -438,7 +442,7 @@ def _progress_bar(enabled: bool, total, desc: str):
     if not enabled:
         return None
     try:
-        from tqdm.auto import tqdm
+        from tqdm import tqdm
     except ImportError as err:
         raise ImportError(f"the progress bar needs tqdm: {INSTALL_HINT} (or pass progress=False)") from err
     return tqdm(total=total, desc=desc, unit="frame", dynamic_ncols=True, leave=True)
@@ -476,7 +480,7 @@ def track_video(
     folder; for a video file it overrides the container). ``progress`` shows a tqdm
     progress bar on stderr.
 
-    The gyro log is read and checked first, and checked to cover the first frame
+    The gyro log is read and checked first, then checked to cover the first frame
     (and, from the container's frame count, the last one) before tracking starts;
     the exact check against every frame time follows. Errors are
     :class:`CamobsInputError` naming the file: missing or unreadable video, empty
@@ -494,15 +498,19 @@ def track_video(
         raise CamobsInputError(f"max_output_tracks must be >= 4, got {max_output_tracks}")
     tracker = LKTracker(max_tracks=max_tracks, quality=quality, min_distance=min_distance,
                         fb_threshold=fb_threshold, win_size=win_size, max_level=max_level, border=border)
-    frames = _Frames(cv2, video, fps)
     gyro_t, gyro = read_gyro_csv(gyro_csv)
     what = f"{gyro_csv}: the gyro log"
-    last = frames.expected_last_time()
-    if last is not None and not frames.is_folder:
-        # From the container's frame count, which may be approximate: some slack
-        # (2 frame periods and 2 % of the length) before the exact check.
-        last -= 2.0 / (frames.fps or frames.container_fps) + 0.02 * (last - frames.first_time())
-    check_gyro_covers(gyro_t, frames.first_time(), frames.first_time() if last is None else last, what=what)
+    frames = _Frames(cv2, video, fps)
+    try:
+        last = frames.expected_last_time()
+        if last is not None and not frames.is_folder:
+            # From the container's frame count, which may be approximate: some slack
+            # (2 frame periods and 2 % of the length) before the exact check.
+            last -= 2.0 / (frames.fps or frames.container_fps) + 0.02 * (last - frames.first_time())
+        check_gyro_covers(gyro_t, frames.first_time(), max(frames.first_time(), last or 0.0), what=what)
+    except BaseException:
+        frames.close()
+        raise
 
     bar = _progress_bar(progress, frames.n_hint, os.path.basename(video.rstrip("/\\")) or video)
     t_start = time.perf_counter()

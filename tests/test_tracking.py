@@ -123,6 +123,38 @@ def test_lossless_codec_round_trip(tmp_path):
     np.testing.assert_array_equal(np.stack(back), frames)
 
 
+@pytest.mark.parametrize("suffix", [".avi", ".mkv"])
+def test_frame_times_from_the_container(tmp_path, suffix):
+    """AVI stamps k / fps exactly, Matroska rounds them to whole ms: both give t = k / 25."""
+    frames = np.random.default_rng(1).integers(0, 256, (12, 48, 64), dtype=np.uint8)
+    _video.write_frames(tmp_path / f"x{suffix}", frames, 25.0)
+    src = _tracking._Frames(cv2, str(tmp_path / f"x{suffix}"), None)
+    n = sum(1 for _ in src)
+    t, source, rate = src.times(n)
+    assert n == 12 and source == "container frame rate" and rate == 25.0
+    np.testing.assert_allclose(t, np.arange(12) / 25.0, atol=1e-12)
+    src = _tracking._Frames(cv2, str(tmp_path / f"x{suffix}"), 10.0)
+    assert src.times(sum(1 for _ in src))[1] == "fps argument"
+
+
+def test_frame_time_rules():
+    """Stamps that stray from the container rate (variable frame rate) are kept as
+    they are; without stamps the container rate is used; with neither, fps is needed."""
+    src = object.__new__(_tracking._Frames)
+    src.fps, src.source, src.container_fps = None, "clip.mp4", 30.0
+    src.msec = [0.0, 33.3, 70.0, 100.0]
+    t, source, rate = src.times(4)
+    assert source == "container timestamps" and rate is None
+    np.testing.assert_allclose(t, [0.0, 0.0333, 0.07, 0.1])
+    src.msec = [0.0, 0.0, 0.0, 0.0]
+    t, source, _ = src.times(4)
+    assert source == "container frame rate"
+    np.testing.assert_allclose(t, np.arange(4) / 30.0)
+    src.container_fps = None
+    with pytest.raises(cj.CamobsInputError, match="clip.mp4: the container has no usable frame times"):
+        src.times(4)
+
+
 def test_tracks_match_the_true_motion(demo, result):
     """Static-scene tracks (never within 8 px of the moving object) follow the true
     homography A Q A⁻¹ to sub-pixel accuracy; times and sizes are the container's."""
@@ -291,6 +323,14 @@ def test_forward_backward_check_drops_occluded_tracks(flicker):
     print(f"  static-model error: p99 {np.nanpercentile(err, 99):.3f} px with the check, max "
           f"{np.nanmax(err_off):.1f} px without")
     assert np.nanmax(err_off) > 10.0
+    # Tracks running into the static also collapse onto one another: the spacing rule
+    # ends the younger of two that come within min_distance / 2 = 10 px.
+    assert off.stats.ended["merged"] > 0
+    obs = np.isfinite(off.pixels[..., 0])
+    for k in range(obs.shape[0]):
+        p = off.pixels[k, obs[k]]
+        d = np.linalg.norm(p[:, None] - p[None], axis=-1)
+        assert d[np.triu_indices(len(p), 1)].min() >= 10.0
 
 
 # ---------------------------------------------------------------------------------
