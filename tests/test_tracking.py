@@ -13,7 +13,6 @@ import camobs_jax as cj
 
 cv2 = pytest.importorskip("cv2")
 pytest.importorskip("skimage")
-pytest.importorskip("tqdm")
 
 from camobs_jax import _tracking, _video  # noqa: E402
 from camobs_jax._io import load_tracks, save_tracks  # noqa: E402
@@ -481,6 +480,7 @@ def test_without_opencv_says_how_to_install(monkeypatch, tmp_path, gyro_csv):
 
 
 def test_progress_bar(flicker, capsys):
+    pytest.importorskip("tqdm")
     _, folder, gyro = flicker
     _tracking.track_video(folder, gyro, fps=FPS, progress=True)
     assert f"{N_FRAMES}/{N_FRAMES}" in capsys.readouterr().err
