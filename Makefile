@@ -1,30 +1,37 @@
 # Each target creates .venv on first use (and refreshes it when pyproject.toml changes).
+# `figures` installs only what the figures need; `test` adds the test extras.
 VENV := .venv
 PY := $(VENV)/bin/python
-STAMP := $(VENV)/.installed
+BASE := $(VENV)/.installed-base
+TEST := $(VENV)/.installed-test
 
 .PHONY: figures test test-all bench lint clean
 
-$(STAMP): pyproject.toml
+$(BASE): pyproject.toml
 	python3 -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
-	$(PY) -m pip install -q -e ".[test]"
-	touch $(STAMP)
+	$(PY) -m pip install -q -e .
+	touch $(BASE)
 
-figures: $(STAMP)
+$(TEST): $(BASE)
+	$(PY) -m pip install -q -e ".[test]"
+	touch $(TEST)
+
+figures: $(BASE)
 	$(VENV)/bin/camobs-jax figures --out paper_figs
 
-test: $(STAMP)
+test: $(TEST)
 	$(PY) -m pytest -q
 
-test-all: $(STAMP)
+test-all: $(TEST)
 	$(PY) -m pytest -q -m ""
 
-bench: $(STAMP)
+bench: $(TEST)
 	$(PY) benchmarks/bench_observer.py --large
 	$(PY) benchmarks/bench_batch_vs_scipy.py
+	$(PY) benchmarks/bench_sweep.py
 
-lint: $(STAMP)
+lint: $(TEST)
 	$(VENV)/bin/ruff check .
 
 clean:

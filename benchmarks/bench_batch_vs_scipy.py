@@ -45,8 +45,7 @@ import scipy
 from scipy.optimize import least_squares
 
 import camobs_jax as cj
-from camobs_jax import _paper
-from camobs_jax import _batch
+from camobs_jax import _batch, _paper
 from camobs_jax._batch import ReprojectionModel, calibrate_batch, initial_bearings, rotation_guess
 
 POINTS = [list(p) for p in _paper.POINTS]

@@ -60,7 +60,6 @@ def whole_process(trajectories: int) -> dict:
 
 
 def breakdown(batch: int = 1024) -> dict:
-    import equinox as eqx
     import jax
     import numpy as np
 

@@ -67,7 +67,7 @@ from ._tracks import load_tracks as load_tracks
 from ._tracks import save_tracks as save_tracks
 
 # online estimators and their options
-from ._estimators import KINDS as ESTIMATOR_KINDS
+from ._estimators import KINDS as KINDS
 from ._estimators import AbstractEstimator as AbstractEstimator
 from ._estimators import EstimatorOptions as EstimatorOptions
 from ._estimators import Fang2011Observer as Fang2011Observer

@@ -21,11 +21,11 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import optimistix as optx
-from jaxtyping import Array, Bool, Float, Int
+from jaxtyping import Array, ArrayLike, Bool, Float, Int
 
-from ._recording import Recording, is_traced
 from ._errors import CamobsInputError
 from ._kinematics import quaternion_rate, rotation_from_quaternion
+from ._recording import Recording, is_traced
 
 DEFAULT_SUBSTEPS = 2
 # Samples per interpolating polynomial of the gyro rates (degree STENCIL - 1).
@@ -36,7 +36,7 @@ STENCIL = 6
 # Rotations from sampled rates
 
 
-def _lagrange_weights(nodes: Float[Array, " S"], t: Float[Array, " M"]) -> Float[Array, "M S"]:
+def _lagrange_weights(nodes: Float[ArrayLike, " S"], t: Float[ArrayLike, " M"]) -> Float[Array, "M S"]:
     cols = []
     size = nodes.shape[0]
     for i in range(size):
@@ -49,8 +49,8 @@ def _lagrange_weights(nodes: Float[Array, " S"], t: Float[Array, " M"]) -> Float
 
 
 def interpolate_rates(
-    ts: Float[Array, " T"], omega: Float[Array, "T 3"], substeps: int
-) -> Float[Array, "T-1 2S+1 3"]:
+    ts: Float[ArrayLike, " T"], omega: Float[ArrayLike, "T 3"], substeps: int
+) -> Float[Array, "T-1 R 3"]:
     """ω at the RK4 stage times t_k + j h_k / (2S), j = 0..2S, of every interval,
     by the quintic through the ``STENCIL`` = 6 samples nearest the interval
     (one-sided at the ends)."""
@@ -93,7 +93,7 @@ def _interval_increment(w, h, substeps: int):
     return q
 
 
-def rotations_from_rates(rates: Float[Array, "T-1 2S+1 3"], ts: Float[Array, " T"]) -> Float[Array, "T 3 3"]:
+def rotations_from_rates(rates: Float[ArrayLike, "I R 3"], ts: Float[ArrayLike, " T"]) -> Float[Array, "T 3 3"]:
     """Q(t_k) from the rates at the RK4 stage times (see :func:`interpolate_rates`)."""
     substeps = (rates.shape[1] - 1) // 2
     hs = (ts[1:] - ts[:-1]) / substeps
@@ -111,7 +111,7 @@ def rotations_from_rates(rates: Float[Array, "T-1 2S+1 3"], ts: Float[Array, " T
 
 
 def sampled_rotations(
-    ts: Float[Array, " T"], omega: Float[Array, "T 3"], substeps: int = DEFAULT_SUBSTEPS
+    ts: Float[ArrayLike, " T"], omega: Float[ArrayLike, "T 3"], substeps: int = DEFAULT_SUBSTEPS
 ) -> Float[Array, "T 3 3"]:
     """Q(t_k) with Q' = -[ω]× Q, Q(t_0) = I (the convention of ``frame_rotations``),
     from rate samples: RK4 on the unit quaternion, ``substeps`` steps per frame.
@@ -128,7 +128,7 @@ def sampled_rotations(
 # The reprojection model
 
 
-def reference_frames(mask: Bool[Array, "T N"]) -> Int[Array, " N"]:
+def reference_frames(mask: Bool[ArrayLike, "T N"]) -> Int[Array, " N"]:
     """Each track's first observed frame: the frame its bearing is expressed in."""
     return jnp.argmax(mask, axis=0)
 
@@ -144,7 +144,7 @@ class ReprojectionModel(eqx.Module):
     pixels: Float[Array, "T N 2"]
     mask: Bool[Array, "T N"]
     ref: Int[Array, " N"]
-    rates: Float[Array, "T-1 2S+1 3"]
+    rates: Float[Array, "I R 3"]
     rotations0: Float[Array, "T 3 3"]
     n_bias: int = eqx.field(static=True)
 
@@ -169,21 +169,21 @@ class ReprojectionModel(eqx.Module):
             parts.append(jnp.zeros(self.n_bias) if bias is None else jnp.asarray(bias, float)[: self.n_bias])
         return jnp.concatenate(parts)
 
-    def unpack(self, x: Float[Array, " P"]):
+    def unpack(self, x: Float[ArrayLike, " P"]):
         """``(k (4,), bearings (N, 2), bias (3,))`` (bias components not estimated are 0)."""
         n = self.n_points
         k, bearings = x[:4], x[4 : 4 + 2 * n].reshape(n, 2)
         bias = jnp.zeros(3, x.dtype).at[: self.n_bias].set(x[4 + 2 * n :])
         return k, bearings, bias
 
-    def rotations(self, bias: Float[Array, "3"]) -> Float[Array, "T 3 3"]:
+    def rotations(self, bias: Float[ArrayLike, "3"]) -> Float[Array, "T 3 3"]:
         if self.n_bias == 0:
             return self.rotations0
         # The gyro reads ω + b, so the body rate is the reading minus the bias (the
         # interpolant of a constant is the constant, so b comes off the rates).
         return rotations_from_rates(self.rates - bias[None, None, :], self.ts)
 
-    def predict(self, x: Float[Array, " P"]) -> Float[Array, "T N 2"]:
+    def predict(self, x: Float[ArrayLike, " P"]) -> Float[Array, "T N 2"]:
         """Pixels of every track at every frame (observed or not), eq 6."""
         k, bearings, bias = self.unpack(x)
         rot = self.rotations(bias)
@@ -195,12 +195,12 @@ class ReprojectionModel(eqx.Module):
         v = k[1] * m[..., 1] / m[..., 2] + k[3]
         return jnp.stack([u, v], axis=-1)
 
-    def residuals(self, x: Float[Array, " P"]) -> Float[Array, " 2TN"]:
+    def residuals(self, x: Float[ArrayLike, " P"]) -> Float[Array, " R"]:
         """Observed minus predicted pixels, 0 where a track is missing."""
         r = jnp.where(self.mask[..., None], self.pixels - self.predict(x), 0.0)
         return r.reshape(-1)
 
-    def jacobian(self, x: Float[Array, " P"]) -> Float[Array, "2TN P"]:
+    def jacobian(self, x: Float[ArrayLike, " P"]) -> Float[Array, "R P"]:
         return jax.jacfwd(self.residuals)(x)
 
     @property
@@ -208,7 +208,7 @@ class ReprojectionModel(eqx.Module):
         return 2 * jnp.sum(self.mask)
 
 
-def initial_bearings(k: Float[Array, "4"], model: ReprojectionModel) -> Float[Array, "N 2"]:
+def initial_bearings(k: Float[ArrayLike, "4"], model: ReprojectionModel) -> Float[Array, "N 2"]:
     """Normalised image coordinates of each track's first observation."""
     first = model.pixels[model.ref, jnp.arange(model.n_points)]
     return jnp.stack([(first[:, 0] - k[2]) / k[0], (first[:, 1] - k[3]) / k[1]], axis=-1)
@@ -268,11 +268,11 @@ class BatchResult(eqx.Module):
     initial_intrinsics: Float[Array, "4"]
 
     @property
-    def successful(self) -> Bool[Array, ""]:
+    def successful(self) -> Bool[Array, "*batch"]:
         return (self.result == optx.RESULTS.successful) & jnp.all(jnp.isfinite(self.intrinsics))
 
 
-def gauss_newton_covariance(jac: Float[Array, "M P"], sigma2) -> Float[Array, "P P"]:
+def gauss_newton_covariance(jac: Float[ArrayLike, "M P"], sigma2) -> Float[Array, "P P"]:
     """σ² (JᵀJ)⁻¹, inverted in Jacobi-scaled form (raw cond is ~1e10)."""
     d = jnp.sqrt(jnp.sum(jac**2, axis=0))
     d = jnp.where(d > 0, d, 1.0)
@@ -325,7 +325,7 @@ def calibrate_batch(
     tracks: Recording,
     *,
     estimate_gyro_bias: bool = False,
-    initial_intrinsics: Float[Array, "4"] | None = None,
+    initial_intrinsics: Float[ArrayLike, "4"] | None = None,
     substeps: int = DEFAULT_SUBSTEPS,
     max_steps: int = 200,
     rtol: float = 1e-10,

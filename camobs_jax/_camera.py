@@ -5,20 +5,20 @@ serialise trivially; ``intrinsic_matrix`` builds A of eq 7 from it.
 """
 
 import jax.numpy as jnp
-from jaxtyping import Array, Float
+from jaxtyping import Array, ArrayLike, Float
 
 INTRINSIC_NAMES = ("fx", "fy", "u0", "v0")
 THETA_NAMES = ("1/fx", "u0/fx", "v0/fx", "1/fy", "u0/fy", "v0/fy")
 
 
-def intrinsic_matrix(k: Float[Array, "4"]) -> Float[Array, "3 3"]:
+def intrinsic_matrix(k: Float[ArrayLike, "4"]) -> Float[Array, "3 3"]:
     """A of eq 7 from ``k = [fx, fy, u0, v0]``."""
     fx, fy, u0, v0 = k[0], k[1], k[2], k[3]
     zero, one = jnp.zeros_like(fx), jnp.ones_like(fx)
     return jnp.array([[fx, zero, u0], [zero, fy, v0], [zero, zero, one]])
 
 
-def project(k: Float[Array, "*batch 4"], m: Float[Array, "*batch 3"]) -> Float[Array, "*batch 2"]:
+def project(k: Float[ArrayLike, "*#batch 4"], m: Float[ArrayLike, "*#batch 3"]) -> Float[Array, "*batch 2"]:
     """Pinhole projection p = A m / Z (eq 6); returns the inhomogeneous (px, py).
 
     Written out (A m / Z = (fx X/Z + u0, fy Y/Z + v0)) so that it broadcasts over any
@@ -27,20 +27,20 @@ def project(k: Float[Array, "*batch 4"], m: Float[Array, "*batch 3"]) -> Float[A
     return jnp.stack([k[..., 0] * m[..., 0] / z + k[..., 2], k[..., 1] * m[..., 1] / z + k[..., 3]], axis=-1)
 
 
-def back_project(k: Float[Array, "4"], p: Float[Array, "2"]) -> Float[Array, "3"]:
+def back_project(k: Float[ArrayLike, "4"], p: Float[ArrayLike, "2"]) -> Float[Array, "3"]:
     """The bearing A⁻¹ [px, py, 1] with Z = 1 (inverse of eq 6 up to depth)."""
     fx, fy, u0, v0 = k[0], k[1], k[2], k[3]
     return jnp.stack([(p[0] - u0) / fx, (p[1] - v0) / fy, jnp.ones_like(fx)])
 
 
-def theta_from_intrinsics(k: Float[Array, "4"]) -> Float[Array, "6"]:
+def theta_from_intrinsics(k: Float[ArrayLike, "4"]) -> Float[Array, "6"]:
     """The constant part of the state, x_{2N-1}..x_{2N+4} of eq 13."""
     fx, fy, u0, v0 = k[..., 0], k[..., 1], k[..., 2], k[..., 3]
     return jnp.stack([1 / fx, u0 / fx, v0 / fx, 1 / fy, u0 / fy, v0 / fy], axis=-1)
 
 
 def intrinsics_from_theta(
-    theta: Float[Array, "*batch 6"],
+    theta: Float[ArrayLike, "*batch 6"],
 ) -> tuple[Float[Array, "*batch 4"], Float[Array, "*batch 2"]]:
     """Invert eq 13: ``[fx, fy, u0, v0]`` from the fx row of θ, and the redundant
     ``[u0, v0]`` from the fy row (u0 = θ5/θ4, v0 = θ6/θ4)."""

@@ -12,17 +12,18 @@ from __future__ import annotations
 
 import dataclasses
 import tomllib
+from typing import no_type_check
 
 import numpy as np
 
 from . import _paper
 from ._errors import CamobsInputError
 from ._estimators import DEFAULT_KIND, KINDS, EstimatorOptions, Intrinsics
-from ._options import table, Options, Variants, as_doc, fail, option, parse_options, variants
-
+from ._options import Options, Variants, as_doc, fail, option, parse_options, table, variants
 
 # --- [camera] ---
 
+@no_type_check   # validated by parse_options; sweeps put traced values in option tables
 @table
 class RampOptions(Options):
     """Eq 29: each intrinsic grows at ``rate`` px/s between ``start`` and ``stop``."""
@@ -50,6 +51,7 @@ def _ramp_table(table):
     return table
 
 
+@no_type_check   # validated by parse_options; sweeps put traced values in option tables
 @table
 class CameraOptions(Options):
     fx: float = option(lo=0, lo_open=True, unit="px", doc="true focal length along x at t = 0")
@@ -72,6 +74,7 @@ class CameraOptions(Options):
 
 # --- [motion] ---
 
+@no_type_check   # validated by parse_options; sweeps put traced values in option tables
 @table
 class _Motion(Options):
     duration: float = option(_paper.DURATION, lo=0, lo_open=True, traced=False, unit="s", doc="run length")
@@ -82,6 +85,7 @@ class _Motion(Options):
         return int(round(self.duration * self.fps)) + 1
 
 
+@no_type_check   # validated by parse_options; sweeps put traced values in option tables
 @table
 class PaperMotion(_Motion):
     """Eq 27 times ``amplitude``."""
@@ -90,6 +94,7 @@ class PaperMotion(_Motion):
     amplitude: float = option(1.0, lo=0, lo_open=True, doc="scale on eq 27")
 
 
+@no_type_check   # validated by parse_options; sweeps put traced values in option tables
 @table
 class MultisineMotion(_Motion):
     """ω_a(t) = Σ_j amplitude[a, j] sin(2π frequency[a, j] t + phase[a, j]); 2 rows
@@ -109,6 +114,7 @@ class MultisineMotion(_Motion):
                 fail(where, key, f"must have the shape of amplitude {np.shape(self.amplitude)}, got {np.shape(v)}")
 
 
+@no_type_check   # validated by parse_options; sweeps put traced values in option tables
 @table
 class SampledMotion(_Motion):
     """Rates at given times, linearly interpolated (held outside)."""
@@ -129,6 +135,7 @@ MOTIONS = Variants("profile", (PaperMotion, MultisineMotion, SampledMotion), def
 
 # --- [scene] ---
 
+@no_type_check   # validated by parse_options; sweeps put traced values in option tables
 @table
 class ExplicitScene(Options):
     TAG = "points"
@@ -145,6 +152,7 @@ class ExplicitScene(Options):
             fail(where, "points", "every point must lie in front of the camera (Z > 0) at t = 0")
 
 
+@no_type_check   # validated by parse_options; sweeps put traced values in option tables
 @table
 class RandomScene(Options):
     TAG = "random"
@@ -171,6 +179,7 @@ SCENES = Variants(None, (ExplicitScene, RandomScene), select=_scene_kind)
 
 # --- [noise] ---
 
+@no_type_check   # validated by parse_options; sweeps put traced values in option tables
 @table
 class _Noise(Options):
     seed: int = option(0, lo=0, doc="PRNG seed of the noise")
@@ -179,11 +188,13 @@ class _Noise(Options):
                               doc="causal 2nd-order low-pass on pixels and gyro alike; 0 = off")
 
 
+@no_type_check   # validated by parse_options; sweeps put traced values in option tables
 @table
 class NoNoiseOptions(_Noise):
     TAG = "off"
 
 
+@no_type_check   # validated by parse_options; sweeps put traced values in option tables
 @table
 class PaperNoiseOptions(_Noise):
     """Experiment 1: variance on x of odd and y of even points, then the filter."""
@@ -194,6 +205,7 @@ class PaperNoiseOptions(_Noise):
                               doc="causal 2nd-order low-pass on pixels and gyro alike; 0 = off")
 
 
+@no_type_check   # validated by parse_options; sweeps put traced values in option tables
 @table
 class StepNoiseOptions(_Noise):
     """Experiment 2: one frame of noise."""
@@ -203,6 +215,7 @@ class StepNoiseOptions(_Noise):
     time: float = option(_paper.EXP2_TIME, traced=False, unit="s", doc="time of the disturbed frame")
 
 
+@no_type_check   # validated by parse_options; sweeps put traced values in option tables
 @table
 class GaussianNoiseOptions(_Noise):
     """White noise on every coordinate of every frame."""
@@ -215,6 +228,7 @@ NOISES = Variants("kind", (NoNoiseOptions, PaperNoiseOptions, StepNoiseOptions, 
 OBSERVERS = Variants("kind", tuple(KINDS.values()), default=DEFAULT_KIND)
 
 
+@no_type_check   # validated by parse_options; sweeps put traced values in option tables
 @table
 class RunConfig(Options):
     """A validated configuration: one frozen value per table."""
@@ -327,31 +341,31 @@ def config_reference() -> str:
 
     emit("camera", CameraOptions, "")
     emit("camera.ramp", RampOptions, "")
-    for spec, table in ((MOTIONS, "motion"), (SCENES, "scene"), (NOISES, "noise"), (OBSERVERS, "observer")):
+    for spec, tname in ((MOTIONS, "motion"), (SCENES, "scene"), (NOISES, "noise"), (OBSERVERS, "observer")):
         base = common(spec.classes)
         if spec.tag:
-            rows.append(f"| `[{table}]` | `{spec.tag}` | | selects the variant: "
+            rows.append(f"| `[{tname}]` | `{spec.tag}` | | selects the variant: "
                         + ", ".join(f'`"{c.TAG}"`' for c in spec.classes) + f" | | `\"{spec.default}\"` | static |")
         if base is not None:
-            emit(table, base, "every " + (f"`{spec.tag}`" if spec.tag else "kind"))
-            if table == "observer":
+            emit(tname, base, "every " + (f"`{spec.tag}`" if spec.tag else "kind"))
+            if tname == "observer":
                 emit("observer.initial", Intrinsics, "every `kind`")
         for cls in spec.classes:
-            emit(table, cls, f"`{spec.tag} = \"{cls.TAG}\"`" if spec.tag else f"{cls.TAG} scene", base)
+            emit(tname, cls, f"`{spec.tag} = \"{cls.TAG}\"`" if spec.tag else f"{cls.TAG} scene", base)
             for f in dataclasses.fields(cls):
                 sub = f.metadata.get("variants")
                 if sub is not None and sub.flatten:
                     gbase = common(sub.classes)
-                    rows.append(f"| `[{table}]` | `{sub.tag}` | `{spec.tag} = \"{cls.TAG}\"` | selects the gain design: "
+                    rows.append(f"| `[{tname}]` | `{sub.tag}` | `{spec.tag} = \"{cls.TAG}\"` | selects the gain design: "
                                 + ", ".join(f'`"{g.TAG}"`' for g in sub.classes)
                                 + f" (`explicit` is implied by `k_param` or `lambda_matrix`) | | `\"{sub.default}\"` | static |")
-                    emit(table, gbase, f"`{spec.tag} = \"{cls.TAG}\"`, every `{sub.tag}`")
+                    emit(tname, gbase, f"`{spec.tag} = \"{cls.TAG}\"`, every `{sub.tag}`")
                     for g in sub.classes:
-                        emit(table, g, f"`{spec.tag} = \"{cls.TAG}\"`, `{sub.tag} = \"{g.TAG}\"`", gbase)
+                        emit(tname, g, f"`{spec.tag} = \"{cls.TAG}\"`, `{sub.tag} = \"{g.TAG}\"`", gbase)
     return "\n".join(rows)
 
 
 def typing_hints(cls) -> dict:
-    import typing
+    from ._options import _hints
 
-    return typing.get_type_hints(cls)
+    return _hints(cls)

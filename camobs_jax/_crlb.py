@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import equinox as eqx
 import jax.numpy as jnp
-from jaxtyping import Array, Float
+from jaxtyping import Array, ArrayLike, Float
 
 from ._batch import DEFAULT_SUBSTEPS, ReprojectionModel, gauss_newton_covariance, initial_bearings
 from ._errors import CamobsInputError
@@ -33,7 +33,7 @@ class CRLBResult(eqx.Module):
 
 
 @eqx.filter_jit
-def _crlb(model: ReprojectionModel, x: Float[Array, " P"], pixel_std) -> CRLBResult:
+def _crlb(model: ReprojectionModel, x: Float[ArrayLike, " P"], pixel_std) -> CRLBResult:
     jac = model.jacobian(x)
     sigma2 = jnp.asarray(pixel_std, float) ** 2
     fisher = jac.T @ jac / sigma2
@@ -43,10 +43,10 @@ def _crlb(model: ReprojectionModel, x: Float[Array, " P"], pixel_std) -> CRLBRes
 
 def crlb(
     source: Scenario | Recording,
-    pixel_std: float | Float[Array, ""],
+    pixel_std: float | Float[ArrayLike, ""],
     *,
-    intrinsics: Float[Array, "4"] | None = None,
-    bearings: Float[Array, "N 2"] | None = None,
+    intrinsics: Float[ArrayLike, "4"] | None = None,
+    bearings: Float[ArrayLike, "N 2"] | None = None,
     estimate_gyro_bias: bool = False,
     substeps: int = DEFAULT_SUBSTEPS,
 ) -> CRLBResult:

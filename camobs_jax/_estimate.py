@@ -18,7 +18,7 @@ import numpy as np
 from ._errors import CamobsInputError
 from ._estimators import KINDS, RECOMMENDED_KIND, Intrinsics
 from ._recording import Recording
-from ._results import RESULTS, result_name
+from ._results import RESULTS, as_result, result_name
 from ._scene import COLLINEAR_TOL, assumption_1_margin
 
 METHODS = ("batch", "linear", "observer") + tuple(KINDS)
@@ -65,7 +65,7 @@ def plausibility(k, image_size) -> RESULTS:
 def _worst(*results) -> RESULTS:
     for r in results:
         if result_name(r) != "successful":
-            return r
+            return as_result(r)
     return RESULTS.successful
 
 
@@ -114,7 +114,8 @@ def _batch(rec, *, bias, initial):
 
     res = calibrate_batch(rec, estimate_gyro_bias=bias, initial_intrinsics=initial)
     k = np.asarray(res.intrinsics)
-    result = _worst(res.result, plausibility(k, rec.image_size))
+    # An implausible estimate says more (units, axes) than the solver's code for it.
+    result = _worst(plausibility(k, rec.image_size), res.result)
     details = {"iterations": int(res.num_steps), "residual_rms": float(res.residual_rms),
                "residual_units": "px (reprojection)", "noise_std": float(res.noise_std),
                "covariance": np.asarray(res.covariance).tolist(),
@@ -132,7 +133,7 @@ def _linear(rec, *, bandwidth):
     bandwidth = DEFAULT_BANDWIDTH if bandwidth is None else bandwidth
     res = calibrate_linear(rec, bandwidth=bandwidth)
     k = np.asarray(res.intrinsics)
-    result = _worst(res.result, plausibility(k, rec.image_size))
+    result = _worst(plausibility(k, rec.image_size), res.result)
     details = {"iterations": 0, "residual_rms": float(res.residual_rms),
                "residual_units": "px/s (filtered regression)",
                "principal_point_alt": np.asarray(res.principal_point_alt).tolist(), "bandwidth": float(bandwidth)}
@@ -156,7 +157,7 @@ def _online(rec, method, *, initial, options):
                          method=opts.driver, throw=False)
     ks = np.asarray(sol.intrinsics)
     k = ks[-1]
-    result = _worst(sol.result, plausibility(k, rec.image_size), settling(sol.ts, ks, guess))
+    result = _worst(plausibility(k, rec.image_size), sol.result, settling(sol.ts, ks, guess))
     err = np.asarray(sol.output_error)
     rms = float(np.sqrt(np.nanmean(err**2))) if np.any(np.isfinite(err)) else float("nan")
     details = {"kind": kind, "iterations": int(sol.num_steps), "residual_rms": rms,

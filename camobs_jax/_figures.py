@@ -11,7 +11,14 @@ import jax
 import numpy as np
 
 from . import plotting
-from ._claims import DEFAULT_ESTIMATORS, claims_markdown, experiment_doc, label, measure_claims, with_estimator
+from ._claims import (
+    DEFAULT_ESTIMATORS,
+    claims_markdown,
+    experiment_doc,
+    label,
+    measure_claims,
+    with_estimator,
+)
 from ._regressor import output_from_pixels
 from ._run import run_config
 

@@ -9,7 +9,7 @@ pixel after t0 is used, so the gain is causal. The estimators' option classes
 
 import jax
 import jax.numpy as jnp
-from jaxtyping import Array, Float
+from jaxtyping import Array, ArrayLike, Float
 
 from ._camera import back_project, project
 from ._motion import SampledAngularVelocity
@@ -32,13 +32,13 @@ LEAST_SQUARES_K_FILTER = 2.0        # 1/s
 LEAST_SQUARES_PRIOR_SECONDS = 0.05  # the guess weighs as much as this much data
 
 
-def regressor_gramian(pixels: Float[Array, "T N 2"], omega: Float[Array, "T 2"]) -> Float[Array, "6 6"]:
+def regressor_gramian(pixels: Float[ArrayLike, "T N 2"], omega: Float[ArrayLike, "T W"]) -> Float[Array, "6 6"]:
     """Ĝ = mean over frames of WᵀW (eq 15), the excitation of eq 23 with P = I."""
     ws = jax.vmap(regressor)(pixels, omega)
     return jnp.mean(jnp.einsum("tri,trj->tij", ws, ws), axis=0)
 
 
-def predicted_pixels(meas: Recording, intrinsics_guess: Float[Array, "4"]) -> Float[Array, "T N 2"]:
+def predicted_pixels(meas: Recording, intrinsics_guess: Float[ArrayLike, "4"]) -> Float[Array, "T N 2"]:
     """Pixels the guess predicts: first-frame bearings rotated by the planned rates."""
     omega = SampledAngularVelocity(meas.ts, meas.omega)
     rot = frame_rotations(omega, meas.ts, substeps=4)
@@ -48,7 +48,7 @@ def predicted_pixels(meas: Recording, intrinsics_guess: Float[Array, "4"]) -> Fl
 
 
 def gramian_gain(
-    meas: Recording, intrinsics_guess: Float[Array, "4"], scale: float | Float[Array, ""],
+    meas: Recording, intrinsics_guess: Float[ArrayLike, "4"], scale: float | Float[ArrayLike, ""],
     *, ridge: float = 1e-9,
 ) -> Float[Array, "6 6"]:
     """Λ = scale · Ĝ⁻¹ from the predicted Gramian (Jacobi-scaled ridge for safety)."""

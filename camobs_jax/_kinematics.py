@@ -2,11 +2,11 @@
 pan-tilt pixel dynamics (eq 11)."""
 
 import jax.numpy as jnp
-from jaxtyping import Array, Float
+from jaxtyping import Array, ArrayLike, Float
 
 
 def point_velocity(
-    m: Float[Array, "3"], v: Float[Array, "3"], omega: Float[Array, "3"]
+    m: Float[ArrayLike, "3"], v: Float[ArrayLike, "3"], omega: Float[ArrayLike, "3"]
 ) -> Float[Array, "3"]:
     """ṁ = -v - ω × m, written out as eq 4."""
     x, y, z = m[0], m[1], m[2]
@@ -21,7 +21,7 @@ def point_velocity(
 
 
 def image_jacobian(
-    k: Float[Array, "4"], p: Float[Array, "2"], depth: Float[Array, ""]
+    k: Float[ArrayLike, "4"], p: Float[ArrayLike, "2"], depth: Float[ArrayLike, ""]
 ) -> Float[Array, "2 6"]:
     """J(A, p, Z) of eq 9 (the paper prints its transpose): ṗ = J [v; ω]."""
     fx, fy, u0, v0 = k[0], k[1], k[2], k[3]
@@ -37,7 +37,7 @@ def image_jacobian(
 
 
 def pan_tilt_pixel_velocity(
-    k: Float[Array, "4"], p: Float[Array, "2"], omega: Float[Array, "2"]
+    k: Float[ArrayLike, "4"], p: Float[ArrayLike, "2"], omega: Float[ArrayLike, " W"]
 ) -> Float[Array, "2"]:
     """ṗ for v = 0, ω = (ωx, ωy, 0) (eq 10-11); independent of depth."""
     fx, fy, u0, v0 = k[0], k[1], k[2], k[3]
@@ -51,7 +51,7 @@ def pan_tilt_pixel_velocity(
     )
 
 
-def skew(w: Float[Array, "3"]) -> Float[Array, "3 3"]:
+def skew(w: Float[ArrayLike, "3"]) -> Float[Array, "3 3"]:
     """[w]×, so that skew(w) @ m = w × m."""
     zero = jnp.zeros_like(w[0])
     return jnp.array(
@@ -59,7 +59,7 @@ def skew(w: Float[Array, "3"]) -> Float[Array, "3 3"]:
     )
 
 
-def rotation_from_quaternion(q: Float[Array, "4"]) -> Float[Array, "3 3"]:
+def rotation_from_quaternion(q: Float[ArrayLike, "4"]) -> Float[Array, "3 3"]:
     """Rotation matrix of a unit quaternion ``[w, x, y, z]``."""
     q = q / jnp.linalg.norm(q)
     w, x, y, z = q[0], q[1], q[2], q[3]
@@ -72,7 +72,7 @@ def rotation_from_quaternion(q: Float[Array, "4"]) -> Float[Array, "3 3"]:
     )
 
 
-def quaternion_rate(q: Float[Array, "4"], omega: Float[Array, "3"]) -> Float[Array, "4"]:
+def quaternion_rate(q: Float[ArrayLike, "4"], omega: Float[ArrayLike, "3"]) -> Float[Array, "4"]:
     """q̇ for Q(q)' = -[ω]× Q(q): camera-frame coordinates of static points
     rotate with the opposite of the camera's body rate (eq 2 with v = 0)."""
     w, x, y, z = q[0], q[1], q[2], q[3]

@@ -31,7 +31,7 @@ import jax
 import jax.numpy as jnp
 import lineax as lx
 import numpy as np
-from jaxtyping import Array, Bool, Float, Int
+from jaxtyping import Array, ArrayLike, Bool, Float, Int
 
 from ._batch import _lagrange_weights
 from ._camera import intrinsics_from_theta
@@ -69,7 +69,7 @@ class LinearResult(eqx.Module):
     valid: Bool[Array, ""]
 
     @property
-    def successful(self) -> Bool[Array, ""]:
+    def successful(self) -> Bool[Array, "*batch"]:
         return (self.result == lx.RESULTS.successful) & self.valid
 
 
@@ -112,7 +112,7 @@ def interval_integrals(ts, w, valid):
     return jnp.where(ok[:, :, None, None], cubic, trap)
 
 
-def filtered_regression(tracks: Recording, bandwidth, pairs: np.ndarray):
+def filtered_regression(tracks: Recording, bandwidth, pairs: Int[ArrayLike, "P 2"]):
     """Rows (lhs (T-1, P, 2), rhs (T-1, P, 2, C), weight (T-1, P)) of the filtered
     regression in the module docstring, one per frame after the first."""
     with_roll = tracks.has_omega_z
@@ -142,7 +142,7 @@ def filtered_regression(tracks: Recording, bandwidth, pairs: np.ndarray):
 
 
 @eqx.filter_jit
-def _linear(tracks: Recording, bandwidth, pairs: np.ndarray):
+def _linear(tracks: Recording, bandwidth, pairs: Int[ArrayLike, "P 2"]):
     lhs, rhs, weight = filtered_regression(tracks, bandwidth, pairs)
     n_cols = rhs.shape[-1]
     wt = weight.astype(float)[..., None]
@@ -164,7 +164,7 @@ def _linear(tracks: Recording, bandwidth, pairs: np.ndarray):
     return LinearResult(k, theta, alt, roll, rms, n_rows, sol.result, valid)
 
 
-def calibrate_linear(tracks: Recording, *, bandwidth: float | Float[Array, ""] = DEFAULT_BANDWIDTH) -> LinearResult:
+def calibrate_linear(tracks: Recording, *, bandwidth: float | Float[ArrayLike, ""] = DEFAULT_BANDWIDTH) -> LinearResult:
     """Closed-form intrinsics from the filtered regression of eq 14-15 (module
     docstring), solved by ``lineax.QR`` after Jacobi column scaling.
 

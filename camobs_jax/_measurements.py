@@ -8,7 +8,7 @@ import abc
 import equinox as eqx
 import jax
 import jax.numpy as jnp
-from jaxtyping import Array, Float
+from jaxtyping import Array, ArrayLike, Float
 
 from . import _paper
 from ._recording import Recording
@@ -92,8 +92,8 @@ def measure(
     key=None,
     *,
     pixel_noise: AbstractPixelNoise = NoNoise(),
-    gyro_std: float | Float[Array, ""] = 0.0,
-    gyro_bias: Float[Array, "3"] | None = None,
+    gyro_std: float | Float[ArrayLike, ""] = 0.0,
+    gyro_bias: Float[ArrayLike, " B"] | None = None,
     filter: LowPassFilter | None = None,
     has_omega_z: bool = False,
 ) -> Recording:

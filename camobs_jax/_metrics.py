@@ -6,7 +6,7 @@ every intrinsic within ``epsilon``·|truth| (the same band for fx, fy, u0, v0)."
 
 import equinox as eqx
 import jax.numpy as jnp
-from jaxtyping import Array, Bool, Float, Int
+from jaxtyping import Array, ArrayLike, Bool, Float, Int
 
 from ._errors import CamobsInputError
 from ._results import NAMES, RESULTS, as_result, result_index
@@ -28,11 +28,11 @@ METRIC_FIELDS = {
 }
 
 
-def relative_error(estimate: Float[Array, "T 4"], truth: Float[Array, "T 4"]) -> Float[Array, "T 4"]:
+def relative_error(estimate: Float[ArrayLike, "T 4"], truth: Float[ArrayLike, "T 4"]) -> Float[Array, "T 4"]:
     return jnp.abs(estimate - truth) / jnp.abs(truth)
 
 
-def settle_time(ts: Float[Array, " T"], within: Bool[Array, " T"], hold: float = 0.0) -> Float[Array, ""]:
+def settle_time(ts: Float[ArrayLike, " T"], within: Bool[ArrayLike, " T"], hold: float = 0.0) -> Float[Array, ""]:
     """First time from which ``within`` holds at every later frame, and at least
     ``hold`` s before the end; inf if never (holding at the last frame alone does
     not count as "staying there")."""
@@ -93,13 +93,13 @@ class TrajectoryMetrics(eqx.Module):
 
 
 def trajectory_metrics(
-    ts: Float[Array, " T"],
-    estimate: Float[Array, "T 4"],
-    truth: Float[Array, "T 4"],
-    output_error: Float[Array, "T M"],
+    ts: Float[ArrayLike, " T"],
+    estimate: Float[ArrayLike, "T C"],
+    truth: Float[ArrayLike, "T C"],
+    output_error: Float[ArrayLike, "T M"],
     result: RESULTS | None = None,
     spec: MetricSpec = MetricSpec(),
-    state: Float[Array, "T S"] | None = None,
+    state: Float[ArrayLike, "T S"] | None = None,
 ) -> TrajectoryMetrics:
     """Metrics of one run; ``output_error`` may hold NaN for unobserved rows. ``state``
     (optional, e.g. the observer state) only enters the non-finite check: θ can blow

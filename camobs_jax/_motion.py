@@ -5,7 +5,7 @@ import abc
 
 import equinox as eqx
 import jax.numpy as jnp
-from jaxtyping import Array, Float
+from jaxtyping import Array, ArrayLike, Float
 
 from . import _paper
 from ._errors import CamobsInputError
@@ -15,7 +15,7 @@ class AbstractAngularVelocity(eqx.Module):
     """ω(t) in rad/s in the camera frame, shape (3,)."""
 
     @abc.abstractmethod
-    def __call__(self, t: Float[Array, ""]) -> Float[Array, "3"]: ...
+    def __call__(self, t: Float[ArrayLike, ""]) -> Float[Array, "3"]: ...
 
 
 class PaperAngularVelocity(AbstractAngularVelocity):
@@ -66,7 +66,7 @@ class AbstractIntrinsicsSchedule(eqx.Module):
     """True intrinsics ``[fx, fy, u0, v0]`` as a function of time."""
 
     @abc.abstractmethod
-    def __call__(self, t: Float[Array, ""]) -> Float[Array, "4"]: ...
+    def __call__(self, t: Float[ArrayLike, ""]) -> Float[Array, "4"]: ...
 
 
 class ConstantIntrinsics(AbstractIntrinsicsSchedule):

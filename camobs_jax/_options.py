@@ -101,7 +101,7 @@ def table(cls):
     ``jit``/``vmap``); keys declared ``traced=False`` with scalar or string values are
     static (they decide shapes and code paths)."""
     cls = dataclasses.dataclass(frozen=True, kw_only=True)(cls)
-    hints = typing.get_type_hints(cls)
+    hints = _hints(cls)
     data, meta = [], []
     for f in dataclasses.fields(cls):
         base, _ = _base_type(hints[f.name])
@@ -139,7 +139,16 @@ def _join(where: str, key: str) -> str:
 
 
 def _hints(cls) -> dict:
-    return typing.get_type_hints(cls)
+    """The field types of ``cls`` (``typing.get_type_hints``, which returns nothing for
+    classes marked ``@no_type_check``, as option tables are for jaxtyping's hook)."""
+    import sys
+
+    hints = {}
+    for klass in reversed(cls.__mro__):
+        ns = vars(sys.modules[klass.__module__]) if klass.__module__ in sys.modules else {}
+        for name, ann in klass.__dict__.get("__annotations__", {}).items():
+            hints[name] = eval(ann, dict(ns), dict(vars(klass))) if isinstance(ann, str) else ann
+    return hints
 
 
 def _base_type(hint):

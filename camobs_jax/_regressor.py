@@ -3,24 +3,24 @@
 output x_{2i-3} = p_ix - p_1x, x_{2i-2} = p_iy - p_1y (i = 2..N), then θ."""
 
 import jax.numpy as jnp
-from jaxtyping import Array, Float
+from jaxtyping import Array, ArrayLike, Float
 
 from ._camera import intrinsics_from_theta, theta_from_intrinsics
 
 
-def output_from_pixels(pixels: Float[Array, "N 2"]) -> Float[Array, " 2N-2"]:
+def output_from_pixels(pixels: Float[ArrayLike, "N 2"]) -> Float[Array, " 2*N-2"]:
     """y = (x_1..x_{2N-2}) of eq 13-14: pixels of points 2..N relative to point 1."""
     return (pixels[1:] - pixels[0][None, :]).reshape(-1)
 
 
 def state_from_pixels(
-    pixels: Float[Array, "N 2"], k: Float[Array, "4"]
-) -> Float[Array, " 2N+4"]:
+    pixels: Float[ArrayLike, "N 2"], k: Float[ArrayLike, "4"]
+) -> Float[Array, " 2*N+4"]:
     """The full state X of eq 13 from pixels and intrinsics ``[fx, fy, u0, v0]``."""
     return jnp.concatenate([output_from_pixels(pixels), theta_from_intrinsics(k)])
 
 
-def split_state(state: Float[Array, "*batch 2N+4"]):
+def split_state(state: Float[ArrayLike, "*batch S"]):
     """Eq 13 backwards: ``(y, θ, [fx, fy, u0, v0], [u0', v0'])`` where the primed
     principal point is the second estimate from the fy row (θ5/θ4, θ6/θ4)."""
     y, theta = state[..., :-6], state[..., -6:]
@@ -29,8 +29,8 @@ def split_state(state: Float[Array, "*batch 2N+4"]):
 
 
 def regressor(
-    pixels: Float[Array, "N 2"], omega: Float[Array, "2"]
-) -> Float[Array, "2N-2 6"]:
+    pixels: Float[ArrayLike, "N 2"], omega: Float[ArrayLike, " W"]
+) -> Float[Array, "2*N-2 6"]:
     """W(p, ω) with ẏ = W θ: eq 15's first 2N-2 rows of T ω rewritten as linear in θ.
 
     Rows for point i (Δ = p_i - p_1, Π = p_ix p_iy - p_1x p_1y, S = p_i + p_1):
@@ -53,8 +53,8 @@ def regressor(
 
 
 def transition_matrix(
-    state: Float[Array, " 2N+4"], pixels: Float[Array, "N 2"]
-) -> Float[Array, "2N+4 2"]:
+    state: Float[ArrayLike, " S"], pixels: Float[ArrayLike, "N 2"]
+) -> Float[Array, "2*N+4 2"]:
     """T of eq 15 as printed, so that Ẋ = T [ωx, ωy] (eq 14).
 
     With ``state`` built from measured y and θ̂ this is also α(X̂, Y) of eq 18

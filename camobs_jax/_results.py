@@ -7,7 +7,6 @@ solver succeeded. ``successful`` means one thing everywhere: the code is
 ``RESULTS.successful`` *and* every estimate is finite (:func:`judge`)."""
 
 import diffrax
-import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, ArrayLike, Bool, Int

@@ -17,7 +17,7 @@ Everything is vmappable; batch by ``jax.vmap`` (or ``eqx.filter_vmap``) of
 
 import jax
 import jax.numpy as jnp
-from jaxtyping import Array, Float, PyTree
+from jaxtyping import Array, ArrayLike, Float, PyTree
 
 from ._estimators import AbstractEstimator
 from ._recording import Recording
@@ -131,9 +131,9 @@ def scan_states(
 
 
 def scan_paper_states(
-    estimator: AbstractEstimator, meas: Recording, theta0: Float[Array, "6"], *,
+    estimator: AbstractEstimator, meas: Recording, theta0: Float[ArrayLike, "6"], *,
     substeps: int = 10, interpolation: str = "linear",
-) -> Float[Array, "T 2N+4"]:
+) -> Float[Array, "T 2*N+4"]:
     """:func:`scan_states` from ``estimator.init``, as the paper's state X̂ per frame."""
     y0 = estimator.init(meas.pixels[0], theta0)
     ys = scan_states(estimator, meas, y0, substeps=substeps, interpolation=interpolation)

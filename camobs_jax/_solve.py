@@ -15,17 +15,16 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jaxtyping import Array, Bool, Float, Int
-
-from ._errors import CamobsInputError
+from jaxtyping import Array, ArrayLike, Bool, Float, Int
 
 from ._camera import theta_from_intrinsics
+from ._errors import CamobsInputError
 from ._estimators import AbstractEstimator
 from ._recording import Recording, is_traced, validate_recording
 from ._regressor import output_from_pixels, split_state
 from ._results import RESULTS, judge, raise_if_failed
-from ._scene import check_assumption_1
 from ._scan import scan_states
+from ._scene import check_assumption_1
 from ._solvers import RK4
 
 METHODS = ("diffrax", "scan")
@@ -69,16 +68,16 @@ class ObserverSolution(eqx.Module):
     """Result of :func:`solve_observer`; every array is indexed by frame first."""
 
     ts: Float[Array, " T"]
-    state: Float[Array, "T 2N+4"]
+    state: Float[Array, "T S"]
     theta: Float[Array, "T 6"]
     intrinsics: Float[Array, "T 4"]
     principal_point_alt: Float[Array, "T 2"]
-    output_error: Float[Array, "T 2N-2"]
+    output_error: Float[Array, "T M"]
     result: RESULTS
     num_steps: Int[Array, ""]
 
     @property
-    def successful(self) -> Bool[Array, ""]:
+    def successful(self) -> Bool[Array, "*batch"]:
         """The solve succeeded and every estimate is finite (``result`` says which failed)."""
         return self.result == RESULTS.successful
 
@@ -89,7 +88,7 @@ def _vector_field(t, state, args):
     return estimator.vector_field(t, state, pixels, omega, mask)
 
 
-def step_grid(ts: Float[Array, " T"], substeps: int) -> Float[Array, " S"]:
+def step_grid(ts: Float[ArrayLike, " T"], substeps: int) -> Float[Array, " S"]:
     """Every frame time, with ``substeps`` equal steps in each interval."""
     frac = jnp.arange(substeps) / substeps
     inner = ts[:-1, None] + (ts[1:] - ts[:-1])[:, None] * frac[None, :]
@@ -140,7 +139,7 @@ def _solution(estimator, meas, ys, result, num_steps) -> "ObserverSolution":
 def solve_observer(
     estimator: AbstractEstimator,
     measurements: Recording,
-    initial_intrinsics: Float[Array, "4"],
+    initial_intrinsics: Float[ArrayLike, "*batch K"],
     *,
     solver: diffrax.AbstractSolver = RK4(),
     substeps: int = 10,

@@ -21,7 +21,7 @@ Inputs
   right, y down, z forward; eq 4). Any rate; it must cover every frame time.
 
 Output: the recorded-tracks NPZ of ``camobs-jax estimate`` (README, "Tracks file
-format", and ``camobs_jax._io``), with two more arrays:
+format", and ``camobs_jax._tracks``), with two more arrays:
 
 - ``t`` (T,) frame times, s; ``omega`` (T, 3) the gyro interpolated to the frame
   times (:func:`interpolate_gyro`); ``pixels`` (T, N, 2) px, NaN where a track is
@@ -48,7 +48,7 @@ import time
 import numpy as np
 
 from ._errors import CamobsInputError
-from ._io import MIN_FRAMES, Tracks, tracks_from_arrays
+from ._recording import MIN_FRAMES, Recording, recording_from_arrays
 from ._video import INSTALL_HINT, LKTracker, _cv2
 
 GYRO_COLUMNS = ("t", "omega_x", "omega_y", "omega_z")
@@ -224,7 +224,7 @@ def _grey(cv2, img):
 class _Frames:
     """Frames of a video file or an image folder, one at a time, with their times."""
 
-    def __init__(self, cv2, source: str, fps: float | None):
+    def __init__(self, cv2, source: str, fps: float | int | None):
         self.cv2, self.source, self.fps = cv2, source, fps
         self.is_folder = os.path.isdir(source)
         self.msec: list[float] = []
@@ -430,12 +430,13 @@ class TrackingResult:
         return self.t.shape[0]
 
     @property
-    def n_tracks(self) -> int:
+    def n_points(self) -> int:
         return self.pixels.shape[1]
 
-    def to_tracks(self) -> Tracks:
-        """The validated :class:`camobs_jax._io.Tracks` (what ``load_tracks`` would give)."""
-        return tracks_from_arrays(self.t, self.omega, self.pixels, self.image_size)
+    def to_recording(self) -> Recording:
+        """The validated :class:`~camobs_jax._recording.Recording` (what ``load_tracks`` would give)."""
+        return recording_from_arrays(self.t, self.omega, self.pixels, self.image_size,
+                                     gyro_t=self.gyro_t, gyro=self.gyro)
 
 
 def _progress_bar(enabled: bool, total, desc: str):
@@ -452,7 +453,7 @@ def track_video(
     video,
     gyro_csv,
     *,
-    fps: float | None = None,
+    fps: float | int | None = None,
     max_tracks: int = 60,
     min_track_length: int = 10,
     quality: float = 0.01,
@@ -556,7 +557,11 @@ def track_video(
 
 def write_tracks_npz(path, result: TrackingResult) -> None:
     """Write ``result`` as a recorded-tracks NPZ (module docstring): ``t``, ``omega``
-    (T, 3), ``pixels``, ``image_size`` and the raw gyro ``gyro_t``, ``gyro``."""
+    (T, 3), ``pixels``, ``image_size`` and the raw gyro ``gyro_t``, ``gyro``, through
+    the one tracks writer (``_tracks.save_tracks``). Nothing is dropped or checked
+    here beyond shapes: ``load_tracks`` validates the file for the estimators."""
+    from ._tracks import save_tracks
+
     path = os.fspath(path)
     if os.path.splitext(path)[1].lower() != ".npz":
         raise CamobsInputError(f"{path}: a tracks file written by track must end in .npz")
@@ -567,6 +572,5 @@ def write_tracks_npz(path, result: TrackingResult) -> None:
         raise CamobsInputError(
             f"inconsistent shapes: t {t.shape}, omega {omega.shape}, pixels {pixels.shape}, "
             f"gyro_t {gyro_t.shape}, gyro {gyro.shape}")
-    with open(path, "wb") as fh:  # a handle: np.savez would append ".npz" to "x.NPZ"
-        np.savez(fh, t=t, omega=omega, pixels=pixels, image_size=np.asarray(result.image_size, np.int64),
-                 gyro_t=gyro_t, gyro=gyro)
+    rec = recording_from_arrays(t, omega, pixels, result.image_size, gyro_t=gyro_t, gyro=gyro, validate=False)
+    save_tracks(path, rec)

@@ -39,11 +39,11 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jaxtyping import Array, Float
+from jaxtyping import ArrayLike, Float
 
 from ._errors import CamobsInputError
-from ._recording import Recording, recording_from_arrays
 from ._motion import AbstractAngularVelocity
+from ._recording import Recording, recording_from_arrays
 from ._simulate import frame_rotations
 
 INSTALL_HINT = "pip install camobs-jax[video]"
@@ -57,7 +57,7 @@ def _cv2():
     return cv2
 
 
-def rotation_homography(k: Float[Array, "4"], rotation: Float[Array, "3 3"]) -> np.ndarray:
+def rotation_homography(k: Float[ArrayLike, "4"], rotation: Float[ArrayLike, "*batch 3 3"]) -> np.ndarray:
     """H = A Q A⁻¹ (eq 6-7): maps the pixels of frame 0 to those of the frame where
     camera-frame points are Q m0. Works on stacks of rotations (..., 3, 3)."""
     fx, fy, u0, v0 = (float(x) for x in np.asarray(k, float))
@@ -253,7 +253,7 @@ def _render_frames(image, image_size, margin, homographies, *, noise_std=0.0, se
 
 
 def synthesize_video(
-    intrinsics: Float[Array, "4"],
+    intrinsics: Float[ArrayLike, "4"],
     omega: AbstractAngularVelocity,
     *,
     image_size: tuple[int, int] = (640, 480),
@@ -384,7 +384,7 @@ def _patch_coords(affine: np.ndarray, pixels: np.ndarray) -> np.ndarray:
 
 def render_demo(
     path,
-    intrinsics: Float[Array, "4"],
+    intrinsics: Float[ArrayLike, "4"],
     omega: AbstractAngularVelocity,
     *,
     gyro_path=None,

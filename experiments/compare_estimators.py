@@ -71,9 +71,9 @@ import jax.numpy as jnp
 import numpy as np
 
 import camobs_jax as cj
+from camobs_jax import _paper
 from camobs_jax._batch import calibrate_batch
 from camobs_jax._crlb import crlb
-from camobs_jax import _paper
 from camobs_jax._estimators import (
     ExampleGains,
     Fang2011Options,

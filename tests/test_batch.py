@@ -9,8 +9,8 @@ import pytest
 import camobs_jax as cj
 from camobs_jax._batch import ReprojectionModel, calibrate_batch, sampled_rotations
 from camobs_jax._crlb import crlb
-from camobs_jax._recording import recording_from_arrays as tracks_from_arrays
 from camobs_jax._motion import ConstantIntrinsics, MultisineAngularVelocity
+from camobs_jax._recording import recording_from_arrays as tracks_from_arrays
 from camobs_jax._simulate import Scenario, frame_rotations, random_scene
 
 from .helpers import PAPER_K, PAPER_POINTS

@@ -11,7 +11,11 @@ import camobs_jax as cj
 from camobs_jax._config import parse_config
 from camobs_jax.cli import main
 
-BASE = Path("examples/paper_noise_off.toml").read_text()
+# The shipped example with the paper's diagonal gain form written out (its comments dropped).
+BASE = "\n".join(ln for ln in Path("examples/paper_noise_off.toml").read_text().splitlines()
+                  if not ln.lstrip().startswith("#")).replace(
+    'gains = "recommended"', "k_output = [20.0, 20.0, 20.0, 20.0, 20.0, 20.0]\n"
+    "k_param = [2e-8, 1e-3, 1e-3, 2e-8, 1e-3, 1e-3]")
 
 
 def _write(tmp_path, text, name="c.toml"):

@@ -6,9 +6,9 @@ import jax.numpy as jnp
 import numpy as np
 
 import camobs_jax as cj
-from camobs_jax._recording import recording_from_arrays as tracks_from_arrays
 from camobs_jax._linear import calibrate_linear, filtered_regression, pair_indices
 from camobs_jax._motion import MultisineAngularVelocity
+from camobs_jax._recording import recording_from_arrays as tracks_from_arrays
 
 from .helpers import PAPER_K, PAPER_POINTS
 from .test_io import PAPER5, scene_arrays, with_dropouts

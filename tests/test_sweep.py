@@ -8,7 +8,7 @@ uncacheable (results are unchanged unless an error fires). To keep compilation
 short the subprocess sweep uses a fixed scene and the paper's gains; the slow test
 at the end covers random scenes and every value axis."""
 
-import io
+import dataclasses
 import json
 import os
 import pathlib
@@ -444,12 +444,10 @@ def value_axis_sweeps():
             meta = paths[axis]
             current = _current(cfg, axis)
             axes[axis] = [_to_toml(current), _perturb(meta, axis, current)]
-        for seed in range(10_000):   # a random-mode list is a uniform choice: find a draw where all differ
-            spec_doc = dict(doc, sweep={"trajectories": 1, "seed": seed, "mode": "random", "samples": 2,
-                                        "axes": axes}, metrics={"settle": 0.5})
-            spec = parse_sweep(spec_doc)
-            if all(spec.points[a][0] != spec.points[a][1] for a in spec.axes):
-                break
+        spec_doc = dict(doc, sweep={"trajectories": 1, "seed": 11, "mode": "random", "samples": 2, "axes": axes},
+                        metrics={"settle": 0.5})
+        spec = parse_sweep(spec_doc)   # validates every value; then sample p takes the p-th value of every axis
+        spec = dataclasses.replace(spec, points={a: [axes[a][0], axes[a][1]] for a in spec.axes})
         run = sweeps.run_sweep(spec, pathlib.Path(f"/tmp/camobs_axes_{os.getpid()}_{name}"), progress=False,
                                overwrite=True)
         out[name] = (spec_doc, spec, run.dataset)

@@ -15,7 +15,7 @@ cv2 = pytest.importorskip("cv2")
 pytest.importorskip("skimage")
 
 from camobs_jax import _tracking, _video  # noqa: E402
-from camobs_jax._io import load_tracks, save_tracks  # noqa: E402
+from camobs_jax._tracks import load_tracks, save_tracks  # noqa: E402
 
 # Neither the paper's camera nor the one of test_video_tracking.
 K_TRUE = np.array([620.0, 610.0, 325.0, 238.0])
@@ -213,7 +213,7 @@ def test_outlier_tracks_on_the_moving_object_are_in_the_output(demo, result):
     first = result.track_start[outliers]
     on_obj = demo.object_pixels(px[first, np.arange(len(outliers))], first)
     obj_err = np.linalg.norm(px - on_obj, axis=-1)
-    print(f"\n{len(outliers)} of {result.n_tracks} tracks on the moving object: static-model error up to "
+    print(f"\n{len(outliers)} of {result.n_points} tracks on the moving object: static-model error up to "
           f"{np.nanmax(err[:, outliers], axis=0).round(1)} px; object-motion error rms "
           f"{np.sqrt(np.nanmean(obj_err**2)):.3f} px")
     assert len(outliers) >= 3
@@ -254,14 +254,17 @@ def test_tracks_file_round_trip(demo, result, tmp_path):
         np.testing.assert_array_equal(data["gyro"], raw)
         assert data["omega"].shape == (N_FRAMES, 3)
     back = load_tracks(path)
-    assert back.n_tracks == result.n_tracks and back.has_omega_z and back.image_size == (640, 480)
+    assert back.n_points == result.n_points and back.has_omega_z and back.image_size == (640, 480)
     np.testing.assert_array_equal(np.asarray(back.mask), np.isfinite(result.pixels[..., 0]))
     np.testing.assert_array_equal(np.asarray(back.ts), result.t)
-    old = tmp_path / "old.npz"
-    save_tracks(old, back)
-    with np.load(old) as data:
-        assert "gyro" not in data.files
-    assert load_tracks(old).n_tracks == back.n_tracks
+    np.testing.assert_array_equal(np.asarray(back.gyro), result.gyro)      # the raw stream is loaded too
+    old = tmp_path / "old.npz"                                           # a file without the raw gyro
+    with np.load(path) as data:
+        np.savez(old, **{k: data[k] for k in ("t", "omega", "pixels", "image_size")})
+    assert load_tracks(old).n_points == back.n_points and load_tracks(old).gyro is None
+    save_tracks(tmp_path / "again.npz", back)                            # the one writer keeps the stream
+    with np.load(tmp_path / "again.npz") as data:
+        np.testing.assert_array_equal(data["gyro_t"], result.gyro_t)
     with pytest.raises(cj.CamobsInputError, match="must end in .npz"):
         _tracking.write_tracks_npz(tmp_path / "tracks.npy", result)
 
@@ -279,7 +282,7 @@ def test_calibrate_batch_on_clean_clip(clean, tmp_path):
     """Video file -> track_video -> NPZ -> load_tracks -> calibrate_batch: fx, fy within 1 %.
     The 24 longest tracks keep the dense fit fast."""
     res = _tracking.track_video(clean.video_path, clean.gyro_path, progress=False, max_output_tracks=24)
-    assert res.n_tracks == 24 and res.stats.n_over_cap > 0
+    assert res.n_points == 24 and res.stats.n_over_cap > 0
     path = tmp_path / "clean.npz"
     _tracking.write_tracks_npz(path, res)
     fit = cj.calibrate_batch(load_tracks(path))

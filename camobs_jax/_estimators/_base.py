@@ -1,14 +1,14 @@
 """The estimator interface: a value that the diffrax driver integrates."""
 
 import abc
-import dataclasses
+from typing import no_type_check
 
 import equinox as eqx
 import jax.numpy as jnp
-from jaxtyping import Array, Bool, Float, PyTree
+from jaxtyping import Array, ArrayLike, Bool, Float, PyTree
 
 from .. import _paper
-from .._options import table, Options, option
+from .._options import Options, option, table
 
 INTERPOLATIONS = ("linear", "cubic")
 
@@ -21,22 +21,22 @@ class AbstractEstimator(eqx.Module):
     """
 
     @abc.abstractmethod
-    def init(self, pixels0: Float[Array, "N 2"], theta0: Float[Array, "6"]) -> PyTree:
+    def init(self, pixels0: Float[ArrayLike, "N 2"], theta0: Float[ArrayLike, "6"]) -> PyTree:
         """The estimator's state at the first frame."""
 
     @abc.abstractmethod
     def vector_field(
         self,
-        t: Float[Array, ""],
+        t: Float[ArrayLike, ""],
         state: PyTree,
-        pixels: Float[Array, "N 2"],
-        omega: Float[Array, "2"],
-        mask: Bool[Array, " N"],
+        pixels: Float[ArrayLike, "N 2"],
+        omega: Float[ArrayLike, " W"],
+        mask: Bool[ArrayLike, " N"],
     ) -> PyTree:
         """d state / dt."""
 
     @abc.abstractmethod
-    def paper_state(self, state: PyTree) -> Float[Array, " 2N+4"]:
+    def paper_state(self, state: PyTree) -> Float[Array, " 2*N+4"]:
         """The estimate as the paper's state X̂ = (ŷ, θ̂) of eq 13."""
 
     def check(self, n_points: int) -> None:
@@ -48,6 +48,7 @@ class AbstractEstimator(eqx.Module):
         return jnp.asarray(True)
 
 
+@no_type_check   # validated by parse_options; sweeps put traced values in option tables
 @table
 class Intrinsics(Options):
     """An intrinsics table ``{ fx, fy, u0, v0 }`` in px (default: eq 28's guess)."""
@@ -65,6 +66,7 @@ class Intrinsics(Options):
         return jnp.stack([jnp.asarray(v, float) for v in (self.fx, self.fy, self.u0, self.v0)])
 
 
+@no_type_check   # validated by parse_options; sweeps put traced values in option tables
 @table
 class EstimatorOptions(Options):
     """What every online estimator kind shares: the initial intrinsics and how the

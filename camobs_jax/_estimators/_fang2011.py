@@ -1,20 +1,21 @@
 """The paper's observer (eqs 16-18) and its error system (eqs 20-21)."""
 
-import dataclasses
+
+from typing import no_type_check
 
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jaxtyping import Array, Bool, Float
+from jaxtyping import Array, ArrayLike, Bool, Float
 
 from .. import _gains
 from .._errors import CamobsInputError
-from .._options import table, Options, Variants, fail, option, variants
+from .._options import Options, Variants, fail, option, table, variants
 from .._regressor import output_from_pixels, regressor
 from ._base import AbstractEstimator, EstimatorOptions, Intrinsics
 
 
-def _row_mask(mask: Bool[Array, " N"]) -> Float[Array, " 2N-2"]:
+def _row_mask(mask: Bool[ArrayLike, " N"]) -> Float[Array, " 2*N-2"]:
     """Rows of y that carry an innovation: point i observed, and some point observed
     to anchor it (with point 1 lost, another observed track takes its place)."""
     anchored = mask[1:] & jnp.any(mask)
@@ -47,7 +48,7 @@ class Fang2011Observer(AbstractEstimator):
     is the K e and Λ Wᵀ e terms.
     """
 
-    k_output: Float[Array, " 2N-2"]
+    k_output: Float[Array, " M"]
     gain: Float[Array, "6 6"]
 
     @classmethod
@@ -125,12 +126,12 @@ def _vector_field(k_output, gain, state, pixels, omega, mask):
 
 
 def error_dynamics(
-    error: Float[Array, " 2N+4"],
-    pixels: Float[Array, "N 2"],
-    omega: Float[Array, "2"],
-    k_output: Float[Array, " 2N-2"],
-    gain: Float[Array, "6 6"],
-) -> Float[Array, " 2N+4"]:
+    error: Float[ArrayLike, " S"],
+    pixels: Float[ArrayLike, "N 2"],
+    omega: Float[ArrayLike, " W"],
+    k_output: Float[ArrayLike, " M"],
+    gain: Float[ArrayLike, "6 6"],
+) -> Float[Array, " 2*N+4"]:
     """Eq 20-21: for e = X - X̂ with constant θ, ė_y = W e_θ - K e_y, ė_θ = -Λ Wᵀ e_y."""
     n = pixels.shape[0]
     e_y, e_theta = error[: 2 * n - 2], error[2 * n - 2 :]
@@ -140,6 +141,7 @@ def error_dynamics(
 
 # --- options: the [observer] table of kind = "fang2011" ---
 
+@no_type_check   # validated by parse_options; sweeps put traced values in option tables
 @table
 class _Gains(Options):
     """What every gain design shares: the output gain K = k·I, or diag(k_output)."""
@@ -165,6 +167,7 @@ class _Gains(Options):
         raise NotImplementedError
 
 
+@no_type_check   # validated by parse_options; sweeps put traced values in option tables
 @table
 class RecommendedGains(_Gains):
     """Λ = rate·k·Ĝ⁻¹ from the predicted regressor Gramian (``_gains.gramian_gain``):
@@ -177,6 +180,7 @@ class RecommendedGains(_Gains):
         return _gains.gramian_gain(rec, initial, self.rate * jnp.mean(k_output))
 
 
+@no_type_check   # validated by parse_options; sweeps put traced values in option tables
 @table
 class ExampleGains(_Gains):
     """The paper's diagonal form with example values Λ = diag(2e-8, 1e-3, 1e-3, 2e-8,
@@ -190,6 +194,7 @@ class ExampleGains(_Gains):
         return jnp.diag(jnp.asarray(_gains.EXAMPLE_K_PARAM))
 
 
+@no_type_check   # validated by parse_options; sweeps put traced values in option tables
 @table
 class TunedDiagonalGains(_Gains):
     """The paper's diagonal form scaled by the data: Λ = c·diag(1/Ĝ_jj), K = k·I (the
@@ -204,6 +209,7 @@ class TunedDiagonalGains(_Gains):
         return jnp.diag(self.c / jnp.diag(g))
 
 
+@no_type_check   # validated by parse_options; sweeps put traced values in option tables
 @table
 class ExplicitGains(_Gains):
     """Given gains: Λ = diag(k_param) (the paper's form, k_{2N-1}..k_{2N+4}) or any
@@ -233,6 +239,7 @@ def _implied_gains(table: dict):
     return "explicit" if {"k_param", "lambda_matrix"} & set(table) else None
 
 
+@no_type_check   # validated by parse_options; sweeps put traced values in option tables
 @table
 class Fang2011Options(EstimatorOptions):
     """``[observer] kind = "fang2011"``: the paper's observer (eqs 16-18) with a gain

@@ -9,7 +9,8 @@ derivative of y is taken). θ̂ follows it by least squares with forgetting β:
 so P⁻¹(t) = e^{-βt} P0⁻¹ + ∫ e^{-β(t-s)} Φᵀ Φ ds: the gain adapts to the regression's
 conditioning (~1e8 here) instead of a fixed Λ having to (eq 16-18)."""
 
-import dataclasses
+
+from typing import no_type_check
 
 import jax
 import jax.numpy as jnp
@@ -18,7 +19,7 @@ from jaxtyping import Array, Float
 
 from .. import _gains
 from .._errors import CamobsInputError
-from .._options import table, option
+from .._options import option, table
 from .._regressor import output_from_pixels, regressor
 from ._base import AbstractEstimator, EstimatorOptions, Intrinsics
 
@@ -77,6 +78,7 @@ class FilteredLeastSquares(AbstractEstimator):
         return jnp.concatenate([y_f + phi @ theta, theta])
 
 
+@no_type_check   # validated by parse_options; sweeps put traced values in option tables
 @table
 class FilteredLSOptions(EstimatorOptions):
     """``[observer] kind = "filtered-ls"``: :class:`FilteredLeastSquares` with

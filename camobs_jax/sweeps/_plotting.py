@@ -156,7 +156,7 @@ def _wilson(k: int, n: int, z: float = 1.96):
 
 def _logscale(values) -> bool:
     v = np.asarray([x for x in values if np.isfinite(x)], float)
-    return v.size > 1 and np.all(v > 0) and v.max() / v.min() >= 20
+    return bool(v.size > 1 and np.all(v > 0) and v.max() / v.min() >= 20)
 
 
 def plot_metric_vs_axis(ds, metric: str, axis: str, *, by: str | None = None, ax=None,

@@ -1,0 +1,129 @@
+"""Inputs that used to pass silently now give a status a user can act on, or an
+error before any compute (issue: honest results and sanity checks for real data)."""
+
+import json
+import pathlib
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import camobs_jax as cj
+from camobs_jax._config import parse_config
+from camobs_jax._estimate import plausibility, settling
+from camobs_jax._estimators import ExplicitGains, Fang2011Options
+from camobs_jax.cli import main
+from camobs_jax.sweeps import parse_sweep
+
+from .helpers import PAPER_GUESS, PAPER_K, PAPER_POINTS
+from .test_io import scene_arrays
+
+
+@pytest.fixture(scope="module")
+def paper_file(tmp_path_factory):
+    t, om, px = scene_arrays(PAPER_POINTS, duration=5.0, key=1, pixel_std=0.2)
+    d = tmp_path_factory.mktemp("honest")
+    cj.save_tracks(d / "rad.npz", cj.recording_from_arrays(t, om[:, :2], px, (780, 582)))
+    cj.save_tracks(d / "deg.npz", cj.recording_from_arrays(t, np.degrees(om[:, :2]), px, (780, 582)))
+    return d
+
+
+def _estimate(argv, tmp_path):
+    out = tmp_path / "r.json"
+    rc = main(["estimate", *argv, "--out", str(out)])
+    return rc, json.loads(out.read_text()) if out.exists() else None
+
+
+def test_gyro_in_degrees_is_implausible_with_a_units_hint(paper_file, tmp_path):
+    rc, res = _estimate([str(paper_file / "deg.npz"), "--method", "batch"], tmp_path)
+    assert rc == 1 and res["status"] == "implausible"
+    assert "rad/s" in res["message"] and res["fx"] < 0.05 * 780      # 57x too small
+    rc, res = _estimate([str(paper_file / "rad.npz"), "--method", "batch"], tmp_path)
+    assert rc == 0 and res["status"] == "successful"
+    np.testing.assert_allclose([res["fx"], res["fy"]], PAPER_K[:2], rtol=0.01)
+
+
+def test_plausibility_and_settling_definitions():
+    size = (780, 582)
+    assert cj.result_name(plausibility([710, 700, 390, 290], size)) == "successful"
+    for bad in ([710, 402 * 0.05, 390, 290], [710, 4295 * 20, 390, 290], [710, 700, -5, 290], [-0.035, 700, 390, 290]):
+        assert cj.result_name(plausibility(bad, size)) == "implausible", bad
+    assert cj.result_name(plausibility([710, np.nan, 390, 290], size)) == "non_finite"
+    ts = np.linspace(0, 10, 301)
+    k0 = np.array([500.0, 510.0, 400.0, 300.0])
+    settled = PAPER_K + (k0 - PAPER_K) * np.exp(-2 * ts)[:, None]
+    assert cj.result_name(settling(ts, settled, k0)) == "successful"
+    assert cj.result_name(settling(ts, np.broadcast_to(k0, settled.shape), k0)) == "not_converged"   # never moved
+    wandering = settled * (1 + 0.05 * np.sin(3 * ts))[:, None]
+    assert cj.result_name(settling(ts, wandering, k0)) == "not_converged"
+
+
+def test_an_estimate_that_never_moves_is_not_converged(paper_file):
+    rec = cj.load_tracks(paper_file / "rad.npz")
+    frozen = Fang2011Options(gains=ExplicitGains(k_param=np.full(6, 1e-300)))
+    res = cj.estimate(rec, "fang2011", initial=PAPER_GUESS, options=frozen)
+    assert res.status == "not_converged" and not res.successful
+    np.testing.assert_allclose(res.intrinsics, PAPER_GUESS, rtol=1e-9)
+
+
+def test_tracks_outside_the_image_are_an_error(paper_file, tmp_path):
+    with pytest.raises(cj.CamobsInputError, match=r"outside the 400x300 image.*--image-size"):
+        cj.load_tracks(paper_file / "rad.npz", image_size=(400, 300))
+    rc = main(["estimate", str(paper_file / "rad.npz"), "--image-size", "400", "300", "--out",
+               str(tmp_path / "x.json")])
+    assert rc == 2 and not (tmp_path / "x.json").exists()
+
+
+def test_a_guess_of_the_wrong_length_is_an_error(paper_file):
+    rec = cj.load_tracks(paper_file / "rad.npz")
+    with pytest.raises(cj.CamobsInputError, match=r"initial_intrinsics must be \[fx, fy, u0, v0\]"):
+        cj.solve_observer(cj.recommended_observer(rec, PAPER_GUESS), rec, jnp.asarray(PAPER_GUESS[:3]))
+    with pytest.raises(cj.CamobsInputError, match="--initial must be 4 finite values"):
+        cj.estimate(rec, "observer", initial=[500.0, 510.0, 400.0])
+
+
+BASE = {"camera": {"fx": 710.0, "fy": 700.0, "u0": 390.0, "v0": 290.0}, "scene": {"points": PAPER_POINTS}}
+
+
+@pytest.mark.parametrize("table,extra,match", [
+    ("observer", {"gains": "recommended", "k_param": [1.0] * 6}, r"\[observer\] k_param: not a key of gains = 'recommended'"),
+    ("observer", {"k": 10.0, "k_output": [10.0] * 6}, r"\[observer\] k: give k .* or k_output .*, not both"),
+    ("noise", {"kind": "off", "std": 0.3}, r"\[noise\] std: unknown key for 'off'"),
+    ("noise", {"kind": "paper", "std": 0.3}, r"\[noise\] std: unknown key for 'paper'"),
+    ("observer", {"kind": "filtered-ls", "rate": 2.0}, r"\[observer\] rate: unknown key for 'filtered-ls'"),
+])
+def test_keys_that_would_be_ignored_are_errors(table, extra, match):
+    doc = dict(BASE, **{table: extra})
+    with pytest.raises(cj.CamobsInputError, match=match):
+        parse_config(doc)
+
+
+def test_a_sweep_needs_its_trajectories():
+    with pytest.raises(cj.CamobsInputError, match=r"\[sweep\] is missing required key 'trajectories'"):
+        parse_sweep(dict(BASE, sweep={"axes": {"noise.seed": [1, 2]}}))
+
+
+def test_bad_out_paths_fail_before_any_compute(tmp_path, capsys):
+    cfg = tmp_path / "c.toml"
+    cfg.write_text(pathlib.Path("examples/paper_noise_off.toml").read_text())
+    (tmp_path / "folder").mkdir()
+    for out, msg in ((tmp_path / "folder", "is a folder"), (tmp_path / "missing" / "run.npz", "does not exist")):
+        rc = main(["simulate", str(cfg), "--out", str(out)])
+        err = capsys.readouterr().err
+        assert rc == 2 and msg in err, err
+        rc = main(["estimate", "nope.npz", "--out", str(out)])
+        assert rc == 2 and msg in capsys.readouterr().err   # before the (missing) input is even read
+
+
+def test_version_everywhere(tmp_path, capsys):
+    with pytest.raises(SystemExit) as info:
+        main(["--version"])
+    assert info.value.code == 0 and cj.__version__ in capsys.readouterr().out
+    cfg = tmp_path / "c.toml"
+    cfg.write_text(pathlib.Path("examples/paper_noise_off.toml").read_text().replace("duration = 10.0", "duration = 2.0"))
+    assert main(["simulate", str(cfg), "--out", str(tmp_path / "run.npz")]) == 0
+    with np.load(tmp_path / "run.npz") as run:
+        version, doc = str(run["camobs_jax_version"]), json.loads(str(run["config"]))
+    assert version == cj.__version__
+    assert doc["observer"]["kind"] == "fang2011" and doc["motion"]["duration"] == 2.0
+    assert parse_config(doc).to_doc() == doc      # the stored config reproduces the run's config
