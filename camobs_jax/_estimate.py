@@ -62,6 +62,44 @@ def plausibility(k, image_size) -> RESULTS:
     return RESULTS.successful if ok else RESULTS.implausible
 
 
+# An estimate "explains" the tracks when predicting every track from its first
+# observation with it (and the gyro) leaves a residual within these bounds.
+EXPLAIN_FACTOR, EXPLAIN_FLOOR = 10.0, 2.0   # × the tracks' own noise level; px
+
+
+def track_noise(rec: Recording) -> float:
+    """The tracks' noise level in px, from their second differences (a white error of
+    std σ gives second differences of std σ√6; the motion itself adds ~0.1 px at 30 fps):
+    a robust (median-absolute-deviation) estimate over every observed triple."""
+    px, m = np.asarray(rec.pixels), np.asarray(rec.mask)
+    ok = m[2:] & m[1:-1] & m[:-2]
+    d2 = (px[2:] - 2 * px[1:-1] + px[:-2])[ok]
+    if d2.size == 0:
+        return float("nan")
+    return float(1.4826 * np.median(np.abs(d2 - np.median(d2, axis=0))) / np.sqrt(6.0))
+
+
+def explanation_rms(rec: Recording, k) -> float:
+    """RMS (px) of the observed pixels minus those predicted from each track's first
+    observation by intrinsics ``k`` and the gyro (eq 6 under the integrated rotation)."""
+    from ._batch import ReprojectionModel, initial_bearings
+
+    model = ReprojectionModel.from_tracks(rec)
+    k = jnp.asarray(k, float)
+    r = np.asarray(model.residuals(model.pack(k, initial_bearings(k, model))))
+    return float(np.sqrt(np.sum(r**2) / max(int(model.n_observations), 1)))
+
+
+def consistency(rec: Recording, k) -> tuple[RESULTS, float, float]:
+    """``implausible`` when ``k`` does not explain the tracks: the residual of
+    :func:`explanation_rms` exceeds ``EXPLAIN_FACTOR`` × the tracks' noise and
+    ``EXPLAIN_FLOOR`` px. An estimate can be plausible for the image (an f of 4295 px
+    is a telephoto lens) and still be wrong by 500 %: the data say so."""
+    rms, noise = explanation_rms(rec, k), track_noise(rec)
+    bad = not np.isfinite(rms) or rms > max(EXPLAIN_FACTOR * (noise if np.isfinite(noise) else 0.0), EXPLAIN_FLOOR)
+    return (RESULTS.implausible if bad else RESULTS.successful), rms, noise
+
+
 def _worst(*results) -> RESULTS:
     for r in results:
         if result_name(r) != "successful":
@@ -99,7 +137,7 @@ def online_guess(rec: Recording) -> tuple[np.ndarray, str]:
     from ._linear import calibrate_linear
 
     w, h = rec.image_size
-    lin = calibrate_linear(rec)
+    lin = calibrate_linear(rec, throw=False)
     if bool(lin.successful) and result_name(plausibility(lin.intrinsics, rec.image_size)) == "successful":
         return np.asarray(lin.intrinsics, float), "linear"
     return np.array([w, w, w / 2, h / 2], float), "generic"
@@ -131,7 +169,7 @@ def _linear(rec, *, bandwidth):
     from ._linear import DEFAULT_BANDWIDTH, calibrate_linear
 
     bandwidth = DEFAULT_BANDWIDTH if bandwidth is None else bandwidth
-    res = calibrate_linear(rec, bandwidth=bandwidth)
+    res = calibrate_linear(rec, bandwidth=bandwidth, throw=False)
     k = np.asarray(res.intrinsics)
     result = _worst(plausibility(k, rec.image_size), res.result)
     details = {"iterations": 0, "residual_rms": float(res.residual_rms),
@@ -158,11 +196,14 @@ def _online(rec, method, *, initial, options):
     ks = np.asarray(sol.intrinsics)
     k = ks[-1]
     result = _worst(plausibility(k, rec.image_size), sol.result, settling(sol.ts, ks, guess))
+    explained = consistency(part, k) if result_name(result) == "successful" else (result, np.nan, np.nan)
+    result = _worst(result, explained[0])
     err = np.asarray(sol.output_error)
     rms = float(np.sqrt(np.nanmean(err**2))) if np.any(np.isfinite(err)) else float("nan")
     details = {"kind": kind, "iterations": int(sol.num_steps), "residual_rms": rms,
                "residual_units": "px (output error y - ŷ)", "initial": guess.tolist(),
                "initial_source": source, "start_time": float(part.ts[0]),
+               "explanation_rms": explained[1], "track_noise": explained[2],
                "tracks_used": [int(rec.track_ids[i]) + 1 for i in sel]}
     return Estimate(method, k, None, result, details)
 

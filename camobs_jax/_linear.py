@@ -36,7 +36,8 @@ from jaxtyping import Array, ArrayLike, Bool, Float, Int
 from ._batch import _lagrange_weights
 from ._camera import intrinsics_from_theta
 from ._errors import CamobsInputError
-from ._recording import Recording
+from ._recording import Recording, is_traced
+from ._results import RESULTS, judge, raise_if_failed
 from ._regressor import regressor
 
 DEFAULT_BANDWIDTH = 2.0  # λ, rad/s; see the docstring of calibrate_linear
@@ -57,7 +58,9 @@ class LinearResult(eqx.Module):
     from the fx row of θ), ``theta`` (6,), ``principal_point_alt`` (u0, v0) from the
     fy row, ``roll_ratios`` (fx/fy, fy/fx) estimated from ωz (0 without ωz),
     ``residual_rms`` of the filtered regression (px/s), ``num_rows`` used, ``result``
-    (lineax), ``valid`` (θ finite with 1/fx, 1/fy > 0)."""
+    (:class:`~camobs_jax._results.RESULTS`: lineax's code, ``non_finite`` for a
+    non-finite θ, ``implausible`` for 1/fx or 1/fy <= 0), ``valid`` (θ finite with
+    1/fx, 1/fy > 0)."""
 
     intrinsics: Float[Array, "4"]
     theta: Float[Array, "6"]
@@ -65,12 +68,12 @@ class LinearResult(eqx.Module):
     roll_ratios: Float[Array, "2"]
     residual_rms: Float[Array, ""]
     num_rows: Int[Array, ""]
-    result: lx.RESULTS
+    result: RESULTS
     valid: Bool[Array, ""]
 
     @property
     def successful(self) -> Bool[Array, "*batch"]:
-        return (self.result == lx.RESULTS.successful) & self.valid
+        return self.result == RESULTS.successful
 
 
 def _pair_regressor(pixels, omega, pairs, with_roll: bool):
@@ -161,10 +164,13 @@ def _linear(tracks: Recording, bandwidth, pairs: Int[ArrayLike, "P 2"]):
     n_rows = 2 * jnp.sum(weight)
     rms = jnp.sqrt(jnp.sum((a @ params - b) ** 2) / jnp.maximum(n_rows, 1))
     valid = jnp.all(jnp.isfinite(theta)) & (theta[0] > 0) & (theta[3] > 0)
-    return LinearResult(k, theta, alt, roll, rms, n_rows, sol.result, valid)
+    result = judge(sol.result, theta, k)
+    result = RESULTS.where((result == RESULTS.successful) & ~valid, RESULTS.implausible, result)
+    return LinearResult(k, theta, alt, roll, rms, n_rows, result, valid)
 
 
-def calibrate_linear(tracks: Recording, *, bandwidth: float | Float[ArrayLike, ""] = DEFAULT_BANDWIDTH) -> LinearResult:
+def calibrate_linear(tracks: Recording, *, bandwidth: float | Float[ArrayLike, ""] = DEFAULT_BANDWIDTH,
+                     throw: bool = True) -> LinearResult:
     """Closed-form intrinsics from the filtered regression of eq 14-15 (module
     docstring), solved by ``lineax.QR`` after Jacobi column scaling.
 
@@ -172,7 +178,11 @@ def calibrate_linear(tracks: Recording, *, bandwidth: float | Float[ArrayLike, "
     (the left side carries ~λσ of noise per row), high λ shortens the memory over
     which W is integrated. The default 2 rad/s sits just above the paper's rates
     (0.8, 1.6 rad/s). Jit/vmap friendly (``eqx.filter_vmap``); check
-    ``result.successful``."""
+    ``result.successful``. With ``throw`` (concrete calls only) an unsuccessful
+    result raises ``EstimationError``."""
     if not isinstance(bandwidth, jax.core.Tracer) and not (np.isfinite(bandwidth) and float(bandwidth) > 0):
         raise CamobsInputError(f"bandwidth λ must be a finite number > 0 rad/s, got {bandwidth!r}")
-    return _linear(tracks, bandwidth, pair_indices(tracks.n_points))
+    res = _linear(tracks, bandwidth, pair_indices(tracks.n_points))
+    if throw and not is_traced(tracks, bandwidth):
+        raise_if_failed(res.result, "calibrate_linear")
+    return res

@@ -81,8 +81,8 @@ class RampIntrinsics(AbstractIntrinsicsSchedule):
 
     value: Float[Array, "4"]
     rate: Float[Array, "4"]
-    start: float = _paper.RAMP_START
-    stop: float = _paper.RAMP_STOP
+    start: Float[Array, ""] | float = _paper.RAMP_START
+    stop: Float[Array, ""] | float = _paper.RAMP_STOP
 
     def __call__(self, t):
         elapsed = jnp.clip(t - self.start, 0.0, self.stop - self.start)

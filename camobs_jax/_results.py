@@ -15,9 +15,10 @@ from jaxtyping import Array, ArrayLike, Bool, Int
 class RESULTS(diffrax.RESULTS):  # pyright: ignore
     non_finite = "an estimate is not finite (NaN or inf)"
     implausible = (
-        "the estimate is implausible for this image: a focal length outside (0.05, 20) image widths or a "
-        "principal point outside the image (check that omega is in rad/s, time in seconds and the axes are "
-        "x right, y down, z forward)"
+        "the estimate is implausible: a focal length outside (0.05, 20) image widths, a principal point outside "
+        "the image, or intrinsics that do not explain the tracks (predicting them from the gyro leaves a "
+        "residual far above their noise); check that omega is in rad/s, time in seconds and the axes are "
+        "x right, y down, z forward"
     )
     not_converged = "the estimate did not settle: it never moved from its start, or it still moves at the end"
     invalid_input = "a check that can only run on traced values failed (e.g. a parameter gain that is not SPD)"

@@ -72,7 +72,7 @@ def check_assumption_1(pixels, *, what: str = "points") -> None:
 
 
 def random_bearings(
-    key, n_points: int, k: Float[ArrayLike, "4"], image_size, *, region: float = 0.4,
+    key, n_points: int, k: Float[ArrayLike, "4"], image_size, *, region: float | Float[ArrayLike, ""] = 0.4,
     depth_range=(2.0, 5.0),
 ) -> Float[Array, "N 3"]:
     """Points whose t = 0 pixels are uniform in the central ``region`` fraction of

@@ -8,7 +8,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jaxtyping import Array, Bool, Float
+from jaxtyping import Array, ArrayLike, Bool, Float
 
 from . import _paper
 from ._camera import project
@@ -148,8 +148,8 @@ def random_scene(
     n_points: int,
     *,
     candidates: int = 16,
-    region: float = 0.4,
-    depth_range: tuple[float, float] = (2.0, 5.0),
+    region: float | Float[ArrayLike, ""] = 0.4,
+    depth_range: tuple = (2.0, 5.0),
     min_margin: float = 0.05,
 ):
     """A random scene that satisfies Assumption 1 and stays in view throughout.

@@ -283,7 +283,7 @@ def synthesize_video(
 VIDEO_SUFFIXES = (".avi", ".mkv", ".mp4", ".mov")
 
 
-def write_frames(path, frames: Iterable[np.ndarray], fps: float, *, codec: str = "FFV1") -> int:
+def write_frames(path, frames: Iterable[np.ndarray], fps: float | int, *, codec: str = "FFV1") -> int:
     """Write grey uint8 ``frames`` (any iterable, consumed one at a time) as a video
     file when ``path`` ends in one of ``VIDEO_SUFFIXES`` (``codec`` a fourcc; the
     default FFV1 in AVI is lossless and round-trips bit-exactly through

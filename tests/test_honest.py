@@ -127,3 +127,35 @@ def test_version_everywhere(tmp_path, capsys):
     assert version == cj.__version__
     assert doc["observer"]["kind"] == "fang2011" and doc["motion"]["duration"] == 2.0
     assert parse_config(doc).to_doc() == doc      # the stored config reproduces the run's config
+    assert main(["plot", str(tmp_path / "run.npz"), "--out", str(tmp_path / "figs")]) == 0
+    assert {p.name for p in (tmp_path / "figs").iterdir()} == {"run_intrinsics.png", "run_output_errors.png"}
+
+
+def test_wrong_but_plausible_intrinsics_do_not_explain_the_tracks(paper_file):
+    """fy = 402 or 4295 px (truth 700) are plausible lenses for a 780 px image; the
+    tracks show they are wrong."""
+    from camobs_jax._estimate import consistency
+
+    rec = cj.load_tracks(paper_file / "rad.npz")
+    status, rms, noise = consistency(rec, PAPER_K)
+    assert cj.result_name(status) == "successful" and 0.1 < noise < 0.4 and rms < 1.0
+    for fy in (402.0, 4295.0):
+        status, rms, _ = consistency(rec, [PAPER_K[0], fy, PAPER_K[2], PAPER_K[3]])
+        assert cj.result_name(status) == "implausible" and rms > 10.0
+
+
+def test_no_successful_status_for_a_diverged_online_estimate():
+    """The paper's observer with the recommended gain diverges in most runs under
+    0.316 px of white noise (the estimator comparison); whatever it returns, a
+    successful status comes only with an estimate within 10 % of the truth."""
+    t, om, _ = scene_arrays(PAPER_POINTS, duration=10.0)
+    seen = []
+    for key in range(4):
+        _, _, px = scene_arrays(PAPER_POINTS, duration=10.0, key=key, pixel_std=0.316)
+        rec = cj.recording_from_arrays(t, om[:, :2], px, (780, 582))
+        res = cj.estimate(rec, "fang2011", initial=PAPER_GUESS)
+        off = np.max(np.abs(res.intrinsics / PAPER_K - 1))
+        seen.append((res.status, off))
+        if res.successful:
+            assert off < 0.1, (key, res.intrinsics)
+    assert any(s != "successful" for s, _ in seen), seen   # it does fail here, and says so

@@ -76,4 +76,4 @@ def test_vmap_matches_single_runs():
         np.testing.assert_allclose(np.asarray(batched.intrinsics[i]), np.asarray(one.intrinsics), rtol=1e-9)
     # Noisy but sane: the closed form lands within 15 % (it is biased by noise in W).
     assert bool(jnp.all(batched.successful))
-    assert float(jnp.max(jnp.abs(batched.intrinsics[:, :2] / PAPER_K[:2] - 1))) < 0.15
+    assert float(jnp.max(jnp.abs(batched.intrinsics[:, :2] / PAPER_K[None, :2] - 1))) < 0.15

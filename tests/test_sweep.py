@@ -357,6 +357,23 @@ def test_plots_of_a_sweep(work, tmp_path):
     assert {p.name for p in sel} >= {"vs_observer_gain_scale.png", "convergence_time_hist.png"}
 
 
+def test_plot_command_selects_and_names_pooled_axes(work, tmp_path, capsys):
+    from camobs_jax.cli import main
+
+    assert main(["plot", str(work["dir"] / "reference"), "--select", "noise.std=0.5", "--out", str(tmp_path)]) == 0
+    assert "vs_observer_gain_scale.png" in capsys.readouterr().out
+    assert main(["plot", str(work["dir"] / "reference"), "--select", "noise.std=0.7", "--out", str(tmp_path)]) == 2
+    assert "not in the sweep" in capsys.readouterr().err
+    # nothing converged in this 2 s noise-free sweep of the weak example gains: the figures still draw
+    ref = work["ref"]
+    assert not ref["converged"].values.any()
+    from camobs_jax.sweeps._plotting import plot_metric_vs_axis
+
+    ax = plot_metric_vs_axis(ref, "converge_time", "noise.std")
+    lo, hi = ax.get_ylim()
+    assert lo == 0.0 and hi == pytest.approx(1.05 * 2.0) and ax.get_xlabel() == "pixel noise σ (px)"
+
+
 # --- a sweep item is run_config of the config with the item's values ---
 
 def _item_reference(doc, spec, values, point, traj):
@@ -387,18 +404,17 @@ _RANDOM = {"camera": {"fx": 710.0, "fy": 700.0, "u0": 390.0, "v0": 290.0}, "moti
            "scene": {"n_points": 4}, "noise": {"kind": "gaussian", "std": 0.1, "gyro_std": 1e-3},
            "observer": {"gains": "recommended"}}
 _EXPLICIT = {"camera": {"fx": 710.0, "fy": 700.0, "u0": 390.0, "v0": 290.0,
-                        "ramp": {"start": 0.5, "stop": 1.0, "rate": 6.0}},
-             "motion": {"duration": 1.5}, "scene": {"points": [list(p) for p in camobs_jax._paper.POINTS]},
+                        "ramp": {"start": 0.5, "stop": 1.0, "rate": [6.0, 6.0, 6.0, 6.0]}},
+             "motion": {"profile": "samples", "duration": 1.5, "t": [0.0, 0.7, 1.5],
+                        "omega": [[0.05, 0.1], [-0.05, 0.08], [0.02, -0.1]]}, "scene": {"points": [list(p) for p in camobs_jax._paper.POINTS]},
              "noise": {"kind": "paper"}, "observer": {"k_param": [2e-8, 1e-3, 1e-3, 2e-8, 1e-3, 1e-3],
                                                       "k_output": [20.0] * 6}}
-_LS = {"camera": {"fx": 710.0, "fy": 700.0, "u0": 390.0, "v0": 290.0},
-       "motion": {"profile": "multisine", "duration": 1.5, "amplitude": [[0.07, 0.02], [0.1, 0.03]],
-                  "frequency": [[0.13, 0.4], [0.25, 0.5]]},
+_LS = {"camera": {"fx": 710.0, "fy": 700.0, "u0": 390.0, "v0": 290.0}, "motion": {"duration": 1.5},
        "scene": {"points": [list(p) for p in camobs_jax._paper.POINTS]}, "noise": {"kind": "step", "time": 1.0},
        "observer": {"kind": "filtered-ls"}}
 _TUNED = {"camera": {"fx": 710.0, "fy": 700.0, "u0": 390.0, "v0": 290.0},
-          "motion": {"profile": "samples", "duration": 1.5, "t": [0.0, 0.7, 1.5],
-                     "omega": [[0.05, 0.1], [-0.05, 0.08], [0.02, -0.1]]},
+          "motion": {"profile": "multisine", "duration": 1.5, "amplitude": [[0.07, 0.02], [0.1, 0.03]],
+                     "frequency": [[0.13, 0.4], [0.25, 0.5]]},
           "scene": {"points": [list(p) for p in camobs_jax._paper.POINTS]}, "noise": {"kind": "off"},
           "observer": {"gains": "tuned-diagonal"}}
 BASES = {"random": _RANDOM, "explicit": _EXPLICIT, "filtered-ls": _LS, "tuned": _TUNED}
@@ -477,10 +493,36 @@ def test_every_value_axis_equals_run_config(value_axis_sweeps, base, axis):
         for name in ("final_error", "rms_error", "output_rms", "max_rel_error"):
             np.testing.assert_allclose(np.asarray(getattr(m, name)), ds[name].values[p, 0], rtol=1e-12, atol=1e-9,
                                        err_msg=f"{axis} sample {p}: {name}")
-    values = {a: spec.points[a][0] for a in spec.axes}
+    # the key acts: change it alone (its own elements, or the whole array it is an element of, left out)
+    related = {a for a in spec.axes if a != axis and (a.startswith(axis + "[") or axis.startswith(a + "["))}
+    values = {a: spec.points[a][0] for a in spec.axes if a not in related}
     changed = dict(values, **{axis: spec.points[axis][1]})
     assert spec.points[axis][0] != spec.points[axis][1]
     m0 = _item_reference(spec_doc, spec, values, point=0, traj=0)
     m1 = _item_reference(spec_doc, spec, changed, point=0, traj=0)
     assert not np.allclose(np.asarray(m0.final_error), np.asarray(m1.final_error), rtol=1e-13, atol=0), \
         f"{axis} does not change the run"
+
+
+def test_a_check_that_cannot_run_under_tracing_sets_a_status():
+    """A non-SPD Λ reached through a traced value (here a negative k_param element, put
+    in past the spec's own validation) is not run silently: the trajectory's status is
+    ``invalid_input`` and the summary counts it."""
+    import jax
+    import xarray as xr
+
+    from camobs_jax._metrics import STATUS_NAMES
+    from camobs_jax.sweeps._trajectory import trajectory_fn
+
+    doc = dict(_EXPLICIT, sweep={"trajectories": 1, "axes": {"observer.k_param[1]": [1e-3]}}, metrics={"settle": 0.5})
+    spec = parse_sweep(doc)
+    fn = jax.jit(jax.vmap(trajectory_fn(spec.group_config({}), spec)))
+    out = fn({"observer.k_param[1]": np.array([1e-3, -1e-3])}, np.zeros(2, np.uint32), np.zeros(2, np.uint32))
+    names = [STATUS_NAMES[int(c)] for c in out["status"]]
+    assert names[0] != "invalid_input" and names[1] == "invalid_input" and bool(out["diverged"][1])
+    ds = xr.Dataset({k: (("sample", "trajectory") + ("intrinsic",) * (np.ndim(v) - 1), np.asarray(v)[:, None])
+                     for k, v in out.items()} | {"done": (("sample", "trajectory"), np.ones((2, 1), bool))},
+                    attrs={"axes": [], "mode": "random", "status_names": list(STATUS_NAMES)})
+    rows = sweeps.summary(ds)
+    assert [r["status_counts"] for r in rows] == [{names[0]: 1}, {"invalid_input": 1}]
+    assert [r["diverged"] for r in rows] == [float(out["diverged"][0]), 1.0]

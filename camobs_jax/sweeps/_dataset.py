@@ -264,6 +264,8 @@ def summary(ds) -> list[dict]:
     tconv = flat("converge_time")
     fin, rms, out = np.abs(flat("final_error")), flat("rms_error"), flat("output_rms")
     ok = flat("scene_ok")
+    status = flat("status")
+    names = list(ds.attrs.get("status_names") or [])
     rows = []
     for p in range(n_points):
         row = {a: coords[a][p] for a in coords}
@@ -284,6 +286,9 @@ def summary(ds) -> list[dict]:
         for j, name in enumerate(INTRINSIC_NAMES):
             row[f"rms_{name}_median_px"] = _med(rms[p][good, j])
         row["output_rms_median_px"] = _med(out[p][good])
+        # every result a run ended with (invalid_input, no_scene, diverged, ...), counted
+        codes, counts = np.unique(status[p][d], return_counts=True)
+        row["status_counts"] = {(names[c] if 0 <= c < len(names) else str(c)): int(n) for c, n in zip(codes, counts)}
         rows.append(row)
     return rows
 
@@ -323,8 +328,8 @@ def _fmt(v) -> str:
 def _csv(v):
     if isinstance(v, float) and not np.isfinite(v):
         return "inf" if v > 0 else ("-inf" if v < 0 else "nan")
-    if isinstance(v, (list, tuple)):
-        return json.dumps(v)
+    if isinstance(v, (list, tuple, dict)):
+        return json.dumps(v, sort_keys=True)
     return v
 
 
