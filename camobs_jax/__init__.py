@@ -40,6 +40,8 @@ from ._errors import CamobsInputError as CamobsInputError
 from ._estimators import AbstractEstimator as AbstractEstimator
 from ._estimators import Fang2011Observer as Fang2011Observer
 from ._estimators import FilteredLeastSquares as FilteredLeastSquares
+from ._estimators import EKFState as EKFState
+from ._estimators import PixelEKF as PixelEKF
 from ._estimators import error_dynamics as error_dynamics
 from ._kinematics import image_jacobian as image_jacobian
 from ._kinematics import pan_tilt_pixel_velocity as pan_tilt_pixel_velocity

@@ -5,22 +5,58 @@ defaults (``RK4``, ``diffrax.StepTo`` onto ``substeps`` equal steps per frame
 interval, the ``FramePath`` interpolation, saves at frame times), for any
 ``AbstractEstimator``, but without diffrax's general machinery: the scan walks the
 frame intervals, so the interval of every RK stage is known statically (no
-``searchsorted``) and the path's two samples per interval are scan inputs (no
+``searchsorted``) and the path's samples per interval are scan inputs (no
 gathers). Stage times are formed as diffrax forms them
 (``t0 + c·dt``, and ``t1`` itself for ``c = 1``), so the path is evaluated at the
 same times and in the same interval, dropout masks included: the last stage of an
 interval lies on the next frame and there sees the next interval's mask
 ``mask[k+1] & mask[k+2]``, as ``FramePath.evaluate`` does.
 
+An estimator with a discrete update (``has_update``) is updated after the last RK4
+step of every interval, at t_{k+1} with frame k+1's pixels and mask, before the
+state is saved and carried into the next interval (continuous-discrete filtering;
+the diffrax driver does the same).
+
 Everything is vmappable; batch by ``jax.vmap`` (or ``eqx.filter_vmap``) of
 :func:`scan_states` or of ``solve_observer(..., method="scan")``."""
 
+from collections.abc import Callable
+
 import jax
 import jax.numpy as jnp
-from jaxtyping import Array, Float, PyTree
+from jaxtyping import Array, Bool, Float, PyTree
 
 from ._estimators import AbstractEstimator
 from ._measurements import Measurements
+
+INTERPOLATIONS = ("linear", "cubic", "quadratic")
+
+
+def check_interpolation(interpolation: str) -> None:
+    if interpolation not in INTERPOLATIONS:
+        raise ValueError(f"interpolation must be one of {INTERPOLATIONS}, got {interpolation!r}")
+
+
+def quadratic_weights(
+    s: Float[Array, ""], h: Float[Array, ""], g: Float[Array, ""], first: Bool[Array, ""]
+) -> tuple[Float[Array, ""], Float[Array, ""], Float[Array, ""]]:
+    """Lagrange weights (w_{k-1}, w_k, w_{k+1}) of the causal parabola on the interval
+    [t_k, t_{k+1}] through the samples at t_{k-1}, t_k, t_{k+1}, at s = (t - t_k)/h,
+    with h = t_{k+1} - t_k and g = t_k - t_{k-1}. On the first interval (``first``: no
+    earlier sample) the linear weights (0, 1 - s, s), so no sample after t_{k+1} is
+    ever used. The weights give the samples exactly at s = 0 and s = 1.
+
+    Why: 30 Hz samples of ω = a sin(bt) joined linearly have the mean rate
+    a(1 + b²h²/12) over each interval (the chord lies off the arc), so the integrated
+    rotation, and with it fx (the first-order image motion is fx·ωy), is scaled by
+    about 1 + 2.4e-4 for b = 1.6 rad/s: 0.17 px on fx, the size of its 10 s CRLB.
+    The parabola's integral over an interval, h(-x_{k-1} + 8x_k + 5x_{k+1})/12 at even
+    spacing, errs by O(h⁴ ω''') only, and that error alternates in sign."""
+    g = jnp.where(first, h, g)  # no division by zero in the unused branch
+    wm = s * (s - 1) * h * h / (g * (g + h))
+    wa = -(s * h + g) * (s - 1) / g
+    wb = (s * h + g) * s / (h + g)
+    return jnp.where(first, 0.0, wm), jnp.where(first, 1 - s, wa), jnp.where(first, s, wb)
 
 
 def _tangents(ts, x):
@@ -35,16 +71,24 @@ def _tangents(ts, x):
 
 
 def _frame_inputs(meas: Measurements, interpolation: str):
-    """Per-interval scan inputs: end times, samples (and tangents), and the masks of
-    the interior stages (interval k) and of the stage on the next frame."""
+    """Per-interval scan inputs: end times, samples (and tangents, or the sample
+    before), the masks of the interior stages (interval k) and of the stage on the
+    next frame, and frame k+1's own mask (for the discrete update)."""
     ts, px, om, mask = meas.ts, meas.pixels, meas.omega, meas.mask
     m_in = mask[:-1] & mask[1:]
     # The stage at t_{k+1} falls in interval k+1 (clipped to the last interval).
     m_end = jnp.concatenate([mask[1:-1] & mask[2:], m_in[-1:]])
-    xs = dict(ta=ts[:-1], tb=ts[1:], pa=px[:-1], pb=px[1:], oa=om[:-1], ob=om[1:], m_in=m_in, m_end=m_end)
+    xs = dict(ta=ts[:-1], tb=ts[1:], pa=px[:-1], pb=px[1:], oa=om[:-1], ob=om[1:], m_in=m_in, m_end=m_end,
+              mb=mask[1:])
     if interpolation == "cubic":
         xs["pm0"], xs["pm1"] = _tangents(ts, px)
         xs["om0"], xs["om1"] = _tangents(ts, om)
+    elif interpolation == "quadratic":
+        # the sample before each interval (a dummy copy of sample 0 for interval 0)
+        xs["tp"] = jnp.concatenate([ts[:1], ts[:-2]])
+        xs["pp"] = jnp.concatenate([px[:1], px[:-2]])
+        xs["op"] = jnp.concatenate([om[:1], om[:-2]])
+        xs["first"] = jnp.arange(ts.shape[0] - 1) == 0
     return xs
 
 
@@ -67,6 +111,10 @@ def _rk4_step(estimator, y, t0, t1, xs, interpolation, last):
         if interpolation == "linear":
             p = (1 - s) * xs["pa"] + s * xs["pb"]
             w = (1 - s) * xs["oa"] + s * xs["ob"]
+        elif interpolation == "quadratic":
+            wm, wa, wb = quadratic_weights(s, tb - ta, ta - xs["tp"], xs["first"])
+            p = wm * xs["pp"] + wa * xs["pa"] + wb * xs["pb"]
+            w = wm * xs["op"] + wa * xs["oa"] + wb * xs["ob"]
         else:
             p = _hermite(xs["pa"], xs["pb"], xs["pm0"], xs["pm1"], s)
             w = _hermite(xs["oa"], xs["ob"], xs["om0"], xs["om1"], s)
@@ -80,7 +128,7 @@ def _rk4_step(estimator, y, t0, t1, xs, interpolation, last):
     p0, w0, m0 = sample(t0)
     ph, wh, mh = sample(th)
     if last:
-        # On the frame itself: both interpolations give the sample exactly, and the
+        # On the frame itself: every interpolation gives the sample exactly, and the
         # mask is the next interval's.
         p1, w1, m1 = xs["pb"], xs["ob"], xs["m_end"]
     else:
@@ -101,15 +149,20 @@ def scan_states(
     *,
     substeps: int = 10,
     interpolation: str = "linear",
+    save: Callable[[PyTree], PyTree] | None = None,
 ) -> PyTree:
     """The estimator's state at every frame time (leading axis T), integrated by RK4
-    with ``substeps`` equal steps per frame interval from ``y0`` at ``meas.ts[0]``.
+    with ``substeps`` equal steps per frame interval from ``y0`` at ``meas.ts[0]``
+    and, for an estimator with ``has_update``, updated at every frame t_1..t_{T-1}
+    (the state saved at t_k is the updated one; ``y0`` is saved as given).
 
-    The step times are those of ``_solve.step_grid`` (``ta + (tb - ta)·j/substeps``)."""
+    ``save`` maps each state to what is kept per frame (default: the whole state).
+    It is applied inside the scan, so a large state (a covariance) need not be
+    stored for every frame. The step times are those of ``_solve.step_grid``
+    (``ta + (tb - ta)·j/substeps``)."""
     if substeps < 1:
         raise ValueError(f"substeps must be >= 1, got {substeps}")
-    if interpolation not in ("linear", "cubic"):
-        raise ValueError(f"interpolation must be 'linear' or 'cubic', got {interpolation!r}")
+    check_interpolation(interpolation)
     frac = jnp.arange(substeps) / substeps  # as _solve.step_grid
 
     def frame(y, xs):
@@ -124,17 +177,20 @@ def scan_states(
         # slower and ran no faster on CPU); the last one ends exactly on tb.
         y = jax.lax.fori_loop(0, substeps - 1, substep, y)
         y = _rk4_step(estimator, y, ta + (tb - ta) * frac[substeps - 1], tb, xs, interpolation, True)
-        return y, y
+        if estimator.has_update:
+            y = estimator.update(tb, y, xs["pb"], xs["mb"])
+        return y, (y if save is None else save(y))
 
     _, ys = jax.lax.scan(frame, y0, _frame_inputs(meas, interpolation))
-    return jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a[None], b]), y0, ys)
+    first = y0 if save is None else save(y0)
+    return jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a[None], b]), first, ys)
 
 
 def scan_paper_states(
-    estimator: AbstractEstimator, meas: Measurements, theta0: Float[Array, "6"], *,
+    estimator: AbstractEstimator, meas: Measurements, intrinsics0: Float[Array, "4"], *,
     substeps: int = 10, interpolation: str = "linear",
-) -> Float[Array, "T 2N+4"]:
+) -> Float[Array, "T 2*N+4"]:
     """:func:`scan_states` from ``estimator.init``, as the paper's state X̂ per frame."""
-    y0 = estimator.init(meas.pixels[0], theta0)
-    ys = scan_states(estimator, meas, y0, substeps=substeps, interpolation=interpolation)
-    return jax.vmap(estimator.paper_state)(ys)
+    y0 = estimator.init(meas.pixels[0], meas.mask[0], jnp.asarray(intrinsics0, float))
+    return scan_states(estimator, meas, y0, substeps=substeps, interpolation=interpolation,
+                       save=estimator.paper_state)

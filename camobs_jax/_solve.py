@@ -1,9 +1,16 @@
 """The diffrax driver: measurements + estimator -> ObserverSolution.
 
 Samples become a continuous path by interpolation between frames ("linear":
-piecewise linear, causal; "cubic": Catmull-Rom, one frame of look-ahead). The
-default solver is RK4 stepping exactly onto every frame time with ``substeps``
-equal steps per frame interval (``diffrax.StepTo``), and saving at frame times.
+piecewise linear, causal; "quadratic": on [t_k, t_{k+1}] the parabola through the
+samples k-1, k, k+1, causal, linear on the first interval; "cubic": Catmull-Rom,
+one frame of look-ahead). The default solver is RK4 stepping exactly onto every
+frame time with ``substeps`` equal steps per frame interval (``diffrax.StepTo``),
+and saving at frame times.
+
+An estimator with a discrete update (``has_update``, a continuous-discrete filter)
+is solved interval by interval: a ``lax.scan`` over the frame intervals, each one
+``diffeqsolve`` from t_k to t_{k+1} on the same step grid, then ``update`` at
+t_{k+1} with frame k+1's samples. Without an update it is one solve, as before.
 
 ``method="scan"`` integrates the same scheme (RK4, the same step and stage times,
 the same path and masks) as a ``lax.scan`` over frames (``_scan.py``): the same
@@ -14,13 +21,12 @@ import diffrax
 import equinox as eqx
 import jax
 import jax.numpy as jnp
-from jaxtyping import Array, Bool, Float, Int
+from jaxtyping import Array, Bool, Float, Int, PyTree
 
-from ._camera import theta_from_intrinsics
 from ._estimators import AbstractEstimator
 from ._measurements import Measurements, validate_measurements
 from ._regressor import output_from_pixels, split_state
-from ._scan import scan_states
+from ._scan import check_interpolation, quadratic_weights, scan_states
 from ._solvers import RK4
 
 METHODS = ("diffrax", "scan")
@@ -31,7 +37,7 @@ class FramePath(eqx.Module):
 
     ts: Float[Array, " T"]
     pixels: Float[Array, "T N 2"]
-    omega: Float[Array, "T 2"]
+    omega: Float[Array, "T W"]
     mask: Bool[Array, "T N"]
     kind: str = eqx.field(static=True, default="linear")
 
@@ -44,6 +50,11 @@ class FramePath(eqx.Module):
         if self.kind == "linear":
             pixels = (1 - s) * self.pixels[k] + s * self.pixels[k + 1]
             omega = (1 - s) * self.omega[k] + s * self.omega[k + 1]
+        elif self.kind == "quadratic":
+            km = jnp.maximum(k - 1, 0)
+            wm, wa, wb = quadratic_weights(s, t1 - t0, t0 - self.ts[km], k == 0)
+            pixels = wm * self.pixels[km] + wa * self.pixels[k] + wb * self.pixels[k + 1]
+            omega = wm * self.omega[km] + wa * self.omega[k] + wb * self.omega[k + 1]
         else:
             pixels = self._hermite(self.pixels, k, s)
             omega = self._hermite(self.omega, k, s)
@@ -61,16 +72,22 @@ class FramePath(eqx.Module):
 
 
 class ObserverSolution(eqx.Module):
-    """Result of :func:`solve_observer`; every array is indexed by frame first."""
+    """Result of :func:`solve_observer`; every array is indexed by frame first.
+
+    ``std`` is the estimator's own standard deviation of (fx, fy, u0, v0)
+    (``intrinsics_std``; NaN for estimators that report none). ``estimator_state``
+    is the estimator's whole state per frame with ``save_state=True``, else None."""
 
     ts: Float[Array, " T"]
-    state: Float[Array, "T 2N+4"]
+    state: Float[Array, "T 2*N+4"]
     theta: Float[Array, "T 6"]
     intrinsics: Float[Array, "T 4"]
     principal_point_alt: Float[Array, "T 2"]
-    output_error: Float[Array, "T 2N-2"]
+    output_error: Float[Array, "T 2*N-2"]
     result: diffrax.RESULTS
     num_steps: Int[Array, ""]
+    std: Float[Array, "T 4"]
+    estimator_state: PyTree = None
 
     @property
     def successful(self):
@@ -90,10 +107,19 @@ def step_grid(ts: Float[Array, " T"], substeps: int) -> Float[Array, " S"]:
     return jnp.concatenate([inner.reshape(-1), ts[-1:]])
 
 
+def _saver(estimator, save_state):
+    """What is kept per frame: the paper's state, the reported std, [the state]."""
+    return lambda y: (estimator.paper_state(y), estimator.intrinsics_std(y), y if save_state else None)
+
+
 @eqx.filter_jit
-def _solve(estimator, meas, theta0, solver, substeps, interpolation, adjoint, throw):
+def _solve(estimator, meas, intrinsics0, solver, substeps, interpolation, adjoint, throw, save_state):
     path = FramePath(meas.ts, meas.pixels, meas.omega, meas.mask, interpolation)
-    y0 = estimator.init(meas.pixels[0], theta0)
+    y0 = estimator.init(meas.pixels[0], meas.mask[0], intrinsics0)
+    if estimator.has_update:
+        saved, result, num_steps = _solve_intervals(estimator, meas, path, y0, solver, substeps, adjoint, throw,
+                                                    _saver(estimator, save_state))
+        return _solution(meas, *saved, result, num_steps)
     grid = step_grid(meas.ts, substeps)
     sol = diffrax.diffeqsolve(
         diffrax.ODETerm(_vector_field),
@@ -109,24 +135,54 @@ def _solve(estimator, meas, theta0, solver, substeps, interpolation, adjoint, th
         adjoint=adjoint,
         throw=throw,
     )
-    return _solution(estimator, meas, sol.ys, sol.result, sol.stats["num_steps"])
+    saved = jax.vmap(_saver(estimator, save_state))(sol.ys)
+    return _solution(meas, *saved, sol.result, sol.stats["num_steps"])
+
+
+def _solve_intervals(estimator, meas, path, y0, solver, substeps, adjoint, throw, save):
+    """One diffeqsolve per frame interval (the grid of ``step_grid``), each followed
+    by the discrete update at its end frame, as a ``lax.scan`` over the intervals."""
+    ts = meas.ts
+    frac = jnp.arange(substeps) / substeps
+    inner = ts[:-1, None] + (ts[1:] - ts[:-1])[:, None] * frac
+    grids = jnp.concatenate([inner, ts[1:, None]], axis=1)  # (T-1, substeps+1), rows of step_grid
+    term = diffrax.ODETerm(_vector_field)
+
+    def interval(carry, xs):
+        y, result, num_steps = carry
+        grid, pixels, mask = xs
+        sol = diffrax.diffeqsolve(
+            term, solver, t0=grid[0], t1=grid[-1], dt0=None, y0=y, args=(estimator, path),
+            saveat=diffrax.SaveAt(t1=True), stepsize_controller=diffrax.StepTo(grid),
+            max_steps=substeps, adjoint=adjoint, throw=throw,
+        )
+        y = jax.tree_util.tree_map(lambda a: a[-1], sol.ys)
+        y = estimator.update(grid[-1], y, pixels, mask)
+        # keep the first failure
+        result = diffrax.RESULTS.where(result == diffrax.RESULTS.successful, sol.result, result)
+        return (y, result, num_steps + sol.stats["num_steps"]), save(y)
+
+    init = (y0, diffrax.RESULTS.successful, jnp.asarray(0))
+    (_, result, num_steps), ys = jax.lax.scan(interval, init, (grids, meas.pixels[1:], meas.mask[1:]))
+    saved = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a[None], b]), save(y0), ys)
+    return saved, result, num_steps
 
 
 @eqx.filter_jit
-def _solve_scan(estimator, meas, theta0, substeps, interpolation):
-    y0 = estimator.init(meas.pixels[0], theta0)
-    ys = scan_states(estimator, meas, y0, substeps=substeps, interpolation=interpolation)
+def _solve_scan(estimator, meas, intrinsics0, substeps, interpolation, save_state):
+    y0 = estimator.init(meas.pixels[0], meas.mask[0], intrinsics0)
+    saved = scan_states(estimator, meas, y0, substeps=substeps, interpolation=interpolation,
+                        save=_saver(estimator, save_state))
     num_steps = jnp.asarray((meas.ts.shape[0] - 1) * substeps)
-    return _solution(estimator, meas, ys, diffrax.RESULTS.successful, num_steps)
+    return _solution(meas, *saved, diffrax.RESULTS.successful, num_steps)
 
 
-def _solution(estimator, meas, ys, result, num_steps) -> "ObserverSolution":
-    state = jax.vmap(estimator.paper_state)(ys)
+def _solution(meas, state, std, full, result, num_steps) -> "ObserverSolution":
     y_hat, theta, k, alt = split_state(state)
     rows = jnp.repeat(meas.mask[:, 1:] & meas.mask[:, :1], 2, axis=1)
     y_meas = jax.vmap(output_from_pixels)(meas.pixels)
     err = jnp.where(rows, y_meas - y_hat, jnp.nan)
-    return ObserverSolution(meas.ts, state, theta, k, alt, err, result, num_steps)
+    return ObserverSolution(meas.ts, state, theta, k, alt, err, result, num_steps, std, full)
 
 
 def solve_observer(
@@ -140,11 +196,15 @@ def solve_observer(
     adjoint: diffrax.AbstractAdjoint = diffrax.RecursiveCheckpointAdjoint(),
     throw: bool = True,
     method: str = "diffrax",
+    save_state: bool = False,
 ) -> ObserverSolution:
     """Run an online estimator over recorded or simulated measurements.
 
-    ``initial_intrinsics`` is ``[fx, fy, u0, v0]`` (eq 28 in the paper's runs); the
-    output states start from the first frame's measured pixels. vmap-friendly over
+    ``initial_intrinsics`` is ``[fx, fy, u0, v0]`` (eq 28 in the paper's runs), passed
+    to ``estimator.init`` with the first frame's pixels and mask. An estimator with a
+    discrete update (``has_update``) is updated at every frame t_1..t_{T-1}; both
+    methods do that identically. ``save_state=True`` also returns the estimator's
+    whole state per frame (``estimator_state``). vmap-friendly over
     every array argument (gains, measurements, initial guess). For gradients use
     ``adjoint=diffrax.ForwardMode()`` (forward mode) or check reverse mode against
     finite differences (see docs).
@@ -156,16 +216,15 @@ def solve_observer(
     reverse; a fixed-step solve cannot fail, so ``result`` is always successful)."""
     if method not in METHODS:
         raise ValueError(f"method must be one of {METHODS}, got {method!r}")
-    if interpolation not in ("linear", "cubic"):
-        raise ValueError(f"interpolation must be 'linear' or 'cubic', got {interpolation!r}")
+    check_interpolation(interpolation)
     if substeps < 1:
         raise ValueError(f"substeps must be >= 1, got {substeps}")
     estimator.check(measurements.n_points)
     if not any(isinstance(a, jax.core.Tracer) for a in jax.tree_util.tree_leaves(measurements)):
         validate_measurements(measurements)   # concrete input: clear errors, not NaNs
-    theta0 = theta_from_intrinsics(jnp.asarray(initial_intrinsics, float))
+    intrinsics0 = jnp.asarray(initial_intrinsics, float)
     if method == "scan":
         if type(solver) is not RK4:
             raise ValueError(f"method='scan' integrates with classic RK4 only, got solver={type(solver).__name__}")
-        return _solve_scan(estimator, measurements, theta0, substeps, interpolation)
-    return _solve(estimator, measurements, theta0, solver, substeps, interpolation, adjoint, throw)
+        return _solve_scan(estimator, measurements, intrinsics0, substeps, interpolation, save_state)
+    return _solve(estimator, measurements, intrinsics0, solver, substeps, interpolation, adjoint, throw, save_state)

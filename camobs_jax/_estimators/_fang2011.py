@@ -5,12 +5,13 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Float
 
+from .._camera import theta_from_intrinsics
 from .._errors import CamobsInputError
 from .._regressor import output_from_pixels, regressor
 from ._base import AbstractEstimator
 
 
-def _row_mask(mask: Bool[Array, " N"]) -> Float[Array, " 2N-2"]:
+def _row_mask(mask: Bool[Array, " N"]) -> Float[Array, " 2*N-2"]:
     """Rows of y that carry an innovation: point i observed, and some point observed
     to anchor it (with point 1 lost, another observed track takes its place)."""
     anchored = mask[1:] & jnp.any(mask)
@@ -43,7 +44,7 @@ class Fang2011Observer(AbstractEstimator):
     is the K e and Λ Wᵀ e terms.
     """
 
-    k_output: Float[Array, " 2N-2"]
+    k_output: Float[Array, " 2*N-2"]
     gain: Float[Array, "6 6"]
 
     @classmethod
@@ -78,13 +79,14 @@ class Fang2011Observer(AbstractEstimator):
                 f"parameter gain Λ must be positive definite (smallest eigenvalue {eig.min():.3e})"
             )
 
-    def init(self, pixels0, theta0):
-        return jnp.concatenate([output_from_pixels(pixels0), theta0])
+    def init(self, pixels0, mask0, intrinsics0):
+        """ŷ from the first frame's pixels, θ̂ from the guess (eq 13)."""
+        return jnp.concatenate([output_from_pixels(pixels0), theta_from_intrinsics(intrinsics0)])
 
     def vector_field(self, t, state, pixels, omega, mask):
         """Eqs 16-18. With every track observed this is the printed observer (r = 1,
         p̂_1 = p_1, W_pair = W); with tracks missing see ``_vector_field``."""
-        return _vector_field(self.k_output, self.gain, state, pixels, omega, mask)
+        return _vector_field(self.k_output, self.gain, state, pixels, omega[:2], mask)
 
     def paper_state(self, state):
         return state
@@ -115,12 +117,12 @@ def _vector_field(k_output, gain, state, pixels, omega, mask):
 
 
 def error_dynamics(
-    error: Float[Array, " 2N+4"],
+    error: Float[Array, " 2*N+4"],
     pixels: Float[Array, "N 2"],
     omega: Float[Array, "2"],
-    k_output: Float[Array, " 2N-2"],
+    k_output: Float[Array, " 2*N-2"],
     gain: Float[Array, "6 6"],
-) -> Float[Array, " 2N+4"]:
+) -> Float[Array, " 2*N+4"]:
     """Eq 20-21: for e = X - X̂ with constant θ, ė_y = W e_θ - K e_y, ė_θ = -Λ Wᵀ e_y."""
     n = pixels.shape[0]
     e_y, e_theta = error[: 2 * n - 2], error[2 * n - 2 :]

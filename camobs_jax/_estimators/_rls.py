@@ -14,6 +14,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
+from .._camera import theta_from_intrinsics
 from .._errors import CamobsInputError
 from .._regressor import output_from_pixels, regressor
 from ._base import AbstractEstimator
@@ -46,12 +47,13 @@ class FilteredLeastSquares(AbstractEstimator):
         if np.linalg.eigvalsh(p0).min() <= 0:
             raise CamobsInputError("p0 must be positive definite")
 
-    def init(self, pixels0, theta0):
+    def init(self, pixels0, mask0, intrinsics0):
         y0 = output_from_pixels(pixels0)
-        return (y0, jnp.zeros((y0.shape[0], 6), y0.dtype), theta0, self.p0)
+        return (y0, jnp.zeros((y0.shape[0], 6), y0.dtype), theta_from_intrinsics(intrinsics0), self.p0)
 
     def vector_field(self, t, state, pixels, omega, mask):
         y_f, phi, theta, p = state
+        omega = omega[:2]
         rows = jnp.repeat(mask[1:] & mask[0], 2)
         y = jnp.where(rows, output_from_pixels(jnp.where(mask[:, None], pixels, 0.0)), y_f)
         w = regressor(jnp.where(mask[:, None], pixels, 0.0), omega) * rows[:, None]

@@ -1,0 +1,291 @@
+r"""Beyond the paper: an extended Kalman filter on the un-differenced pixel motion.
+
+The paper's observer (eqs 13-18) works on the differences y = p_i - p_1. Differencing
+removes the common image translation, whose first-order term -f·ω carries most of
+the information on fx and fy, and the principal point cannot be identified from the
+differences at all (``shared/notes/paper.md``). This filter keeps every point's
+absolute pixel position in its state and so loses nothing.
+
+State x = (p_1, …, p_N, fx, fy, u0, v0[, b]) with p_i the current pixel of track i
+(2 each, point-major), the intrinsics, and optionally a constant 3-axis gyro bias b.
+
+- **Prediction** (continuous, ``vector_field``): for a rotating camera (v = 0 in
+  eq 9) the image motion does not depend on depth,
+
+  .. math:: \dot p_i = J_\omega(A, p_i)\,(\tilde\omega - b),
+
+  with J_ω the rotational (last three) columns of eq 9's image Jacobian; with
+  ω = (ωx, ωy, 0) this is eq 11. The intrinsics (and b) are constant. The
+  covariance follows :math:`\dot P = F P + P F^T + G Q_\omega G^T + Q_{rw}`,
+  F = ∂f/∂x and G = ∂f/∂ω by ``jax.jacfwd``, symmetrised.
+- **Update** (discrete, ``update``, at each frame t_1..t_{T-1}): z = the observed
+  pixels, H = [I 0] on the rows of observed, active tracks, R = σ_p² I, Joseph form
+  :math:`P^+ = (I - KH) P (I - KH)^T + K R K^T`, symmetrised. Missing tracks skip
+  their rows (their rows of H are zero, so their columns of K are zero).
+- **Tracks.** Every track has preallocated slots. A track not seen in the first
+  frame is inactive (held still, no cross-covariance) until it first appears; it
+  then joins with its measured pixel, variance σ_p² and zero cross-covariance (that
+  frame is not also used as an update). A lost track stays active and keeps being
+  predicted, so it needs no re-initialisation when it comes back.
+
+Gyro noise. The measured rate is ω̃_k = ω(t_k) + n_k at the sample period h (the
+frame period), n_k white with the per-sample std σ_g (``gyro_std``). The filter
+integrates the interpolated samples; each sample enters the integrated rotation
+angle with weight h (linear interpolation: h/2 on each side; the causal quadratic:
+h(5 + 8 - 1)/12), so the angle error after time t has variance σ_g² h t. Continuous
+white noise of power spectral density q gives q t, hence
+
+.. math:: Q_\omega = \sigma_g^2\, h\; I \quad [\mathrm{rad^2/s}],
+
+a density σ_g √h rad/√s. (On one interval alone the white model overstates the
+increment's variance, h²σ_g² against h²σ_g²/2 for linear interpolation, and it
+ignores the correlation of neighbouring intervals; over the many frames that
+calibration averages, the two agree. Tested: the predicted covariance against a
+Monte Carlo spread, and the filter's RMSE against a Fisher bound with gyro noise.)
+The z axis gets this noise only when the measurements carry ωz; with (ωx, ωy) alone
+the camera is taken as pan-tilt (ωz = 0 exactly, eq 10).
+
+Random walks: ``intrinsics_walk`` (px/√s; e.g. for the eq 29 ramp of 6 px/s) and
+``bias_walk`` (rad/s/√s) add diag(walk²) to Ṗ on their rows.
+"""
+
+from typing import ClassVar
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.scipy.linalg import cho_factor, cho_solve
+from jaxtyping import Array, Float
+
+from .._camera import theta_from_intrinsics
+from .._errors import CamobsInputError
+from .._kinematics import image_jacobian
+from ._base import AbstractEstimator
+
+DEFAULT_INTRINSICS_PRIOR_STD = (200.0, 200.0, 50.0, 50.0)
+DEFAULT_BIAS_PRIOR_STD = (0.01, 0.01, 0.01)
+DEFAULT_SAMPLE_PERIOD = 1.0 / 30.0
+
+
+def _f64(x):
+    return jnp.asarray(x, dtype=float)
+
+
+def omega3(omega: Float[Array, " W"]) -> Float[Array, "3"]:
+    """(ωx, ωy) padded with ωz = 0, or (ωx, ωy, ωz) as given."""
+    if omega.shape[-1] == 2:
+        return jnp.concatenate([omega, jnp.zeros_like(omega[..., :1])], axis=-1)
+    if omega.shape[-1] != 3:
+        raise CamobsInputError(f"omega needs 2 or 3 components, got shape {omega.shape}")
+    return omega
+
+
+def rotational_pixel_velocity(
+    k: Float[Array, "4"], p: Float[Array, "2"], omega: Float[Array, "3"]
+) -> Float[Array, "2"]:
+    """ṗ = J_ω(A, p) ω: eq 9 with v = 0 (depth drops out); eq 11 when ωz = 0."""
+    return image_jacobian(k, p, jnp.ones_like(k[0]))[:, 3:] @ omega
+
+
+class EKFState(eqx.Module):
+    """``mean`` (2N+4[+3],): pixels (point-major), fx, fy, u0, v0[, bias];
+    ``cov`` its covariance; ``active`` (N,) 1.0 once a track has joined (a float so
+    that it integrates like the rest, with rate 0)."""
+
+    mean: Float[Array, " M"]
+    cov: Float[Array, "M M"]
+    active: Float[Array, " N"]
+
+
+class PixelEKF(AbstractEstimator):
+    """Continuous-discrete EKF on eq 11 (eq 9 with v = 0); see the module docstring.
+
+    - ``pixel_std`` σ_p (px): white measurement noise on every observed coordinate.
+    - ``gyro_std`` σ_g (rad/s): std of each gyro sample; 0 = exact gyro. Converted to
+      the density Q_ω = σ_g² ``sample_period`` (rad²/s).
+    - ``sample_period`` h (s): the gyro sample period (the frame period, 1/30 s).
+    - ``intrinsics_prior_std`` (px): prior std of (fx, fy, u0, v0) around the guess.
+    - ``intrinsics_walk`` (px/√s): random walk on (fx, fy, u0, v0); 0 = constant.
+    - ``estimate_bias``: add a constant 3-axis gyro bias b to the state (prior 0 with
+      std ``bias_prior_std`` rad/s, random walk ``bias_walk`` rad/s/√s).
+
+    Every option is an array (vmappable, differentiable); values are checked when
+    concrete (at construction and in ``check``), never under tracing."""
+
+    pixel_std: Float[Array, ""] = eqx.field(converter=_f64)
+    gyro_std: Float[Array, ""] = eqx.field(converter=_f64, default=0.0)
+    sample_period: Float[Array, ""] = eqx.field(converter=_f64, default=DEFAULT_SAMPLE_PERIOD)
+    intrinsics_prior_std: Float[Array, "4"] = eqx.field(converter=_f64, default=DEFAULT_INTRINSICS_PRIOR_STD)
+    intrinsics_walk: Float[Array, "4"] = eqx.field(converter=_f64, default=(0.0, 0.0, 0.0, 0.0))
+    bias_prior_std: Float[Array, "3"] = eqx.field(converter=_f64, default=DEFAULT_BIAS_PRIOR_STD)
+    bias_walk: Float[Array, "3"] = eqx.field(converter=_f64, default=(0.0, 0.0, 0.0))
+    estimate_bias: bool = eqx.field(static=True, default=False)
+
+    has_update: ClassVar[bool] = True
+
+    def __check_init__(self):
+        self._check_values()
+
+    # -- validation --------------------------------------------------------------
+
+    def _leaves(self):
+        return dict(pixel_std=self.pixel_std, gyro_std=self.gyro_std, sample_period=self.sample_period,
+                    intrinsics_prior_std=self.intrinsics_prior_std, intrinsics_walk=self.intrinsics_walk,
+                    bias_prior_std=self.bias_prior_std, bias_walk=self.bias_walk)
+
+    def _concrete(self):
+        return not any(isinstance(v, jax.core.Tracer) for v in self._leaves().values())
+
+    def _check_values(self):
+        """Elementwise checks (any leading batch shape is allowed here)."""
+        if not self._concrete():
+            return
+        positive = ("pixel_std", "sample_period", "intrinsics_prior_std", "bias_prior_std")
+        for name, v in self._leaves().items():
+            a = np.asarray(v, float)
+            if not np.all(np.isfinite(a)):
+                raise CamobsInputError(f"PixelEKF {name} must be finite, got {a.tolist()}")
+            if name in positive and np.any(a <= 0):
+                raise CamobsInputError(f"PixelEKF {name} must be > 0, got {a.tolist()}")
+            if name not in positive and np.any(a < 0):
+                raise CamobsInputError(f"PixelEKF {name} must be >= 0, got {a.tolist()}")
+
+    def check(self, n_points: int) -> None:
+        if not self._concrete():
+            return
+        self._check_values()
+        shapes = dict(pixel_std=(), gyro_std=(), sample_period=(), intrinsics_prior_std=(4,),
+                      intrinsics_walk=(4,), bias_prior_std=(3,), bias_walk=(3,))
+        for name, v in self._leaves().items():
+            if np.shape(v) != shapes[name]:
+                what = "a number" if shapes[name] == () else f"{shapes[name][0]} values"
+                raise CamobsInputError(f"PixelEKF {name} must be {what}, got shape {np.shape(v)}")
+        if n_points < 1:
+            raise CamobsInputError(f"PixelEKF needs at least one track, got {n_points}")
+
+    # -- state layout ------------------------------------------------------------
+
+    @property
+    def _n_extra(self) -> int:
+        return 7 if self.estimate_bias else 4
+
+    @staticmethod
+    def n_tracks(state: EKFState) -> int:
+        return state.active.shape[-1]
+
+    def pixels(self, state: EKFState) -> Float[Array, "N 2"]:
+        n = self.n_tracks(state)
+        return state.mean[: 2 * n].reshape(n, 2)
+
+    def intrinsics(self, state: EKFState) -> Float[Array, "4"]:
+        n = self.n_tracks(state)
+        return state.mean[2 * n : 2 * n + 4]
+
+    def bias(self, state: EKFState) -> Float[Array, "3"]:
+        """The gyro bias estimate (zeros without ``estimate_bias``)."""
+        n = self.n_tracks(state)
+        return state.mean[2 * n + 4 : 2 * n + 7] if self.estimate_bias else jnp.zeros(3, state.mean.dtype)
+
+    # -- the estimator interface -------------------------------------------------
+
+    def init(self, pixels0, mask0, intrinsics0) -> EKFState:
+        """First frame's observed pixels with variance σ_p², the guess with the
+        prior std, b = 0; unobserved tracks wait inactive at the guessed principal point."""
+        intrinsics0 = jnp.asarray(intrinsics0, float)
+        n = pixels0.shape[0]
+        pix = jnp.where(mask0[:, None], pixels0, intrinsics0[2:4]).reshape(-1)
+        parts, var = [pix, intrinsics0], [jnp.full(2 * n, self.pixel_std**2), self.intrinsics_prior_std**2]
+        if self.estimate_bias:
+            parts.append(jnp.zeros(3, pix.dtype))
+            var.append(self.bias_prior_std**2)
+        return EKFState(jnp.concatenate(parts), jnp.diag(jnp.concatenate(var)), mask0.astype(pix.dtype))
+
+    def _point_jacobians(self, mean, omega, n):
+        """Per track: ṗ_i = f(p_i, k, ω̃ - b) and its ``jax.jacfwd`` Jacobians
+        ∂f/∂p_i (N, 2, 2), ∂f/∂k (N, 2, 4), ∂f/∂ω (N, 2, 3). F = ∂f/∂x is block
+        structured: [[blockdiag(∂f/∂p_i), ∂f/∂k, -∂f/∂ω], [0, 0, 0]], G = [∂f/∂ω; 0]."""
+        pix = mean[: 2 * n].reshape(n, 2)
+        k = mean[2 * n : 2 * n + 4]
+        w = omega - mean[2 * n + 4 : 2 * n + 7] if self.estimate_bias else omega
+
+        def one(p, k, w):
+            return rotational_pixel_velocity(k, p, w)
+
+        rates = jax.vmap(one, in_axes=(0, None, None))(pix, k, w)
+        jp, jk, jw = jax.vmap(jax.jacfwd(one, argnums=(0, 1, 2)), in_axes=(0, None, None))(pix, k, w)
+        return rates, jp, jk, jw
+
+    def _process_noise(self, n_axes: int, dtype) -> tuple[Float[Array, "3"], Float[Array, " C"]]:
+        """Diagonal Q_ω (rad²/s; z only if the gyro measures it) and the random-walk
+        densities of the constant rows (intrinsics[, bias])."""
+        q = self.gyro_std**2 * self.sample_period
+        q_omega = q * jnp.array([1.0, 1.0, 1.0 if n_axes == 3 else 0.0], dtype)
+        rw = [self.intrinsics_walk**2]
+        if self.estimate_bias:
+            rw.append(self.bias_walk**2)
+        return q_omega, jnp.concatenate(rw)
+
+    def vector_field(self, t, state: EKFState, pixels, omega, mask) -> EKFState:
+        """Mean by eq 9 (v = 0) driven by ω̃ - b; Ṗ = FP + PFᵀ + G Q_ω Gᵀ + Q_rw.
+        Inactive tracks are held (zero rows of f, F, G). ``pixels``/``mask`` unused.
+        F P is formed from F's blocks (O(N·M) instead of a dense O(M³) product)."""
+        n = pixels.shape[0]
+        m = state.mean.shape[0]
+        w = omega3(omega)
+        rates, jp, jk, jw = self._point_jacobians(state.mean, w, n)
+        a = state.active[:, None, None]
+        rates, jp, jk, jw = rates * a[..., 0], jp * a, jk * a, jw * a
+        jc = jnp.concatenate([jk, -jw], axis=-1) if self.estimate_bias else jk   # ∂f/∂(k[, b])
+        p = state.cov
+        fp_top = (jnp.einsum("nij,njm->nim", jp, p[: 2 * n].reshape(n, 2, m)).reshape(2 * n, m)
+                  + jc.reshape(2 * n, -1) @ p[2 * n :])
+        fp = jnp.concatenate([fp_top, jnp.zeros((m - 2 * n, m), p.dtype)])
+        q_omega, q_rw = self._process_noise(omega.shape[-1], p.dtype)
+        g = jw.reshape(2 * n, 3)
+        gqg = (g * q_omega) @ g.T
+        noise = jax.scipy.linalg.block_diag(gqg, jnp.diag(q_rw))
+        dcov = fp + fp.T + noise
+        dmean = jnp.concatenate([rates.reshape(-1), jnp.zeros(m - 2 * n, p.dtype)])
+        return EKFState(dmean, 0.5 * (dcov + dcov.T), jnp.zeros_like(state.active))
+
+    def update(self, t, state: EKFState, pixels, mask) -> EKFState:
+        """Joseph-form update on the observed active tracks; tracks seen for the first
+        time join (measured pixel, variance σ_p², no cross-covariance)."""
+        n = pixels.shape[0]
+        m = state.mean.shape[0]
+        active = state.active > 0.5
+        pix_hat = state.mean[: 2 * n].reshape(n, 2)
+        z = jnp.where(mask[:, None], pixels, pix_hat).reshape(-1)   # NaN-safe where missing
+        rows = jnp.repeat(mask & active, 2)
+        r = self.pixel_std**2
+        H = jnp.eye(2 * n, m, dtype=state.cov.dtype) * rows[:, None]
+        innov = jnp.where(rows, z - state.mean[: 2 * n], 0.0)
+        hp = H @ state.cov
+        S = hp @ H.T + r * jnp.eye(2 * n, dtype=hp.dtype)
+        S = 0.5 * (S + S.T)
+        K = cho_solve(cho_factor(S, lower=True), hp).T            # P Hᵀ S⁻¹
+        mean = state.mean + K @ innov
+        ikh = jnp.eye(m, dtype=hp.dtype) - K @ H
+        cov = ikh @ state.cov @ ikh.T + r * (K @ K.T)
+        cov = 0.5 * (cov + cov.T)
+        # late tracks join
+        new = jnp.concatenate([jnp.repeat(mask & ~active, 2), jnp.zeros(m - 2 * n, bool)])
+        mean = jnp.where(new, jnp.concatenate([z, mean[2 * n :]]), mean)
+        cov = jnp.where(new[:, None] | new[None, :], 0.0, cov) + jnp.diag(jnp.where(new, r, 0.0))
+        return EKFState(mean, cov, (active | mask).astype(state.active.dtype))
+
+    def intrinsics_std(self, state: EKFState) -> Float[Array, "4"]:
+        n = self.n_tracks(state)
+        return jnp.sqrt(jnp.diagonal(state.cov)[2 * n : 2 * n + 4])
+
+    def paper_state(self, state: EKFState) -> Float[Array, " 2*N+4"]:
+        """X̂ of eq 13: ŷ = p̂_i - p̂_1 (i = 2..N) and θ̂ of the intrinsics."""
+        pix = self.pixels(state)
+        return jnp.concatenate([(pix[1:] - pix[0]).reshape(-1), theta_from_intrinsics(self.intrinsics(state))])
+
+
+def ekf_state_dim(n_points: int, estimate_bias: bool = False) -> int:
+    """Length of :class:`EKFState.mean` for N tracks."""
+    return 2 * n_points + (7 if estimate_bias else 4)
+
