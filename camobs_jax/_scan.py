@@ -47,9 +47,10 @@ def quadratic_weights(
     ever used. The weights give the samples exactly at s = 0 and s = 1.
 
     Why: 30 Hz samples of ω = a sin(bt) joined linearly have the mean rate
-    a(1 + b²h²/12) over each interval (the chord lies off the arc), so the integrated
-    rotation, and with it fx (the first-order image motion is fx·ωy), is scaled by
-    about 1 + 2.4e-4 for b = 1.6 rad/s: 0.17 px on fx, the size of its 10 s CRLB.
+    ω·(1 - b²h²/12) over each interval (the chord lies inside the arc), so the
+    integrated rotation is too small by that factor and an estimate of fx (the
+    first-order image motion is fx·ωy) too large by fx·b²h²/12: 0.17 px for
+    b = 1.6 rad/s, the size of fx's 10 s CRLB.
     The parabola's integral over an interval, h(-x_{k-1} + 8x_k + 5x_{k+1})/12 at even
     spacing, errs by O(h⁴ ω''') only, and that error alternates in sign."""
     g = jnp.where(first, h, g)  # no division by zero in the unused branch
@@ -102,8 +103,10 @@ def _axpy(y, a, k):
 
 
 def _rk4_step(estimator, y, t0, t1, xs, interpolation, last):
-    """One classic RK4 step from t0 to t1 inside interval [ta, tb]; ``last`` marks the
-    step that ends on tb (its final stage evaluates the path on the next frame)."""
+    """One classic RK4 step from t0 to t1 inside interval [ta, tb]; ``last`` (a traced
+    bool) marks the step that ends on tb: its final stage is on the next frame, where
+    every interpolation gives the sample pb exactly, and there it sees the next
+    interval's mask (as FramePath.evaluate does)."""
     ta, tb = xs["ta"], xs["tb"]
 
     def sample(t):
@@ -127,12 +130,10 @@ def _rk4_step(estimator, y, t0, t1, xs, interpolation, last):
     th = t0 + 0.5 * dt
     p0, w0, m0 = sample(t0)
     ph, wh, mh = sample(th)
-    if last:
-        # On the frame itself: every interpolation gives the sample exactly, and the
-        # mask is the next interval's.
-        p1, w1, m1 = xs["pb"], xs["ob"], xs["m_end"]
-    else:
-        p1, w1, m1 = sample(t1)
+    p1, w1, m1 = sample(t1)
+    p1 = jnp.where(last, xs["pb"], p1)
+    w1 = jnp.where(last, xs["ob"], w1)
+    m1 = jnp.where(last, xs["m_end"], m1)
     k1 = f(t0, y, p0, w0, m0, dt)
     k2 = f(th, _axpy(y, 0.5, k1), ph, wh, mh, dt)
     k3 = f(th, _axpy(y, 0.5, k2), ph, wh, mh, dt)
@@ -170,13 +171,14 @@ def scan_states(
 
         def substep(j, y):
             t0 = ta + (tb - ta) * frac[j]
-            t1 = ta + (tb - ta) * frac[j + 1]
-            return _rk4_step(estimator, y, t0, t1, xs, interpolation, False)
+            last = j == substeps - 1
+            # the last step ends exactly on tb (ta + (tb - ta)·1 may round off it)
+            t1 = jnp.where(last, tb, ta + (tb - ta) * frac[jnp.minimum(j + 1, substeps - 1)])
+            return _rk4_step(estimator, y, t0, t1, xs, interpolation, last)
 
-        # All but the last substep in a loop (unrolling them into the body compiles
-        # slower and ran no faster on CPU); the last one ends exactly on tb.
-        y = jax.lax.fori_loop(0, substeps - 1, substep, y)
-        y = _rk4_step(estimator, y, ta + (tb - ta) * frac[substeps - 1], tb, xs, interpolation, True)
+        # One traced RK4 step in a loop (unrolling the substeps into the body compiles
+        # slower and ran no faster on CPU).
+        y = jax.lax.fori_loop(0, substeps, substep, y)
         if estimator.has_update:
             y = estimator.update(tb, y, xs["pb"], xs["mb"])
         return y, (y if save is None else save(y))

@@ -111,8 +111,8 @@ class _PyTreeObserver(cj.AbstractEstimator):
 
     inner: cj.Fang2011Observer
 
-    def init(self, pixels0, theta0):
-        x = self.inner.init(pixels0, theta0)
+    def init(self, pixels0, mask0, intrinsics0):
+        x = self.inner.init(pixels0, mask0, intrinsics0)
         return x[:-6], x[-6:]
 
     def vector_field(self, t, state, pixels, omega, mask):
@@ -128,8 +128,7 @@ def test_any_estimator_with_pytree_state(truth, guess):
     obs = recommended_observer(meas, guess)
     a, b = _both(_PyTreeObserver(obs), meas, guess)
     assert _rel(b.state, a.state) < RTOL
-    ys = scan_states(_PyTreeObserver(obs), meas, _PyTreeObserver(obs).init(meas.pixels[0],
-                     cj.theta_from_intrinsics(guess)))
+    ys = scan_states(_PyTreeObserver(obs), meas, _PyTreeObserver(obs).init(meas.pixels[0], meas.mask[0], guess))
     assert isinstance(ys, tuple) and ys[1].shape == (truth.ts.shape[0], 6)
 
 
@@ -162,7 +161,7 @@ def test_bad_input_errors(truth, guess):
     with pytest.raises(ValueError, match="substeps"):
         cj.solve_observer(obs, meas, guess, method="scan", substeps=0)
     with pytest.raises(ValueError, match="substeps"):
-        scan_states(obs, meas, obs.init(meas.pixels[0], cj.theta_from_intrinsics(guess)), substeps=0)
+        scan_states(obs, meas, obs.init(meas.pixels[0], meas.mask[0], guess), substeps=0)
     with pytest.raises(cj.CamobsInputError, match="2N-2"):
         cj.solve_observer(cj.Fang2011Observer(jnp.ones(5), obs.gain), meas, guess, method="scan")
     bad_gain = obs.gain.at[0, 1].add(1.0)

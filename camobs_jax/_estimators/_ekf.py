@@ -20,8 +20,9 @@ State x = (p_1, …, p_N, fx, fy, u0, v0[, b]) with p_i the current pixel of tra
   F = ∂f/∂x and G = ∂f/∂ω by ``jax.jacfwd``, symmetrised.
 - **Update** (discrete, ``update``, at each frame t_1..t_{T-1}): z = the observed
   pixels, H = [I 0] on the rows of observed, active tracks, R = σ_p² I, Joseph form
-  :math:`P^+ = (I - KH) P (I - KH)^T + K R K^T`, symmetrised. Missing tracks skip
-  their rows (their rows of H are zero, so their columns of K are zero).
+  :math:`P^+ = (I - KH) P (I - KH)^T + K R K^T`, symmetrised, applied one
+  coordinate at a time (R is diagonal, so this is the batch update, with no matrix
+  inverse). Missing tracks skip their rows (zero gain).
 - **Tracks.** Every track has preallocated slots. A track not seen in the first
   frame is inactive (held still, no cross-covariance) until it first appears; it
   then joins with its measured pixel, variance σ_p² and zero cross-covariance (that
@@ -55,7 +56,6 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jax.scipy.linalg import cho_factor, cho_solve
 from jaxtyping import Array, Float
 
 from .._camera import theta_from_intrinsics
@@ -84,8 +84,12 @@ def omega3(omega: Float[Array, " W"]) -> Float[Array, "3"]:
 def rotational_pixel_velocity(
     k: Float[Array, "4"], p: Float[Array, "2"], omega: Float[Array, "3"]
 ) -> Float[Array, "2"]:
-    """ṗ = J_ω(A, p) ω: eq 9 with v = 0 (depth drops out); eq 11 when ωz = 0."""
-    return image_jacobian(k, p, jnp.ones_like(k[0]))[:, 3:] @ omega
+    """ṗ = J_ω(A, p) ω: eq 9 with v = 0 (depth drops out); eq 11 when ωz = 0.
+
+    (Written as three products, not ``@`` or a sum: on CPU, XLA fuses elementwise
+    code into one kernel, while every small dot or reduction is a kernel of its own.)"""
+    j = image_jacobian(k, p, jnp.ones_like(k[0]))
+    return j[:, 3] * omega[0] + j[:, 4] * omega[1] + j[:, 5] * omega[2]
 
 
 class EKFState(eqx.Module):
@@ -204,17 +208,21 @@ class PixelEKF(AbstractEstimator):
     def _point_jacobians(self, mean, omega, n):
         """Per track: ṗ_i = f(p_i, k, ω̃ - b) and its ``jax.jacfwd`` Jacobians
         ∂f/∂p_i (N, 2, 2), ∂f/∂k (N, 2, 4), ∂f/∂ω (N, 2, 3). F = ∂f/∂x is block
-        structured: [[blockdiag(∂f/∂p_i), ∂f/∂k, -∂f/∂ω], [0, 0, 0]], G = [∂f/∂ω; 0]."""
+        structured: [[blockdiag(∂f/∂p_i), ∂f/∂k, -∂f/∂ω], [0, 0, 0]], G = [∂f/∂ω; 0].
+
+        (One jacfwd over the stacked 9-vector (p_i, k, ω): on CPU it runs ~10x faster
+        than ``jacfwd(..., argnums=(0, 1, 2))``, whose pytree tangents do not fuse.)"""
         pix = mean[: 2 * n].reshape(n, 2)
         k = mean[2 * n : 2 * n + 4]
         w = omega - mean[2 * n + 4 : 2 * n + 7] if self.estimate_bias else omega
 
-        def one(p, k, w):
-            return rotational_pixel_velocity(k, p, w)
+        def one(z):
+            return rotational_pixel_velocity(z[2:6], z[:2], z[6:9])
 
-        rates = jax.vmap(one, in_axes=(0, None, None))(pix, k, w)
-        jp, jk, jw = jax.vmap(jax.jacfwd(one, argnums=(0, 1, 2)), in_axes=(0, None, None))(pix, k, w)
-        return rates, jp, jk, jw
+        z = jnp.concatenate([pix, jnp.broadcast_to(k, (n, 4)), jnp.broadcast_to(w, (n, 3))], axis=1)
+        rates = jax.vmap(one)(z)
+        jac = jax.vmap(jax.jacfwd(one))(z)                   # (N, 2, 9)
+        return rates, jac[..., :2], jac[..., 2:6], jac[..., 6:9]
 
     def _process_noise(self, n_axes: int, dtype) -> tuple[Float[Array, "3"], Float[Array, " C"]]:
         """Diagonal Q_ω (rad²/s; z only if the gyro measures it) and the random-walk
@@ -229,7 +237,7 @@ class PixelEKF(AbstractEstimator):
     def vector_field(self, t, state: EKFState, pixels, omega, mask) -> EKFState:
         """Mean by eq 9 (v = 0) driven by ω̃ - b; Ṗ = FP + PFᵀ + G Q_ω Gᵀ + Q_rw.
         Inactive tracks are held (zero rows of f, F, G). ``pixels``/``mask`` unused.
-        F P is formed from F's blocks (O(N·M) instead of a dense O(M³) product)."""
+        F P is formed from F's blocks (O(N·M²) instead of a dense O(M³) product)."""
         n = pixels.shape[0]
         m = state.mean.shape[0]
         w = omega3(omega)
@@ -238,38 +246,54 @@ class PixelEKF(AbstractEstimator):
         rates, jp, jk, jw = rates * a[..., 0], jp * a, jk * a, jw * a
         jc = jnp.concatenate([jk, -jw], axis=-1) if self.estimate_bias else jk   # ∂f/∂(k[, b])
         p = state.cov
-        fp_top = (jnp.einsum("nij,njm->nim", jp, p[: 2 * n].reshape(n, 2, m)).reshape(2 * n, m)
-                  + jc.reshape(2 * n, -1) @ p[2 * n :])
-        fp = jnp.concatenate([fp_top, jnp.zeros((m - 2 * n, m), p.dtype)])
+        # F P and G Q Gᵀ as explicit sums of outer products (no dot, no reduction):
+        # XLA fuses them into a few loops, where each small dot would be a call.
+        pp = p[: 2 * n].reshape(n, 2, m)
+        fp_top = jp[..., 0:1] * pp[:, None, 0] + jp[..., 1:2] * pp[:, None, 1]        # (N, 2, M)
+        for c in range(jc.shape[-1]):
+            fp_top = fp_top + jc[..., c : c + 1] * p[2 * n + c]
+        fp = jnp.concatenate([fp_top.reshape(2 * n, m), jnp.zeros((m - 2 * n, m), p.dtype)])
         q_omega, q_rw = self._process_noise(omega.shape[-1], p.dtype)
         g = jw.reshape(2 * n, 3)
-        gqg = (g * q_omega) @ g.T
-        noise = jax.scipy.linalg.block_diag(gqg, jnp.diag(q_rw))
+        gqg = sum(q_omega[a] * g[:, a : a + 1] * g[None, :, a] for a in range(3))   # G Q_ω Gᵀ
+        noise = jnp.pad(gqg, ((0, m - 2 * n), (0, m - 2 * n))) + jnp.diag(
+            jnp.concatenate([jnp.zeros(2 * n, p.dtype), q_rw]))
+        # P Fᵀ is taken as (F P)ᵀ, so Ṗ is symmetric to the last bit (x + y = y + x,
+        # and G Q Gᵀ is formed symmetrically): this is the symmetrisation.
         dcov = fp + fp.T + noise
         dmean = jnp.concatenate([rates.reshape(-1), jnp.zeros(m - 2 * n, p.dtype)])
-        return EKFState(dmean, 0.5 * (dcov + dcov.T), jnp.zeros_like(state.active))
+        return EKFState(dmean, dcov, jnp.zeros_like(state.active))
 
     def update(self, t, state: EKFState, pixels, mask) -> EKFState:
         """Joseph-form update on the observed active tracks; tracks seen for the first
-        time join (measured pixel, variance σ_p², no cross-covariance)."""
+        time join (measured pixel, variance σ_p², no cross-covariance).
+
+        R = σ_p² I is diagonal, so the update is done one coordinate at a time
+        (exactly the batch update in exact arithmetic): for row j of H = [I 0],
+        s = P_jj + σ_p², k = P e_j / s, x += k (z_j - x_j),
+        P = (I - k e_jᵀ) P (I - k e_jᵀ)ᵀ + σ_p² k kᵀ, then P is symmetrised. No
+        matrix is inverted, each step keeps P positive semi-definite, and a missing
+        row is skipped by a zero gain."""
         n = pixels.shape[0]
-        m = state.mean.shape[0]
         active = state.active > 0.5
         pix_hat = state.mean[: 2 * n].reshape(n, 2)
         z = jnp.where(mask[:, None], pixels, pix_hat).reshape(-1)   # NaN-safe where missing
         rows = jnp.repeat(mask & active, 2)
         r = self.pixel_std**2
-        H = jnp.eye(2 * n, m, dtype=state.cov.dtype) * rows[:, None]
-        innov = jnp.where(rows, z - state.mean[: 2 * n], 0.0)
-        hp = H @ state.cov
-        S = hp @ H.T + r * jnp.eye(2 * n, dtype=hp.dtype)
-        S = 0.5 * (S + S.T)
-        K = cho_solve(cho_factor(S, lower=True), hp).T            # P Hᵀ S⁻¹
-        mean = state.mean + K @ innov
-        ikh = jnp.eye(m, dtype=hp.dtype) - K @ H
-        cov = ikh @ state.cov @ ikh.T + r * (K @ K.T)
+
+        def one_row(j, carry):
+            mean, p = carry
+            use = rows[j].astype(p.dtype)
+            col = p[:, j]
+            k = col * (use / (col[j] + r))
+            mean = mean + k * (z[j] - mean[j])
+            a = p - k[:, None] * p[j][None, :]               # (I - k e_jᵀ) P
+            return mean, a - a[:, j][:, None] * k[None, :] + r * (k[:, None] * k[None, :])
+
+        mean, cov = jax.lax.fori_loop(0, 2 * n, one_row, (state.mean, state.cov))
         cov = 0.5 * (cov + cov.T)
         # late tracks join
+        m = mean.shape[0]
         new = jnp.concatenate([jnp.repeat(mask & ~active, 2), jnp.zeros(m - 2 * n, bool)])
         mean = jnp.where(new, jnp.concatenate([z, mean[2 * n :]]), mean)
         cov = jnp.where(new[:, None] | new[None, :], 0.0, cov) + jnp.diag(jnp.where(new, r, 0.0))

@@ -1,0 +1,399 @@
+"""The pixel EKF (beyond the paper): a plain NumPy reference of its equations, the
+two drivers with discrete updates, late and lost tracks, convergence, the gyro-noise
+density, options."""
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import camobs_jax as cj
+from camobs_jax._scan import scan_states
+
+from ._numpy_rk4 import rk4_frames, sample
+from .conftest import PAPER_GUESS, PAPER_K, PAPER_POINTS, tree_allclose
+
+SIGMA = 0.316
+
+
+@pytest.fixture(scope="module")
+def truth():
+    return cj.simulate_truth(cj.paper_scenario(PAPER_POINTS, duration=2.0))
+
+
+@pytest.fixture(scope="module")
+def truth5():
+    """The paper scene plus a fifth point (Assumption 1 must hold at frame 0 without it)."""
+    return cj.simulate_truth(cj.paper_scenario(PAPER_POINTS + [[0.25, 0.15, 3.2]], duration=2.0))
+
+
+@pytest.fixture(scope="module")
+def guess():
+    return jnp.asarray(PAPER_GUESS)
+
+
+# ---------------------------------------------------------------------------------
+# NumPy reference, written from the equations (normalised-coordinate form of eq 9
+# with v = 0, Jacobians by hand, Joseph update on the observed rows only)
+
+
+def _np_rates(p, k, w):
+    """ṗ and ∂ṗ/∂p (2x2), ∂ṗ/∂k (2x4), ∂ṗ/∂ω (2x3) for one point."""
+    fx, fy, u0, v0 = k
+    wx, wy, wz = w
+    dx, dy = p[0] - u0, p[1] - v0
+    x, y = dx / fx, dy / fy
+    # normalised image motion of a rotating camera: ẋ = xy ωx - (1+x²) ωy + y ωz, ...
+    rate = np.array([fx * (x * y * wx - (1 + x * x) * wy + y * wz),
+                     fy * ((1 + y * y) * wx - x * y * wy - x * wz)])
+    jp = np.array([[dy * wx / fy - 2 * dx * wy / fx, dx * wx / fy + fx * wz / fy],
+                   [-dy * wy / fx - fy * wz / fx, 2 * dy * wx / fy - dx * wy / fx]])
+    dfx = np.array([-(1 - dx * dx / fx**2) * wy + dy * wz / fy, dx * dy * wy / fx**2 + fy * dx * wz / fx**2])
+    dfy = np.array([-dx * dy * wx / fy**2 - fx * dy * wz / fy**2, (1 - dy * dy / fy**2) * wx - dx * wz / fx])
+    jk = np.stack([dfx, dfy, -jp[:, 0], -jp[:, 1]], axis=1)
+    jw = np.array([[dx * dy / fy, -(fx + dx * dx / fx), fx * dy / fy],
+                   [fy + dy * dy / fy, -dx * dy / fx, -fy * dx / fx]])
+    return rate, jp, jk, jw
+
+
+def _np_ekf(ts, pixels, omega, mask, k0, opts, substeps=10):
+    """Mean and covariance at every frame, and the active flags."""
+    n = pixels.shape[1]
+    bias = opts["estimate_bias"]
+    m = 2 * n + (7 if bias else 4)
+    sp2 = opts["pixel_std"] ** 2
+    n_axes = omega.shape[1]
+    q_w = opts["gyro_std"] ** 2 * opts["sample_period"] * np.array([1, 1, 1 if n_axes == 3 else 0])
+    q_rw = np.concatenate([np.asarray(opts["intrinsics_walk"]) ** 2] + ([np.asarray(opts["bias_walk"]) ** 2]
+                                                                         if bias else []))
+    active = mask[0].copy()
+    x = np.concatenate([np.where(mask[0][:, None], pixels[0], k0[2:]).ravel(), k0] + ([np.zeros(3)] if bias else []))
+    var = np.concatenate([np.full(2 * n, sp2), np.asarray(opts["intrinsics_prior_std"]) ** 2]
+                         + ([np.asarray(opts["bias_prior_std"]) ** 2] if bias else []))
+    cov = np.diag(var)
+
+    def f(t, z):
+        mean, p = z[:m], z[m:].reshape(m, m)
+        w = sample(ts, omega, t)
+        w = np.concatenate([w, [0.0]]) if w.shape[0] == 2 else w
+        k = mean[2 * n : 2 * n + 4]
+        if bias:
+            w = w - mean[2 * n + 4 :]
+        F = np.zeros((m, m))
+        G = np.zeros((m, 3))
+        dmean = np.zeros(m)
+        for i in range(n):
+            if not active[i]:
+                continue
+            rate, jp, jk, jw = _np_rates(mean[2 * i : 2 * i + 2], k, w)
+            r = slice(2 * i, 2 * i + 2)
+            dmean[r] = rate
+            F[r, r] = jp
+            F[r, 2 * n : 2 * n + 4] = jk
+            if bias:
+                F[r, 2 * n + 4 :] = -jw
+            G[r] = jw
+        dp = F @ p + p @ F.T + G @ np.diag(q_w) @ G.T
+        dp[2 * n :, 2 * n :] += np.diag(q_rw)
+        return np.concatenate([dmean, dp.ravel()])
+
+    means, covs, acts = [x], [cov], [active.copy()]
+    for j in range(len(ts) - 1):
+        z = rk4_frames(ts[j : j + 2], f, np.concatenate([x, cov.ravel()]), substeps)[-1]
+        x, cov = z[:m], z[m:].reshape(m, m)
+        obs = np.nonzero(mask[j + 1] & active)[0]
+        rows = np.concatenate([[2 * i, 2 * i + 1] for i in obs]).astype(int) if len(obs) else np.zeros(0, int)
+        if len(rows):
+            H = np.eye(m)[rows]
+            S = H @ cov @ H.T + sp2 * np.eye(len(rows))
+            K = cov @ H.T @ np.linalg.inv(S)
+            x = x + K @ (pixels[j + 1].ravel()[rows] - H @ x)
+            A = np.eye(m) - K @ H
+            cov = A @ cov @ A.T + sp2 * K @ K.T
+        for i in np.nonzero(mask[j + 1] & ~active)[0]:
+            r = [2 * i, 2 * i + 1]
+            x[r] = pixels[j + 1, i]
+            cov[r, :] = 0.0
+            cov[:, r] = 0.0
+            cov[r, r] = sp2
+            active[i] = True
+        means.append(x.copy())
+        covs.append(cov.copy())
+        acts.append(active.copy())
+    return np.array(means), np.array(covs), np.array(acts)
+
+
+def _with_mask(meas, mask):
+    mask = jnp.asarray(mask)
+    pixels = jnp.where(mask[..., None], meas.pixels, jnp.nan)   # missing pixels must not matter
+    return eqx.tree_at(lambda m: (m.mask, m.pixels), meas, (mask, pixels))
+
+
+def _dropouts(meas, member):
+    mask = np.array(meas.mask)
+    if member == 0:
+        mask[:12, 4] = False      # track 5 appears late (frame 12)
+        mask[20:35, 0] = False    # point 1 lost for half a second
+        mask[30:40, 3] = False    # overlapping loss of track 4
+        mask[45, :] = False       # a frame with no track at all
+    else:
+        mask[:3, 4] = False       # track 5 appears at frame 3
+        mask[40:50, 1] = False
+    return _with_mask(meas, mask)
+
+
+def _rel(a, b):
+    a, b = np.asarray(a), np.asarray(b)
+    return float(np.max(np.abs(a - b)) / np.max(np.abs(b)))
+
+
+SHARED = dict(sample_period=1 / 30, intrinsics_prior_std=(200.0, 150.0, 50.0, 40.0),
+              intrinsics_walk=(0.5, 0.4, 0.3, 0.2), bias_prior_std=(0.01, 0.02, 0.005), bias_walk=(1e-3, 1e-3, 5e-4),
+              estimate_bias=True)
+MEMBERS = (dict(pixel_std=SIGMA, gyro_std=0.002), dict(pixel_std=0.5, gyro_std=0.001))
+
+
+@pytest.fixture(scope="module")
+def ref_run(truth5, guess):
+    """Two runs, vmapped over the data and over the EKF's noise options (constructed
+    under vmap, so the option checks see tracers), through both drivers; and the NumPy
+    reference of each member."""
+    meas = [_dropouts(cj.measure(truth5, jax.random.PRNGKey(4 + i), pixel_noise=cj.GaussianNoise(opt["pixel_std"]),
+                                 gyro_std=opt["gyro_std"], gyro_bias=jnp.array([0.003, -0.002])), i)
+            for i, opt in enumerate(MEMBERS)]
+    batch = jax.tree_util.tree_map(lambda *a: jnp.stack(a), *meas)
+    ps, gs = (jnp.array([opt[k] for opt in MEMBERS]) for k in ("pixel_std", "gyro_std"))
+
+    def solve(method):
+        return eqx.filter_vmap(lambda p, g, m: cj.solve_observer(
+            cj.PixelEKF(pixel_std=p, gyro_std=g, **SHARED), m, guess, method=method, save_state=True))(ps, gs, batch)
+
+    sols = {m: solve(m) for m in ("scan", "diffrax")}
+    refs = [_np_ekf(*(np.asarray(a) for a in (m.ts, m.pixels, m.omega, m.mask)), np.asarray(guess), {**SHARED, **opt})
+            for m, opt in zip(meas, MEMBERS)]
+    return meas, sols, refs
+
+
+def test_matches_numpy_reference_both_drivers_under_vmap(ref_run):
+    """Prediction ODE (RK4, 10 substeps) + Joseph update + late track joining, with a
+    gyro bias in the state, gyro noise, random walks and dropouts (point 1 included)."""
+    meas, sols, refs = ref_run
+    for method, sol in sols.items():
+        st = sol.estimator_state
+        assert st.mean.shape == (2, 61, 17) and st.cov.shape == (2, 61, 17, 17)
+        for i, (means, covs, acts) in enumerate(refs):
+            assert np.all(np.isfinite(st.mean[i])) and np.all(np.isfinite(st.cov[i])), method
+            np.testing.assert_array_equal(np.asarray(st.active[i]) > 0.5, acts)
+            assert _rel(st.mean[i], means) < 1e-9, (method, i)
+            assert _rel(st.cov[i], covs) < 1e-9, (method, i)
+            np.testing.assert_allclose(sol.std[i], np.sqrt(np.diagonal(covs, axis1=1, axis2=2)[:, 10:14]), rtol=1e-8)
+    # it moved far from the guess, the late tracks did join, and the members differ
+    assert np.all(np.abs(np.asarray(sols["scan"].intrinsics[:, -1, 0]) - PAPER_GUESS[0]) > 150)
+    assert not refs[0][2][11, 4] and refs[0][2][12, 4] and not refs[1][2][2, 4] and refs[1][2][3, 4]
+    cov = np.asarray(sols["scan"].estimator_state.cov[:, -1])
+    assert np.sqrt(cov[1, 0, 0] / cov[0, 0, 0]) > 1.2      # σ = 0.5 px against 0.316 px
+
+
+def test_diffrax_equals_scan_with_updates(ref_run):
+    _, sols, _ = ref_run
+    a, b = sols["diffrax"], sols["scan"]
+    assert _rel(a.estimator_state.mean, b.estimator_state.mean) < 1e-12
+    assert _rel(a.estimator_state.cov, b.estimator_state.cov) < 1e-12
+    assert _rel(a.state, b.state) < 1e-12 and _rel(a.std, b.std) < 1e-12
+    assert np.all(np.asarray(a.num_steps) == 60 * 10) and np.all(np.asarray(b.num_steps) == 60 * 10)
+    assert bool(jnp.all(a.successful)) and bool(jnp.all(b.successful))
+    np.testing.assert_array_equal(np.isnan(a.output_error), np.isnan(b.output_error))
+
+
+def test_late_and_lost_tracks(ref_run, truth5):
+    """A late track joins at its first frame with its measured pixel, variance σ² and
+    no cross-covariance; lost tracks (point 1 included) keep being predicted, to
+    within a few of their own std of the truth."""
+    meas, sols, _ = ref_run
+    meas = meas[0]
+    st = jax.tree_util.tree_map(lambda x: x[0], sols["scan"].estimator_state)
+    cov12 = np.asarray(st.cov[12])
+    np.testing.assert_array_equal(np.asarray(st.mean[12, 8:10]), np.asarray(meas.pixels[12, 4]))
+    np.testing.assert_allclose(cov12[8:10, 8:10], SIGMA**2 * np.eye(2), rtol=1e-14)
+    assert np.all(cov12[8:10, :8] == 0) and np.all(cov12[8:10, 10:] == 0)
+    # before it appears the track is held and uncorrelated
+    np.testing.assert_array_equal(np.asarray(st.mean[:12, 8:10]), np.broadcast_to(np.asarray(st.mean[0, 8:10]), (12, 2)))
+    assert np.all(np.asarray(st.cov[11])[8:10, :8] == 0)
+    # once in, it is correlated with the intrinsics (it informs them)
+    assert np.all(np.asarray(st.cov[20])[8:10, 10:14] != 0)
+    # lost: point 1 over frames 20..34, track 4 over 30..39, every track at 45
+    sd_of = lambda frame, i: np.sqrt(np.diagonal(np.asarray(st.cov[frame]))[2 * i : 2 * i + 2])
+    for before, last, i in ((19, 34, 0), (29, 39, 3), (44, 45, 1)):
+        err = np.asarray(st.mean[last, 2 * i : 2 * i + 2] - truth5.pixels[last, i])
+        sd = sd_of(last, i)
+        assert np.all(sd > sd_of(before, i)), (last, i)          # uncertainty grew while lost
+        assert np.all(sd_of(last + 1, i) < sd), (last, i)        # and fell when it came back
+        assert np.all(np.abs(err) < 4 * sd) and np.all(np.abs(err) < 1.0), (last, i, err, sd)
+
+
+# ---------------------------------------------------------------------------------
+# Convergence, fixed point, interpolation bias
+
+
+def _solve1(ekf, meas, k0, interpolation="quadratic"):
+    """The single-run configuration the tests below share (one compilation)."""
+    return cj.solve_observer(ekf, meas, k0, method="scan", interpolation=interpolation, save_state=True)
+
+
+def _band_time(sol, truth):
+    within = jnp.all(cj.relative_error(sol.intrinsics, truth.intrinsics) <= 0.01, -1)
+    return float(cj.settle_time(truth.ts, within))
+
+
+def test_noise_free_converges_and_truth_is_a_fixed_point(truth, guess):
+    meas = cj.measure(truth)
+    ekf = cj.PixelEKF(pixel_std=0.05)
+    sol = _solve1(ekf, meas, guess)
+    err = np.abs(np.asarray(sol.intrinsics[-1]) - PAPER_K)
+    assert np.all(err < 0.02), err                       # from 210 px off
+    assert _band_time(sol, truth) < 0.5
+    # its reported std is the Cramér-Rao bound (a different code: batch model, quintic gyro)
+    bound = np.asarray(cj.crlb(cj.paper_scenario(PAPER_POINTS, duration=2.0), 0.05).std)
+    np.testing.assert_allclose(np.asarray(sol.std[-1]), bound, rtol=0.1)
+    # started at the truth it stays there: only the gyro interpolation error moves it,
+    # by a tiny fraction of its own std (most on the first, linear, interval)
+    at = _solve1(ekf, meas, jnp.asarray(PAPER_K))
+    drift = np.abs(np.asarray(at.intrinsics) - PAPER_K)
+    assert np.max(drift / np.asarray(at.std)) < 0.05, np.max(drift / np.asarray(at.std))
+    assert np.max(drift[-1]) < 0.005, drift[-1]
+    px_err = np.max(np.abs(np.asarray(at.state[:, :6]) - np.asarray(jax.vmap(cj.output_from_pixels)(truth.pixels))))
+    assert px_err < 1e-3, px_err
+
+
+def test_linear_gyro_interpolation_biases_fx_quadratic_does_not(truth, guess):
+    """Linear interpolation of 30 Hz samples of ωy = 0.12 sin 1.6t lowers the mean
+    rate over every interval by the factor 1 - b²h²/12 (the chord lies inside the
+    arc), so fx settles high by fx·b²h²/12 = 0.17 px; the causal parabola removes it."""
+    meas = cj.measure(truth)
+    ekf = cj.PixelEKF(pixel_std=0.05)
+    lin = _solve1(ekf, meas, guess, "linear")
+    quad = _solve1(ekf, meas, guess)
+    d_lin = float(lin.intrinsics[-1, 0]) - PAPER_K[0]
+    d_quad = float(quad.intrinsics[-1, 0]) - PAPER_K[0]
+    expected = PAPER_K[0] * (1.6 / 30) ** 2 / 12
+    assert abs(d_lin - expected) < 0.3 * expected, (d_lin, expected)
+    assert abs(d_quad) < 0.1 * expected, d_quad
+
+
+# ---------------------------------------------------------------------------------
+# Three-axis gyro
+
+
+@pytest.mark.slow
+def test_three_axis_gyro_with_roll(guess):
+    """ωz ≠ 0 (eq 9 with v = 0, not eq 11): the EKF given (ωx, ωy, ωz) converges
+    from the paper's guess. (Measured once: fed the same data with ωz dropped, it ends
+    13 / 11 / 162 / 352 px off.)"""
+    omega = cj.MultisineAngularVelocity(jnp.array([[0.07], [0.12], [0.1]]), jnp.array([[0.13], [0.25], [0.2]]),
+                                        jnp.zeros((3, 1)))
+    sc = cj.Scenario(cj.ConstantIntrinsics(jnp.asarray(PAPER_K)), omega, jnp.asarray(PAPER_POINTS),
+                     (780, 582), 30.0, 2.0)
+    tr = cj.simulate_truth(sc)
+    ekf = cj.PixelEKF(pixel_std=0.05)
+    m3 = cj.Measurements(tr.ts, tr.pixels, tr.omega, tr.visible, tr.image_size)
+    k, sd = scan_states(ekf, m3, ekf.init(m3.pixels[0], m3.mask[0], guess), interpolation="quadratic",
+                        save=lambda s: (ekf.intrinsics(s), ekf.intrinsics_std(s)))
+    err = np.abs(np.asarray(k[-1]) - PAPER_K)
+    assert np.all(err < 0.2) and np.all(err < 3 * np.asarray(sd[-1])), (err, sd[-1])
+
+
+def test_every_estimator_accepts_two_or_three_gyro_axes(truth, guess):
+    meas = cj.measure(truth)
+    p, m = meas.pixels[5], meas.mask[5]
+    w2 = meas.omega[5]
+    w3 = jnp.concatenate([w2, jnp.zeros(1)])
+    fang = cj.Fang2011Observer.diagonal(jnp.full(6, 20.0), jnp.array([2e-8, 1e-3, 1e-3, 2e-8, 1e-3, 1e-3]))
+    fls = cj.FilteredLeastSquares(jnp.asarray(2.0), 1e-6 * jnp.eye(6), jnp.asarray(0.0))
+    vf = eqx.filter_jit(lambda est, y, w: est.vector_field(0.1, y, p, w, m))
+    for est in (fang, fls, cj.PixelEKF(pixel_std=0.3)):
+        y = est.init(meas.pixels[0], meas.mask[0], guess)
+        a, b = vf(est, y, w2), vf(est, y, w3)
+        assert tree_allclose(a, b, rtol=0, atol=0)
+        assert any(np.any(np.asarray(u) != 0) for u in jax.tree_util.tree_leaves(a))
+    # the EKF's mean rate is eq 11 for ωz = 0
+    ekf = cj.PixelEKF(pixel_std=0.3)
+    y = ekf.init(meas.pixels[0], meas.mask[0], guess)
+    rate = vf(ekf, y, w2).mean[:8].reshape(4, 2)
+    eq11 = jax.vmap(lambda q: cj.pan_tilt_pixel_velocity(guess, q, w2))(meas.pixels[0])
+    np.testing.assert_allclose(rate, eq11, rtol=1e-13)
+    # with ωz ≠ 0 (eq 9, v = 0): mean rate, F and G against the NumPy Jacobians by hand
+    w = jnp.array([0.05, -0.08, 0.11])
+    y_eye = eqx.tree_at(lambda s: s.cov, y, jnp.eye(12))             # Ṗ = F + Fᵀ + G Q Gᵀ
+    ekf_q = cj.PixelEKF(pixel_std=0.3, gyro_std=0.01, intrinsics_walk=(0.1, 0.2, 0.3, 0.4))
+    d = vf(ekf_q, y_eye, w)
+    F = np.zeros((12, 12))
+    G = np.zeros((12, 3))
+    rates = []
+    for i in range(4):
+        r, jp, jk, jw = _np_rates(np.asarray(meas.pixels[0, i]), np.asarray(guess), np.asarray(w))
+        rates.append(r)
+        F[2 * i : 2 * i + 2, 2 * i : 2 * i + 2], F[2 * i : 2 * i + 2, 8:], G[2 * i : 2 * i + 2] = jp, jk, jw
+    dp = F + F.T + 0.01**2 / 30 * G @ G.T + np.diag([0.0] * 8 + [0.01, 0.04, 0.09, 0.16])
+    np.testing.assert_allclose(d.mean[:8], np.ravel(rates), rtol=1e-12)
+    np.testing.assert_allclose(d.cov, dp, rtol=1e-10, atol=1e-12 * np.max(np.abs(dp)))
+    # the continuous observers report no std, the EKF its prior
+    np.testing.assert_array_equal(np.isnan(fang.intrinsics_std(None)), True)
+    np.testing.assert_allclose(ekf.intrinsics_std(y), [200.0, 200.0, 50.0, 50.0])
+
+
+# ---------------------------------------------------------------------------------
+# Gyro noise: the density conversion Q = σ² h
+
+
+def test_gyro_noise_density_matches_monte_carlo(truth, guess):
+    """Prediction only (no track observed after frame 0): the filter's pixel
+    covariance after 2 s against the spread of its predicted pixels over 300 gyro
+    noise draws. Q = σ_g² h; without the factor h it would be 30x too large."""
+    sg = 0.002
+    mask = np.zeros(np.shape(truth.visible), bool)
+    mask[0] = True
+    ekf = cj.PixelEKF(pixel_std=1e-4, gyro_std=sg, intrinsics_prior_std=(1e-6,) * 4)
+
+    def run(key):
+        meas = _with_mask(cj.measure(truth, key, gyro_std=sg), mask)
+        y0 = ekf.init(meas.pixels[0], meas.mask[0], jnp.asarray(PAPER_K))
+        # one RK4 step per frame: the EKF's ODE is smooth (10 substeps move its result
+        # by < 2e-5 of its std, measured)
+        ys = scan_states(ekf, meas, y0, substeps=1, interpolation="quadratic",
+                         save=lambda s: (s.mean[:8], s.cov[:8, :8]))
+        return jax.tree_util.tree_map(lambda a: a[-1], ys)
+
+    # lax.map, not vmap: the unbatched body compiles faster, and 300 runs are quick
+    ends, covs = jax.jit(lambda keys: jax.lax.map(run, keys))(jax.random.split(jax.random.PRNGKey(11), 300))
+    spread = np.cov(np.asarray(ends).T)
+    predicted = np.asarray(covs[0])
+    ratio = np.trace(spread) / np.trace(predicted)
+    assert np.trace(predicted) > 0.01                   # px²: the noise matters
+    assert 0.8 < ratio < 1.25, ratio
+    # and the shape of the covariance, not only its size
+    np.testing.assert_allclose(spread, predicted, atol=0.2 * np.max(np.abs(predicted)))
+
+
+# ---------------------------------------------------------------------------------
+# Options
+
+
+def test_bad_options_fail_clearly(truth, guess):
+    for kw, match in [(dict(pixel_std=0.0), "pixel_std must be > 0"),
+                      (dict(pixel_std=-1.0), "pixel_std must be > 0"),
+                      (dict(pixel_std=float("nan")), "pixel_std must be finite"),
+                      (dict(pixel_std=0.3, gyro_std=-0.1), "gyro_std must be >= 0"),
+                      (dict(pixel_std=0.3, sample_period=0.0), "sample_period must be > 0"),
+                      (dict(pixel_std=0.3, intrinsics_prior_std=(200.0, 0.0, 50.0, 50.0)), "intrinsics_prior_std"),
+                      (dict(pixel_std=0.3, intrinsics_walk=(0.0, -1.0, 0.0, 0.0)), "intrinsics_walk must be >= 0"),
+                      (dict(pixel_std=0.3, bias_prior_std=(0.01, float("inf"), 0.01)), "bias_prior_std must be finite"),
+                      (dict(pixel_std=0.3, bias_walk=(-1.0, 0.0, 0.0)), "bias_walk must be >= 0")]:
+        with pytest.raises(cj.CamobsInputError, match=match):
+            cj.PixelEKF(**kw)
+    meas = cj.measure(truth)
+    for kw, match in [(dict(pixel_std=jnp.array([0.3, 0.3])), "pixel_std must be a number"),
+                      (dict(pixel_std=0.3, intrinsics_prior_std=(200.0, 200.0, 50.0)), "intrinsics_prior_std must be 4"),
+                      (dict(pixel_std=0.3, bias_walk=(0.0, 0.0)), "bias_walk must be 3")]:
+        with pytest.raises(cj.CamobsInputError, match=match):
+            cj.solve_observer(cj.PixelEKF(**kw), meas, guess, method="scan")
