@@ -266,6 +266,7 @@ def test_noise_free_converges_and_truth_is_a_fixed_point(truth, guess):
     assert px_err < 1e-3, px_err
 
 
+@pytest.mark.slow
 def test_linear_gyro_interpolation_biases_fx_quadratic_does_not(truth, guess):
     """Linear interpolation of 30 Hz samples of ωy = 0.12 sin 1.6t lowers the mean
     rate over every interval by the factor 1 - b²h²/12 (the chord lies inside the
@@ -313,10 +314,17 @@ def test_every_estimator_accepts_two_or_three_gyro_axes(truth, guess):
     vf = eqx.filter_jit(lambda est, y, w: est.vector_field(0.1, y, p, w, m))
     for est in (fang, fls, cj.PixelEKF(pixel_std=0.3)):
         y = est.init(meas.pixels[0], meas.mask[0], guess)
-        a, b = vf(est, y, w2), vf(est, y, w3)
+        call = vf if isinstance(est, cj.PixelEKF) else (lambda e, y, w: e.vector_field(0.1, y, p, w, m))
+        a, b = call(est, y, w2), call(est, y, w3)
         assert tree_allclose(a, b, rtol=0, atol=0)
         assert any(np.any(np.asarray(u) != 0) for u in jax.tree_util.tree_leaves(a))
-    # the EKF's mean rate is eq 11 for ωz = 0
+    # its pixel motion is eq 9's rotational columns, and eq 11 for ωz = 0
+    from camobs_jax._estimators._ekf import rotational_pixel_velocity
+
+    for q in np.asarray(meas.pixels[0]):
+        wz = jnp.array([0.05, -0.08, 0.11])
+        np.testing.assert_allclose(rotational_pixel_velocity(guess, jnp.asarray(q), wz),
+                                   cj.image_jacobian(guess, jnp.asarray(q), 3.0)[:, 3:] @ wz, rtol=1e-13)
     ekf = cj.PixelEKF(pixel_std=0.3)
     y = ekf.init(meas.pixels[0], meas.mask[0], guess)
     rate = vf(ekf, y, w2).mean[:8].reshape(4, 2)
@@ -397,3 +405,32 @@ def test_bad_options_fail_clearly(truth, guess):
                       (dict(pixel_std=0.3, bias_walk=(0.0, 0.0)), "bias_walk must be 3")]:
         with pytest.raises(cj.CamobsInputError, match=match):
             cj.solve_observer(cj.PixelEKF(**kw), meas, guess, method="scan")
+
+
+# ---------------------------------------------------------------------------------
+# Gradients (slow: four more compilations)
+
+
+@pytest.mark.slow
+def test_gradients_through_both_drivers(truth, guess):
+    """d(final fx)/d(log pixel_std): reverse and forward mode through the scan, forward
+    mode through the diffrax driver (``ForwardMode``), against central differences."""
+    import diffrax
+
+    meas = cj.measure(truth, jax.random.PRNGKey(9), pixel_noise=cj.GaussianNoise(SIGMA))
+
+    def final_fx(log_s, method):
+        kw = dict(adjoint=diffrax.ForwardMode()) if method == "diffrax" else {}
+        ekf = cj.PixelEKF(pixel_std=jnp.exp(log_s), gyro_std=0.002)
+        return cj.solve_observer(ekf, meas, guess, method=method, interpolation="quadratic", **kw).intrinsics[-1, 0]
+
+    x = jnp.log(0.3)
+    h = 1e-4
+    fd = (final_fx(x + h, "scan") - final_fx(x - h, "scan")) / (2 * h)
+    g_rev = jax.grad(final_fx)(x, "scan")
+    g_fwd = jax.jacfwd(final_fx)(x, "scan")
+    g_dfx = jax.jacfwd(final_fx)(x, "diffrax")
+    assert abs(float(fd)) > 1e-3
+    np.testing.assert_allclose(g_fwd, g_rev, rtol=1e-10)
+    np.testing.assert_allclose(g_dfx, g_fwd, rtol=1e-9)
+    np.testing.assert_allclose(g_rev, fd, rtol=1e-5)

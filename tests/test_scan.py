@@ -59,6 +59,7 @@ def test_scan_equals_diffrax(truth, guess, noise):
     np.testing.assert_array_equal(np.isnan(b.output_error), np.isnan(a.output_error))
     np.testing.assert_allclose(b.intrinsics, a.intrinsics, rtol=RTOL)
     np.testing.assert_array_equal(b.ts, a.ts)
+    assert np.all(np.isnan(a.std)) and np.all(np.isnan(b.std)) and a.std.shape == (truth.ts.shape[0], 4)
     assert int(b.num_steps) == int(a.num_steps) == (truth.ts.shape[0] - 1) * 10
     assert bool(b.successful)
 
@@ -83,9 +84,30 @@ def test_scan_equals_diffrax_with_dropouts(truth, guess):
 def test_scan_cubic_and_substeps(truth, guess):
     meas = _noisy(truth, 1)
     obs = recommended_observer(meas, guess)
-    for kw in (dict(interpolation="cubic"), dict(substeps=3)):
+    for kw in (dict(interpolation="cubic"), dict(interpolation="quadratic"), dict(substeps=3)):
         a, b = _both(obs, meas, guess, **kw)
         assert _rel(b.state, a.state) < RTOL, kw
+
+
+def test_quadratic_path_is_the_causal_parabola():
+    """On [t_k, t_{k+1}] the path is the parabola through samples k-1, k, k+1 (exact
+    for a quadratic signal, uneven spacing included), linear on the first interval,
+    and it never looks past t_{k+1}."""
+    ts = jnp.array([0.0, 0.03, 0.07, 0.1, 0.14, 0.17])
+    quad = lambda t: 3.0 - 2.0 * t + 40.0 * t**2
+    omega = jnp.stack([quad(ts), -quad(ts)], axis=-1)
+    pixels = jnp.broadcast_to(quad(ts)[:, None, None], (6, 4, 2))
+    path = cj.FramePath(ts, pixels, omega, jnp.ones((6, 4), bool), "quadratic")
+    for t in (0.04, 0.05, 0.09, 0.12, 0.155, 0.17):
+        p, w, _ = path.evaluate(t)
+        np.testing.assert_allclose(w, [quad(t), -quad(t)], rtol=1e-13)
+        np.testing.assert_allclose(p, quad(t), rtol=1e-13)
+    p, w, _ = path.evaluate(0.01)            # first interval: the chord
+    np.testing.assert_allclose(w[0], quad(0.0) + (quad(0.03) - quad(0.0)) * (0.01 / 0.03), rtol=1e-13)
+    changed = cj.FramePath(ts, pixels, omega.at[3:].add(5.0), jnp.ones((6, 4), bool), "quadratic")
+    for t in (0.01, 0.04, 0.07):
+        np.testing.assert_array_equal(changed.evaluate(t)[1], path.evaluate(t)[1])    # causal
+    assert not np.allclose(changed.evaluate(0.08)[1], path.evaluate(0.08)[1])
 
 
 def test_vmapped_batch_equals_diffrax_and_loop(truth, guess):

@@ -60,7 +60,6 @@ from jaxtyping import Array, Float
 
 from .._camera import theta_from_intrinsics
 from .._errors import CamobsInputError
-from .._kinematics import image_jacobian
 from ._base import AbstractEstimator
 
 DEFAULT_INTRINSICS_PRIOR_STD = (200.0, 200.0, 50.0, 50.0)
@@ -84,12 +83,18 @@ def omega3(omega: Float[Array, " W"]) -> Float[Array, "3"]:
 def rotational_pixel_velocity(
     k: Float[Array, "4"], p: Float[Array, "2"], omega: Float[Array, "3"]
 ) -> Float[Array, "2"]:
-    """ṗ = J_ω(A, p) ω: eq 9 with v = 0 (depth drops out); eq 11 when ωz = 0.
+    """ṗ = J_ω(A, p) ω: the rotational (last three) columns of eq 9's image Jacobian,
+    v = 0, so depth drops out; eq 11 when ωz = 0. In normalised coordinates
+    x = (px - u0)/fx, y = (py - v0)/fy:
 
-    (Written as three products, not ``@`` or a sum: on CPU, XLA fuses elementwise
-    code into one kernel, while every small dot or reduction is a kernel of its own.)"""
-    j = image_jacobian(k, p, jnp.ones_like(k[0]))
-    return j[:, 3] * omega[0] + j[:, 4] * omega[1] + j[:, 5] * omega[2]
+        ṗx = fx (x y ωx - (1 + x²) ωy + y ωz),   ṗy = fy ((1 + y²) ωx - x y ωy - x ωz).
+
+    (Written out rather than sliced from ``image_jacobian``: its forward-mode
+    Jacobian then compiles to a third of the kernels on CPU; equal to eq 9, tested.)"""
+    fx, fy, u0, v0 = k[0], k[1], k[2], k[3]
+    x, y = (p[0] - u0) / fx, (p[1] - v0) / fy
+    return jnp.stack([fx * (x * y * omega[0] - (1 + x * x) * omega[1] + y * omega[2]),
+                      fy * ((1 + y * y) * omega[0] - x * y * omega[1] - x * omega[2])])
 
 
 class EKFState(eqx.Module):
@@ -115,7 +120,13 @@ class PixelEKF(AbstractEstimator):
       std ``bias_prior_std`` rad/s, random walk ``bias_walk`` rad/s/√s).
 
     Every option is an array (vmappable, differentiable); values are checked when
-    concrete (at construction and in ``check``), never under tracing."""
+    concrete (at construction and in ``check``), never under tracing.
+
+    Drivers: run it with ``interpolation="quadratic"`` (linear interpolation of the
+    gyro biases fx by about fx·b²h²/12 = 0.17 px on the paper's motion, see
+    ``_scan.quadratic_weights``). Its ODE is smooth, so ``substeps=1`` is enough:
+    on the paper scene 10 substeps moved the estimates by < 2e-5 of their std
+    (measured), at a tenth of the cost."""
 
     pixel_std: Float[Array, ""] = eqx.field(converter=_f64)
     gyro_std: Float[Array, ""] = eqx.field(converter=_f64, default=0.0)
@@ -210,8 +221,8 @@ class PixelEKF(AbstractEstimator):
         ∂f/∂p_i (N, 2, 2), ∂f/∂k (N, 2, 4), ∂f/∂ω (N, 2, 3). F = ∂f/∂x is block
         structured: [[blockdiag(∂f/∂p_i), ∂f/∂k, -∂f/∂ω], [0, 0, 0]], G = [∂f/∂ω; 0].
 
-        (One jacfwd over the stacked 9-vector (p_i, k, ω): on CPU it runs ~10x faster
-        than ``jacfwd(..., argnums=(0, 1, 2))``, whose pytree tangents do not fuse.)"""
+        (One jacfwd in the stacked 9-vector (p_i, k, ω): on CPU it compiles to far
+        fewer kernels than ``jacfwd(..., argnums=(0, 1, 2))``, and runs ~10x faster.)"""
         pix = mean[: 2 * n].reshape(n, 2)
         k = mean[2 * n : 2 * n + 4]
         w = omega - mean[2 * n + 4 : 2 * n + 7] if self.estimate_bias else omega
@@ -220,9 +231,8 @@ class PixelEKF(AbstractEstimator):
             return rotational_pixel_velocity(z[2:6], z[:2], z[6:9])
 
         z = jnp.concatenate([pix, jnp.broadcast_to(k, (n, 4)), jnp.broadcast_to(w, (n, 3))], axis=1)
-        rates = jax.vmap(one)(z)
         jac = jax.vmap(jax.jacfwd(one))(z)                   # (N, 2, 9)
-        return rates, jac[..., :2], jac[..., 2:6], jac[..., 6:9]
+        return jax.vmap(one)(z), jac[..., :2], jac[..., 2:6], jac[..., 6:9]
 
     def _process_noise(self, n_axes: int, dtype) -> tuple[Float[Array, "3"], Float[Array, " C"]]:
         """Diagonal Q_ω (rad²/s; z only if the gyro measures it) and the random-walk
