@@ -247,13 +247,13 @@ class PixelEKF(AbstractEstimator):
     def vector_field(self, t, state: EKFState, pixels, omega, mask) -> EKFState:
         """Mean by eq 9 (v = 0) driven by ω̃ - b; Ṗ = FP + PFᵀ + G Q_ω Gᵀ + Q_rw.
         Inactive tracks are held (zero rows of f, F, G). ``pixels``/``mask`` unused.
-        F P is formed from F's blocks (O(N·M²) instead of a dense O(M³) product)."""
+        F P is formed from F's blocks (O(N·M) work instead of a dense O(M³) product)."""
         n = pixels.shape[0]
         m = state.mean.shape[0]
         w = omega3(omega)
         rates, jp, jk, jw = self._point_jacobians(state.mean, w, n)
-        a = state.active[:, None, None]
-        rates, jp, jk, jw = rates * a[..., 0], jp * a, jk * a, jw * a
+        act = state.active[:, None, None]
+        rates, jp, jk, jw = rates * act[..., 0], jp * act, jk * act, jw * act
         jc = jnp.concatenate([jk, -jw], axis=-1) if self.estimate_bias else jk   # ∂f/∂(k[, b])
         p = state.cov
         # F P and G Q Gᵀ as explicit sums of outer products (no dot, no reduction):
