@@ -191,8 +191,8 @@ def scan_states(
 def scan_paper_states(
     estimator: AbstractEstimator, meas: Measurements, intrinsics0: Float[Array, "4"], *,
     substeps: int = 10, interpolation: str = "linear",
-) -> Float[Array, "T 2*N+4"]:
-    """:func:`scan_states` from ``estimator.init``, as the paper's state X̂ per frame."""
+) -> Float[Array, "T D"]:
+    """:func:`scan_states` from ``estimator.init``, as the paper's state X̂ (D = 2N + 4) per frame."""
     y0 = estimator.init(meas.pixels[0], meas.mask[0], jnp.asarray(intrinsics0, float))
     return scan_states(estimator, meas, y0, substeps=substeps, interpolation=interpolation,
                        save=estimator.paper_state)

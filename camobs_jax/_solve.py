@@ -76,14 +76,15 @@ class ObserverSolution(eqx.Module):
 
     ``std`` is the estimator's own standard deviation of (fx, fy, u0, v0)
     (``intrinsics_std``; NaN for estimators that report none). ``estimator_state``
-    is the estimator's whole state per frame with ``save_state=True``, else None."""
+    is the estimator's whole state per frame with ``save_state=True``, else None.
+    D = 2N + 4 (the paper's state, eq 13), R = 2N - 2 (its output y)."""
 
     ts: Float[Array, " T"]
-    state: Float[Array, "T 2*N+4"]
+    state: Float[Array, "T D"]
     theta: Float[Array, "T 6"]
     intrinsics: Float[Array, "T 4"]
     principal_point_alt: Float[Array, "T 2"]
-    output_error: Float[Array, "T 2*N-2"]
+    output_error: Float[Array, "T R"]
     result: diffrax.RESULTS
     num_steps: Int[Array, ""]
     std: Float[Array, "T 4"]

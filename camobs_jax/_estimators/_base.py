@@ -71,8 +71,8 @@ class AbstractEstimator(eqx.Module):
         return jnp.full(4, jnp.nan)
 
     @abc.abstractmethod
-    def paper_state(self, state: PyTree) -> Float[Array, " 2*N+4"]:
-        """The estimate as the paper's state X̂ = (ŷ, θ̂) of eq 13."""
+    def paper_state(self, state: PyTree) -> Float[Array, " D"]:
+        """The estimate as the paper's state X̂ = (ŷ, θ̂) of eq 13 (D = 2N + 4)."""
 
     def check(self, n_points: int) -> None:
         """Raise on invalid (concrete) gains; a no-op for traced values."""

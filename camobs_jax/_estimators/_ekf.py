@@ -313,8 +313,8 @@ class PixelEKF(AbstractEstimator):
         n = self.n_tracks(state)
         return jnp.sqrt(jnp.diagonal(state.cov)[2 * n : 2 * n + 4])
 
-    def paper_state(self, state: EKFState) -> Float[Array, " 2*N+4"]:
-        """X̂ of eq 13: ŷ = p̂_i - p̂_1 (i = 2..N) and θ̂ of the intrinsics."""
+    def paper_state(self, state: EKFState) -> Float[Array, " D"]:
+        """X̂ of eq 13 (D = 2N + 4): ŷ = p̂_i - p̂_1 (i = 2..N) and θ̂ of the intrinsics."""
         pix = self.pixels(state)
         return jnp.concatenate([(pix[1:] - pix[0]).reshape(-1), theta_from_intrinsics(self.intrinsics(state))])
 

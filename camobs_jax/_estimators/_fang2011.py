@@ -44,7 +44,7 @@ class Fang2011Observer(AbstractEstimator):
     is the K e and Λ Wᵀ e terms.
     """
 
-    k_output: Float[Array, " 2*N-2"]
+    k_output: Float[Array, " R"]  # R = 2N - 2 rows of y
     gain: Float[Array, "6 6"]
 
     @classmethod
