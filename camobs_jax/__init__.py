@@ -70,6 +70,8 @@ from ._tracks import save_tracks as save_tracks
 from ._estimators import KINDS as KINDS
 from ._estimators import AbstractEstimator as AbstractEstimator
 from ._estimators import EstimatorOptions as EstimatorOptions
+from ._estimators import EKFOptions as EKFOptions
+from ._estimators import EKFState as EKFState
 from ._estimators import Fang2011Observer as Fang2011Observer
 from ._estimators import Fang2011Options as Fang2011Options
 from ._estimators import FilteredLeastSquares as FilteredLeastSquares
@@ -77,6 +79,7 @@ from ._estimators import FilteredLSOptions as FilteredLSOptions
 from ._estimators import Intrinsics as Intrinsics
 from ._estimators import error_dynamics as error_dynamics
 from ._estimators import least_squares_estimator as least_squares_estimator
+from ._estimators import PixelEKF as PixelEKF
 from ._estimators import recommended_observer as recommended_observer
 
 # drivers

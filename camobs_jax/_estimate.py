@@ -12,9 +12,11 @@ from __future__ import annotations
 
 import dataclasses
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ._camera import INTRINSIC_NAMES
 from ._errors import CamobsInputError
 from ._estimators import KINDS, RECOMMENDED_KIND, Intrinsics
 from ._recording import Recording
@@ -178,7 +180,49 @@ def _linear(rec, *, bandwidth):
     return Estimate("linear", k, None, result, details)
 
 
-def _online(rec, method, *, initial, options):
+def _noise_options(opts, part, *, pixel_std, gyro_std, bias, given: bool):
+    """The online estimator's noise model from the command line, or from the data:
+    without ``pixel_std`` an estimator that has one gets :func:`track_noise` of the
+    tracks (a median-absolute-deviation estimate from their second differences)."""
+    keys = {f.name for f in dataclasses.fields(opts)}
+    kind = type(opts).TAG
+    for flag, value, key in (("--pixel-std", pixel_std, "pixel_std"), ("--gyro-std", gyro_std, "gyro_std"),
+                             ("--bias", bias or None, "estimate_bias")):
+        if value is not None and key not in keys:
+            raise CamobsInputError(f"{flag} has no effect with the {kind!r} estimator (it has no noise model); "
+                                   f"use --method ekf")
+    for flag, value, lo_open in (("--pixel-std", pixel_std, True), ("--gyro-std", gyro_std, False)):
+        if value is not None and not (np.isfinite(value) and (value > 0 if lo_open else value >= 0)):
+            raise CamobsInputError(f"{flag} must be a finite number {'>' if lo_open else '>='} 0, got {value}")
+    changes, sources = {}, {}
+    if "pixel_std" in keys:
+        if pixel_std is not None:
+            changes["pixel_std"], sources["pixel_std_source"] = float(pixel_std), "given"
+        elif not given:
+            noise = track_noise(part)
+            if not np.isfinite(noise) or noise <= 0:
+                raise CamobsInputError("cannot estimate the pixel noise from these tracks; pass --pixel-std")
+            changes["pixel_std"] = noise
+            sources["pixel_std_source"] = "estimated: MAD of the tracks' second differences / sqrt(6)"
+    if "gyro_std" in keys and gyro_std is not None:
+        changes["gyro_std"] = float(gyro_std)
+    if bias:
+        changes["estimate_bias"] = True
+    return dataclasses.replace(opts, **changes), sources
+
+
+def _history(sol, has_std: bool) -> dict:
+    ks, sd = np.asarray(sol.intrinsics), np.asarray(sol.std)
+    out = {"t": np.asarray(sol.ts).tolist()}
+    for i, name in enumerate(INTRINSIC_NAMES):
+        out[name] = ks[:, i].tolist()
+    if has_std:
+        for i, name in enumerate(INTRINSIC_NAMES):
+            out[f"std_{name}"] = sd[:, i].tolist()
+    return out
+
+
+def _online(rec, method, *, initial, options, pixel_std=None, gyro_std=None, bias=False):
     from ._solve import solve_observer
 
     kind = RECOMMENDED_KIND if method == "observer" else method
@@ -189,12 +233,20 @@ def _online(rec, method, *, initial, options):
     else:
         guess, source = np.asarray(initial, float), "given"
     opts = KINDS[kind]() if options is None else options
+    opts, noise_sources = _noise_options(opts, part, pixel_std=pixel_std, gyro_std=gyro_std, bias=bias,
+                                         given=options is not None)
     opts = dataclasses.replace(opts, initial=Intrinsics.of(guess.tolist()))
     est = opts.design(part)
+    if est.joins_late_tracks:   # every track that is ever seen, from the start frame on
+        sel = np.nonzero(np.asarray(rec.mask)[start:].any(axis=0))[0]
+        part = rec.select(slice(start, None), sel)
+        est = opts.design(part)
     sol = solve_observer(est, part, jnp.asarray(guess), substeps=opts.substeps, interpolation=opts.interpolation,
-                         method=opts.driver, throw=False)
+                         method=opts.driver, throw=False, save_state=bias)
     ks = np.asarray(sol.intrinsics)
     k = ks[-1]
+    std = np.asarray(sol.std[-1])
+    has_std = bool(np.all(np.isfinite(std)))
     result = _worst(plausibility(k, rec.image_size), sol.result, settling(sol.ts, ks, guess))
     explained = consistency(part, k) if result_name(result) == "successful" else (result, np.nan, np.nan)
     result = _worst(result, explained[0])
@@ -204,24 +256,41 @@ def _online(rec, method, *, initial, options):
                "residual_units": "px (output error y - ŷ)", "initial": guess.tolist(),
                "initial_source": source, "start_time": float(part.ts[0]),
                "explanation_rms": explained[1], "track_noise": explained[2],
-               "tracks_used": [int(rec.track_ids[i]) + 1 for i in sel]}
-    return Estimate(method, k, None, result, details)
+               "tracks_used": [int(rec.track_ids[i]) + 1 for i in sel], **noise_sources}
+    for key in ("pixel_std", "gyro_std"):
+        if hasattr(opts, key):
+            details[key] = float(getattr(opts, key))
+    if bias:
+        n_b = 3 if rec.has_omega_z else 2
+        last = jax.tree_util.tree_map(lambda a: a[-1], sol.estimator_state)
+        details["gyro_bias"] = np.asarray(est.bias(last))[:n_b].tolist()
+        cov = np.asarray(last.cov)
+        n = part.n_points
+        details["gyro_bias_std"] = np.sqrt(np.diag(cov)[2 * n + 4 : 2 * n + 4 + n_b]).tolist()
+    details["history"] = _history(sol, has_std)
+    return Estimate(method, k, std if has_std else None, result, details)
 
 
 def estimate(rec: Recording, method: str = "batch", *, initial=None, bias: bool = False,
-             bandwidth: float | None = None, options=None) -> Estimate:
+             bandwidth: float | None = None, options=None, pixel_std: float | None = None,
+             gyro_std: float | None = None) -> Estimate:
     """Estimate [fx, fy, u0, v0] from a validated recording.
 
     ``method``: ``batch`` (maximum likelihood, ``calibrate_batch``; ``bias`` adds a
     constant gyro bias), ``linear`` (``calibrate_linear``; ``bandwidth`` its filter
     corner), ``observer`` (the recommended online estimator) or any ``[observer]``
-    kind (``options`` its options; defaults otherwise). ``initial`` is a start
+    kind (``options`` its options; defaults otherwise). An online estimator with a
+    noise model (``ekf``) takes ``pixel_std`` (px; default: estimated from the tracks'
+    second differences, see :func:`track_noise`), ``gyro_std`` (rad/s per sample;
+    default 0) and ``bias`` (a gyro bias in its state). ``initial`` is a start
     [fx, fy, u0, v0] (batch, online). Options that do not apply to the method are
     errors, not silently ignored."""
     if method not in METHODS:
         raise CamobsInputError(f"unknown method {method!r}; choose one of {', '.join(METHODS)}")
-    if bias and method != "batch":
-        raise CamobsInputError("--bias (a gyro bias) is only estimated by --method batch")
+    if (pixel_std is not None or gyro_std is not None) and method in ("batch", "linear"):
+        raise CamobsInputError("--pixel-std and --gyro-std set an online filter's noise model (--method ekf)")
+    if bias and method == "linear":
+        raise CamobsInputError("--bias (a gyro bias) is estimated by --method batch or ekf, not linear")
     if bandwidth is not None and method != "linear":
         raise CamobsInputError("--bandwidth is only available with --method linear")
     if bandwidth is not None and not (np.isfinite(bandwidth) and bandwidth > 0):
@@ -237,4 +306,5 @@ def estimate(rec: Recording, method: str = "batch", *, initial=None, bias: bool 
         return _batch(rec, bias=bias, initial=initial)
     if method == "linear":
         return _linear(rec, bandwidth=bandwidth)
-    return _online(rec, method, initial=initial, options=options)
+    return _online(rec, method, initial=initial, options=options, pixel_std=pixel_std, gyro_std=gyro_std,
+                   bias=bias)

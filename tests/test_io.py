@@ -223,15 +223,18 @@ def test_estimate_linear_csv(dropout_files, tmp_path):
     np.testing.assert_allclose([res[n] for n in ("fx", "fy", "u0", "v0")], PAPER_K, rtol=1e-4)
 
 
-def test_estimate_observer_survives_loss_of_point_1(tmp_path):
+@pytest.mark.parametrize("method", ["fang2011", "observer"])
+def test_estimate_observer_survives_loss_of_point_1(tmp_path, method):
     t, om, px = scene_arrays(PAPER5, duration=8.0)
     save_tracks(tmp_path / "long.csv", tracks_from_arrays(t, om[:, :2], with_dropouts(px, t), (780, 582)))
     out = tmp_path / "observer.json"
-    rc = run_estimate([str(tmp_path / "long.csv"), "--method", "observer", "--image-size", "780", "582",
+    rc = run_estimate([str(tmp_path / "long.csv"), "--method", method, "--image-size", "780", "582",
                        "--initial", "500", "510", "400", "300", "--out", str(out)])
     res = _read(out)
     assert rc == 0 and res["status"] == "successful"
-    assert res["tracks_used"] == [1, 2, 4, 5]  # track 3 starts late
+    # track 3 starts late: the paper's observer leaves it out, the EKF (what
+    # "observer" means) lets it join when it appears
+    assert res["tracks_used"] == ([1, 2, 4, 5] if method == "fang2011" else [1, 2, 3, 4, 5])
     k = np.array([res[n] for n in ("fx", "fy", "u0", "v0")])
     assert np.all(np.isfinite(k))
     # Point 1 is gone after 3 s of 8 (fy is still ~50 px off then); the estimate keeps
@@ -241,7 +244,7 @@ def test_estimate_observer_survives_loss_of_point_1(tmp_path):
 
 
 def test_estimate_rejects_bad_options(dropout_files, tmp_path):
-    with pytest.raises(cj.CamobsInputError, match="--bias .*only estimated by --method batch"):
+    with pytest.raises(cj.CamobsInputError, match="--bias .*estimated by --method batch or ekf"):
         run_estimate([str(dropout_files / "tracks.npz"), "--method", "linear", "--bias", "--out",
                       str(tmp_path / "x.json")])
     with pytest.raises(cj.CamobsInputError, match="CSV tracks need the image size"):
@@ -346,7 +349,8 @@ def test_estimate_observer_hd_camera_survives_loss_of_track_1(tmp_path):
                        "--out", str(out)])
     res = _read(out)
     assert rc == 0 and res["status"] == "successful" and res["image_size"] == [1280, 720]
-    assert res["tracks_used"] == [1, 2, 3, 5, 6, 7, 8]  # track 4 starts late
+    assert res["tracks_used"] == [1, 2, 3, 4, 5, 6, 7, 8]  # track 4 starts late, and joins the EKF
+    assert res["kind"] == "ekf" and res["fx_std"] is not None and len(res["history"]["t"]) > 100
     k = np.array([res[n] for n in ("fx", "fy", "u0", "v0")])
     np.testing.assert_allclose(k[:2], HD_K[:2], rtol=0.015)
     np.testing.assert_allclose(k[2:], HD_K[2:], atol=5.0)

@@ -7,6 +7,9 @@ with its ``TAG`` and ``design``) plus one entry in ``KINDS`` below; config, swee
 from ._base import AbstractEstimator as AbstractEstimator
 from ._base import EstimatorOptions as EstimatorOptions
 from ._base import Intrinsics as Intrinsics
+from ._ekf import EKFOptions as EKFOptions
+from ._ekf import EKFState as EKFState
+from ._ekf import PixelEKF as PixelEKF
 from ._fang2011 import ExampleGains as ExampleGains
 from ._fang2011 import ExplicitGains as ExplicitGains
 from ._fang2011 import Fang2011Observer as Fang2011Observer
@@ -20,7 +23,7 @@ from ._rls import FilteredLSOptions as FilteredLSOptions
 from ._rls import least_squares_estimator as least_squares_estimator
 
 # The registry: ``[observer] kind`` -> options class (the first is the default kind).
-KINDS = {cls.TAG: cls for cls in (Fang2011Options, FilteredLSOptions)}
+KINDS = {cls.TAG: cls for cls in (Fang2011Options, FilteredLSOptions, EKFOptions)}
 DEFAULT_KIND = "fang2011"
 # What ``estimate --method observer`` means: the recommended online estimator.
-RECOMMENDED_KIND = "fang2011"
+RECOMMENDED_KIND = "ekf"

@@ -9,6 +9,7 @@ import numpy as np
 from jaxtyping import Array, ArrayLike, Bool, Float
 
 from .. import _gains
+from .._camera import theta_from_intrinsics
 from .._errors import CamobsInputError
 from .._options import Options, Variants, fail, option, table, variants
 from .._regressor import output_from_pixels, regressor
@@ -89,13 +90,14 @@ class Fang2011Observer(AbstractEstimator):
                 & jnp.allclose(self.gain, self.gain.T, rtol=1e-10, atol=0)
                 & (jnp.min(jnp.linalg.eigvalsh(jnp.where(jnp.isfinite(lam), lam, 0.0))) > 0))
 
-    def init(self, pixels0, theta0):
-        return jnp.concatenate([output_from_pixels(pixels0), theta0])
+    def init(self, pixels0, mask0, intrinsics0):
+        """ŷ from the first frame's pixels, θ̂ from the guess (eq 13)."""
+        return jnp.concatenate([output_from_pixels(pixels0), theta_from_intrinsics(intrinsics0)])
 
     def vector_field(self, t, state, pixels, omega, mask):
         """Eqs 16-18. With every track observed this is the printed observer (r = 1,
         p̂_1 = p_1, W_pair = W); with tracks missing see ``_vector_field``."""
-        return _vector_field(self.k_output, self.gain, state, pixels, omega, mask)
+        return _vector_field(self.k_output, self.gain, state, pixels, omega[:2], mask)
 
     def paper_state(self, state):
         return state
