@@ -2,7 +2,7 @@
 
 Workload: 32768 paper-scenario trajectories, a fresh random 4-point scene each
 (``[scene] n_points = 4``), noise off, the paper's diagonal form with the example
-gains (``gains = "paper"``), RK4 with 10 substeps per frame, 10 s at 30 fps
+gains (``gains = "example"``), RK4 with 10 substeps per frame, 10 s at 30 fps
 (``benchmarks/sweep_32768.toml``).
 
 Measured in one run, on this machine:

@@ -2,11 +2,16 @@
 
 The three experiments are run configs (the same as ``examples/experiment{1,2,3}.toml``),
 so they go through the one pipeline (``_run.run_config``) with any estimator. The
-estimators the figures compare are named presets of the ``[observer]`` table.
+estimators the figures compare are named presets of the ``[observer]`` table. The
+paper gives no gains: no preset is "the paper's" gains.
 
 "Converged"/"stable" means: every intrinsic within 1 % of truth from then on.
-"Output error converged" means: every |y - ŷ| (against the noise-free y) <= 1 px
-from then on (≈ 3σ of the experiment-1 noise)."""
+"Output error converged" means: the RMS of y - ŷ (against the noise-free y, over
+every output and a 0.5 s window) stays within twice the measured noise std of y
+(floor 0.05 px) from then on, judged on a run that starts with a real output error
+(ŷ(0) = y(0) ± ``START_OFFSET`` px, ``start_offset``), so that the check can fail; a
+window, not each sample, so that the noise alone does not fail it. A time that never
+comes is reported as never."""
 
 from __future__ import annotations
 
@@ -21,21 +26,25 @@ from ._metrics import relative_error, settle_time
 from ._regressor import output_from_pixels
 
 BAND = 0.01            # "converged": within 1 %
-OUTPUT_BAND = 1.0      # px
+OUTPUT_SIGMAS = 2.0    # output band: this many noise stds of y ...
+OUTPUT_WINDOW = 15     # frames (0.5 s) of the windowed RMS
+OUTPUT_FLOOR = 0.05    # ... and at least this (px)
+START_OFFSET = 5.0     # px: the initial output error of the output-claim runs
 
 _GUESS = dict(zip(("fx", "fy", "u0", "v0"), _paper.GUESS))
 
 # Named [observer] tables the figures and experiments can be told to draw.
 ESTIMATOR_PRESETS = {
     "diagonal": ({"kind": "fang2011", "gains": "tuned-diagonal"},
-                 "paper's observer, diagonal Λ = 1e5·diag(1/Ĝⱼⱼ), K = 100"),
+                 "paper's observer, diagonal Λ = 1e5·diag(1/Ĝⱼⱼ), K = 100 (tuned here)"),
     "recommended": ({"kind": "fang2011", "gains": "recommended"},
-                    "paper's observer, full Λ = 1.5·20·Ĝ⁻¹, K = 20"),
-    "example": ({"kind": "fang2011", "gains": "paper"},
-                "paper's observer, example diagonal gains (not the paper's; weak)"),
+                    "paper's observer, full Λ = 1.5·20·Ĝ⁻¹, K = 20 (designed here)"),
+    "example": ({"kind": "fang2011", "gains": "example"},
+                "paper's observer, weak example diagonal gains (not the paper's: it gives none)"),
     "filtered-ls": ({"kind": "filtered-ls"}, "filtered least squares (beyond the paper)"),
+    "ekf": ({"kind": "ekf"}, "EKF on the un-differenced eq 11, σ_p = 0.316 px (beyond the paper)"),
 }
-DEFAULT_ESTIMATORS = ("diagonal", "recommended")
+DEFAULT_ESTIMATORS = ("diagonal", "recommended", "ekf")
 
 
 def experiment_doc(number: int) -> dict:
@@ -61,11 +70,13 @@ def experiment_doc(number: int) -> dict:
     return doc
 
 
-def with_estimator(doc: dict, name: str) -> RunConfig:
+def with_estimator(doc: dict, name: str, *, start_offset: float = 0.0) -> RunConfig:
     """``doc`` with the ``[observer]`` table of preset ``name`` (the initial guess kept)."""
     if name not in ESTIMATOR_PRESETS:
         raise CamobsInputError(f"unknown estimator {name!r}; choose from {', '.join(ESTIMATOR_PRESETS)}")
     table = dict(ESTIMATOR_PRESETS[name][0], initial=doc.get("observer", {}).get("initial", dict(_GUESS)))
+    if start_offset:
+        table["start_offset"] = start_offset
     return parse_config(dict(doc, observer=table))
 
 
@@ -78,8 +89,38 @@ def _window_max(ts, rel, t0, t1):
     return float(np.max(rel[sel]))
 
 
-def measure_claims(runs: dict, names) -> list[dict]:
-    """``runs[(experiment, name)]`` = a ``RunResult`` -> one record per claim and estimator."""
+def _settled(ts, within, t_end=np.inf) -> float:
+    """First time from which ``within`` holds up to ``t_end`` (exclusive); inf (never)
+    when it does not hold before then, or only at the last frame before it."""
+    sel = ts < t_end
+    return float(settle_time(jnp.asarray(ts[sel]), jnp.asarray(within[sel])))
+
+
+def output_errors(res) -> tuple[np.ndarray, float]:
+    """y - ŷ against the noise-free y, and the noise std of the measured y (RMS of
+    measured minus noise-free y over every frame)."""
+    y_true = np.asarray(jax.vmap(output_from_pixels)(res.truth.pixels))
+    y_meas = np.asarray(jax.vmap(output_from_pixels)(res.measurements.pixels))
+    err = y_true - np.asarray(res.solution.state[:, :-6])
+    return err, float(np.sqrt(np.mean((y_meas - y_true) ** 2)))
+
+
+def windowed_rms(err, frames: int = OUTPUT_WINDOW) -> np.ndarray:
+    """RMS of ``err`` (T, M) over all M and frames k .. k + frames - 1 (fewer at the end)."""
+    sq = np.concatenate([[0.0], np.cumsum(np.mean(err**2, axis=1))])
+    k = np.arange(err.shape[0])
+    end = np.minimum(k + frames, err.shape[0])
+    return np.sqrt((sq[end] - sq[k]) / (end - k))
+
+
+def output_band(noise_std: float) -> float:
+    return max(OUTPUT_SIGMAS * noise_std, OUTPUT_FLOOR)
+
+
+def measure_claims(runs: dict, names, output_runs: dict) -> list[dict]:
+    """``runs[(experiment, name)]`` = a ``RunResult``, ``output_runs`` the same runs
+    started with an output error (experiments 1 and 2) -> one record per claim and
+    estimator."""
     claims = []
 
     def add(cid, fig, text, est, metric, value, holds, unit=""):
@@ -88,19 +129,22 @@ def measure_claims(runs: dict, names) -> list[dict]:
                            holds=bool(holds)))
 
     for g in names:
+        res = output_runs[(1, g)]
+        ts = np.asarray(res.truth.ts)
+        err, noise = output_errors(res)
+        band = output_band(noise)
+        t_out = _settled(ts, windowed_rms(err) <= band)
+        add("E1-output", "fig3", "Exp. 1: the output (first 2N-2 state) errors converge to 0 within 1 s",
+            g, f"from ŷ(0) = y(0) ± {START_OFFSET:g} px: time after which the 0.5 s RMS of y - ŷ stays <= "
+               f"2σ_y = {band:.2f} px (σ_y = {noise:.3f} px, measured)", t_out, t_out <= 1.0, "s")
         res = runs[(1, g)]
         truth, sol = res.truth, res.solution
         ts = np.asarray(truth.ts)
-        y_true = np.asarray(jax.vmap(output_from_pixels)(truth.pixels))
-        out_err = np.abs(y_true - np.asarray(sol.state[:, :-6]))
-        t_out = float(settle_time(truth.ts, jnp.asarray(np.all(out_err <= OUTPUT_BAND, -1))))
-        add("E1-output", "fig3", "Exp. 1: the output (first 2N-2 state) errors converge to 0 within 1 s",
-            g, f"time after which every |y - ŷ| <= {OUTPUT_BAND} px", t_out, t_out <= 1.0, "s")
         rel = np.asarray(relative_error(sol.intrinsics, truth.intrinsics))
         late = _window_max(ts, rel, 8.0, 10.0)
         add("E1-accurate", "fig4", "Exp. 1: the intrinsics are estimated accurately despite the noise",
             g, "max relative error of fx, fy, u0, v0 over 8-10 s (holds if <= 1 %)", 100 * late, late <= BAND, "%")
-        tconv = float(settle_time(truth.ts, jnp.asarray(np.all(rel <= BAND, -1))))
+        tconv = _settled(ts, np.all(rel <= BAND, -1))
         add("E1-converge", "fig4", "Exp. 1 (implied): the intrinsic estimates converge",
             g, "time after which every intrinsic stays within 1 %", tconv, np.isfinite(tconv), "s")
 
@@ -109,24 +153,25 @@ def measure_claims(runs: dict, names) -> list[dict]:
         ts = np.asarray(truth.ts)
         rel = np.asarray(relative_error(sol.intrinsics, truth.intrinsics))
         within = np.all(rel <= BAND, -1)
-        t_pre = float(settle_time(truth.ts, jnp.asarray(within | (ts >= _paper.EXP2_TIME))))
+        t_pre = _settled(ts, within, _paper.EXP2_TIME)
         add("E2-start", "fig6", "Exp. 2: the observer is stable within 3 s of the start",
             g, "time from which every intrinsic stays within 1 % until the 6 s disturbance", t_pre,
             t_pre <= 3.0, "s")
-        t_post = float(settle_time(truth.ts, jnp.asarray(within | (ts < _paper.EXP2_TIME))))
-        t_post = max(t_post, _paper.EXP2_TIME) - _paper.EXP2_TIME if np.isfinite(t_post) else np.inf
+        after = ts >= _paper.EXP2_TIME
+        t_post = _settled(ts[after], within[after]) - _paper.EXP2_TIME
         add("E2-recover", "fig6", "Exp. 2: after the disturbance at 6 s it is stable again within 2 s",
             g, "time after 6 s from which every intrinsic stays within 1 % to the end", t_post,
             t_post <= 2.0, "s")
         late = _window_max(ts, rel, 8.0, 10.0)
         add("E2-accurate", "fig6", "Exp. 2: the estimates after recovery are still accurate",
             g, "max relative error over 8-10 s (holds if <= 1 %)", 100 * late, late <= BAND, "%")
-        y_true = np.asarray(jax.vmap(output_from_pixels)(truth.pixels))
-        out_err = np.abs(y_true - np.asarray(sol.state[:, :-6]))
-        t_out = float(settle_time(truth.ts, jnp.asarray(np.all(out_err <= OUTPUT_BAND, -1)
-                                                        | (ts >= _paper.EXP2_TIME))))
+        res = output_runs[(2, g)]
+        err, _ = output_errors(res)
+        band = output_band(0.0)   # no noise before the disturbance
+        t_out = _settled(np.asarray(res.truth.ts), windowed_rms(err) <= band, _paper.EXP2_TIME - 0.5)
         add("E2-output", "fig5", "Exp. 2: the output errors settle within 3 s of the start",
-            g, f"time from which every |y - ŷ| <= {OUTPUT_BAND} px until 6 s", t_out, t_out <= 3.0, "s")
+            g, f"from ŷ(0) = y(0) ± {START_OFFSET:g} px: time from which the 0.5 s RMS of y - ŷ stays <= "
+               f"{band:.2f} px (noise-free before 6 s) until 6 s", t_out, t_out <= 3.0, "s")
 
         res = runs[(3, g)]
         truth, sol = res.truth, res.solution
@@ -149,9 +194,13 @@ def claims_markdown(claims: list[dict], names, finals: dict) -> str:
         "# Section 4 claims, measured",
         "",
         "Generated by `camobs-jax figures`; do not edit. Definitions: *converged/stable* = every intrinsic "
-        f"within {100 * BAND:.0f} % of truth from then on; output errors *converged* = every |y - ŷ| <= "
-        f"{OUTPUT_BAND} px (against the noise-free y) from then on. The scene is the 4 explicit points of "
-        "`examples/paper_noise_off.toml`; the initial guess is eq 28. The paper gives no gains.",
+        f"within {100 * BAND:.0f} % of truth from then on; output errors *converged* = the RMS of y - ŷ "
+        f"(against the noise-free y, over all outputs and {OUTPUT_WINDOW} frames) within {OUTPUT_SIGMAS:g}× the "
+        f"measured noise std of y (at least {OUTPUT_FLOOR} px) from then on, on runs started with an output error of ±{START_OFFSET:g} px "
+        "(`start_offset`; the paper starts ŷ(0) from the measured pixels, where the check could not fail). "
+        "*never* = the time never comes. The scene is the 4 explicit points of "
+        "`examples/paper_noise_off.toml`; the initial guess is eq 28. **The paper gives no gains**: every "
+        "gain set below was chosen here.",
         "",
         "Estimators (Ĝ = the regressor Gramian predicted from the first frame, the gyro and the initial guess):",
         "",
@@ -160,9 +209,18 @@ def claims_markdown(claims: list[dict], names, finals: dict) -> str:
     lines += ["", "| claim | fig | estimator | measured | value | holds |", "|---|---|---|---|---|---|"]
     for c in claims:
         v = "never" if c["value"] is None else f"{c['value']:.3g} {c['unit']}"
-        lines.append(f"| {c['claim']} | {c['figure']} | {c['estimator']} | {c['metric']} | {v} | "
+        cells = [str(x).replace("|", "\\|") for x in (c["claim"], c["figure"], c["estimator"], c["metric"], v)]
+        lines.append("| " + " | ".join(cells) + " | "
                      f"{'yes' if c['holds'] else '**no**'} |")
     held = sum(c["holds"] for c in claims)
+    lines += ["", "Notes on the figures:", "",
+              "- Fig. 8, the paper's observer: the spikes at 6 s and 10 s are the kinks of eq 29 (k̇ jumps "
+              "between 0 and 6 px/s): y gains a velocity ∂y/∂k·k̇ that no constant θ explains, and Λ Wᵀ e "
+              "throws θ̂. The spike near 7.85 s is where both rates of eq 27 vanish at once (0.8t = 2π and "
+              "1.6t = 4π at t = 7.854 s): W, linear in ω, is zero, so θ̂ cannot move while e keeps growing "
+              "from the ramp, and the stored error is projected into θ̂ as the camera moves again.",
+              "- The EKF assumes constant intrinsics (no random walk by default): its pixel state does not "
+              "move with the intrinsics, so it does not follow the ramp of experiment 3."]
     lines += ["", f"{held} of {len(claims)} claim checks hold.", "",
               "Final estimates (fx, fy, u0, v0 at the last frame):", ""]
     for key, val in finals.items():

@@ -109,16 +109,21 @@ def _worst(*results) -> RESULTS:
     return RESULTS.successful
 
 
-def settling(ts, ks, k0) -> RESULTS:
+def settling(ts, ks, k0, std=None) -> RESULTS:
     """``not_converged`` when an online estimate never moved from its start ``k0`` or
-    still changes by more than ``WANDER_TOL`` over the last ``WANDER_WINDOW`` s."""
+    still changes by more than ``WANDER_TOL`` over the last ``WANDER_WINDOW`` s (and,
+    for an estimator that reports its std, by more than 3 of them: a filter still
+    moving within its own uncertainty is settling as it should)."""
     ts, ks, k0 = np.asarray(ts), np.asarray(ks), np.asarray(k0)
     if np.all(np.abs(ks[-1] - k0) <= UNMOVED * np.abs(k0)):
         return RESULTS.not_converged
     last = ts >= ts[-1] - WANDER_WINDOW
     if last.sum() >= 2:
-        spread = (ks[last].max(0) - ks[last].min(0)) / np.abs(ks[-1])
-        if np.any(spread > WANDER_TOL):
+        spread = ks[last].max(0) - ks[last].min(0)
+        moving = spread > WANDER_TOL * np.abs(ks[-1])
+        if std is not None and np.all(np.isfinite(std)):
+            moving &= spread > 3 * np.asarray(std)
+        if np.any(moving):
             return RESULTS.not_converged
     return RESULTS.successful
 
@@ -247,7 +252,7 @@ def _online(rec, method, *, initial, options, pixel_std=None, gyro_std=None, bia
     k = ks[-1]
     std = np.asarray(sol.std[-1])
     has_std = bool(np.all(np.isfinite(std)))
-    result = _worst(plausibility(k, rec.image_size), sol.result, settling(sol.ts, ks, guess))
+    result = _worst(plausibility(k, rec.image_size), sol.result, settling(sol.ts, ks, guess, std if has_std else None))
     explained = consistency(part, k) if result_name(result) == "successful" else (result, np.nan, np.nan)
     result = _worst(result, explained[0])
     err = np.asarray(sol.output_error)

@@ -119,9 +119,9 @@ def _saver(estimator, save_state):
 
 
 @eqx.filter_jit
-def _solve(estimator, meas, intrinsics0, solver, substeps, interpolation, adjoint, save_state):
+def _solve(estimator, meas, intrinsics0, pixels0, solver, substeps, interpolation, adjoint, save_state):
     path = FramePath(meas.ts, meas.pixels, meas.omega, meas.mask, interpolation)
-    y0 = estimator.init(meas.pixels[0], meas.mask[0], intrinsics0)
+    y0 = estimator.init(pixels0, meas.mask[0], intrinsics0)
     if estimator.has_update:
         saved, result, num_steps = _solve_intervals(estimator, meas, path, y0, solver, substeps, adjoint,
                                                     _saver(estimator, save_state))
@@ -150,7 +150,7 @@ def _solve_intervals(estimator, meas, path, y0, solver, substeps, adjoint, save)
     by the discrete update at its end frame, as a ``lax.scan`` over the intervals."""
     ts = meas.ts
     frac = jnp.arange(substeps) / substeps
-    inner = ts[:-1, None] + (ts[1:] - ts[:-1])[:, None] * frac
+    inner = ts[:-1, None] + (ts[1:] - ts[:-1])[:, None] * frac[None, :]
     grids = jnp.concatenate([inner, ts[1:, None]], axis=1)  # (T-1, substeps+1), rows of step_grid
     term = diffrax.ODETerm(_vector_field)
 
@@ -175,8 +175,8 @@ def _solve_intervals(estimator, meas, path, y0, solver, substeps, adjoint, save)
 
 
 @eqx.filter_jit
-def _solve_scan(estimator, meas, intrinsics0, substeps, interpolation, save_state):
-    y0 = estimator.init(meas.pixels[0], meas.mask[0], intrinsics0)
+def _solve_scan(estimator, meas, intrinsics0, pixels0, substeps, interpolation, save_state):
+    y0 = estimator.init(pixels0, meas.mask[0], intrinsics0)
     saved = scan_states(estimator, meas, y0, substeps=substeps, interpolation=interpolation,
                         save=_saver(estimator, save_state))
     num_steps = jnp.asarray((meas.ts.shape[0] - 1) * substeps)
@@ -205,6 +205,7 @@ def solve_observer(
     throw: bool = True,
     method: str = "diffrax",
     save_state: bool = False,
+    initial_pixels: Float[ArrayLike, "N 2"] | None = None,
 ) -> ObserverSolution:
     """Run an online estimator over recorded or simulated measurements.
 
@@ -212,7 +213,9 @@ def solve_observer(
     to ``estimator.init`` with the first frame's pixels and mask. An estimator with a
     discrete update (``has_update``) is updated at every frame t_1..t_{T-1}; both
     methods do that identically. ``save_state=True`` also returns the estimator's
-    whole state per frame (``estimator_state``). vmap-friendly over
+    whole state per frame (``estimator_state``). ``initial_pixels`` replaces the first
+    frame's pixels the estimator starts from (a start with an output error; the
+    paper's starts from the measured ones). vmap-friendly over
     every array argument (gains, measurements, initial guess). For gradients use
     ``adjoint=diffrax.ForwardMode()`` (forward mode) or check reverse mode against
     finite differences (see docs).
@@ -235,6 +238,9 @@ def solve_observer(
     k0 = jnp.asarray(initial_intrinsics, float)
     if k0.shape[-1:] != (4,):
         raise CamobsInputError(f"initial_intrinsics must be [fx, fy, u0, v0], got shape {k0.shape}")
+    p0 = measurements.pixels[0] if initial_pixels is None else jnp.asarray(initial_pixels, float)
+    if p0.shape != measurements.pixels.shape[-2:]:
+        raise CamobsInputError(f"initial_pixels must have shape {measurements.pixels.shape[-2:]}, got {p0.shape}")
     concrete = not is_traced(measurements, k0)
     if concrete:   # clear errors, not NaNs
         validate_recording(measurements, min_frames=3)
@@ -245,9 +251,9 @@ def solve_observer(
         if type(solver) is not RK4:
             raise CamobsInputError(
                 f"method='scan' integrates with classic RK4 only, got solver={type(solver).__name__}")
-        sol = _solve_scan(estimator, measurements, k0, substeps, interpolation, save_state)
+        sol = _solve_scan(estimator, measurements, k0, p0, substeps, interpolation, save_state)
     else:
-        sol = _solve(estimator, measurements, k0, solver, substeps, interpolation, adjoint, save_state)
+        sol = _solve(estimator, measurements, k0, p0, solver, substeps, interpolation, adjoint, save_state)
     if throw and concrete:
         raise_if_failed(sol.result, "solve_observer")
     return sol

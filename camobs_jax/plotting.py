@@ -16,7 +16,7 @@ def _mark(ax, events):
         ax.text(t, 1.0, f" {text}", transform=ax.get_xaxis_transform(), va="top", fontsize=7, color="0.4")
 
 
-def plot_output_errors(ts, errors: dict, title: str, path, *, events=(), band=None):
+def plot_output_errors(ts, errors: dict, title: str, path, *, events=(), band=None, band_label=None):
     """One panel per output-state error e_j = x_j - x̂_j (px) against time, one line per estimator."""
     m = next(iter(errors.values())).shape[1]
     cols = 2
@@ -30,42 +30,78 @@ def plot_output_errors(ts, errors: dict, title: str, path, *, events=(), band=No
             ax.plot(ts, e[:, j], color=c, lw=1.0, label=label)
         ax.axhline(0.0, color="k", lw=0.8, ls="--", label="truth (zero error)")
         if band is not None:
-            ax.axhspan(-band, band, color="0.9", zorder=0)
+            ax.axhspan(-band, band, color="0.88", zorder=0, label=band_label or f"±{band:.2f} px")
         lim = max(3.0, np.percentile(np.abs(np.concatenate([e[:, j] for e in errors.values()])), 99) * 1.2)
         ax.set_ylim(-lim, lim)
         ax.set_ylabel(f"$e_{{{j + 1}}}$ (px)")
         _mark(ax, events)
     for ax in axes[-1]:
         ax.set_xlabel("time (s)")
-    handles, labels = axes.flat[0].get_legend_handles_labels()
-    fig.legend(handles, labels, loc="lower center", ncol=len(labels), fontsize=8, frameon=False)
+    n = _legend_below(fig, axes, ncol=1)
     fig.suptitle(title, fontsize=11)
-    fig.tight_layout(rect=(0, 0.05, 1, 0.97))
+    fig.tight_layout(rect=(0, 0.035 * n + 0.01, 1, 0.97))
     fig.savefig(path, dpi=120)
     plt.close(fig)
 
 
-def plot_intrinsics(ts, truth, estimates: dict, title: str, path, *, alt=None, events=()):
-    """fx, fy, u0, v0 estimates (px) against time beside the truth; the redundant
-    principal point from the fy row of θ is drawn thin and dotted."""
-    fig, axes = plt.subplots(2, 2, figsize=(10, 6.4), sharex=True)
+def _legend_below(fig, axes, ncol=None):
+    """One legend for the figure, under the panels (outside the data)."""
+    handles, labels = {}, []
+    for ax in np.ravel(axes):
+        for h, lab in zip(*ax.get_legend_handles_labels()):
+            if lab not in handles:
+                handles[lab] = h
+                labels.append(lab)
+    fig.legend([handles[lab] for lab in labels], labels, loc="lower center", ncol=ncol or min(len(labels), 2),
+               fontsize=8, frameon=False)
+    return len(labels)
+
+
+def plot_intrinsics(ts, truth, estimates: dict, title: str, path, *, alt=None, events=(), relative=False,
+                    band=0.01):
+    """fx, fy, u0, v0 against time, one panel each, one legend below the panels.
+
+    ``relative=False``: the estimates (px) beside the truth; the redundant principal
+    point from the fy row of θ is drawn thin and dotted; the y range covers the truth
+    and the estimates' 1-99 % range, clipped to truth ± 35 % (the title says when).
+    ``relative=True``: |estimate - truth| / truth (%) on a log scale, with the
+    ``band`` (1 %) drawn: readable over orders of magnitude."""
+    fig, axes = plt.subplots(2, 2, figsize=(10, 6.8), sharex=True)
+    clipped = False
     for j, ax in enumerate(axes.flat):
-        ax.plot(ts, truth[:, j], color="k", lw=1.6, ls="--", label="truth")
-        for (label, k), c in zip(estimates.items(), COLORS):
-            ax.plot(ts, k[:, j], color=c, lw=1.2, label=label)
+        if relative:
+            for (label, k), c in zip(estimates.items(), COLORS):
+                rel = 100 * np.abs(k[:, j] - truth[:, j]) / np.abs(truth[:, j])
+                ax.semilogy(ts, np.maximum(rel, 1e-6), color=c, lw=1.1, label=label)
+            ax.axhline(100 * band, color="k", lw=1.0, ls="--", label=f"{100 * band:g} % of truth")
+            ax.set_ylim(1e-4, 200)
+            ax.set_ylabel(f"$|\hat{{{NAMES[j]}}} - {NAMES[j]}| / {NAMES[j]}$ (%)")
+        else:
+            ax.plot(ts, truth[:, j], color="k", lw=1.6, ls="--", label="truth")
+            for (label, k), c in zip(estimates.items(), COLORS):
+                ax.plot(ts, k[:, j], color=c, lw=1.2, label=label)
+                if alt is not None and j >= 2:
+                    ax.plot(ts, alt[label][:, j - 2], color=c, lw=0.7, ls=":")
             if alt is not None and j >= 2:
-                ax.plot(ts, alt[label][:, j - 2], color=c, lw=0.7, ls=":",
-                        label=f"{label.split(':')[0]}: {NAMES[j].replace('_', '')} from $f_y$ row")
-        lo, hi = truth[:, j].min(), truth[:, j].max()
-        span = max(0.35 * lo, hi - lo)
-        ax.set_ylim(lo - span, hi + span)
-        ax.set_ylabel(f"${NAMES[j]}$ (px)")
+                ax.plot([], [], color="0.4", lw=0.7, ls=":",
+                        label="dotted, same colour: $u_0$, $v_0$ from the $f_y$ row of θ")
+            lo, hi = truth[:, j].min(), truth[:, j].max()
+            vals = np.concatenate([k[:, j] for k in estimates.values()])
+            vals = vals[np.isfinite(vals)]
+            if vals.size:
+                lo, hi = min(lo, np.percentile(vals, 1)), max(hi, np.percentile(vals, 99))
+            cap_lo, cap_hi = 0.65 * truth[:, j].min(), 1.35 * truth[:, j].max()
+            clipped |= lo < cap_lo or hi > cap_hi
+            lo, hi = max(lo, cap_lo), min(hi, cap_hi)
+            pad = 0.08 * max(hi - lo, 1.0)
+            ax.set_ylim(lo - pad, hi + pad)
+            ax.set_ylabel(f"${NAMES[j]}$ (px)")
         _mark(ax, events)
-        ax.legend(fontsize=7, loc="lower right")
     for ax in axes[-1]:
         ax.set_xlabel("time (s)")
-    fig.suptitle(title + "  (axes clipped to truth ± 35 %)", fontsize=11)
-    fig.tight_layout(rect=(0, 0, 1, 0.96))
+    n = _legend_below(fig, axes, ncol=1)
+    fig.suptitle(title + ("  (y axes clipped to truth ± 35 %)" if clipped else ""), fontsize=11)
+    fig.tight_layout(rect=(0, 0.035 * n + 0.01, 1, 0.96))
     fig.savefig(path, dpi=120)
     plt.close(fig)
 

@@ -10,7 +10,7 @@ exact; no filter) are fed to
 - the paper's observer (eqs 16-18 with a diagonal gain Λ, the paper's form): by
   default the tuned diagonal gains (``gains = "tuned-diagonal"``,
   Λ = 1e5·diag(1/Ĝ_jj), K = 100 I, which converges noise-free in 5.7 s);
-  ``--paper-gains defaults`` uses the example gains (``gains = "paper"``, Λ =
+  ``--paper-gains defaults`` uses the example gains (``gains = "example"``, Λ =
   diag(2e-8, 1e-3, 1e-3, 2e-8, 1e-3, 1e-3), K = 20 I), which barely moves θ̂ in 10 s
   even without noise (fx 500 -> 485 px), so its RMSE is just the initial error;
 - the recommended observer (full gain Λ = 1.5·20·Ĝ⁻¹, ``recommended_observer``);

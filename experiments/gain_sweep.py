@@ -1,4 +1,4 @@
-"""Gain-tuning sweep: the paper's diagonal gains against the recommended full gain,
+"""Gain-tuning sweep: the diagonal (paper-form) example gains against the recommended full gain,
 across gain scale factors (1e-2 … 1e4), noise-free and with σ = 0.03, 0.1, 0.316 px, on
 random 4-point scenes.
 

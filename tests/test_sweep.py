@@ -417,7 +417,12 @@ _TUNED = {"camera": {"fx": 710.0, "fy": 700.0, "u0": 390.0, "v0": 290.0},
                      "frequency": [[0.13, 0.4], [0.25, 0.5]]},
           "scene": {"points": [list(p) for p in camobs_jax._paper.POINTS]}, "noise": {"kind": "off"},
           "observer": {"gains": "tuned-diagonal"}}
-BASES = {"random": _RANDOM, "explicit": _EXPLICIT, "filtered-ls": _LS, "tuned": _TUNED}
+_EKF = {"camera": {"fx": 710.0, "fy": 700.0, "u0": 390.0, "v0": 290.0}, "motion": {"duration": 1.5},
+        "scene": {"points": [list(p) for p in camobs_jax._paper.POINTS]},
+        "noise": {"kind": "gaussian", "std": 0.3, "gyro_std": 2e-3},
+        "observer": {"kind": "ekf", "gyro_std": 2e-3, "estimate_bias": True, "bias_walk": 1e-3,
+                     "intrinsics_walk": [0.5, 0.5, 0.5, 0.5]}}
+BASES = {"random": _RANDOM, "explicit": _EXPLICIT, "filtered-ls": _LS, "tuned": _TUNED, "ekf": _EKF}
 
 
 def _axis_cases():

@@ -224,7 +224,7 @@ class PixelEKF(AbstractEstimator):
         prior std, b = 0; unobserved tracks wait inactive at the guessed principal point."""
         intrinsics0 = jnp.asarray(intrinsics0, float)
         n = pixels0.shape[0]
-        pix = jnp.where(mask0[:, None], pixels0, intrinsics0[2:4]).reshape(-1)
+        pix = jnp.where(mask0[:, None], pixels0, intrinsics0[None, 2:4]).reshape(-1)
         parts, var = [pix, intrinsics0], [jnp.full(2 * n, self.pixel_std**2), self.intrinsics_prior_std**2]
         if self.estimate_bias:
             parts.append(jnp.zeros(3, pix.dtype))
@@ -276,7 +276,7 @@ class PixelEKF(AbstractEstimator):
         pp = p[: 2 * n].reshape(n, 2, m)
         fp_top = jp[..., 0:1] * pp[:, None, 0] + jp[..., 1:2] * pp[:, None, 1]        # (N, 2, M)
         for c in range(jc.shape[-1]):
-            fp_top = fp_top + jc[..., c : c + 1] * p[2 * n + c]
+            fp_top = fp_top + jc[..., c : c + 1] * p[2 * n + c][None, None, :]
         fp = jnp.concatenate([fp_top.reshape(2 * n, m), jnp.zeros((m - 2 * n, m), p.dtype)])
         axes = omega.shape[-1] if self.measures_omega_z is None else (3 if self.measures_omega_z else 2)
         q_omega, q_rw = self._process_noise(axes, p.dtype)
@@ -332,7 +332,7 @@ class PixelEKF(AbstractEstimator):
     def paper_state(self, state: EKFState) -> Float[Array, " D"]:
         """X̂ of eq 13 (D = 2N + 4): ŷ = p̂_i - p̂_1 (i = 2..N) and θ̂ of the intrinsics."""
         pix = self.pixels(state)
-        return jnp.concatenate([(pix[1:] - pix[0]).reshape(-1), theta_from_intrinsics(self.intrinsics(state))])
+        return jnp.concatenate([(pix[1:] - pix[:1]).reshape(-1), theta_from_intrinsics(self.intrinsics(state))])
 
 
 def ekf_state_dim(n_points: int, estimate_bias: bool = False) -> int:

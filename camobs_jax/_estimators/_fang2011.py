@@ -187,9 +187,10 @@ class RecommendedGains(_Gains):
 class ExampleGains(_Gains):
     """The paper's diagonal form with example values Λ = diag(2e-8, 1e-3, 1e-3, 2e-8,
     1e-3, 1e-3), K = 20·I. They are not the paper's (it gives none) and they are weak:
-    fx moves from 500 to 485 px in 10 s (truth 710)."""
+    fx moves from 500 to 485 px in 10 s (truth 710). ``"paper"``, their old name, is
+    still accepted."""
 
-    TAG = "paper"
+    TAG = "example"
     k: float = option(_gains.EXAMPLE_K_OUTPUT, lo=0, lo_open=True, unit="1/s", doc="output gain, K = k·I")
 
     def parameter_gain(self, rec, initial, k_output):
@@ -250,7 +251,8 @@ class Fang2011Options(EstimatorOptions):
 
     TAG = "fang2011"
     gains: _Gains = variants(Variants("gains", (RecommendedGains, ExampleGains, TunedDiagonalGains, ExplicitGains),
-                                      default="recommended", implied=_implied_gains, flatten=True),
+                                      default="recommended", implied=_implied_gains, flatten=True,
+                                      aliases=(("paper", "example"),)),
                              default=RecommendedGains())
     gain_scale: float = option(1.0, lo=0, lo_open=True, doc="multiplies Λ")
 
