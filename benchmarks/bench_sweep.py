@@ -130,6 +130,9 @@ def numpy_baseline(meas, sol, batch: int = 1024) -> dict:
 
     obs = Fang2011Observer(jnp.full((batch, 6), EXAMPLE_K_OUTPUT),
                            jnp.broadcast_to(jnp.diag(jnp.asarray(EXAMPLE_K_PARAM)), (batch, 6, 6)))
+    import equinox as eqx
+
+    meas = eqx.tree_at(lambda m: m.ts, meas, meas.ts[0])   # one shared time axis, as bench_observer's
     t0 = time.perf_counter()
     states = numpy_rk4(meas, obs, np.asarray(_paper.GUESS))
     wall = time.perf_counter() - t0

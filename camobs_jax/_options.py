@@ -108,10 +108,30 @@ def table(cls):
         static = (not f.metadata.get("traced", True) and f.metadata.get("variants") is None
                   and base in (int, float, str, bool))
         (meta if static else data).append(f.name)
+    _register(cls, tuple(data), tuple(meta))
+    return cls
+
+
+def _register(cls, data: tuple, meta: tuple) -> None:
+    """A pytree node per table class. Not ``jax.tree_util.register_dataclass``: in
+    jax 0.10.2 its tree definitions of two classes with the same fields compare equal
+    (tested), so ``filter_jit`` reused one gain design's compiled run for another."""
     import jax
 
-    jax.tree_util.register_dataclass(cls, data_fields=data, meta_fields=meta)
-    return cls
+    def unflatten(aux, children):
+        obj = object.__new__(cls)   # no __init__: leaves may be tracers or placeholders
+        for name, value in zip(data, children):
+            object.__setattr__(obj, name, value)
+        for name, value in zip(meta, aux):
+            object.__setattr__(obj, name, value)
+        return obj
+
+    jax.tree_util.register_pytree_with_keys(
+        cls,
+        lambda obj: ([(jax.tree_util.GetAttrKey(n), getattr(obj, n)) for n in data],
+                     tuple(getattr(obj, n) for n in meta)),
+        unflatten,
+        lambda obj: ([getattr(obj, n) for n in data], tuple(getattr(obj, n) for n in meta)))
 
 
 class Options:

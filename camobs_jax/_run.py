@@ -163,4 +163,7 @@ def run_config(cfg: RunConfig, *, keys=None, check: bool = True) -> RunResult:
         if not (0 <= k0[2] <= w and 0 <= k0[3] <= h):
             raise CamobsInputError(f"[observer] initial: the principal point ({k0[2]:g}, {k0[3]:g}) lies outside "
                                    f"the {w}x{h} image")
-    return _simulate_run_jit(cfg, scene_key, noise_key)
+    # Numbers as arrays: filter_jit would otherwise compile once per value.
+    traced = jax.tree_util.tree_map(
+        lambda x: jnp.asarray(x) if isinstance(x, (int, float)) and not isinstance(x, bool) else x, cfg)
+    return _simulate_run_jit(traced, scene_key, noise_key)

@@ -99,3 +99,18 @@ def test_ramp_config_runs(tmp_path):
     d = np.load(out)
     np.testing.assert_allclose(d["intrinsics_true"][-1], [734, 724, 414, 314])
     np.testing.assert_allclose(d["intrinsics_true"][0], [710, 700, 390, 290])
+
+
+def test_option_tables_of_different_classes_are_different_pytrees():
+    """Two gain designs with the same fields must not share a tree definition: with
+    jax 0.10.2's ``register_dataclass`` they compared equal, and ``filter_jit`` then ran
+    the recommended gains with the compiled run of the diagonal ones (fx 496 px
+    instead of 704 px at 4 s of experiment 2, measured)."""
+    import jax
+
+    from camobs_jax._estimators import RecommendedGains, TunedDiagonalGains
+
+    a, b = RecommendedGains(), TunedDiagonalGains()
+    assert jax.tree_util.tree_structure(a) != jax.tree_util.tree_structure(b)
+    back = jax.tree_util.tree_unflatten(jax.tree_util.tree_structure(a), jax.tree_util.tree_leaves(a))
+    assert type(back) is RecommendedGains and back == a

@@ -4,6 +4,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 import camobs_jax as cj
 from camobs_jax._linear import calibrate_linear, filtered_regression, pair_indices
@@ -60,9 +61,13 @@ def test_roll_rate_is_used():
     np.testing.assert_allclose(np.asarray(res.intrinsics), PAPER_K, rtol=1e-5)
     np.testing.assert_allclose(np.asarray(res.roll_ratios), [PAPER_K[0] / PAPER_K[1], PAPER_K[1] / PAPER_K[0]],
                                rtol=1e-5)
-    # Dropping ωz (the pan-tilt regression of the paper) leaves a visible bias.
-    pan_tilt = calibrate_linear(tracks_from_arrays(t, om[:, :2], px, (780, 582)))
+    # Dropping ωz (the pan-tilt regression of the paper) leaves a visible bias, and
+    # the fit says so: the estimate does not explain the tracks.
+    pan_tilt = calibrate_linear(tracks_from_arrays(t, om[:, :2], px, (780, 582)), throw=False)
     assert np.max(np.abs(np.asarray(pan_tilt.intrinsics) / PAPER_K - 1)) > 1e-3
+    assert cj.result_name(pan_tilt.result) == "implausible"
+    with pytest.raises(cj.EstimationError, match="implausible"):
+        calibrate_linear(tracks_from_arrays(t, om[:, :2], px, (780, 582)))
 
 
 def test_vmap_matches_single_runs():

@@ -410,7 +410,7 @@ _EXPLICIT = {"camera": {"fx": 710.0, "fy": 700.0, "u0": 390.0, "v0": 290.0,
              "noise": {"kind": "paper"}, "observer": {"k_param": [2e-8, 1e-3, 1e-3, 2e-8, 1e-3, 1e-3],
                                                       "k_output": [20.0] * 6}}
 _LS = {"camera": {"fx": 710.0, "fy": 700.0, "u0": 390.0, "v0": 290.0}, "motion": {"duration": 1.5},
-       "scene": {"points": [list(p) for p in camobs_jax._paper.POINTS]}, "noise": {"kind": "step", "time": 1.0},
+       "scene": {"points": [list(p) for p in camobs_jax._paper.POINTS]}, "noise": {"kind": "step", "time": 1.0, "std": 0.3},
        "observer": {"kind": "filtered-ls"}}
 _TUNED = {"camera": {"fx": 710.0, "fy": 700.0, "u0": 390.0, "v0": 290.0},
           "motion": {"profile": "multisine", "duration": 1.5, "amplitude": [[0.07, 0.02], [0.1, 0.03]],
