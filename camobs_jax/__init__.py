@@ -93,8 +93,10 @@ from ._solvers import RK4 as RK4
 from ._batch import BatchResult as BatchResult
 from ._batch import ReprojectionModel as ReprojectionModel
 from ._batch import calibrate_batch as calibrate_batch
+from ._crlb import CRLBCurve as CRLBCurve
 from ._crlb import CRLBResult as CRLBResult
 from ._crlb import crlb as crlb
+from ._crlb import crlb_curve as crlb_curve
 from ._linear import LinearResult as LinearResult
 from ._linear import calibrate_linear as calibrate_linear
 

@@ -20,10 +20,12 @@ from __future__ import annotations
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 import optimistix as optx
 from jaxtyping import Array, ArrayLike, Bool, Float, Int
 
 from ._errors import CamobsInputError
+from ._gyro import GyroReprojectionModel, cct, eliminate, gyro_stream, stream_from_tracks
 from ._kinematics import quaternion_rate, rotation_from_quaternion
 from ._recording import Recording, is_traced
 
@@ -208,13 +210,13 @@ class ReprojectionModel(eqx.Module):
         return 2 * jnp.sum(self.mask)
 
 
-def initial_bearings(k: Float[ArrayLike, "4"], model: ReprojectionModel) -> Float[Array, "N 2"]:
+def initial_bearings(k: Float[ArrayLike, "4"], model: ReprojectionModel | GyroReprojectionModel) -> Float[Array, "N 2"]:
     """Normalised image coordinates of each track's first observation."""
     first = model.pixels[model.ref, jnp.arange(model.n_points)]
     return jnp.stack([(first[:, 0] - k[2]) / k[0], (first[:, 1] - k[3]) / k[1]], axis=-1)
 
 
-def rotation_guess(model: ReprojectionModel, image_size) -> Float[Array, "4"]:
+def rotation_guess(model: ReprojectionModel | GyroReprojectionModel, image_size) -> Float[Array, "4"]:
     """Closed-form start: (u0, v0) = image centre, and fx, fy from the first-order
     motion of eq 11, Δu ≈ fx ρy, Δv ≈ -fy ρx (ρ: the rotation vector of each track's
     relative rotation since its first frame), fitted by least squares over all
@@ -251,8 +253,16 @@ class BatchResult(eqx.Module):
     ``std`` its root diagonal; ``bearings`` (N, 2); ``gyro_bias`` (3,) (zeros when
     not estimated); ``full_covariance`` (P, P) over all parameters; ``residuals``
     (T, N, 2) observed - predicted (0 where missing); ``residual_rms`` and
-    ``noise_std`` (σ̂) in px; ``num_steps``; ``result`` (``optx.RESULTS``);
-    ``initial_intrinsics`` the start used."""
+    ``noise_std`` (the pixel σ used: σ̂, or the given ``pixel_std``) in px;
+    ``num_steps``; ``result`` (``optx.RESULTS``); ``initial_intrinsics`` the start used;
+    ``gyro_bias_std`` (3,) (0 where not estimated); ``time_offset`` δ (s) and
+    ``time_offset_std`` (0 when not estimated); ``gyro_std`` the gyro noise σ_g used
+    (rad/s per sample, given or estimated; 0 when the gyro is taken as exact);
+    ``gyro_rates`` (G, 3) the body rates at the gyro samples (estimated when the gyro
+    noise is modelled, else the readings minus the bias).
+
+    With a time offset, ``full_covariance`` is over [intrinsics, bearings, bias, δ];
+    with gyro noise it is the marginal over these, the gyro readings eliminated."""
 
     intrinsics: Float[Array, "4"]
     covariance: Float[Array, "4 4"]
@@ -266,6 +276,11 @@ class BatchResult(eqx.Module):
     num_steps: Int[Array, ""]
     result: optx.RESULTS
     initial_intrinsics: Float[Array, "4"]
+    gyro_bias_std: Float[Array, "3"] | None = None
+    time_offset: Float[Array, ""] | None = None
+    time_offset_std: Float[Array, ""] | None = None
+    gyro_std: Float[Array, ""] | None = None
+    gyro_rates: Float[Array, "G 3"] | None = None
 
     @property
     def successful(self) -> Bool[Array, "*batch"]:
@@ -294,8 +309,13 @@ def _residual_fn(z, args):
     return model.residuals(x0 + scale * z)
 
 
+def _bias_std(cov, first: int, n_bias: int):
+    d = jnp.sqrt(jnp.diag(cov))
+    return jnp.zeros(3, cov.dtype).at[:n_bias].set(d[first : first + n_bias])
+
+
 @eqx.filter_jit
-def _fit(model: ReprojectionModel, k0, image_size, max_steps: int, rtol: float, atol: float):
+def _fit(model: ReprojectionModel, k0, image_size, max_steps: int, rtol: float, atol: float, pixel_std=None):
     k_start = rotation_guess(model, image_size) if k0 is None else k0
     x0 = model.pack(k_start, initial_bearings(k_start, model))
     # Jacobi scaling: unit Jacobian columns at the start, so that LM's isotropic damping
@@ -310,44 +330,271 @@ def _fit(model: ReprojectionModel, k0, image_size, max_steps: int, rtol: float, 
     ssr = jnp.sum(r**2)
     m = model.n_observations
     dof = jnp.maximum(m - model.n_params, 1)
-    sigma2 = ssr / dof
+    sigma2 = ssr / dof if pixel_std is None else jnp.asarray(pixel_std, float) ** 2
     cov = gauss_newton_covariance(model.jacobian(x), sigma2)
     k, bearings, bias = model.unpack(x)
+    zero = jnp.zeros((), x.dtype)
     return BatchResult(
         intrinsics=k, covariance=cov[:4, :4], std=jnp.sqrt(jnp.diag(cov)[:4]), bearings=bearings,
         gyro_bias=bias, full_covariance=cov, residuals=r.reshape(model.pixels.shape),
         residual_rms=jnp.sqrt(ssr / jnp.maximum(m, 1)), noise_std=jnp.sqrt(sigma2),
         num_steps=sol.stats["num_steps"], result=sol.result, initial_intrinsics=k_start,
+        gyro_bias_std=_bias_std(cov, 4 + 2 * model.n_points, model.n_bias), time_offset=zero,
+        time_offset_std=zero, gyro_std=zero, gyro_rates=model.omega - bias[None, :],
     )
+
+
+# ---------------------------------------------------------------------------------
+# The fit with a gyro stream of its own: time offset, raw gyro, gyro noise
+
+
+def _jacobi_inverse(a):
+    d = jnp.sqrt(jnp.abs(jnp.diag(a)))
+    d = jnp.where(d > 0, d, 1.0)
+    chol = jax.scipy.linalg.cho_factor(a / (d[:, None] * d[None, :]))
+    inv = jax.scipy.linalg.cho_solve(chol, jnp.eye(a.shape[0], dtype=a.dtype))
+    return inv / (d[:, None] * d[None, :])
+
+
+def _jacobi_solve(a, b):
+    d = jnp.sqrt(jnp.abs(jnp.diag(a)))
+    d = jnp.where(d > 0, d, 1.0)
+    chol = jax.scipy.linalg.cho_factor(a / (d[:, None] * d[None, :]))
+    return jax.scipy.linalg.cho_solve(chol, b / d) / d
+
+
+class _LMState(eqx.Module):
+    x: Array
+    u: Array
+    lam: Array
+    cost: Array
+    steps: Array
+    done: Array
+    schur: Array
+    y_theta: Array
+    chol: Array
+
+
+def _lm(model, x, u, w, wg, noisy: bool, max_steps: int, tol: float = 1e-12, lam0: float = 1e-4):
+    """Levenberg-Marquardt on -log L (:mod:`camobs_jax._gyro`). Without gyro noise
+    over θ alone (u = the readings), damping λ·diag(H). With it over (θ, u): each step
+    eliminates u exactly (Schur complement, Woodbury form) and damps the reduced
+    system, S + λ·diag(S) (u is then solved given the θ step; its block is strongly
+    convex through the gyro term). It stops when the predicted decrease of the damped
+    Gauss-Newton model is below ``tol``·cost (a minimum to that accuracy). The state
+    keeps the last reduced system (S, Y_θ, K's factor) for the covariance."""
+    u_meas = model.measured_u()
+    p = x.shape[0]
+    floor = 0.5 * w * 1e-18 * model.n_observations
+
+    def cost_of(xx, uu):
+        r = model.residuals(xx, uu)
+        c = 0.5 * w * jnp.sum(r**2)
+        return c + 0.5 * wg * jnp.sum((u_meas - uu) ** 2) if noisy else c
+
+    def step(st: _LMState):
+        if noisy:
+            lin = model.linearize(st.x, st.u)
+            el = eliminate(lin, u_meas - st.u, w, wg, cc=cct(lin, u.size, model.band), band=model.band)
+            sch = el.schur
+            dx = _jacobi_solve(sch + st.lam * jnp.diag(jnp.diag(sch)), el.rhs)
+            du = (el.y[:, p] - el.y[:, :p] @ dx).reshape(st.u.shape)
+            predicted = dx @ el.grad + du.reshape(-1) @ el.grad_u
+            keep = (sch, el.y[:, :p], el.chol)
+        else:
+            jac = model.jacobian(st.x, st.u).reshape(-1, p)
+            e = model.residuals(st.x, st.u)
+            hess = w * jac.T @ jac
+            g = w * jac.T @ e
+            dg = jnp.diag(hess)
+            dx = _jacobi_solve(hess + st.lam * jnp.diag(dg + 1e-30 * jnp.max(dg)), g)
+            du = jnp.zeros_like(st.u)
+            predicted = dx @ g
+            keep = (hess, st.y_theta, st.chol)
+        xn, un = st.x + dx, st.u + du
+        cn = cost_of(xn, un)
+        ok = jnp.isfinite(cn) & (cn <= st.cost)
+        # A step rejected by rounding at the minimum ends the loop here instead of
+        # raising λ without end; ``floor`` is the cost of a 1e-9 px rms misfit (the
+        # round-off level of noise-free data).
+        done = (predicted <= tol * st.cost + floor) | (st.lam > 1e14)
+        return _LMState(jnp.where(ok, xn, st.x), jnp.where(ok, un, st.u),
+                        jnp.where(ok, jnp.maximum(st.lam / 5, 1e-12), st.lam * 8), jnp.where(ok, cn, st.cost),
+                        st.steps + 1, done, *keep)
+
+    n_k = 3 * (model.ts.shape[0] - 1) if noisy else 1
+    st = _LMState(x, u, jnp.asarray(lam0), cost_of(x, u), jnp.asarray(0), jnp.asarray(False),
+                  jnp.zeros((p, p), x.dtype), jnp.zeros((u.size if noisy else 1, p), x.dtype),
+                  jnp.zeros((n_k, n_k), x.dtype))
+    return jax.lax.while_loop(lambda s: (~s.done) & (s.steps < max_steps), step, st)
+
+
+def _covariance_pieces(st: _LMState, wg):
+    """From the last reduced system of an LM run: Cov_θθ = S⁻¹ and the gyro
+    redundancy r_g = wg·tr(Cov_uu), tr(Cov_uu) = tr(H_uu⁻¹) + tr(S⁻¹ Y_θᵀ Y_θ) (the
+    share of the gyro readings the fit has used)."""
+    cov = _jacobi_inverse(st.schur)
+    n_k = st.chol.shape[0]
+    linv = jax.scipy.linalg.solve_triangular(st.chol, jnp.eye(n_k, dtype=st.chol.dtype), lower=True)
+    tr_huu_inv = (st.u.size - n_k + jnp.sum(linv**2)) / wg
+    tr_cov_uu = tr_huu_inv + jnp.sum(cov * (st.y_theta.T @ st.y_theta))
+    return cov, wg * tr_cov_uu
+
+
+@eqx.filter_jit
+def _fit_general(model, k0, image_size, max_steps: int, pixel_std, gyro_std, noisy: bool,
+                 estimate_gyro_std: bool, outer_steps: int):
+    k_start = rotation_guess(model, image_size) if k0 is None else k0
+    x = model.pack(k_start, initial_bearings(k_start, model))
+    m_obs = model.n_observations
+    u = model.measured_u()
+    # θ with the gyro as exact: the whole fit without gyro noise, the start with it.
+    st = _lm(model, x, u, 1.0, 1.0, False, max_steps, 1e-14, 1e-3)
+    x, steps, conv = st.x, st.steps, st.done
+    r = model.residuals(x)
+    sigma2 = (jnp.sum(r**2) / jnp.maximum(m_obs - model.n_params, 1) if pixel_std is None
+              else jnp.asarray(pixel_std, float) ** 2)
+    if not noisy:
+        cov = gauss_newton_covariance(model.jacobian(x).reshape(-1, x.shape[0]), sigma2)
+        sg2 = jnp.zeros((), x.dtype)
+    else:
+        sg2 = jnp.asarray(gyro_std, float) ** 2
+        n_u, n_p = u.size, x.shape[0]
+        # Variance components (Helmert / Förstner): fit at (σ², σ_g²), then set each to
+        # SSR/(m - r) of its group (r its redundancy share), ``outer_steps`` times; the
+        # result is that of the last fit, its covariance at the weights it used.
+        n_outer = outer_steps if (pixel_std is None or estimate_gyro_std) else 1
+
+        def outer(carry, _):
+            x, u, sigma2, sg2, steps, _, _, _ = carry
+            st = _lm(model, x, u, 1.0 / sigma2, 1.0 / sg2, True, max_steps)
+            cov, r_g = _covariance_pieces(st, 1.0 / sg2)
+            ssr_p = jnp.sum(model.residuals(st.x, st.u) ** 2)
+            ssr_g = jnp.sum((model.measured_u() - st.u) ** 2)
+            s2 = ssr_p / jnp.maximum(m_obs - (n_p + n_u - r_g), 1.0) if pixel_std is None else sigma2
+            g2 = ssr_g / jnp.maximum(n_u - r_g, 1.0) if estimate_gyro_std else sg2
+            return (st.x, st.u, s2, g2, steps + st.steps, st.done, cov, (sigma2, sg2)), None
+
+        p = model.n_params
+        carry = (x, u, sigma2, sg2, steps, conv, jnp.zeros((p, p), x.dtype), (sigma2, sg2))
+        carry, _ = jax.lax.scan(outer, carry, None, length=n_outer)
+        x, u, _, _, steps, conv, cov, (sigma2, sg2) = carry
+        r = model.residuals(x, u)
+    result = optx.RESULTS.where(conv & jnp.all(jnp.isfinite(x)), optx.RESULTS.successful,
+                                optx.RESULTS.nonlinear_max_steps_reached)
+    ssr = jnp.sum(r**2)
+    k, ab, bias, offset = model.unpack(x)
+    n = model.n_points
+    zero = jnp.zeros((), x.dtype)
+    return BatchResult(
+        intrinsics=k, covariance=cov[:4, :4], std=jnp.sqrt(jnp.diag(cov)[:4]),
+        bearings=model.bearings_at_reference(x, u), gyro_bias=bias, full_covariance=cov,
+        residuals=r.reshape(model.pixels.shape), residual_rms=jnp.sqrt(ssr / jnp.maximum(m_obs, 1)),
+        noise_std=jnp.sqrt(sigma2), num_steps=steps, result=result, initial_intrinsics=k_start,
+        gyro_bias_std=_bias_std(cov, 4 + 2 * n, model.n_bias), time_offset=offset,
+        time_offset_std=jnp.sqrt(cov[-1, -1]) if model.estimate_offset else zero, gyro_std=jnp.sqrt(sg2),
+        gyro_rates=model.body_rates(u, bias),
+    )
+
+
+@eqx.filter_jit
+def _build_general(tracks: Recording, stream, n_bias: int, estimate_offset: bool, substeps, offset0):
+    return GyroReprojectionModel.build(tracks.ts, tracks.pixels, tracks.mask, stream, n_bias=n_bias,
+                                       estimate_offset=estimate_offset, substeps=substeps, offset0=offset0)
+
+
+def _check_number(name, value, *, allow_zero: bool = False):
+    """A host-side scalar must be finite and > 0 (or >= 0); traced values pass."""
+    if value is None or is_traced(value):
+        return
+    try:
+        v = np.asarray(value, float)
+    except (TypeError, ValueError):
+        v = np.asarray(np.nan)
+    if v.shape != () or not np.isfinite(v) or v < 0 or (v == 0 and not allow_zero):
+        raise CamobsInputError(f"{name} must be a number {'>=' if allow_zero else '>'} 0, got {value!r}")
 
 
 def calibrate_batch(
     tracks: Recording,
     *,
     estimate_gyro_bias: bool = False,
-    initial_intrinsics: Float[ArrayLike, "4"] | None = None,
-    substeps: int = DEFAULT_SUBSTEPS,
+    initial_intrinsics: Float[ArrayLike, "4"] | list[float] | None = None,
+    substeps: int | None = None,
     max_steps: int = 200,
     rtol: float = 1e-10,
     atol: float = 1e-10,
+    pixel_std: float | Float[ArrayLike, ""] | None = None,
+    gyro_std: float | Float[ArrayLike, ""] | str | None = None,
+    estimate_time_offset: bool = False,
+    initial_time_offset: float | Float[ArrayLike, ""] = 0.0,
+    gyro_t: ArrayLike | list | None = None,
+    gyro: ArrayLike | list | None = None,
+    variance_steps: int = 3,
 ) -> BatchResult:
-    """Maximum-likelihood intrinsics from tracks and gyro by Levenberg-Marquardt on
-    the reprojection error (module docstring for the model).
+    r"""Maximum-likelihood intrinsics from tracks and gyro by Levenberg-Marquardt on
+    the reprojection error (module docstring, and :mod:`camobs_jax._gyro` for the
+    time offset, raw gyro and gyro noise).
 
-    ``estimate_gyro_bias`` adds a constant gyro bias (bx, by, and bz when the tracks
-    carry ωz) to the unknowns. ``initial_intrinsics`` defaults to
-    :func:`rotation_guess` (image centre, first-order focal lengths): no prior
-    knowledge is needed. Jit- and vmap-friendly: ``eqx.filter_vmap(calibrate_batch)``
-    over stacked :class:`Recording` works (shapes, hence N, fixed); success is
-    ``result.successful``."""
-    if substeps < 1:
-        raise CamobsInputError(f"substeps must be >= 1, got {substeps}")
-    n_bias = (3 if tracks.has_omega_z else 2) if estimate_gyro_bias else 0
-    model = _build_model(tracks, n_bias, substeps)
+    - ``estimate_gyro_bias`` adds a constant gyro bias (bx, by, and bz when the gyro
+      measures ωz) to the unknowns.
+    - ``initial_intrinsics`` defaults to :func:`rotation_guess` (image centre,
+      first-order focal lengths): no prior knowledge is needed.
+    - ``pixel_std`` σ (px): given, or (None) estimated from the residuals,
+      σ̂² = SSR/(2·observed - P) with an exact gyro, and by variance components with
+      gyro noise (below).
+    - ``gyro_std`` σ_g (rad/s, per sample and measured axis): None (or 0) takes the
+      integrated gyro as exact (the fit of earlier versions); a value > 0 models white
+      gyro noise: the noise-free readings u_j become nuisance parameters tied to the
+      readings by (ω̃_j - u_j)/σ_g, and the fit minimises
+      :math:`\sum \|p^{obs} - p(\theta, u)\|^2/(2\sigma^2) + \sum_j \|\tilde\omega_j - u_j\|^2/(2\sigma_g^2)`,
+      each step with u eliminated exactly (cost of one 3(T-1) Cholesky, whatever the
+      gyro rate). ``"estimate"`` also estimates σ_g. Estimated σ and σ_g come from
+      ``variance_steps`` rounds of Helmert variance-component estimation,
+      σ̂² = SSR_p/(m_p - r_p), σ̂_g² = SSR_g/(m_g - r_g), with the redundancy shares
+      r_g = tr(H⁻¹ H_g), r_p = P + cG - r_g. ``std`` is the root diagonal of the
+      Schur complement's inverse, so it counts both noise sources.
+    - ``estimate_time_offset``: a constant camera-gyro clock offset δ (frame k was
+      exposed at t_k + δ on the gyro clock), started at ``initial_time_offset``.
+    - ``gyro_t`` (G,), ``gyro`` (G, 2) or (G, 3): a raw gyro stream at its own rate on
+      the gyro clock (e.g. 200 Hz), used instead of the tracks' frame-rate ``omega``.
+      It must cover the frames.
+
+    Jit- and vmap-friendly: ``eqx.filter_vmap(calibrate_batch)`` over stacked
+    :class:`Recording` works (shapes, hence N, fixed), with any of the options (bind
+    them with a lambda); success is ``result.successful``. Bad options raise
+    :class:`CamobsInputError`."""
+    if substeps is not None and (not isinstance(substeps, int) or substeps < 1):
+        raise CamobsInputError(f"substeps must be an integer >= 1, got {substeps!r}")
     k0 = None if initial_intrinsics is None else jnp.asarray(initial_intrinsics, float)
     if k0 is not None and not is_traced(k0) and k0.shape != (4,):
         raise CamobsInputError(f"initial_intrinsics must be [fx, fy, u0, v0], got shape {k0.shape}")
-    return _fit(model, k0, tracks.image_size, max_steps, rtol, atol)
+    _check_number("pixel_std", pixel_std)
+    estimate_gyro_std = isinstance(gyro_std, str)
+    if estimate_gyro_std and gyro_std != "estimate":
+        raise CamobsInputError(f"gyro_std must be a number >= 0, None or 'estimate', got {gyro_std!r}")
+    if not estimate_gyro_std:
+        _check_number("gyro_std", gyro_std, allow_zero=True)
+    if not is_traced(initial_time_offset):
+        d = np.asarray(initial_time_offset, float)
+        if d.shape != () or not np.isfinite(d):
+            raise CamobsInputError(f"initial_time_offset must be a finite number (s), got {initial_time_offset!r}")
+    if (gyro_t is None) != (gyro is None):
+        raise CamobsInputError("a raw gyro stream needs both gyro_t and gyro")
+    if not isinstance(variance_steps, int) or variance_steps < 1:
+        raise CamobsInputError(f"variance_steps must be an integer >= 1, got {variance_steps!r}")
+    noisy = estimate_gyro_std or not (gyro_std is None or (not is_traced(gyro_std) and float(gyro_std) == 0.0))
+    offset_given = is_traced(initial_time_offset) or float(initial_time_offset) != 0.0
+    if not (noisy or estimate_time_offset or gyro_t is not None or offset_given):
+        n_bias = (3 if tracks.has_omega_z else 2) if estimate_gyro_bias else 0
+        model = _build_model(tracks, n_bias, DEFAULT_SUBSTEPS if substeps is None else substeps)
+        return _fit(model, k0, tracks.image_size, max_steps, rtol, atol, pixel_std)
+    stream = stream_from_tracks(tracks) if gyro_t is None else gyro_stream(gyro_t, gyro, tracks.ts)
+    n_bias = stream.n_axes if estimate_gyro_bias else 0
+    model = _build_general(tracks, stream, n_bias, estimate_time_offset, substeps, initial_time_offset)
+    sg0 = 1e-3 if estimate_gyro_std else (gyro_std if noisy else 0.0)
+    return _fit_general(model, k0, tracks.image_size, max_steps, pixel_std, sg0, noisy, estimate_gyro_std,
+                        variance_steps)
 
 
 def result_name(result) -> str:

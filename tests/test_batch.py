@@ -83,15 +83,32 @@ def test_hard_scene_with_dropouts_noise_free_and_noisy():
     assert bool(res.successful) and 0.4 < float(res.noise_std) < 0.6
     assert np.all(np.abs(np.asarray(res.intrinsics) - HARD_K) < 4 * np.asarray(res.std))
 
-    # Add gyro noise 1e-3 rad/s per sample: the model takes ω as exact, so the error
-    # exceeds the reported std (measured ~3-6 px here), but the fit still converges and
-    # fx, fy stay within 0.5 %.
+    # Add gyro noise 1e-3 rad/s per sample: taken as exact, the error exceeds the
+    # reported std (measured ~3-6 px here), but the fit still converges and fx, fy
+    # stay within 0.5 %.
     t, om, px = scene_arrays(pts, HARD_K, HARD_SIZE, duration=5.0, key=3, pixel_std=0.5, gyro_std=1e-3)
     tracks = tracks_from_arrays(t, om[:, :2], hard_dropouts(px, t), HARD_SIZE)
     res = calibrate_batch(tracks)
     assert bool(res.successful)
     np.testing.assert_allclose(np.asarray(res.intrinsics[:2]), HARD_K[:2], rtol=0.005)
     np.testing.assert_allclose(np.asarray(res.intrinsics[2:]), HARD_K[2:], atol=10.0)
+
+
+@pytest.mark.slow
+def test_hard_scene_gyro_noise_modelled():
+    """The noisy hard scene above with the gyro noise modelled (gyro_std): every error
+    within 3 of its reported std (taken as exact, fx was 8.5 and v0 5.7 std off), the
+    std now larger than that of the exact-gyro fit, and σ still estimated."""
+    pts = hard_points()
+    t, om, px = scene_arrays(pts, HARD_K, HARD_SIZE, duration=5.0, key=3, pixel_std=0.5, gyro_std=1e-3)
+    tracks = tracks_from_arrays(t, om[:, :2], hard_dropouts(px, t), HARD_SIZE)
+    res = calibrate_batch(tracks)
+    modelled = calibrate_batch(tracks, gyro_std=1e-3)
+    assert bool(modelled.successful)
+    err = np.abs(np.asarray(modelled.intrinsics) - HARD_K)
+    assert np.all(err < 3 * np.asarray(modelled.std)), (err, np.asarray(modelled.std))
+    assert np.any(np.abs(np.asarray(res.intrinsics) - HARD_K) > 5 * np.asarray(res.std))
+    assert np.all(np.asarray(modelled.std) > np.asarray(res.std)) and 0.4 < float(modelled.noise_std) < 0.6
 
 
 def test_gyro_bias(paper_truth):

@@ -1,0 +1,613 @@
+r"""Reprojection with a gyro stream of its own: time offset, bias and gyro noise.
+
+This is the measurement model of :mod:`camobs_jax._batch` generalised in three ways,
+shared by the batch fit (:func:`calibrate_batch`) and the bound (:func:`crlb`).
+
+**Gyro stream.** Samples :math:`\tilde\omega_j` at times :math:`s_j` (j = 0..G-1) on
+the gyro clock, at any rate (the frame times themselves, or e.g. 200 Hz). Only the
+measured axes (c = 2: ωx, ωy of a pan-tilt unit, ωz ≡ 0; or c = 3) carry noise and bias.
+
+**Time offset.** Frame k was exposed at :math:`t_k + \delta` on the gyro clock. Its
+camera rotation is :math:`Q_k = Q(t_k + \delta)`, with :math:`Q' = -[\omega]_\times Q`
+and :math:`Q_0 = I` (the world frame is the camera at the first frame). Over each
+frame interval it is integrated by RK4 (``substeps`` steps) on rates interpolated at
+the stage times :math:`\tau = t_k + \delta + j h_k / (2S)` by the Lagrange polynomial
+through the ``STENCIL`` = 6 samples around τ (three on each side; one-sided at the
+ends, which extrapolates when |δ| pushes a frame past the stream). Interval k then
+reads only the samples of a window :math:`[w_k, w_k + W)`.
+
+**Bias and gyro noise.** The gyro reads :math:`\tilde\omega_j = u_j + n_j`,
+:math:`n_j \sim N(0, \sigma_g^2 I_c)` white, where :math:`u_j = \omega(s_j) + b` is the
+noise-free reading and b a constant bias. The rotations are built from the body rates
+:math:`u_j - b`. With the gyro taken as exact (σ_g = 0) :math:`u = \tilde\omega`; with
+gyro noise the :math:`u_j` are nuisance parameters, tied to the samples by the
+residuals :math:`(\tilde\omega_j - u_j)/\sigma_g`.
+
+**Pixels (eq 6).** Each track n is a static world direction :math:`d_n`, charted by
+its normalised coordinates at its first observed frame :math:`r_n` under fixed chart
+rotations :math:`\bar Q` (those of the starting point):
+:math:`d_n = \bar Q_{r_n}^\top [a_n, b_n, 1]^\top`, and
+:math:`p_{kn} = \pi(A\, Q_k d_n)`, :math:`\pi(m) = (m_x/m_z, m_y/m_z)`. Any fixed chart
+gives the same bound on the intrinsics.
+
+**Likelihood.** With white pixel noise σ on every observed coordinate,
+
+.. math:: -\log L = \tfrac{1}{2\sigma^2}\sum_{k,n\ \mathrm{observed}} \|p^{obs}_{kn} - p_{kn}(\theta, u)\|^2
+          + \tfrac{1}{2\sigma_g^2}\sum_j \|\tilde\omega_j - u_j\|^2,
+
+θ = (fx, fy, u0, v0, a_1, b_1, …, a_N, b_N, [b], [δ]).
+
+**Structure.** A right perturbation :math:`\Phi_i \to \Phi_i(I + [\xi_i]_\times)` of the
+rotation increment of interval i moves every later frame by
+:math:`Q_k \to Q_k (I + [\psi_k]_\times)` with :math:`\psi_k = \sum_{i<k} Q_i^\top \xi_i`,
+and :math:`\xi_i = L_i\,\delta u_{[w_i, w_i+W)}` depends on the window only. So
+:math:`\partial p_k / \partial u = A_k C_k` with :math:`A_k = \partial p_k/\partial\psi_k`
+(2N×3) and :math:`C_k = \sum_{i<k} M_i`, :math:`M_i = Q_i^\top L_i` (3 × cW, banded).
+The Gauss-Newton matrix over u is :math:`H_{uu} = \sigma^{-2} C^\top B C + \sigma_g^{-2} I`,
+:math:`B = \mathrm{blockdiag}(A_k^\top A_k)`, and it is never formed: by Woodbury,
+
+.. math:: H_{uu}^{-1} = \sigma_g^2 \left[I - \rho\, C^\top B^{1/2} K^{-1} B^{1/2} C\right],
+          \quad K = I + \rho\, B^{1/2} C C^\top B^{1/2},\quad \rho = \sigma_g^2/\sigma^2,
+
+where :math:`CC^\top` (3(T-1) square) is the double cumulative sum of the banded
+:math:`M_i M_j^\top`. The cost of a solve is that of one 3(T-1) Cholesky factorisation,
+whatever the gyro rate, and the nuisance is eliminated exactly (Schur complement) onto
+θ."""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Bool, Float, Int
+
+from ._errors import CamobsInputError
+from ._recording import Recording, is_traced
+from ._kinematics import rotation_from_quaternion
+
+STENCIL = 6
+
+
+# ---------------------------------------------------------------------------------
+# The gyro stream
+
+
+class GyroStream(eqx.Module):
+    """Gyro samples ``omega`` (G, 3) rad/s at times ``t`` (G,) s on the gyro clock;
+    ``n_axes`` = c, the measured axes (2: ωz ≡ 0 is known, not measured; or 3)."""
+
+    t: Float[Array, " G"]
+    omega: Float[Array, "G 3"]
+    n_axes: int = eqx.field(static=True, default=2)
+
+    @property
+    def n_samples(self) -> int:
+        return self.t.shape[-1]
+
+
+def stream_from_tracks(tracks: Recording) -> GyroStream:
+    """The gyro samples carried by the recording at the frame times (``omega``)."""
+    return GyroStream(tracks.ts, tracks.omega, 3 if tracks.has_omega_z else 2)
+
+
+def gyro_stream(gyro_t, gyro, ts=None) -> GyroStream:
+    """A validated raw gyro stream: ``gyro_t`` (G,) strictly increasing s, ``gyro``
+    (G, 2) (ωx, ωy; ωz ≡ 0) or (G, 3), finite; with ``ts`` the frame times, the stream
+    must cover them. Raises :class:`CamobsInputError` naming the problem."""
+    if is_traced(gyro_t, gyro):
+        gyro_t, gyro = jnp.asarray(gyro_t, float), jnp.asarray(gyro, float)
+        n_axes = gyro.shape[-1]
+        if n_axes == 2:
+            gyro = jnp.concatenate([gyro, jnp.zeros_like(gyro[..., :1])], axis=-1)
+        return GyroStream(gyro_t, gyro, n_axes)
+    try:
+        gt = np.asarray(gyro_t, float)
+        g = np.asarray(gyro, float)
+    except (TypeError, ValueError) as err:
+        raise CamobsInputError(f"gyro_t and gyro must be numeric arrays ({err})") from err
+    if gt.ndim != 1:
+        raise CamobsInputError(f"gyro_t must be 1-D (G,), got shape {gt.shape}")
+    if g.ndim != 2 or g.shape[0] != gt.shape[0] or g.shape[1] not in (2, 3):
+        raise CamobsInputError(f"gyro must have shape (G={gt.shape[0]}, 2) or (G={gt.shape[0]}, 3), got {g.shape}")
+    if gt.shape[0] < STENCIL:
+        raise CamobsInputError(f"too few gyro samples: {gt.shape[0]}, need at least {STENCIL}")
+    if not np.all(np.isfinite(gt)):
+        raise CamobsInputError(f"gyro_t is not finite at sample {int(np.nonzero(~np.isfinite(gt))[0][0])}")
+    if not np.all(np.isfinite(g)):
+        raise CamobsInputError(f"gyro is not finite at sample {int(np.nonzero(~np.all(np.isfinite(g), 1))[0][0])}")
+    dt = np.diff(gt)
+    if np.any(dt <= 0):
+        j = int(np.nonzero(dt <= 0)[0][0]) + 1
+        raise CamobsInputError(
+            f"gyro_t is not strictly increasing: gyro_t[{j}] = {gt[j]:g} s follows gyro_t[{j - 1}] = {gt[j - 1]:g} s")
+    if ts is not None and not is_traced(ts):
+        ts = np.asarray(ts, float)
+        if gt[0] > ts[0] + 1e-9 or gt[-1] < ts[-1] - 1e-9:
+            raise CamobsInputError(
+                f"the gyro log (t = {gt[0]:g}..{gt[-1]:g} s) does not cover the frames (t = {ts[0]:g}..{ts[-1]:g} s)")
+    n_axes = g.shape[1]
+    if n_axes == 2:
+        g = np.concatenate([g, np.zeros((g.shape[0], 1))], axis=1)
+    return GyroStream(jnp.asarray(gt), jnp.asarray(g), n_axes)
+
+
+def window_size(n_frames: int, n_samples: int) -> int:
+    """Static width W of the sample window one frame interval reads (from shapes: the
+    stencil plus twice the mean samples per interval, plus one)."""
+    per = math.ceil(n_samples / max(n_frames - 1, 1))
+    return min(n_samples, STENCIL + 2 * per + 1)
+
+
+def band_width(n_frames: int, n_samples: int, window: int) -> int:
+    """Static number D of later intervals whose windows can overlap an interval's."""
+    return max(1, min(n_frames - 2, math.ceil(window * (n_frames - 1) / n_samples) + 3))
+
+
+def default_substeps(n_frames: int, n_samples: int) -> int:
+    """RK4 steps per frame interval: 2, or enough that the stage points are no
+    sparser than the gyro samples."""
+    return max(2, math.ceil(n_samples / max(n_frames - 1, 1) / 2))
+
+
+# ---------------------------------------------------------------------------------
+# Rotations
+
+
+def _lagrange(nodes, t):
+    """Weights (S,) of the Lagrange polynomial through ``nodes`` (S,) at ``t``."""
+    size = nodes.shape[0]
+    cols = []
+    for i in range(size):
+        w = jnp.ones_like(t)
+        for m in range(size):
+            if m != i:
+                w = w * (t - nodes[m]) / (nodes[i] - nodes[m])
+        cols.append(w)
+    return jnp.stack(cols)
+
+
+def stage_weights(ts, gt, delta, substeps: int, window: int):
+    """For each frame interval: the window start ``w0`` (T-1,) and the weights
+    (T-1, 2S+1, W) that give the rates at its RK4 stage times t_k + δ + j h_k/(2S)
+    from the window's samples. Differentiable in δ."""
+    n_s = gt.shape[0]
+    size = min(STENCIL, n_s)
+    frac = jnp.arange(2 * substeps + 1) / (2 * substeps)
+    tau = ts[:-1, None] + delta + (ts[1:] - ts[:-1])[:, None] * frac[None, :]
+    ss = jnp.searchsorted(gt, tau, side="right")
+    st = jnp.clip(ss - size // 2, 0, n_s - size)
+    nodes = gt[st[..., None] + jnp.arange(size)[None, None, :]]
+    lw = jax.vmap(jax.vmap(_lagrange))(nodes, tau)  # (T-1, 2S+1, size)
+    w0 = jnp.clip(st[:, 0], 0, n_s - window)
+    off = st - w0[:, None]
+    onehot = (off[..., None, None] + jnp.arange(size)[None, None, :, None]) == jnp.arange(window)[None, None, None, :]  # (T-1,2S+1,size,W)
+    wts = jnp.einsum("kjs,kjsw->kjw", lw, onehot.astype(lw.dtype))
+    return w0, wts
+
+
+# q̇ = ½ (0, -ω) ⊗ q = A(ω) q with A(ω) = -½ Σ_a ω_a E_a (left multiplication by a
+# pure quaternion, the convention of ``quaternion_rate``).
+_E = np.zeros((3, 4, 4))
+for _a, _entries in enumerate((((0, 1, -1), (1, 0, 1), (2, 3, -1), (3, 2, 1)),
+                               ((0, 2, -1), (1, 3, 1), (2, 0, 1), (3, 1, -1)),
+                               ((0, 3, -1), (1, 2, -1), (2, 1, 1), (3, 0, 1)))):
+    for _i, _j, _v in _entries:
+        _E[_a, _i, _j] = _v
+
+
+def interval_increment(stage: Float[Array, "R 3"], h) -> Float[Array, "4"]:
+    """Quaternion of one interval's rotation increment from its stage rates: RK4 with
+    S steps of length h on the linear ODE q̇ = A(ω) q from q = 1 (as the batch fit's
+    quaternion RK4, normalised). Each RK4 step of a linear ODE is a 4×4 matrix,
+    R = I + h/6 (A₀ + 2A_m P₁ + 2A_m P₂ + A₁ P₃), P₁ = I + h/2 A₀, P₂ = I + h/2 A_m P₁,
+    P₃ = I + h A_m P₂, so the increment is their product applied to q = 1."""
+    substeps = (stage.shape[0] - 1) // 2
+    # 4×4 products as multiply-sums: batched dots of this shape under vmap and jacfwd
+    # crash XLA's CPU algebraic simplifier (jaxlib 0.10.2), and they are tiny anyway.
+    amat = -0.5 * jnp.sum(stage[:, :, None, None] * jnp.asarray(_E, stage.dtype)[None], axis=1)  # (2S+1, 4, 4)
+    a0, am, a1 = amat[0:-1:2], amat[1::2], amat[2::2]  # (S, 4, 4) each
+    eye = jnp.eye(4, dtype=stage.dtype)[None]
+    p1 = eye + 0.5 * h * a0
+    p2 = eye + 0.5 * h * _mm4(am, p1)
+    p3 = eye + h * _mm4(am, p2)
+    steps = eye + h / 6 * (a0 + 2 * _mm4(am, p1) + 2 * _mm4(am, p2) + _mm4(a1, p3))  # (S, 4, 4)
+    q = steps[0][:, 0]
+    for j in range(1, substeps):
+        q = jnp.sum(steps[j] * q[None, :], axis=-1)
+    return q / jnp.sqrt(jnp.sum(q**2))
+
+
+def _mm4(a, b):
+    return jnp.sum(a[..., :, :, None] * b[..., None, :, :], axis=-2)
+
+
+def _quat_mul(p, q):
+    pw, px, py, pz = p[0], p[1], p[2], p[3]
+    qw, qx, qy, qz = q[0], q[1], q[2], q[3]
+    return jnp.stack([
+        pw * qw - px * qx - py * qy - pz * qz,
+        pw * qx + px * qw + py * qz - pz * qy,
+        pw * qy - px * qz + py * qw + pz * qx,
+        pw * qz + px * qy - py * qx + pz * qw,
+    ])
+
+
+def chain(phis: Float[Array, "I 4"]) -> Float[Array, "T 3 3"]:
+    """Q_0 = I, Q_{k+1} = Φ_k Q_k."""
+    q0 = jnp.array([1.0, 0.0, 0.0, 0.0], dtype=phis.dtype)
+
+    def step(q, phi):
+        q = _quat_mul(phi, q)
+        return q, q
+
+    _, qs = jax.lax.scan(step, q0, phis)
+    return jax.vmap(rotation_from_quaternion)(jnp.concatenate([q0[None], qs]))
+
+
+# ---------------------------------------------------------------------------------
+# The model
+
+
+class Linearization(NamedTuple):
+    """The model's pieces at a point (see the module docstring): ``e`` (T, N, 2)
+    observed - predicted (0 where missing), ``jac`` (T, N, 2, P) ∂p/∂θ, ``a`` (T, N, 2, 3)
+    ∂p_k/∂ψ_k, ``m`` (T-1, 3, W·c) M_i, ``col`` (T-1, W·c) the u index of each column of
+    M_i (u flattened sample-major), ``rotations`` (T, 3, 3)."""
+
+    e: Float[Array, "T N 2"]
+    jac: Float[Array, "T N 2 P"]
+    a: Float[Array, "T N 2 3"]
+    m: Float[Array, "I 3 WC"]
+    col: Int[Array, "I WC"]
+    rotations: Float[Array, "T 3 3"]
+
+
+class GyroReprojectionModel(eqx.Module):
+    """The measurement model of the module docstring. Parameters
+    ``x = [fx, fy, u0, v0, a_1, b_1, ..., a_N, b_N, bias (n_bias), δ (if
+    estimate_offset)]``; the noise-free gyro readings ``u`` (G, c) are separate."""
+
+    ts: Float[Array, " T"]
+    pixels: Float[Array, "T N 2"]
+    mask: Bool[Array, "T N"]
+    ref: Int[Array, " N"]
+    gyro: GyroStream
+    chart: Float[Array, "N 3 3"]
+    rotations0: Float[Array, "T 3 3"]
+    offset0: Float[Array, ""]
+    n_bias: int = eqx.field(static=True)
+    estimate_offset: bool = eqx.field(static=True)
+    substeps: int = eqx.field(static=True)
+    window: int = eqx.field(static=True)
+    band: int = eqx.field(static=True)
+
+    @classmethod
+    def build(cls, ts, pixels, mask, gyro: GyroStream, *, n_bias: int = 0, estimate_offset: bool = False,
+              substeps: int | None = None, offset0=0.0, bias0=None):
+        """Chart rotations (and ``rotations0``) at u = the gyro readings, bias
+        ``bias0`` (default 0) and offset ``offset0``."""
+        n_t, n_s = ts.shape[-1], gyro.t.shape[-1]
+        window = window_size(n_t, n_s)
+        band = band_width(n_t, n_s, window)
+        s = default_substeps(n_t, n_s) if substeps is None else int(substeps)
+        ref = jnp.argmax(mask, axis=0)
+        offset0 = jnp.asarray(offset0, float)
+        self = cls(ts, pixels, mask, ref, gyro, jnp.zeros((pixels.shape[-2], 3, 3)), jnp.zeros((n_t, 3, 3)),
+                   offset0, n_bias, estimate_offset, s, window, band)
+        bias = jnp.zeros(3) if bias0 is None else jnp.zeros(3).at[:3].set(jnp.asarray(bias0, float)[:3])
+        rot = self.rotations(self.measured_u(), bias, offset0)
+        return eqx.tree_at(lambda mm: (mm.chart, mm.rotations0), self, (rot[ref], rot))
+
+    # -- sizes and packing ---------------------------------------------------------
+    @property
+    def n_points(self) -> int:
+        return self.pixels.shape[-2]
+
+    @property
+    def n_axes(self) -> int:
+        return self.gyro.n_axes
+
+    @property
+    def n_params(self) -> int:
+        return 4 + 2 * self.n_points + self.n_bias + int(self.estimate_offset)
+
+    @property
+    def n_nuisance(self) -> int:
+        return self.gyro.n_samples * self.n_axes
+
+    @property
+    def n_observations(self) -> Int[Array, ""]:
+        return 2 * jnp.sum(self.mask)
+
+    def pack(self, k, bearings, bias=None, offset=None) -> Float[Array, " P"]:
+        parts = [jnp.asarray(k, float), jnp.asarray(bearings, float).reshape(-1)]
+        if self.n_bias:
+            parts.append(jnp.zeros(self.n_bias) if bias is None else jnp.asarray(bias, float)[: self.n_bias])
+        if self.estimate_offset:
+            parts.append(jnp.reshape(self.offset0 if offset is None else jnp.asarray(offset, float), (1,)))
+        return jnp.concatenate(parts)
+
+    def unpack(self, x):
+        """``(k (4,), bearings (N, 2), bias (3,), offset ())``."""
+        n = self.n_points
+        k, ab = x[:4], x[4 : 4 + 2 * n].reshape(n, 2)
+        bias = jnp.zeros(3, x.dtype).at[: self.n_bias].set(x[4 + 2 * n : 4 + 2 * n + self.n_bias])
+        offset = x[-1] if self.estimate_offset else self.offset0
+        return k, ab, bias, offset
+
+    def measured_u(self) -> Float[Array, "G c"]:
+        return self.gyro.omega[:, : self.n_axes]
+
+    # -- the model -----------------------------------------------------------------
+    def body_rates(self, u, bias) -> Float[Array, "G 3"]:
+        """ω at the samples: u - b on the measured axes, the stream's ωz otherwise."""
+        rates = u - bias[None, : self.n_axes]
+        if self.n_axes == 2:
+            rates = jnp.concatenate([rates, self.gyro.omega[:, 2:]], axis=-1)
+        return rates
+
+    def stage(self, offset):
+        return stage_weights(self.ts, self.gyro.t, offset, self.substeps, self.window)
+
+    def increments(self, rates, offset):
+        w0, wts = self.stage(offset)
+        win = rates[w0[:, None] + jnp.arange(self.window)[None, :]]
+        stage = jnp.einsum("kjw,kwa->kja", wts, win)
+        h = (self.ts[1:] - self.ts[:-1]) / self.substeps
+        return jax.vmap(interval_increment)(stage, h), stage, h, w0, wts
+
+    def rotations(self, u, bias, offset) -> Float[Array, "T 3 3"]:
+        phis = self.increments(self.body_rates(u, bias), offset)[0]
+        return chain(phis)
+
+    def directions(self, ab) -> Float[Array, "N 3"]:
+        m0 = jnp.concatenate([ab, jnp.ones_like(ab[:, :1])], axis=1)
+        return jnp.einsum("nji,nj->ni", self.chart, m0)
+
+    def predict(self, x, u=None) -> Float[Array, "T N 2"]:
+        k, ab, bias, offset = self.unpack(x)
+        u = self.measured_u() if u is None else u
+        rot = self.rotations(u, bias, offset)
+        return _project(k, rot, self.directions(ab))
+
+    def _split(self, x):
+        g = 4 + 2 * self.n_points
+        return x[:g], x[g:]
+
+    def _predict_parts(self, geom, rest, u):
+        return self.predict(jnp.concatenate([geom, rest]), u)
+
+    def jacobian(self, x, u=None, rotations=None) -> Float[Array, "T N 2 P"]:
+        """∂p/∂x, 0 where missing: the geometric columns (k, bearings) with the
+        rotations held, the bias and offset columns through the rotation chain (so
+        that only those few tangents run through it)."""
+        u = self.measured_u() if u is None else u
+        geom, rest = self._split(x)
+        k, ab, bias, offset = self.unpack(x)
+        rot = self.rotations(u, bias, offset) if rotations is None else rotations
+        n = self.n_points
+        jg = jax.jacfwd(lambda gg: _project(gg[:4], rot, self.directions(gg[4:].reshape(n, 2))))(geom)
+        parts = [jg]
+        if rest.shape[0]:
+            parts.append(jax.jacfwd(lambda rr: self._predict_parts(jax.lax.stop_gradient(geom), rr, u))(rest))
+        jac = jnp.concatenate(parts, axis=-1)
+        return jnp.where(self.mask[..., None, None], jac, 0.0)
+
+    def residuals(self, x, u=None) -> Float[Array, " R"]:
+        r = jnp.where(self.mask[..., None], self.pixels - self.predict(x, u), 0.0)
+        return r.reshape(-1)
+
+    def bearings_at_reference(self, x, u=None) -> Float[Array, "N 2"]:
+        """Normalised coordinates of each track at its reference frame under the
+        rotations at (x, u) (the convention of :class:`ReprojectionModel`)."""
+        k, ab, bias, offset = self.unpack(x)
+        rot = self.rotations(self.measured_u() if u is None else u, bias, offset)
+        m = jnp.einsum("nij,nj->ni", rot[self.ref], self.directions(ab))
+        return m[:, :2] / m[:, 2:]
+
+    # -- the structured linearisation ----------------------------------------------
+    def linearize(self, x, u=None) -> Linearization:
+        u = self.measured_u() if u is None else u
+        k, ab, bias, offset = self.unpack(x)
+        c = self.n_axes
+        rates = self.body_rates(u, bias)
+        phis, stage, h, w0, wts = self.increments(rates, offset)
+        rot = chain(phis)
+        d = self.directions(ab)
+        pred = _project(k, rot, d)
+        mask = self.mask[..., None]
+        e = jnp.where(mask, self.pixels - pred, 0.0)
+        jac = self.jacobian(x, u, rot)
+
+        def proj_psi(psi, qk, dn):
+            m = qk @ (dn + jnp.cross(psi, dn))
+            return jnp.stack([k[0] * m[0] / m[2] + k[2], k[1] * m[1] / m[2] + k[3]])
+
+        a = jax.vmap(lambda qk: jax.vmap(lambda dn: jax.jacfwd(proj_psi)(jnp.zeros(3), qk, dn))(d))(rot)
+        a = jnp.where(mask[..., None], a, 0.0)
+
+        def xi_jac(st, hh):
+            # Φ(q + dq) = Φ(q) R(1, ξ/2) with q ⊗ (1, ξ/2) = q + dq: ξ = 2 vec(q* ⊗ dq).
+            q = interval_increment(st, hh)
+            dq = jax.jacfwd(lambda s: interval_increment(s, hh))(st)  # (4, 2S+1, 3)
+            prod = _quat_mul(q * jnp.array([1.0, -1.0, -1.0, -1.0]), dq)  # (4, 2S+1, 3)
+            return 2.0 * jnp.moveaxis(prod[1:], 0, -1)  # (2S+1, 3 rate axis, 3 ξ)
+
+        xj = jax.vmap(xi_jac)(stage, h)  # (T-1, 2S+1, 3(rate axis), 3(ξ))
+        lmat = jnp.einsum("kjax,kjw->kxwa", xj, wts)[..., :c]  # (T-1, 3, W, c)
+        mmat = jnp.einsum("kxy,kxwa->kywa", rot[:-1], lmat)  # Q_iᵀ L_i
+        mmat = mmat.reshape(mmat.shape[0], 3, self.window * c)
+        col = ((w0[:, None] + jnp.arange(self.window)[None, :])[:, :, None] * c
+               + jnp.arange(c)[None, None, :]).reshape(w0.shape[0], -1)
+        return Linearization(e, jac, a, mmat, col, rot)
+
+
+def _project(k, rot, d):
+    m = jnp.einsum("tij,nj->tni", rot, d)
+    return jnp.stack([k[0] * m[..., 0] / m[..., 2] + k[2], k[1] * m[..., 1] / m[..., 2] + k[3]], axis=-1)
+
+
+def remove_translation(y, mask):
+    """Per frame and coordinate, subtract the mean over the observed points (0 where
+    missing): the projection onto what the differences p_i - p_ref can see."""
+    m = mask.astype(y.dtype).reshape(mask.shape + (1,) * (y.ndim - mask.ndim))
+    mean = jnp.sum(m * y, axis=1, keepdims=True) / jnp.maximum(jnp.sum(m, axis=1, keepdims=True), 1.0)
+    return m * (y - mean)
+
+
+# ---------------------------------------------------------------------------------
+# Normal equations with the nuisance eliminated
+
+
+def _cumsum0(x, reverse: bool = False):
+    """Cumulative sum over axis 0 by a sequential scan (XLA's CPU cumsum is quadratic
+    in the axis length)."""
+
+    def f(c, xi):
+        c = c + xi
+        return c, c
+
+    return jax.lax.scan(f, jnp.zeros_like(x[0]), x, reverse=reverse)[1]
+
+
+def apply_c(lin: Linearization, x: Float[Array, "U M"]) -> Float[Array, "I 3 M"]:
+    """(C X)_k for frames k = 1..T-1 (row k-1): Σ_{i<k} M_i X[window_i]."""
+    y = jnp.einsum("kaw,kwm->kam", lin.m, x[lin.col])
+    return _cumsum0(y)
+
+
+def apply_ct(lin: Linearization, z: Float[Array, "I 3 M"], n_u: int) -> Float[Array, "U M"]:
+    """Cᵀ Z = Σ_i M_iᵀ Σ_{k>i} Z_k, scattered onto the windows."""
+    tail = _cumsum0(z, reverse=True)
+    y = jnp.einsum("kaw,kam->kwm", lin.m, tail)
+    out = jnp.zeros((n_u, z.shape[-1]), z.dtype)
+    return out.at[lin.col.reshape(-1)].add(y.reshape(-1, z.shape[-1]))
+
+
+def cct(lin: Linearization, n_u: int, band: int) -> Float[Array, "K K"]:
+    """C Cᵀ from the banded products M_i M_jᵀ (0 ≤ j - i ≤ band) by a double
+    cumulative sum."""
+    n_i = lin.m.shape[0]
+    band = min(band, n_i - 1)
+    mfull = jnp.zeros((n_i, 3, n_u), lin.m.dtype)
+    mfull = mfull.at[jnp.arange(n_i)[:, None, None], jnp.arange(3)[None, :, None], lin.col[:, None, :]].set(lin.m)
+    idx = jnp.arange(n_i)
+    dd = jnp.arange(band + 1)
+    j = jnp.minimum(idx[:, None] + dd[None, :], n_i - 1)  # (n_i, D+1)
+    other = mfull[j[:, :, None, None], jnp.arange(3)[None, None, :, None], lin.col[:, None, None, :]]
+    blk = jnp.einsum("kaw,kdbw->kdab", lin.m, other)
+    blk = jnp.where((idx[:, None] + dd[None, :] < n_i)[..., None, None], blk, 0.0)
+    nmat = jnp.zeros((n_i, n_i, 3, 3), lin.m.dtype).at[idx[:, None], j].add(blk)
+    low = jnp.where((dd > 0)[None, :, None, None], jnp.swapaxes(blk, -1, -2), 0.0)
+    nmat = nmat.at[j, idx[:, None]].add(low)
+    cc = jnp.swapaxes(_cumsum0(jnp.swapaxes(_cumsum0(nmat), 0, 1)), 0, 1)
+    return cc.transpose(0, 2, 1, 3).reshape(3 * n_i, 3 * n_i)
+
+
+def _sym_sqrt(b):
+    lam, vec = jnp.linalg.eigh(b)
+    return jnp.einsum("...ij,...j,...kj->...ik", vec, jnp.sqrt(jnp.maximum(lam, 0.0)), vec)
+
+
+class Eliminated(NamedTuple):
+    """The Gauss-Newton system reduced onto θ: ``schur`` S = H_θθ - H_θu H_uu⁻¹ H_uθ,
+    ``rhs`` its right-hand side, ``y`` = H_uu⁻¹ [H_uθ, g_u] (to recover δu = y_g - Y_θ δθ),
+    ``grad``, ``grad_u`` the Gauss-Newton right-hand sides g_θ = Jᵀ W e and g_u (minus
+    the gradient of -log L), and ``chol`` the lower Cholesky factor of K (for
+    :func:`huu_inverse_trace`)."""
+
+    schur: Float[Array, "P P"]
+    rhs: Float[Array, " P"]
+    y: Float[Array, "U Q"]
+    grad: Float[Array, " P"]
+    grad_u: Float[Array, " U"]
+    chol: Float[Array, "K K"]
+    wg: Float[Array, ""]
+
+
+def eliminate(lin: Linearization, gyro_resid, w, wg, *, frame_weight=None, cc=None, band: int = 1) -> Eliminated:
+    """Reduce the Gauss-Newton system of -log L (weights w = 1/σ², wg = 1/σ_g²) onto
+    θ, by the Woodbury form of the module docstring. ``gyro_resid`` (G, c) is ũ - u.
+    ``frame_weight`` (T,) scales each frame's pixel rows (0 drops a frame: the bound
+    for data up to a time)."""
+    e, jac, a = lin.e, lin.jac, lin.a
+    if frame_weight is not None:
+        fw = frame_weight[:, None, None]
+        e, jac, a = e * fw, jac * fw[..., None], a * fw[..., None]
+    n_u = gyro_resid.size
+    htt = w * jnp.einsum("tnci,tncj->ij", jac, jac)
+    gt = w * jnp.einsum("tnci,tnc->i", jac, e)
+    bk = jnp.einsum("tnci,tncj->tij", a, a)[1:]
+    phi = jnp.einsum("tnci,tncj->tij", a, jac)[1:]
+    ak = jnp.einsum("tnci,tnc->ti", a, e)[1:]
+    rhs_u = w * apply_ct(lin, ak[..., None], n_u)[:, 0] + wg * gyro_resid.reshape(-1)
+    hut = w * apply_ct(lin, phi, n_u)
+    rho = w / wg
+    cc = cct(lin, n_u, band) if cc is None else cc
+    bh = _sym_sqrt(bk)  # (T-1, 3, 3)
+    n_i = bk.shape[0]
+    # K = I + ρ Bh CCᵀ Bh, blockwise.
+    cc4 = cc.reshape(n_i, 3, n_i, 3)
+    kmat = rho * jnp.einsum("iab,ibjc,jdc->iajd", bh, cc4, bh).reshape(3 * n_i, 3 * n_i)
+    kmat = kmat + jnp.eye(3 * n_i, dtype=kmat.dtype)
+    chol = jax.scipy.linalg.cho_factor(kmat, lower=True)
+
+    def huu_inv(xm):
+        z = jnp.einsum("kab,kbm->kam", bh, apply_c(lin, xm))
+        z = jax.scipy.linalg.cho_solve(chol, z.reshape(3 * n_i, -1)).reshape(n_i, 3, -1)
+        z = jnp.einsum("kab,kbm->kam", bh, z)
+        return (xm - rho * apply_ct(lin, z, n_u)) / wg
+
+    y = huu_inv(jnp.concatenate([hut, rhs_u[:, None]], axis=1))
+    p = htt.shape[0]
+    schur = htt - hut.T @ y[:, :p]
+    schur = 0.5 * (schur + schur.T)
+    rhs = gt - hut.T @ y[:, p]
+    return Eliminated(schur, rhs, y, gt, rhs_u, chol[0], jnp.asarray(wg, kmat.dtype))
+
+
+def huu_inverse_trace(el: Eliminated) -> Float[Array, ""]:
+    """tr(H_uu⁻¹) = [n_u - tr(K⁻¹(K - I))]/wg = [n_u - 3(T-1) + tr K⁻¹]/wg."""
+    n_k = el.chol.shape[0]
+    linv = jax.scipy.linalg.solve_triangular(el.chol, jnp.eye(n_k, dtype=el.chol.dtype), lower=True)
+    return (el.y.shape[0] - n_k + jnp.sum(linv**2)) / el.wg
+
+
+# ---------------------------------------------------------------------------------
+# Bounds on a possibly singular information matrix
+
+
+def marginal_bound(fisher, structural_zero, n_interest: int = 4, rtol: float = 1e-12, null_tol: float = 1e-6):
+    """Covariance bound on the first ``n_interest`` parameters from an information
+    matrix that may be singular.
+
+    Parameters flagged in ``structural_zero`` (no information at all, e.g. u0 and v0
+    under differencing, or a track not yet seen) are removed. On the rest, in Jacobi
+    scaling, the eigenvectors with eigenvalue below ``rtol``·max span the null space;
+    a parameter of interest with a component (squared, in the scaled eigenbasis) above
+    ``null_tol`` in it has no unbiased estimator of finite variance (bound ∞).
+    Otherwise its bound is that of the pseudo-inverse restricted to the identifiable
+    subspace, which equals F⁻¹ when F is invertible. Returns ``(covariance (n, n),
+    std (n,), identifiable (n,), full (P, P))``; rows and columns of non-identifiable
+    parameters are 0 off the diagonal and ∞ on it."""
+    keep = ~structural_zero
+    f = jnp.where(keep[:, None] & keep[None, :], fisher, 0.0)
+    f = f + jnp.diag(jnp.where(keep, 0.0, 1.0))
+    dg = jnp.diag(f)
+    s = 1.0 / jnp.sqrt(jnp.where(dg > 0, dg, 1.0))
+    fs = f * s[:, None] * s[None, :]
+    fs = 0.5 * (fs + fs.T)
+    lam, vec = jnp.linalg.eigh(fs)
+    big = lam > rtol * jnp.max(lam)
+    inv = jnp.einsum("ij,j,kj->ik", vec, jnp.where(big, 1.0 / jnp.where(big, lam, 1.0), 0.0), vec)
+    null_frac = jnp.sum(jnp.where(big, 0.0, 1.0)[None, :] * vec**2, axis=1)
+    ident = keep & (null_frac < null_tol) & (dg > 0)
+    full = inv * s[:, None] * s[None, :]
+    full = jnp.where(ident[:, None] & ident[None, :], full, 0.0)
+    full = full + jnp.diag(jnp.where(ident, 0.0, jnp.inf))
+    cov = full[:n_interest, :n_interest]
+    return cov, jnp.sqrt(jnp.diag(cov)), ident[:n_interest], full

@@ -1,0 +1,138 @@
+"""Batch maximum likelihood with gyro noise, a camera-gyro time offset, a gyro bias
+and a raw gyro stream at its own rate."""
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import camobs_jax as cj
+from camobs_jax._batch import calibrate_batch
+from camobs_jax._crlb import crlb
+from camobs_jax._errors import CamobsInputError
+from camobs_jax._recording import recording_from_arrays
+from camobs_jax._simulate import frame_rotations
+
+from .helpers import PAPER_K, PAPER_POINTS
+
+SIGMA = 0.316
+SHORT = 2.0
+
+
+@pytest.fixture(scope="module")
+def short_truth():
+    return cj.simulate_truth(cj.paper_scenario(PAPER_POINTS, duration=SHORT))
+
+
+def offset_arrays(delta, bias, *, duration=3.0, rate=200.0, pixel_std=0.0, gyro_std=0.0, key=0):
+    """Frames at 30 fps exposed at t_k + δ on the gyro clock; a gyro log at ``rate``
+    Hz from 0.1 s before to 0.1 s after the frames, reading ω + bias + white noise.
+    Returns (t, omega at the frames, pixels, gyro_t, gyro)."""
+    omega = cj.PaperAngularVelocity()
+    ts = np.arange(int(round(duration * 30)) + 1) / 30.0
+    rot = np.asarray(frame_rotations(omega, jnp.asarray(ts + delta), substeps=16))
+    m = np.einsum("tij,nj->tni", rot, np.asarray(PAPER_POINTS))
+    px = np.stack([PAPER_K[0] * m[..., 0] / m[..., 2] + PAPER_K[2], PAPER_K[1] * m[..., 1] / m[..., 2] + PAPER_K[3]], -1)
+    kp, kg = jax.random.split(jax.random.PRNGKey(key))
+    px = px + pixel_std * np.asarray(jax.random.normal(kp, px.shape))
+    gt = np.arange(-0.1, ts[-1] + 0.1, 1 / rate)
+    g = np.asarray(jax.vmap(omega)(jnp.asarray(gt)))[:, :2] + np.asarray(bias)
+    g = g + gyro_std * np.asarray(jax.random.normal(kg, g.shape))
+    om = np.asarray(jax.vmap(omega)(jnp.asarray(ts)))[:, :2] + np.asarray(bias)
+    return ts, om, px, gt, g
+
+
+def test_general_model_equals_the_default_fit(short_truth):
+    """The gyro-stream model given the frame-rate gyro as a raw stream is the default
+    fit (same estimate and std), though solved by its own LM."""
+    meas = cj.measure(short_truth, jax.random.PRNGKey(2), pixel_noise=cj.GaussianNoise(0.5))
+    tracks = meas
+    ref = calibrate_batch(tracks)
+    res = calibrate_batch(tracks, gyro_t=tracks.ts, gyro=tracks.omega[:, :2])
+    assert bool(ref.successful) and bool(res.successful)
+    np.testing.assert_allclose(np.asarray(res.intrinsics), np.asarray(ref.intrinsics), rtol=1e-7)
+    np.testing.assert_allclose(np.asarray(res.std), np.asarray(ref.std), rtol=1e-5)
+    np.testing.assert_allclose(np.asarray(res.bearings), np.asarray(ref.bearings), atol=1e-9)
+    assert float(res.time_offset) == 0.0 and float(res.gyro_std) == 0.0
+
+
+@pytest.mark.slow
+def test_time_offset_and_bias_from_a_raw_gyro_stream():
+    delta, bias = 0.015, np.array([0.01, -0.006])
+    # Noise-free: both recovered to round-off, with the intrinsics.
+    t, om, px, gt, g = offset_arrays(delta, bias)
+    tracks = recording_from_arrays(t, om, px, (780, 582))
+    res = calibrate_batch(tracks, estimate_time_offset=True, estimate_gyro_bias=True, gyro_t=gt, gyro=g)
+    assert bool(res.successful)
+    assert abs(float(res.time_offset) - delta) < 1e-7
+    np.testing.assert_allclose(np.asarray(res.gyro_bias[:2]), bias, atol=1e-7)
+    np.testing.assert_allclose(np.asarray(res.intrinsics), PAPER_K, rtol=1e-7)
+    assert float(res.residual_rms) < 1e-8
+
+    # With pixel noise and 200 Hz gyro noise, modelled: within 4 reported std, and the
+    # offset's std under 2 ms even on this 3 s run.
+    t, om, px, gt, g = offset_arrays(delta, bias, pixel_std=SIGMA, gyro_std=0.003, key=4)
+    tracks = recording_from_arrays(t, om, px, (780, 582))
+    res = calibrate_batch(tracks, estimate_time_offset=True, estimate_gyro_bias=True, gyro_t=gt, gyro=g,
+                          gyro_std=0.003)
+    assert bool(res.successful)
+    assert 0.0 < float(res.time_offset_std) < 2e-3
+    assert abs(float(res.time_offset) - delta) < 4 * float(res.time_offset_std)
+    bstd = np.asarray(res.gyro_bias_std[:2])
+    assert np.all(bstd > 0) and np.all(np.abs(np.asarray(res.gyro_bias[:2]) - bias) < 4 * bstd)
+    assert np.all(np.abs(np.asarray(res.intrinsics) - PAPER_K) < 4 * np.asarray(res.std))
+    assert 0.8 * SIGMA < float(res.noise_std) < 1.2 * SIGMA
+    assert res.full_covariance.shape == (4 + 8 + 2 + 1,) * 2
+
+
+@pytest.mark.slow
+def test_gyro_noise_model_std_matches_its_error(short_truth):
+    """24 vmapped fits with gyro noise 0.003 rad/s: modelled, the spread matches the
+    reported std, which matches the bound that includes gyro noise; taken as exact
+    (the old fit), the reported std on fx, fy is several times too small."""
+    sigma_g = 0.003
+    keys = jax.random.split(jax.random.PRNGKey(5), 24)
+
+    def fit(key, model_noise):
+        meas = cj.measure(short_truth, key, pixel_noise=cj.GaussianNoise(SIGMA), gyro_std=sigma_g)
+        res = calibrate_batch(meas, gyro_std=sigma_g if model_noise else None)
+        return res.intrinsics, res.std, res.successful, res.noise_std
+
+    ks, stds, ok, sig = eqx.filter_jit(eqx.filter_vmap(lambda k: fit(k, True)))(keys)
+    assert bool(jnp.all(ok))
+    err = np.asarray(ks) - PAPER_K
+    spread = np.sqrt(np.mean(err**2, axis=0))
+    reported = np.mean(np.asarray(stds), axis=0)
+    # 24 samples: the sample RMSE is within ±40 % of the true std at ~3σ.
+    assert np.all((spread / reported > 0.6) & (spread / reported < 1.4)), (spread, reported)
+    bound = np.asarray(crlb(cj.paper_scenario(PAPER_POINTS, duration=SHORT), SIGMA, gyro_std=sigma_g).std)
+    np.testing.assert_allclose(reported, bound, rtol=0.15)
+    np.testing.assert_allclose(np.mean(np.asarray(sig)), SIGMA, rtol=0.05)
+
+    ks0, stds0, ok0, _ = eqx.filter_jit(eqx.filter_vmap(lambda k: fit(k, False)))(keys)
+    err0 = np.asarray(ks0) - PAPER_K
+    ratio0 = np.sqrt(np.mean(err0**2, axis=0)) / np.mean(np.asarray(stds0), axis=0)
+    assert np.all(ratio0[:2] > 2.5), ratio0
+
+
+def test_batch_bad_options(short_truth):
+    tracks = cj.measure(short_truth)
+    cases = [
+        (dict(gyro_std=-0.001), "gyro_std"),
+        (dict(gyro_std="auto"), "gyro_std"),
+        (dict(gyro_std=float("nan")), "gyro_std"),
+        (dict(pixel_std=0.0), "pixel_std"),
+        (dict(gyro_t=tracks.ts), "gyro_t and gyro"),
+        (dict(gyro_t=tracks.ts[::-1], gyro=tracks.omega[:, :2]), "strictly increasing"),
+        (dict(gyro_t=tracks.ts[5:], gyro=tracks.omega[5:, :2]), "does not cover"),
+        (dict(gyro_t=tracks.ts, gyro=tracks.omega[:-1]), "shape"),
+        (dict(variance_steps=0), "variance_steps"),
+        (dict(substeps=0), "substeps"),
+        (dict(initial_time_offset=float("inf")), "initial_time_offset"),
+        (dict(initial_intrinsics=[700.0, 700.0]), "initial_intrinsics"),
+    ]
+    for kwargs, match in cases:
+        with pytest.raises(CamobsInputError, match=match):
+            calibrate_batch(tracks, **kwargs)
+
