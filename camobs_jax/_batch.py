@@ -1,4 +1,4 @@
-"""Batch calibration: maximum likelihood on reprojection error over all frames.
+r"""Batch calibration: maximum likelihood on reprojection error over all frames.
 
 The measurement model (eqs 2, 6 with v = 0): each track n is a static direction;
 with its bearing m_n = [a_n, b_n, 1] in the camera frame at its first observed
@@ -13,7 +13,20 @@ Jacobi-scaled coordinates, started from a closed-form guess (``rotation_guess``)
 The gyro samples are taken as instantaneous rates at the frame times and are
 interpolated by the quintic through the 6 nearest samples (error O(h⁶): the
 rotations of the paper's motion at 30 fps are then exact to ~1e-11 rad, where a
-cubic leaves 2e-8 rad and linear interpolation 1e-5 rad)."""
+cubic leaves 2e-8 rad and linear interpolation 1e-5 rad).
+
+With ``gyro_std``, ``estimate_time_offset`` or a raw gyro stream (``gyro_t``,
+``gyro``), :func:`calibrate_batch` uses the model of :mod:`camobs_jax._gyro` instead:
+frames exposed at t_k + δ on the gyro clock, any gyro rate, and white gyro noise,
+
+.. math:: -\log L = \frac{1}{2\sigma^2}\sum_{k,n} \|p^{obs}_{kn} - p_{kn}(\theta, u)\|^2
+          + \frac{1}{2\sigma_g^2}\sum_j \|\tilde\omega_j - u_j\|^2,
+
+with θ = (fx, fy, u0, v0, bearings, [b], [δ]) and u_j the noise-free gyro readings
+(nuisance; the rotations are built from u - b). It is minimised by a
+Levenberg-Marquardt of its own whose steps eliminate u exactly (Schur complement onto
+θ, in Woodbury form: one 3(T-1) Cholesky factorisation per step, whatever the gyro
+rate), started from the fit with the gyro taken as exact."""
 
 from __future__ import annotations
 
@@ -28,6 +41,8 @@ from ._errors import CamobsInputError
 from ._gyro import GyroReprojectionModel, cct, eliminate, gyro_stream, stream_from_tracks
 from ._kinematics import quaternion_rate, rotation_from_quaternion
 from ._recording import Recording, is_traced
+from ._results import RESULTS, judge, raise_if_failed
+from ._results import result_name as result_name
 
 DEFAULT_SUBSTEPS = 2
 # Samples per interpolating polynomial of the gyro rates (degree STENCIL - 1).
@@ -254,7 +269,9 @@ class BatchResult(eqx.Module):
     not estimated); ``full_covariance`` (P, P) over all parameters; ``residuals``
     (T, N, 2) observed - predicted (0 where missing); ``residual_rms`` and
     ``noise_std`` (the pixel σ used: σ̂, or the given ``pixel_std``) in px;
-    ``num_steps``; ``result`` (``optx.RESULTS``); ``initial_intrinsics`` the start used;
+    ``num_steps``; ``result`` (:class:`~camobs_jax._results.RESULTS`: the solver's code,
+    ``non_finite`` when an intrinsic or its std is not finite); ``initial_intrinsics``
+    the start used;
     ``gyro_bias_std`` (3,) (0 where not estimated); ``time_offset`` δ (s) and
     ``time_offset_std`` (0 when not estimated); ``gyro_std`` the gyro noise σ_g used
     (rad/s per sample, given or estimated; 0 when the gyro is taken as exact);
@@ -274,7 +291,7 @@ class BatchResult(eqx.Module):
     residual_rms: Float[Array, ""]
     noise_std: Float[Array, ""]
     num_steps: Int[Array, ""]
-    result: optx.RESULTS
+    result: RESULTS
     initial_intrinsics: Float[Array, "4"]
     gyro_bias_std: Float[Array, "3"] | None = None
     time_offset: Float[Array, ""] | None = None
@@ -284,7 +301,7 @@ class BatchResult(eqx.Module):
 
     @property
     def successful(self) -> Bool[Array, "*batch"]:
-        return (self.result == optx.RESULTS.successful) & jnp.all(jnp.isfinite(self.intrinsics))
+        return self.result == RESULTS.successful
 
 
 def gauss_newton_covariance(jac: Float[ArrayLike, "M P"], sigma2) -> Float[Array, "P P"]:
@@ -334,11 +351,12 @@ def _fit(model: ReprojectionModel, k0, image_size, max_steps: int, rtol: float, 
     cov = gauss_newton_covariance(model.jacobian(x), sigma2)
     k, bearings, bias = model.unpack(x)
     zero = jnp.zeros((), x.dtype)
+    std = jnp.sqrt(jnp.diag(cov)[:4])
     return BatchResult(
-        intrinsics=k, covariance=cov[:4, :4], std=jnp.sqrt(jnp.diag(cov)[:4]), bearings=bearings,
+        intrinsics=k, covariance=cov[:4, :4], std=std, bearings=bearings,
         gyro_bias=bias, full_covariance=cov, residuals=r.reshape(model.pixels.shape),
         residual_rms=jnp.sqrt(ssr / jnp.maximum(m, 1)), noise_std=jnp.sqrt(sigma2),
-        num_steps=sol.stats["num_steps"], result=sol.result, initial_intrinsics=k_start,
+        num_steps=sol.stats["num_steps"], result=judge(sol.result, k, std), initial_intrinsics=k_start,
         gyro_bias_std=_bias_std(cov, 4 + 2 * model.n_points, model.n_bias), time_offset=zero,
         time_offset_std=zero, gyro_std=zero, gyro_rates=model.omega - bias[None, :],
     )
@@ -480,14 +498,14 @@ def _fit_general(model, k0, image_size, max_steps: int, pixel_std, gyro_std, noi
         carry, _ = jax.lax.scan(outer, carry, None, length=n_outer)
         x, u, _, _, steps, conv, cov, (sigma2, sg2) = carry
         r = model.residuals(x, u)
-    result = optx.RESULTS.where(conv & jnp.all(jnp.isfinite(x)), optx.RESULTS.successful,
-                                optx.RESULTS.nonlinear_max_steps_reached)
     ssr = jnp.sum(r**2)
     k, ab, bias, offset = model.unpack(x)
+    std = jnp.sqrt(jnp.diag(cov)[:4])
+    result = judge(RESULTS.where(conv, RESULTS.successful, RESULTS.nonlinear_max_steps_reached), k, std)
     n = model.n_points
     zero = jnp.zeros((), x.dtype)
     return BatchResult(
-        intrinsics=k, covariance=cov[:4, :4], std=jnp.sqrt(jnp.diag(cov)[:4]),
+        intrinsics=k, covariance=cov[:4, :4], std=std,
         bearings=model.bearings_at_reference(x, u), gyro_bias=bias, full_covariance=cov,
         residuals=r.reshape(model.pixels.shape), residual_rms=jnp.sqrt(ssr / jnp.maximum(m_obs, 1)),
         noise_std=jnp.sqrt(sigma2), num_steps=steps, result=result, initial_intrinsics=k_start,
@@ -531,6 +549,7 @@ def calibrate_batch(
     gyro_t: ArrayLike | list | None = None,
     gyro: ArrayLike | list | None = None,
     variance_steps: int = 3,
+    throw: bool = True,
 ) -> BatchResult:
     r"""Maximum-likelihood intrinsics from tracks and gyro by Levenberg-Marquardt on
     the reprojection error (module docstring, and :mod:`camobs_jax._gyro` for the
@@ -560,9 +579,20 @@ def calibrate_batch(
       the gyro clock (e.g. 200 Hz), used instead of the tracks' frame-rate ``omega``.
       It must cover the frames.
 
+    Solvers: without these options (``gyro_std``, ``estimate_time_offset``,
+    ``initial_time_offset``, ``gyro_t``), ``optimistix.LevenbergMarquardt`` with
+    ``rtol``/``atol`` on the frame-rate model. With any of them, the
+    Levenberg-Marquardt of :mod:`camobs_jax._gyro`'s model, stopped when the
+    predicted decrease is below 1e-12 of the cost (``rtol``/``atol`` are not used);
+    ``substeps`` (RK4 steps per frame) defaults to 2, or more for a gyro faster than
+    the frames. ``max_steps`` bounds each Levenberg-Marquardt run.
+
     Jit- and vmap-friendly: ``eqx.filter_vmap(calibrate_batch)`` over stacked
     :class:`Recording` works (shapes, hence N, fixed), with any of the options (bind
-    them with a lambda); success is ``result.successful``. Bad options raise
+    them with a lambda); success is ``result.successful`` (a
+    :class:`~camobs_jax._results.RESULTS`, judged on the intrinsics and their std).
+    With ``throw`` (concrete calls only) an unsuccessful result raises
+    :class:`~camobs_jax._results.EstimationError`. Bad options raise
     :class:`CamobsInputError`."""
     if substeps is not None and (not isinstance(substeps, int) or substeps < 1):
         raise CamobsInputError(f"substeps must be an integer >= 1, got {substeps!r}")
@@ -588,20 +618,17 @@ def calibrate_batch(
     if not (noisy or estimate_time_offset or gyro_t is not None or offset_given):
         n_bias = (3 if tracks.has_omega_z else 2) if estimate_gyro_bias else 0
         model = _build_model(tracks, n_bias, DEFAULT_SUBSTEPS if substeps is None else substeps)
-        return _fit(model, k0, tracks.image_size, max_steps, rtol, atol, pixel_std)
+        return _thrown(_fit(model, k0, tracks.image_size, max_steps, rtol, atol, pixel_std), throw)
     stream = stream_from_tracks(tracks) if gyro_t is None else gyro_stream(gyro_t, gyro, tracks.ts)
     n_bias = stream.n_axes if estimate_gyro_bias else 0
     model = _build_general(tracks, stream, n_bias, estimate_time_offset, substeps, initial_time_offset)
     sg0 = 1e-3 if estimate_gyro_std else (gyro_std if noisy else 0.0)
-    return _fit_general(model, k0, tracks.image_size, max_steps, pixel_std, sg0, noisy, estimate_gyro_std,
-                        variance_steps)
+    return _thrown(_fit_general(model, k0, tracks.image_size, max_steps, pixel_std, sg0, noisy,
+                                estimate_gyro_std, variance_steps), throw)
 
 
-def result_name(result) -> str:
-    """The name of a concrete optimistix/lineax/diffrax RESULTS item ("successful",
-    "nonlinear_max_steps_reached", ...)."""
-    try:  # equinox enumerations keep the names privately
-        table = {int(item._value): name for name, item in result._enumeration._name_to_item.items()}
-        return table[int(result._value)]
-    except (AttributeError, KeyError, TypeError):
-        return str(result)
+def _thrown(res: BatchResult, throw: bool) -> BatchResult:
+    if throw and not is_traced(res):
+        raise_if_failed(res.result, "calibrate_batch")
+    return res
+

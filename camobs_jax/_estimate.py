@@ -152,7 +152,7 @@ def _fields(k, std=None) -> dict:
 def _batch(rec, *, bias, initial):
     from ._batch import calibrate_batch
 
-    res = calibrate_batch(rec, estimate_gyro_bias=bias, initial_intrinsics=initial)
+    res = calibrate_batch(rec, estimate_gyro_bias=bias, initial_intrinsics=initial, throw=False)
     k = np.asarray(res.intrinsics)
     # An implausible estimate says more (units, axes) than the solver's code for it.
     result = _worst(plausibility(k, rec.image_size), res.result)

@@ -122,8 +122,22 @@ def test_gyro_bias(paper_truth):
     np.testing.assert_allclose(np.asarray(res.intrinsics), PAPER_K, rtol=1e-6)
     assert res.full_covariance.shape == (4 + 8 + 2, 4 + 8 + 2)
     # Ignoring the bias leaves a misfit far above round-off.
-    plain = calibrate_batch(tracks)
+    plain = calibrate_batch(tracks, throw=False)
     assert float(plain.residual_rms) > 1e3 * float(res.residual_rms)
+
+
+def test_result_codes_and_throw(paper_truth):
+    """``result`` is a camobs RESULTS; an unsuccessful concrete fit raises with
+    ``throw`` (the default) and is returned with ``throw=False``."""
+    from camobs_jax._results import RESULTS, EstimationError, result_name
+
+    tracks = cj.measure(paper_truth)
+    res = calibrate_batch(tracks, max_steps=2, throw=False)
+    assert isinstance(res.result, RESULTS) and result_name(res.result) == "nonlinear_max_steps_reached"
+    assert not bool(res.successful)
+    with pytest.raises(EstimationError, match="calibrate_batch: nonlinear_max_steps_reached"):
+        calibrate_batch(tracks, max_steps=2)
+    assert result_name(calibrate_batch(tracks).result) == "successful"
 
 
 def test_covariance_matches_monte_carlo_and_crlb(paper_truth):
