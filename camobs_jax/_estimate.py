@@ -149,10 +149,19 @@ def _fields(k, std=None) -> dict:
     return {"intrinsics": np.asarray(k, float), "std": None if std is None else np.asarray(std, float)}
 
 
-def _batch(rec, *, bias, initial):
+def _batch(rec, *, bias, initial, gyro_std=None, time_offset=False):
     from ._batch import calibrate_batch
 
-    res = calibrate_batch(rec, estimate_gyro_bias=bias, initial_intrinsics=initial, throw=False)
+    options = {}
+    if gyro_std is not None:
+        options["gyro_std"] = float(gyro_std)
+    raw = time_offset and rec.gyro_t is not None
+    n_axes = 3 if rec.has_omega_z else 2
+    if time_offset:
+        options["estimate_time_offset"] = True
+    if raw:   # the offset is resolved finer from the gyro at its own rate
+        options.update(gyro_t=rec.gyro_t, gyro=rec.gyro[:, :n_axes])
+    res = calibrate_batch(rec, estimate_gyro_bias=bias, initial_intrinsics=initial, throw=False, **options)
     k = np.asarray(res.intrinsics)
     # An implausible estimate says more (units, axes) than the solver's code for it.
     result = _worst(plausibility(k, rec.image_size), res.result)
@@ -160,10 +169,16 @@ def _batch(rec, *, bias, initial):
                "residual_units": "px (reprojection)", "noise_std": float(res.noise_std),
                "covariance": np.asarray(res.covariance).tolist(),
                "initial": np.asarray(res.initial_intrinsics).tolist()}
+    if gyro_std is not None:
+        details["gyro_std"] = float(gyro_std)
+    if time_offset:
+        details["time_offset"] = float(res.time_offset)
+        details["time_offset_std"] = float(res.time_offset_std)
+        details["gyro_stream"] = (f"raw ({int(rec.gyro_t.shape[0])} samples)" if raw
+                                  else "frame-rate (the tracks' omega)")
     if bias:
-        n_b = 3 if rec.has_omega_z else 2
-        details["gyro_bias"] = np.asarray(res.gyro_bias)[:n_b].tolist()
-        details["gyro_bias_std"] = np.sqrt(np.diag(np.asarray(res.full_covariance))[-n_b:]).tolist()
+        details["gyro_bias"] = np.asarray(res.gyro_bias)[:n_axes].tolist()
+        details["gyro_bias_std"] = np.asarray(res.gyro_bias_std)[:n_axes].tolist()
     return Estimate("batch", k, np.asarray(res.std), result, details)
 
 
@@ -273,11 +288,13 @@ def _online(rec, method, *, initial, options, pixel_std=None, gyro_std=None, bia
 
 def estimate(rec: Recording, method: str = "batch", *, initial=None, bias: bool = False,
              bandwidth: float | None = None, options=None, pixel_std: float | None = None,
-             gyro_std: float | None = None) -> Estimate:
+             gyro_std: float | None = None, time_offset: bool = False) -> Estimate:
     """Estimate [fx, fy, u0, v0] from a validated recording.
 
     ``method``: ``batch`` (maximum likelihood, ``calibrate_batch``; ``bias`` adds a
-    constant gyro bias), ``linear`` (``calibrate_linear``; ``bandwidth`` its filter
+    constant gyro bias; ``gyro_std`` models white gyro noise of that std in rad/s per
+    sample; ``time_offset`` estimates a camera-gyro time offset, from the raw gyro
+    stream when the recording has one), ``linear`` (``calibrate_linear``; ``bandwidth`` its filter
     corner), ``observer`` (the recommended online estimator) or any ``[observer]``
     kind (``options`` its options; defaults otherwise). An online estimator with a
     noise model (``ekf``) takes ``pixel_std`` (px; default: estimated from the tracks'
@@ -287,8 +304,15 @@ def estimate(rec: Recording, method: str = "batch", *, initial=None, bias: bool 
     errors, not silently ignored."""
     if method not in METHODS:
         raise CamobsInputError(f"unknown method {method!r}; choose one of {', '.join(METHODS)}")
-    if (pixel_std is not None or gyro_std is not None) and method in ("batch", "linear"):
-        raise CamobsInputError("--pixel-std and --gyro-std set an online filter's noise model (--method ekf)")
+    if pixel_std is not None and method in ("batch", "linear"):
+        raise CamobsInputError("--pixel-std sets an online filter's noise model (--method ekf); the batch fit "
+                               "estimates the pixel noise from its residuals")
+    if gyro_std is not None and method == "linear":
+        raise CamobsInputError("--gyro-std (gyro noise) is modelled by --method batch or ekf, not linear")
+    if gyro_std is not None and method == "batch" and not (np.isfinite(gyro_std) and gyro_std >= 0):
+        raise CamobsInputError(f"--gyro-std must be a finite number >= 0, got {gyro_std}")
+    if time_offset and method != "batch":
+        raise CamobsInputError("--time-offset (a camera-gyro time offset) is estimated by --method batch only")
     if bias and method == "linear":
         raise CamobsInputError("--bias (a gyro bias) is estimated by --method batch or ekf, not linear")
     if bandwidth is not None and method != "linear":
@@ -303,7 +327,7 @@ def estimate(rec: Recording, method: str = "batch", *, initial=None, bias: bool 
         if method == "linear":
             raise CamobsInputError("--initial has no effect with --method linear (it is closed form)")
     if method == "batch":
-        return _batch(rec, bias=bias, initial=initial)
+        return _batch(rec, bias=bias, initial=initial, gyro_std=gyro_std, time_offset=time_offset)
     if method == "linear":
         return _linear(rec, bandwidth=bandwidth)
     return _online(rec, method, initial=initial, options=options, pixel_std=pixel_std, gyro_std=gyro_std,

@@ -136,3 +136,42 @@ def test_batch_bad_options(short_truth):
         with pytest.raises(CamobsInputError, match=match):
             calibrate_batch(tracks, **kwargs)
 
+
+
+@pytest.mark.slow
+def test_estimate_cli_gyro_noise_time_offset_and_bias(tmp_path):
+    """``estimate --method batch --gyro-std G --time-offset --bias`` on a saved tracks
+    file with a 200 Hz raw gyro stream: the fit uses the stream, and RESULT.json
+    reports the offset and bias with their std."""
+    import json
+
+    from camobs_jax._tracks import save_tracks
+    from camobs_jax.cli import main
+
+    delta, bias = 0.015, np.array([0.01, -0.006])
+    t, om, px, gt, g = offset_arrays(delta, bias, pixel_std=SIGMA, gyro_std=0.003, key=4)
+    g3 = np.concatenate([g, np.zeros((g.shape[0], 1))], axis=1)
+    save_tracks(tmp_path / "t.npz", recording_from_arrays(t, om, px, (780, 582), gyro_t=gt, gyro=g3))
+    out = tmp_path / "r.json"
+    argv = ["estimate", str(tmp_path / "t.npz"), "--method", "batch", "--gyro-std", "0.003", "--time-offset",
+            "--bias", "--out", str(out)]
+    assert main(argv) == 0
+    res = json.loads(out.read_text())
+    assert res["status"] == "successful" and res["gyro_stream"].startswith("raw") and res["gyro_std"] == 0.003
+    assert 0.0 < res["time_offset_std"] < 2e-3 and abs(res["time_offset"] - delta) < 4 * res["time_offset_std"]
+    b, bstd = np.asarray(res["gyro_bias"]), np.asarray(res["gyro_bias_std"])
+    assert b.shape == (2,) and np.all(bstd > 0) and np.all(np.abs(b - bias) < 4 * bstd)
+    k = np.array([res[n] for n in ("fx", "fy", "u0", "v0")])
+    s = np.array([res[f"{n}_std"] for n in ("fx", "fy", "u0", "v0")])
+    assert np.all(np.abs(k - PAPER_K) < 4 * s)
+
+    # Without the flags the keys are absent; the offset is batch only; linear refuses gyro noise.
+    assert main(["estimate", str(tmp_path / "t.npz"), "--method", "batch", "--out", str(out)]) in (0, 1)
+    assert not {"time_offset", "gyro_bias", "gyro_std"} & set(json.loads(out.read_text()))
+    rec = recording_from_arrays(t, om, px, (780, 582))
+    with pytest.raises(CamobsInputError, match="--time-offset .*batch only"):
+        cj.estimate(rec, "linear", time_offset=True)
+    with pytest.raises(CamobsInputError, match="--gyro-std .*not linear"):
+        cj.estimate(rec, "linear", gyro_std=0.003)
+    with pytest.raises(CamobsInputError, match="--gyro-std must be a finite number >= 0"):
+        cj.estimate(rec, "batch", gyro_std=-1.0)

@@ -24,10 +24,13 @@ def register(subparsers) -> None:
     p.add_argument("--image-size", nargs=2, type=int, metavar=("W", "H"),
                    help="image size in px (required for CSV; overrides the NPZ's)")
     p.add_argument("--bias", action="store_true", help="batch, ekf: also estimate a constant gyro bias")
+    p.add_argument("--time-offset", action="store_true",
+                   help="batch: also estimate a constant camera-gyro time offset (frames exposed at t + delta on "
+                        "the gyro clock), from the raw gyro stream when the tracks file has one")
     p.add_argument("--pixel-std", type=float, default=None, metavar="S",
                    help="ekf: pixel noise std in px (default: estimated from the tracks' second differences)")
     p.add_argument("--gyro-std", type=float, default=None, metavar="G",
-                   help="ekf: gyro noise std per sample in rad/s (default 0: exact gyro)")
+                   help="batch, ekf: gyro noise std per sample in rad/s, modelled in the fit (default: exact gyro)")
     p.add_argument("--initial", nargs=4, type=float, metavar=("FX", "FY", "U0", "V0"),
                    help="initial intrinsics (default: closed form for batch, linear or generic for online)")
     p.add_argument("--bandwidth", type=float, default=None, help="linear: filter corner λ in rad/s (default 2)")
@@ -43,7 +46,7 @@ def run(args) -> int:
     check_output_file(args.out)
     rec = load_tracks(args.tracks, image_size=args.image_size)
     res = estimate(rec, args.method, initial=args.initial, bias=args.bias, bandwidth=args.bandwidth,
-                   pixel_std=args.pixel_std, gyro_std=args.gyro_std)
+                   pixel_std=args.pixel_std, gyro_std=args.gyro_std, time_offset=args.time_offset)
     out = {"method": res.method}
     for i, name in enumerate(INTRINSIC_NAMES):
         out[name] = float(res.intrinsics[i])
