@@ -166,7 +166,10 @@ def _batch(rec, *, bias, initial, gyro_std=None, time_offset=False):
         options["estimate_time_offset"] = True
     if raw:   # the offset is resolved finer from the gyro at its own rate
         options.update(gyro_t=rec.gyro_t, gyro=rec.gyro[:, :n_axes])
-    res = calibrate_batch(rec, estimate_gyro_bias=bias, initial_intrinsics=initial, throw=False, **options)
+    if options:
+        res = calibrate_batch(rec, estimate_gyro_bias=bias, initial_intrinsics=initial, throw=False, **options)
+    else:
+        res = _exported_batch(rec, bias=bias, initial=initial)
     k = np.asarray(res.intrinsics)
     # An implausible estimate says more (units, axes) than the solver's code for it.
     result = _worst(plausibility(k, rec.image_size), res.result)
@@ -185,6 +188,32 @@ def _batch(rec, *, bias, initial, gyro_std=None, time_offset=False):
         details["gyro_bias"] = np.asarray(res.gyro_bias)[:n_axes].tolist()
         details["gyro_bias_std"] = np.asarray(res.gyro_bias_std)[:n_axes].tolist()
     return Estimate("batch", k, np.asarray(res.std), result, details)
+
+
+def _exported_batch(rec, *, bias, initial):
+    """``calibrate_batch`` on the frame-rate model as one exported program
+    (:mod:`camobs_jax._aot`): a second ``estimate`` on same-shaped tracks skips its
+    tracing. ``rec`` is validated already."""
+    from ._aot import exported_call
+    from ._batch import BatchResult, calibrate_batch
+    from ._results import NAMES, result_index
+
+    size, has_z, has_initial = rec.image_size, rec.has_omega_z, initial is not None
+    names = [f.name for f in dataclasses.fields(BatchResult) if f.name != "result"]
+
+    def fit(ts, pixels, omega, mask, k0):
+        r = Recording(ts, pixels, omega, mask, image_size=size, has_omega_z=has_z)
+        res = calibrate_batch(r, estimate_gyro_bias=bias, initial_intrinsics=k0 if has_initial else None,
+                              throw=False)
+        out = {n: getattr(res, n) for n in names if getattr(res, n) is not None}
+        out["result"] = result_index(res.result)
+        return out
+
+    k0 = np.zeros(4) if initial is None else np.asarray(initial, float)
+    out = exported_call("calibrate_batch", fit, (rec.ts, rec.pixels, rec.omega, rec.mask, k0),
+                        dict(image_size=size, has_omega_z=has_z, bias=bias, has_initial=has_initial))
+    result = getattr(RESULTS, NAMES[int(out.pop("result"))])
+    return BatchResult(result=result, **out)
 
 
 def _linear(rec, *, bandwidth):

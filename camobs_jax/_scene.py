@@ -46,7 +46,16 @@ def assumption_1_margin(pixels) -> float:
     """Host-side collinearity margin of concrete pixels (N, 2): exact for few points,
     the O(N) bound above ``_EXACT_MAX_N``; below ``COLLINEAR_TOL`` means collinear."""
     pixels = np.asarray(pixels, float)
-    return float(collinearity_margin(pixels)) if pixels.shape[0] <= _EXACT_MAX_N else _line_margin(pixels)
+    return _exact_margin(pixels) if pixels.shape[0] <= _EXACT_MAX_N else _line_margin(pixels)
+
+
+def _exact_margin(pixels: np.ndarray) -> float:
+    """:func:`collinearity_margin` in NumPy (host checks should not compile kernels)."""
+    triples = np.array(list(itertools.combinations(range(pixels.shape[0]), 3))).reshape(-1, 3)
+    r, s, t = pixels[triples[:, 0]], pixels[triples[:, 1]], pixels[triples[:, 2]]
+    diff = (r[:, 0] - s[:, 0]) * (s[:, 1] - t[:, 1]) - (r[:, 1] - s[:, 1]) * (s[:, 0] - t[:, 0])
+    spread = np.max(np.sum((pixels - pixels.mean(0)) ** 2, -1))
+    return float(np.max(np.abs(diff), initial=0.0) / max(spread, 1e-300))
 
 
 def check_assumption_1(pixels, *, what: str = "points") -> None:

@@ -75,7 +75,7 @@ def plot_intrinsics(ts, truth, estimates: dict, title: str, path, *, alt=None, e
                 ax.semilogy(ts, np.maximum(rel, 1e-6), color=c, lw=1.1, label=label)
             ax.axhline(100 * band, color="k", lw=1.0, ls="--", label=f"{100 * band:g} % of truth")
             ax.set_ylim(1e-4, 200)
-            ax.set_ylabel(f"$|\hat{{{NAMES[j]}}} - {NAMES[j]}| / {NAMES[j]}$ (%)")
+            ax.set_ylabel(rf"$|\hat{{{NAMES[j]}}} - {NAMES[j]}| / {NAMES[j]}$ (%)")
         else:
             ax.plot(ts, truth[:, j], color="k", lw=1.6, ls="--", label="truth")
             for (label, k), c in zip(estimates.items(), COLORS):

@@ -15,7 +15,7 @@ def test_figures_and_claims(tmp_path):
         assert np.all(np.isfinite(data)) and data.shape[0] in (301, 421)
     doc = json.loads((tmp_path / "claims.json").read_text())
     claims = doc["claims"]
-    assert {c["estimator"] for c in claims} == {"diagonal", "recommended"}
+    assert {c["estimator"] for c in claims} == {"diagonal", "recommended", "ekf"}
     assert len({c["id"] for c in claims}) == 9
     for c in claims:
         assert isinstance(c["holds"], bool) and c["metric"]
@@ -24,3 +24,13 @@ def test_figures_and_claims(tmp_path):
     # experiment 2 before the disturbance is noise-free: the diagonal gains reach the 1 % band then
     start = next(c for c in claims if c["id"] == "E2-start" and c["estimator"] == "diagonal")
     assert start["value"] is not None and start["value"] < 6.0
+    # the output claims start from a real output error (±5 px on y: 0 or 10 px per row)
+    e0 = np.loadtxt(tmp_path / "fig3.csv", delimiter=",", skiprows=1)[0, 1:]
+    assert np.max(np.abs(e0)) > 5.0
+    # a time that never comes is written as never, and no gain set is "the paper's"
+    never = [c for c in claims if c["value"] is None]
+    assert never and all(c["unit"] == "s" or c["metric"] for c in never)
+    assert "| never |" in md and "The paper gives no gains" in md
+    # the EKF is accurate on experiment 1 where the paper's observer is not (measured)
+    acc = {c["estimator"]: c for c in claims if c["id"] == "E1-accurate"}
+    assert acc["ekf"]["holds"] and not acc["recommended"]["holds"]

@@ -345,8 +345,10 @@ def test_estimate_observer_hd_camera_survives_loss_of_track_1(tmp_path):
     image width) and its point 1 is lost at 2 s."""
     save_tracks(tmp_path / "hd8.npz", hd_tracks(8.0, 0.0, 1e-3))
     out = tmp_path / "observer.json"
+    # the EKF is told the gyro noise (without it, it takes the gyro as exact and its
+    # estimate of v0 ends 6.3 px off, measured)
     rc = run_estimate([str(tmp_path / "hd8.npz"), "--method", "observer", "--initial", "1280", "1280", "640", "360",
-                       "--out", str(out)])
+                       "--gyro-std", "1e-3", "--out", str(out)])
     res = _read(out)
     assert rc == 0 and res["status"] == "successful" and res["image_size"] == [1280, 720]
     assert res["tracks_used"] == [1, 2, 3, 4, 5, 6, 7, 8]  # track 4 starts late, and joins the EKF

@@ -203,7 +203,10 @@ def test_assumption_1_for_many_points_is_linear_time():
         cj.check_assumption_1(np.stack([u, 0.3 * u + 20.0], -1))
     rng = np.random.default_rng(0)
     cj.check_assumption_1(rng.uniform(0, 700, (2000, 2)))
-    from camobs_jax._scene import _line_margin, collinearity_margin
+    from camobs_jax._scene import _exact_margin, _line_margin, collinearity_margin
     pts = rng.uniform(0, 700, (30, 2))   # within a constant factor of the exact margin
     exact, fast = float(collinearity_margin(pts)), _line_margin(pts)
     assert exact / 4 <= fast <= exact * (1 + 1e-12)
+    # the host-side (NumPy) copy of the exact margin is the traceable one
+    for q in (pts, pts[:4], np.stack([u[:5], 0.3 * u[:5] + 20.0], -1)):
+        np.testing.assert_allclose(_exact_margin(q), float(collinearity_margin(q)), rtol=1e-12, atol=1e-18)

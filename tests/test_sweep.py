@@ -124,7 +124,7 @@ def test_plan_covers_every_item_once_and_groups_static_axes():
         ({"metrics": {"epsilon": 0.01, "setle": 2.0}}, "setle: unknown key"),
         ({"axes": {"noise.std": [-0.1]}}, "noise.std.*>= 0"),
         ({"axes": {"observer.gain_scale": [0.0, 1.0]}}, "gain_scale.*> 0"),
-        ({"axes": {"observer.rate": [1.0]}, "observer": {"gains": "paper"}}, "observer.rate.*not a key of gains = 'paper'"),
+        ({"axes": {"observer.rate": [1.0]}, "observer": {"gains": "paper"}}, "observer.rate.*not a key of gains = 'example'"),
         ({"axes": {"observer.k_param[0]": [1e-8]}}, r"no k_param\[0\]"),
         ({"axes": {"noise.std": [0.1]}, "noise": {"kind": "off"}}, "noise.std.*unknown key for 'off'"),
         ({"axes": {"scene.n_points": [3]}}, "scene.n_points.*= 3.*must be >= 4.*N >= 4"),
@@ -421,7 +421,8 @@ _EKF = {"camera": {"fx": 710.0, "fy": 700.0, "u0": 390.0, "v0": 290.0}, "motion"
         "scene": {"points": [list(p) for p in camobs_jax._paper.POINTS]},
         "noise": {"kind": "gaussian", "std": 0.3, "gyro_std": 2e-3},
         "observer": {"kind": "ekf", "gyro_std": 2e-3, "estimate_bias": True, "bias_walk": 1e-3,
-                     "intrinsics_walk": [0.5, 0.5, 0.5, 0.5]}}
+                     "intrinsics_walk": [0.5, 0.5, 0.5, 0.5],
+                     "intrinsics_prior_std": [200.0, 200.0, 50.0, 50.0]}}
 BASES = {"random": _RANDOM, "explicit": _EXPLICIT, "filtered-ls": _LS, "tuned": _TUNED, "ekf": _EKF}
 
 
