@@ -189,7 +189,35 @@ def measure_claims(runs: dict, names, output_runs: dict) -> list[dict]:
     return claims
 
 
-def claims_markdown(claims: list[dict], names, finals: dict) -> str:
+def differenced_bound() -> dict:
+    """The Cramér-Rao bound on the paper scene over 10 s at σ = 0.316 px white on every
+    coordinate, for all the pixels and for the differences y = p_i - p_1 only."""
+    from ._crlb import crlb
+    from ._simulate import paper_scenario
+
+    sigma = float(np.sqrt(_paper.EXP1_VARIANCE))
+    sc = paper_scenario()
+    full, diff = crlb(sc, sigma), crlb(sc, sigma, model="differences")
+    def finite(v):   # None: not identifiable (JSON has no infinity)
+        return [float(x) if np.isfinite(x) else None for x in np.asarray(v)]
+
+    return {"sigma": sigma, "full_std": finite(full.std), "differences_std": finite(diff.std),
+            "truth": list(_paper.INTRINSICS)}
+
+
+def _bound_line(bound: dict) -> str:
+    d, f, k = bound["differences_std"], bound["full_std"], bound["truth"]
+    pp = "u0, v0 cannot be identified from the differences at all" if None in d[2:] else \
+        f"u0, v0 >= {d[2]:.1f}, {d[3]:.1f} px"
+    return (f"**What the differences allow.** On the paper scene over 10 s with σ = {bound['sigma']:.3f} px on every "
+            f"coordinate, an unbiased estimator that sees only y = p_i - p_1 and the gyro has std >= {d[0]:.1f} px on fx "
+            f"and {d[1]:.1f} px on fy ({100 * d[0] / k[0]:.1f} %, {100 * d[1] / k[1]:.1f} %), and {pp}; with all the "
+            f"pixels the bound is {f[0]:.2f}, {f[1]:.2f}, {f[2]:.2f}, {f[3]:.2f} px. So experiment 1's claim (accurate "
+            "intrinsics under this noise) cannot hold for the paper's observer, or for any estimator that uses only "
+            "the differences, whatever its gains.")
+
+
+def claims_markdown(claims: list[dict], names, finals: dict, bound: dict | None = None) -> str:
     lines = [
         "# Section 4 claims, measured",
         "",
@@ -206,6 +234,8 @@ def claims_markdown(claims: list[dict], names, finals: dict) -> str:
         "",
     ]
     lines += [f"- **{label(n)}**" for n in names]
+    if bound is not None:
+        lines += ["", _bound_line(bound)]
     lines += ["", "| claim | fig | estimator | measured | value | holds |", "|---|---|---|---|---|---|"]
     for c in claims:
         v = "never" if c["value"] is None else f"{c['value']:.3g} {c['unit']}"

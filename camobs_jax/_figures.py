@@ -15,6 +15,7 @@ from ._claims import (
     OUTPUT_SIGMAS,
     START_OFFSET,
     claims_markdown,
+    differenced_bound,
     experiment_doc,
     label,
     measure_claims,
@@ -95,10 +96,11 @@ def paper_figures(out_dir: str = "paper_figs", estimators=DEFAULT_ESTIMATORS) ->
         plotting.write_csv(paths[3], cols)
         files += paths
     claims = measure_claims(runs, estimators, output_runs)
+    bound = differenced_bound()
     with open(os.path.join(out_dir, "claims.json"), "w") as f:
         json.dump({"estimators": {n: label(n) for n in estimators}, "claims": claims,
-                   "final_estimates": finals}, f, indent=2)
+                   "final_estimates": finals, "crlb_paper_scene": bound}, f, indent=2)
     with open(os.path.join(out_dir, "CLAIMS.md"), "w") as f:
-        f.write(claims_markdown(claims, estimators, finals))
+        f.write(claims_markdown(claims, estimators, finals, bound))
     files += [os.path.join(out_dir, "claims.json"), os.path.join(out_dir, "CLAIMS.md")]
     return FiguresResult(out_dir, files, claims, time.perf_counter() - start)
