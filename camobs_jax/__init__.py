@@ -115,6 +115,11 @@ from ._metrics import trajectory_metrics as trajectory_metrics
 from ._run import RunResult as RunResult
 from ._run import run_config as run_config
 from ._run import simulate_run as simulate_run
+from ._tune import TuneResult as TuneResult
+from ._tune import TuneSpec as TuneSpec
+from ._tune import load_tune_spec as load_tune_spec
+from ._tune import parse_tune_spec as parse_tune_spec
+from ._tune import tune as tune
 
 _LAZY = {"load_sweep", "run_sweep", "load_sweep_spec", "parse_sweep", "SweepSpec"}
 

@@ -12,6 +12,7 @@ import pytest
 import camobs_jax as cj
 from camobs_jax._claims import ESTIMATOR_PRESETS, experiment_doc, with_estimator
 from camobs_jax._config import config_reference, load_config, read_toml
+from camobs_jax._tune import parse_tune_spec
 from camobs_jax.sweeps import parse_sweep
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
@@ -45,6 +46,8 @@ def test_every_shipped_example_parses(path):
     doc = read_toml(path)
     if "sweep" in doc:
         parse_sweep(doc)
+    elif "tune" in doc:
+        parse_tune_spec(doc)
     else:
         load_config(path)
 

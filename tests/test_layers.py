@@ -17,7 +17,7 @@ LAYERS = [
     ("estimators", {"_gains", "_estimators"}),
     ("drivers and batch fits", {"_solvers", "_solve", "_scan", "_interp", "_batch", "_linear", "_crlb", "_gyro"}),
     ("jobs", {"_metrics", "_estimate", "plotting", "_cache"}),
-    ("configured runs", {"_config", "_run", "_claims", "_figures"}),
+    ("configured runs", {"_config", "_run", "_claims", "_figures", "_tune"}),
     ("application", {"sweeps", "cli"}),
 ]
 RANK = {m: i for i, (_, mods) in enumerate(LAYERS) for m in mods}

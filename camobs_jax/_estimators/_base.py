@@ -143,3 +143,21 @@ class EstimatorOptions(Options):
 
     def check_points(self, n_points: int, where: str) -> None:
         """Checks that need the number of points (e.g. 2N-2 output gains)."""
+
+    # --- the tunable-parameters protocol (``camobs-jax tune``) ---
+
+    def tunable(self, rec) -> dict[str, Float[Array, "..."]]:
+        """The gains a gradient tuner may move, as unconstrained arrays (logs of positive
+        values, an unconstrained Cholesky factor ...), at the values these options give
+        for recording ``rec`` (a representative recording: data-dependent designs, such
+        as the Gramian gains, are evaluated on it). Empty: nothing to tune."""
+        return {}
+
+    def with_tunable(self, params: dict) -> "EstimatorOptions":
+        """Options with the gains of ``params`` (the keys of :meth:`tunable`; values may be
+        traced), expressed in this kind's own keys, so ``as_doc`` writes a runnable
+        config. ``opts.with_tunable(opts.tunable(rec))`` designs the same estimator for
+        ``rec`` (for data-dependent designs: for that recording)."""
+        if params:
+            raise NotImplementedError(f"[observer] kind = {self.TAG!r} has no tunable parameters")
+        return self

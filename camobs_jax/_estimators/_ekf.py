@@ -50,6 +50,7 @@ Random walks: ``intrinsics_walk`` (px/√s; e.g. for the eq 29 ramp of 6 px/s) a
 ``bias_walk`` (rad/s/√s) add diag(walk²) to Ṗ on their rows.
 """
 
+import dataclasses
 from typing import ClassVar, no_type_check
 
 import equinox as eqx
@@ -374,3 +375,24 @@ class EKFOptions(EstimatorOptions):
                         intrinsics_prior_std=self.intrinsics_prior_std, intrinsics_walk=self.intrinsics_walk,
                         bias_prior_std=jnp.full(3, self.bias_prior_std), bias_walk=jnp.full(3, self.bias_walk),
                         estimate_bias=self.estimate_bias, measures_omega_z=rec.has_omega_z)
+
+    def tunable(self, rec):
+        """log pixel_std; log gyro_std where it is nonzero; log intrinsics_walk where some
+        entry is nonzero (a zero entry stays zero: the model has no walk there)."""
+        out = {"log_pixel_std": jnp.log(jnp.asarray(self.pixel_std, float))}
+        if not np.all(np.asarray(self.gyro_std) == 0):
+            out["log_gyro_std"] = jnp.log(jnp.asarray(self.gyro_std, float))
+        walk = np.asarray(self.intrinsics_walk, float)
+        if np.any(walk > 0):
+            # One entry per intrinsic; a zero walk's entry is ignored (with_tunable keeps it 0).
+            out["log_intrinsics_walk"] = jnp.log(jnp.asarray(np.where(walk > 0, walk, 1.0)))
+        return out
+
+    def with_tunable(self, params):
+        new = {"pixel_std": jnp.exp(params["log_pixel_std"])}
+        if "log_gyro_std" in params:
+            new["gyro_std"] = jnp.exp(params["log_gyro_std"])
+        if "log_intrinsics_walk" in params:
+            walk = jnp.asarray(self.intrinsics_walk, float)
+            new["intrinsics_walk"] = jnp.where(walk > 0, jnp.exp(params["log_intrinsics_walk"]), 0.0)
+        return dataclasses.replace(self, **new)

@@ -1,6 +1,7 @@
 """The paper's observer (eqs 16-18) and its error system (eqs 20-21)."""
 
 
+import dataclasses
 from typing import no_type_check
 
 import jax
@@ -266,6 +267,36 @@ class Fang2011Options(EstimatorOptions):
         k_out = self.gains.output_gain(rec.n_points)
         lam = self.gains.parameter_gain(rec, self.initial.array(), k_out)
         return Fang2011Observer(k_out, self.gain_scale * lam)
+
+    def tunable(self, rec):
+        """log K (2N-2 values) and Λ = C Cᵀ through its Cholesky factor C, unconstrained:
+        ``lambda_log_diag`` = log C_jj and ``lambda_lower`` = C_ij / C_ii (i > j, row by
+        row), so every real value is an SPD Λ and each entry is scale free (Λ's entries
+        span ~1e-8 to 1e-3). The values are those of :meth:`design` for ``rec``, so a
+        data-dependent design (``recommended``, ``tuned-diagonal``) starts the tuner at
+        what it gives for that recording."""
+        est = self.design(rec)
+        c = jnp.linalg.cholesky(0.5 * (est.gain + est.gain.T))
+        d = jnp.diag(c)
+        rows, cols = np.tril_indices(6, -1)
+        return {"log_k_output": jnp.log(est.k_output), "lambda_log_diag": jnp.log(d),
+                "lambda_lower": c[rows, cols] / d[rows]}
+
+    def with_tunable(self, params):
+        """Explicit gains: ``k_output`` = exp(log_k_output), ``lambda_matrix`` = C Cᵀ."""
+        lam = lambda_from_factor(params["lambda_log_diag"], params["lambda_lower"])
+        gains = ExplicitGains(k_output=jnp.exp(params["log_k_output"]), lambda_matrix=lam)
+        return dataclasses.replace(self, gains=gains, gain_scale=1.0)
+
+
+def lambda_from_factor(log_diag: Float[ArrayLike, "6"], lower: Float[ArrayLike, "15"]) -> Float[Array, "6 6"]:
+    """Λ = C Cᵀ with C lower triangular, C_jj = exp(log_diag_j), C_ij = C_ii·lower (i > j,
+    in ``np.tril_indices(6, -1)`` order): SPD for every real input."""
+    d = jnp.exp(jnp.asarray(log_diag, float))
+    rows, cols = np.tril_indices(6, -1)
+    c = jnp.diag(d).at[rows, cols].set(d[rows] * jnp.asarray(lower, float))
+    lam = c @ c.T
+    return 0.5 * (lam + lam.T)
 
 
 def recommended_observer(rec, initial, *, rate=_gains.RECOMMENDED_RATE,

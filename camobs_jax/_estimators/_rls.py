@@ -10,6 +10,7 @@ so P⁻¹(t) = e^{-βt} P0⁻¹ + ∫ e^{-β(t-s)} Φᵀ Φ ds: the gain adapts 
 conditioning (~1e8 here) instead of a fixed Λ having to (eq 16-18)."""
 
 
+import dataclasses
 from typing import no_type_check
 
 import jax
@@ -98,6 +99,21 @@ class FilteredLSOptions(EstimatorOptions):
         k = jnp.asarray(self.k_filter, float)
         p0 = _gains.gramian_gain(rec, self.initial.array(), k**2 / self.prior_seconds)
         return FilteredLeastSquares(k, p0, jnp.asarray(self.forgetting, float))
+
+    def tunable(self, rec):
+        """log k_filter, log forgetting and log prior_seconds. A forgetting rate of 0 (a log
+        cannot start there) starts at ``FORGETTING_START`` = 1e-3 1/s (e^{-βt} ≈ 1 over a run)."""
+        return {"log_k_filter": jnp.log(jnp.asarray(self.k_filter, float)),
+                "log_forgetting": jnp.log(jnp.maximum(jnp.asarray(self.forgetting, float), FORGETTING_START)),
+                "log_prior_seconds": jnp.log(jnp.asarray(self.prior_seconds, float))}
+
+    def with_tunable(self, params):
+        return dataclasses.replace(self, k_filter=jnp.exp(params["log_k_filter"]),
+                                   forgetting=jnp.exp(params["log_forgetting"]),
+                                   prior_seconds=jnp.exp(params["log_prior_seconds"]))
+
+
+FORGETTING_START = 1e-3   # 1/s: where a tuner starts log β when the options say β = 0
 
 
 def least_squares_estimator(rec, initial, *, k_filter=_gains.LEAST_SQUARES_K_FILTER,
