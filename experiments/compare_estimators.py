@@ -1,58 +1,65 @@
-"""Monte Carlo comparison of the estimators against the Cramér-Rao bound.
+"""Monte Carlo comparison of the online estimators and batch ML against the Cramér-Rao bound, in time.
 
-For each scene set and each pixel-noise level σ, ``--trials`` independent noise
-draws (white Gaussian of std σ on every pixel coordinate of every frame; gyro
-exact; no filter) are fed to
+Estimators (every online one from eq 28's guess (500, 510, 400, 300), the config's defaults otherwise):
 
-- batch LS: maximum likelihood on the reprojection error (``calibrate_batch``,
-  optimistix Levenberg-Marquardt from its closed-form start);
-- linear LS: the filtered regression of eq 14-15 (``calibrate_linear``);
-- the paper's observer (eqs 16-18 with a diagonal gain Λ, the paper's form): by
-  default the tuned diagonal gains (``gains = "tuned-diagonal"``,
-  Λ = 1e5·diag(1/Ĝ_jj), K = 100 I, which converges noise-free in 5.7 s);
-  ``--paper-gains defaults`` uses the example gains (``gains = "example"``, Λ =
-  diag(2e-8, 1e-3, 1e-3, 2e-8, 1e-3, 1e-3), K = 20 I), which barely moves θ̂ in 10 s
-  even without noise (fx 500 -> 485 px), so its RMSE is just the initial error;
-- the recommended observer (full gain Λ = 1.5·20·Ĝ⁻¹, ``recommended_observer``);
-- beyond the paper, the online filtered least-squares estimator (``FilteredLeastSquares``
-  via ``least_squares_estimator``: k = 2 1/s, prior worth 0.05 s of data, no forgetting);
+- ``diagonal``: the paper's observer (eqs 16-18), ``gains = "tuned-diagonal"`` (Λ = 1e5·diag(1/Ĝⱼⱼ), K = 100 I);
+- ``recommended``: the paper's observer, ``gains = "recommended"`` (Λ = 1.5·20·Ĝ⁻¹, K = 20 I);
+- ``filtered-ls``: Kreisselmeier filters + recursive least squares (k = 2 1/s, prior 0.05 s);
+- ``ekf``: the pixel EKF on the un-differenced eq 11 (``kind = "ekf"``; quadratic gyro interpolation,
+  1 RK4 step per frame), given the condition's true pixel σ and gyro σ (below);
+- ``batch``: maximum likelihood on the whole record (``calibrate_batch``, ``gyro_std=`` under gyro
+  noise, σ estimated from the residuals), read at the last frame only.
 
-the observers start from eq 28's guess (500, 510, 400, 300) and are read at the
-last frame (t = 10 s). No estimator gets a pre-filter: all see the same raw noisy
-samples. Scene sets:
+The three observers run with the config defaults (``method="scan"``, linear interpolation, 10 RK4
+substeps per frame). Conditions (``CONDITIONS``), all on section 4's camera and eq 27 motion at 30 fps:
 
-- ``paper``: section 4's camera and motion (eqs 26-27, 780×582, 30 fps, 10 s) with
-  four fixed points (the ones the tests and ``tune_gains.py`` use);
-- ``random``: the same camera and motion, a new random 4-point scene per trial
-  (``random_scene`` vmapped over keys: central 40 % of the frame, depth 2-5 m).
+- ``white``: white Gaussian σ = 0.316 px on every pixel coordinate, exact gyro, no filter; 10 s;
+- ``exp1``: experiment 1 (``_claims.experiment_doc(1)``): variance 0.1 px² on x of points 1, 3 and y of
+  points 2, 4, then the causal 5 Hz low-pass on pixels and gyro; the EKF gets σ_p = √0.1 px;
+- ``exp2``: experiment 2: noise-free except one frame of 3 px white noise at 6 s; the EKF gets its
+  default σ_p = 0.316 px (an EKF cannot take σ = 0 and is not told about the disturbed frame);
+- ``exp3``: experiment 3: noise-free, fx, fy, u0, v0 each grow by 6 px/s from 6 s to 10 s (eq 29), run to
+  14 s; errors are against the intrinsics *at each frame*; the EKF gets σ_p = 0.316 px and no random
+  walk (its constant-intrinsics model, the default);
+- ``gyro``: ``white`` plus white gyro noise of 0.003 rad/s per sample on ωx, ωy; the EKF and batch ML
+  are told σ_g = 0.003.
 
-The bound is ``crlb`` (same reprojection model and parameterisation as the batch
-fit: unknowns the 4 intrinsics and each point's bearing at its first frame; white
-Gaussian noise of std σ on every pixel coordinate; gyro exact). For random scenes
-the reference is the RMS of the per-scene bound, sqrt(mean over scenes of the CRLB
-variance), which is what an efficient estimator's RMSE over random scenes would be.
+Scene sets: ``paper`` (the four points of section 4, fixed; only the noise changes) and ``random`` (a new
+random 4-point scene per run, ``cj.random_scene`` on the condition's scenario, the same scene keys in
+every condition; invalid draws are skipped).
 
-Statistics per estimator, intrinsic and level: RMSE over every trial with a finite
-estimate (diverged ones included), the median |error| (robust to a few blow-ups),
-the bias, and the divergence fraction: a trial *diverged* when its estimate is not
-finite, the solver reports failure, or any intrinsic is off by more than 50 % of
-its true value.
+Each run is the toolkit's pipeline (``_run.build_scenario`` -> ``simulate_truth`` ->
+``_run.build_measurements`` -> ``_run.build_estimator`` -> ``solve_observer``, i.e. ``simulate_run``
+with the scene points passed as an array so that the paper and random scenes share one compiled
+program), vmapped over runs. Bounds, as functions of time (the data up to t): the full CRLB
+(``crlb_curve``: absolute pixels and gyro, unknowns intrinsics + bearings, with ``gyro_std`` under gyro
+noise) and the differenced bound (``model="differences"``: only y = p_i - p_1, what the paper's
+observer sees; u0, v0 are not identifiable from it, bound ∞). For random scenes a bound is the RMS over
+scenes, sqrt(mean variance). The bounds are for white noise, so they are drawn for ``white`` and
+``gyro``; for ``exp1`` the white σ = √0.1 px bound on every coordinate is drawn as a *reference only*
+(the real noise is on half the coordinates and filtered); ``exp2`` and ``exp3`` are noise-free (bound 0).
 
-Output: a table on stdout, ``paper_figs/compare_estimators.json`` (every number),
-``paper_figs/compare_estimators.csv`` (one row per scene set, level, estimator and
-intrinsic), ``paper_figs/compare_estimators.png`` (RMSE against σ, log-log, one
-panel per intrinsic and scene set, the CRLB as a line) and
-``paper_figs/compare_estimators_median.png`` (the same for median |error|).
+Statistics per (scene set, condition, estimator): RMSE against time per intrinsic (over runs whose
+estimate is finite; the count of runs that are not finite is kept); the time to within 1 % (the first
+time from which every intrinsic stays within 1 % of truth to the end, ``_metrics.settle_time``), median
+over runs (``never`` when at least half never get there), and the fraction of runs that get there; the
+fraction of runs more than 10 % off (any intrinsic, or not finite) at t = 10 s; the filter's own std
+against its actual error: mean over runs of the reported std divided by the RMSE, at 1, 2, 5 and 10 s
+(1 = calibrated; only estimators that report a std: the EKF, and batch ML at the end).
 
-    .venv/bin/python experiments/compare_estimators.py            # 200 trials per level
-    .venv/bin/python experiments/compare_estimators.py --quick    # 40 trials, a smoke run
-    .venv/bin/python experiments/compare_estimators.py --trials 500
+Timing: µs per frame (one run of 10 s = 301 frames, paper scene, ``white``) of each online estimator's
+``solve_observer`` on prebuilt recordings, jitted and warm, at batch 1 and at batch 1024 (``jax.vmap``),
+in one process; best of ``--repeats`` timed calls after a warm one.
 
-Vectorisation: every trial of a level runs in one jitted program. Data, CRLB,
-linear LS and both observers are ``jax.vmap``-ed over trials. The batch fit is
-mapped with ``jax.lax.map`` (one trial after another inside the program): under
-``vmap`` its Levenberg-Marquardt while-loop (its QR step included) ran ~5x slower on
-this 2-core CPU than the sequential map, measured with 200 trials.
+Output: ``paper_figs/compare_estimators.json`` (every number), ``compare_estimators.csv`` (summary
+rows), ``compare_estimators_curves.csv`` (RMSE and bounds against time),
+``compare_estimators.png`` (``white``: RMSE against time beside both bounds, paper and random scenes)
+and ``compare_estimators_{exp1,exp2,exp3,gyro}.png``.
+
+    taskset -c 1 .venv/bin/python experiments/compare_estimators.py           # 200 runs per cell
+    taskset -c 1 .venv/bin/python experiments/compare_estimators.py --quick   # 16 runs, paper_figs/quick/
+
+Every finished cell is kept in ``runs/compare_estimators/`` (``--cache``): an interrupted run resumes.
 """
 
 from __future__ import annotations
@@ -60,6 +67,7 @@ from __future__ import annotations
 import argparse
 import csv
 import json
+import math
 import os
 import pathlib
 import platform
@@ -73,150 +81,144 @@ import numpy as np
 import camobs_jax as cj
 from camobs_jax import _paper
 from camobs_jax._batch import calibrate_batch
+from camobs_jax._cache import enable_compilation_cache
+from camobs_jax._claims import experiment_doc
+from camobs_jax._config import parse_config
 from camobs_jax._crlb import crlb
-from camobs_jax._estimators import (
-    ExampleGains,
-    Fang2011Options,
-    Intrinsics,
-    TunedDiagonalGains,
-    least_squares_estimator,
-    recommended_observer,
-)
-from camobs_jax._linear import calibrate_linear
-from camobs_jax._metrics import DIVERGE_BAND
+from camobs_jax._metrics import settle_time
+from camobs_jax._run import build_estimator, build_measurements, build_scenario
 
-POINTS = [list(p) for p in _paper.POINTS]
-GUESS = jnp.asarray(_paper.GUESS)  # eq 28
-NOISE_LEVELS = (0.1, 0.316, 1.0, 3.0)
-ESTIMATORS = ("batch", "linear", "paper_observer", "recommended_observer", "least_squares")
-LABELS = {
-    "batch": "batch LS (optimistix LM)",
-    "linear": "linear LS (filtered eq 14-15)",
-    "paper_observer": "paper's observer (diagonal Λ)",
-    "recommended_observer": "recommended observer (Λ = c·Ĝ⁻¹)",
-    "least_squares": "online filtered LS (beyond the paper)",
-}
-STYLE = {
-    "batch": dict(color="tab:blue", marker="o"),
-    "linear": dict(color="tab:orange", marker="s"),
-    "paper_observer": dict(color="tab:green", marker="^"),
-    "recommended_observer": dict(color="tab:red", marker="D"),
-    "least_squares": dict(color="tab:purple", marker="v"),
-}
-TARGET_RATIO = 1.25  # issue 3: batch LS RMSE within 1.25x the CRLB at σ = 0.316 px
-CHECK_LEVEL = "0.316"
-DIVERGED_REL = DIVERGE_BAND  # the toolkit's one divergence band (|error| above 50 % of the truth)
 HERE = os.path.dirname(os.path.abspath(__file__))
 OUT_DIR = os.path.join(HERE, "..", "paper_figs")
+SIGMA = 0.316
+GYRO_SIGMA = 0.003
+EXP1_SIGMA = math.sqrt(_paper.EXP1_VARIANCE)
+ONLINE = ("diagonal", "recommended", "filtered-ls", "ekf")
+ESTIMATORS = ONLINE + ("batch",)
+LABELS = {
+    "diagonal": "paper's observer, diagonal Λ",
+    "recommended": "paper's observer, recommended Λ",
+    "filtered-ls": "filtered least squares",
+    "ekf": "pixel EKF (eq 11, not differenced)",
+    "batch": "batch ML (whole record, at the end)",
+}
+COLORS = {"diagonal": "tab:green", "recommended": "tab:red", "filtered-ls": "tab:purple", "ekf": "tab:blue",
+          "batch": "black"}
+REPORT_TIMES = (1.0, 2.0, 5.0, 10.0)
+YMAX = 1e4  # the figures clip RMSE above this (px); the JSON has every value
 
 
-def _scenario(points):
-    return cj.paper_scenario(POINTS) if points is None else eqx.tree_at(
-        lambda s: s.points, cj.paper_scenario(POINTS), points)
+def _doc(cond: str) -> dict:
+    if cond in ("white", "gyro"):
+        doc = experiment_doc(1)
+        doc["noise"] = {"kind": "gaussian", "std": SIGMA, **({"gyro_std": GYRO_SIGMA} if cond == "gyro" else {})}
+        return doc
+    return experiment_doc({"exp1": 1, "exp2": 2, "exp3": 3}[cond])
 
 
-def _measure(points, key, std):
-    truth = cj.simulate_truth(_scenario(points))
-    return truth, cj.measure(truth, key, pixel_noise=cj.GaussianNoise(std))
+# condition -> (EKF pixel σ, EKF gyro σ, bound: None or (pixel σ, gyro σ, is_reference_only), description)
+CONDITIONS = {
+    "white": (SIGMA, 0.0, (SIGMA, 0.0, False), "white σ = 0.316 px, exact gyro, 10 s"),
+    "exp1": (EXP1_SIGMA, 0.0, (EXP1_SIGMA, 0.0, True),
+             "experiment 1: variance 0.1 px² on half the coordinates + 5 Hz low-pass, 10 s"),
+    "exp2": (SIGMA, 0.0, None, "experiment 2: noise-free but one frame of 3 px noise at 6 s, 10 s"),
+    "exp3": (SIGMA, 0.0, None, "experiment 3: noise-free, intrinsics ramp +6 px/s from 6 s to 10 s, 14 s"),
+    "gyro": (SIGMA, GYRO_SIGMA, (SIGMA, GYRO_SIGMA, False), "white σ = 0.316 px + gyro noise 0.003 rad/s per sample"),
+}
 
 
-def _paper_gain_observer(meas, gains: str):
-    design = ExampleGains() if gains == "defaults" else TunedDiagonalGains()   # "tuned": the data-scaled form
-    return Fang2011Options(initial=Intrinsics.of(GUESS), gains=design).design(meas)
+def config(cond: str, est: str):
+    doc = _doc(cond)
+    init = doc["observer"]["initial"]
+    table = {"diagonal": {"kind": "fang2011", "gains": "tuned-diagonal"},
+             "recommended": {"kind": "fang2011", "gains": "recommended"},
+             "filtered-ls": {"kind": "filtered-ls"},
+             "batch": {"kind": "filtered-ls"},  # unused: batch reads only the measurements
+             "ekf": {"kind": "ekf", "pixel_std": CONDITIONS[cond][0], "gyro_std": CONDITIONS[cond][1],
+                     "interpolation": "quadratic", "substeps": 1}}[est]
+    cfg = parse_config(dict(doc, observer=dict(table, initial=init)))
+    # Numbers as arrays (as run_config does): one compile per structure.
+    return jax.tree_util.tree_map(
+        lambda x: jnp.asarray(x) if isinstance(x, (int, float)) and not isinstance(x, bool) else x, cfg)
+
+
+def _scenario(cfg, points):
+    scenario, _ = build_scenario(cfg, jax.random.PRNGKey(0))
+    return eqx.tree_at(lambda s: s.points, scenario, points)
+
+
+def _pipeline(cfg, points, noise_key):
+    """simulate_run with the scene's points as an argument."""
+    truth = cj.simulate_truth(_scenario(cfg, points))
+    meas = build_measurements(cfg, truth, noise_key)
+    return truth, meas
 
 
 @eqx.filter_jit
-def fast_estimates(points, keys, std, paper_gains: str):
-    """Linear LS and both observers, vmapped over trials (``points`` (M, N, 3))."""
-
+def online_runs(cfg, points, keys):
     def one(pts, key):
-        truth, meas = _measure(pts, key, std)
-        lin = calibrate_linear(meas)
-        po = cj.solve_observer(_paper_gain_observer(meas, paper_gains), meas, GUESS, throw=False)
-        ro = cj.solve_observer(recommended_observer(meas, GUESS), meas, GUESS, throw=False)
-        ls = cj.solve_observer(least_squares_estimator(meas, GUESS), meas, GUESS, throw=False, method="scan")
-        return {
-            "truth": truth.intrinsics[0],
-            "linear": lin.intrinsics, "linear_ok": lin.successful,
-            "paper_observer": po.intrinsics[-1], "paper_observer_ok": po.successful,
-            "recommended_observer": ro.intrinsics[-1], "recommended_observer_ok": ro.successful,
-            "least_squares": ls.intrinsics[-1], "least_squares_ok": ls.successful,
-        }
+        truth, meas = _pipeline(cfg, pts, key)
+        ob = cfg.observer
+        sol = cj.solve_observer(build_estimator(cfg, meas), meas, ob.initial.array(), substeps=ob.substeps,
+                                interpolation=ob.interpolation, method="scan", throw=False)
+        return {"intrinsics": sol.intrinsics, "std": sol.std, "truth": truth.intrinsics,
+                "ok": sol.successful, "ts": truth.ts}
 
     return jax.vmap(one)(points, keys)
 
 
 @eqx.filter_jit
-def batch_estimates(points, keys, std):
-    """Batch LS over trials with ``jax.lax.map`` (see the module docstring)."""
-
+def batch_runs(cfg, points, keys, gyro_std):
     def one(args):
         pts, key = args
-        _, meas = _measure(pts, key, std)
-        res = calibrate_batch(meas)
-        return {"batch": res.intrinsics, "batch_ok": res.successful, "batch_steps": res.num_steps,
-                "batch_noise_std": res.noise_std}
+        truth, meas = _pipeline(cfg, pts, key)
+        res = calibrate_batch(meas, gyro_std=gyro_std, throw=False)
+        return {"intrinsics": res.intrinsics, "std": res.std, "truth": truth.intrinsics[-1], "ok": res.successful,
+                "steps": res.num_steps}
 
     return jax.lax.map(one, (points, keys))
 
 
-@eqx.filter_jit
-def crlb_std(points):
-    """Per-scene CRLB std of [fx, fy, u0, v0] at σ = 1 px (it scales with σ)."""
-    return jax.vmap(lambda p: crlb(_scenario(p), 1.0).std)(points)
-
-
-def scene_points(kind: str, key, n_trials: int):
-    """(points (M, 4, 3), n_rejected) for the scene set ``kind``; for ``random``
-    extra candidates are drawn so that M = ``n_trials`` valid scenes remain."""
+def scene_points(cond: str, kind: str, key, n: int):
+    cfg = config(cond, "filtered-ls")
     if kind == "paper":
-        return jnp.broadcast_to(jnp.asarray(POINTS, float), (n_trials, 4, 3)), 0
-    base = cj.paper_scenario(POINTS)
-    n_draw = int(n_trials * 1.25) + 8
+        return jnp.broadcast_to(jnp.asarray(_paper.POINTS, float), (n, 4, 3)), 0
+    base, _ = build_scenario(cfg, key)
+    n_draw = int(n * 1.3) + 8
     pts, ok = jax.jit(jax.vmap(lambda k: cj.random_scene(k, base, 4)))(jax.random.split(key, n_draw))
     ok = np.asarray(ok)
-    if ok.sum() < n_trials:
-        raise RuntimeError(f"only {ok.sum()} of {n_draw} random scenes are valid; need {n_trials}")
-    idx = np.nonzero(ok)[0][:n_trials]
+    if ok.sum() < n:
+        raise RuntimeError(f"only {ok.sum()} of {n_draw} random scenes are valid; need {n}")
+    idx = np.nonzero(ok)[0][:n]
     return pts[idx], int((~ok[: idx[-1] + 1]).sum())
 
 
-def summarise(est: dict, truth: np.ndarray, crlb1: np.ndarray, std: float) -> dict:
-    """RMSE (over trials with a finite estimate), median |error|, bias, divergence
-    fraction, and the CRLB reference sqrt(mean σ²_CRLB) at this σ."""
-    bound_var = (crlb1 * std) ** 2  # (M, 4)
-    bound = np.sqrt(bound_var.mean(axis=0))
-    out = {"crlb": bound.tolist()}
-    nan4 = [float("nan")] * 4
-    for name in ESTIMATORS:
-        err = np.asarray(est[name]) - truth
-        finite = np.all(np.isfinite(err), axis=1)
-        ok = np.asarray(est[name + "_ok"], bool)
+@eqx.filter_jit
+def _bound_std(cfg, points, sigma, gyro_std, times, model: str, noisy: bool):
+    """Bound std (S, M, 4) for each scene of ``points`` (S, N, 3), one scene after another."""
+    kw = {"gyro_std": gyro_std} if noisy else {}
+    return jax.lax.map(lambda p: crlb(_scenario(cfg, p), sigma, times=times, model=model, **kw).curve.std, points)
+
+
+def bound_curves(cond: str, points, times):
+    """(full (M, 4), differences (M, 4)) bound std against ``times``, RMS over the scenes."""
+    spec = CONDITIONS[cond][2]
+    if spec is None:
+        return None
+    sigma, g, _ = spec
+    cfg = config(cond, "filtered-ls")
+    unique = points[:1] if bool(jnp.all(points == points[:1])) else points
+    out = []
+    for model in ("full", "differences"):
+        std = np.asarray(_bound_std(cfg, unique, jnp.asarray(sigma), jnp.asarray(g), times, model, g > 0))
         with np.errstate(invalid="ignore"):
-            far = np.any(np.abs(err) > DIVERGED_REL * np.abs(truth), axis=1)
-        diverged = ~finite | ~ok | far
-        e = err[finite]
-        have = bool(finite.any())
-        rmse = np.sqrt(np.mean(e**2, axis=0)) if have else np.full(4, np.nan)
-        out[name] = {
-            "rmse": rmse.tolist(),
-            "median_abs_error": np.median(np.abs(e), axis=0).tolist() if have else nan4,
-            "bias": np.mean(e, axis=0).tolist() if have else nan4,
-            "rmse_not_diverged": np.sqrt(np.mean(err[~diverged] ** 2, axis=0)).tolist()
-            if (~diverged).any() else nan4,
-            # RMS of the error in units of each trial's own bound (1 = efficient).
-            "normalised_rms": np.sqrt(np.mean(e**2 / bound_var[finite], axis=0)).tolist() if have else nan4,
-            "ratio_to_crlb": (rmse / bound).tolist(),
-            "divergence_fraction": float(diverged.mean()),
-            "n_nonfinite": int((~finite).sum()),
-            "n_not_successful": int((~ok).sum()),
-        }
+            out.append(np.sqrt(np.mean(std**2, axis=0)))
     return out
 
 
 def _cached(path, compute):
-    """The estimates of one (scene set, σ) cell: loaded when a previous run (even an
-    interrupted one) finished it, else computed and written atomically."""
+    """One cell's arrays: loaded when a previous run (even an interrupted one) finished
+    it, else computed and written atomically."""
     if path is not None and path.is_file():
         with np.load(path) as z:
             return {k: z[k] for k in z.files}, True
@@ -229,218 +231,371 @@ def _cached(path, compute):
     return est, False
 
 
-def run(n_trials: int, noise_levels, scene_sets, seed: int, paper_gains: str, cache=None) -> dict:
-    """``cache``: a directory keeping each finished (scene set, σ) cell, so that a run
-    that is interrupted resumes where it stopped (cells depend only on the arguments)."""
+def _fmt_time(t):
+    return "never" if not np.isfinite(t) else float(t)
+
+
+def summarise_online(cell, ts, full_bound, bound_t):
+    est, std, truth, ok = cell["intrinsics"], cell["std"], cell["truth"], cell["ok"].astype(bool)
+    err = est - truth
+    finite = np.all(np.isfinite(est), axis=(1, 2))
+    e = err[finite]
+    rmse_t = np.sqrt(np.mean(e**2, axis=0)) if finite.any() else np.full(err.shape[1:], np.nan)
+    rel = np.abs(err) / np.abs(truth)
+    within = np.all(rel <= 0.01, axis=2) & np.all(np.isfinite(est), axis=2)
+    t1 = np.asarray(jax.vmap(lambda w: settle_time(jnp.asarray(ts), w))(jnp.asarray(within)))
+    i10 = int(np.argmin(np.abs(ts - 10.0)))
+    off10 = ~np.all(rel[:, i10] <= 0.10, axis=1)  # NaN compares False: a non-finite run counts as off
+    out = {
+        "n_runs": int(est.shape[0]), "n_nonfinite": int((~finite).sum()), "n_not_successful": int((~ok).sum()),
+        "rmse_t": rmse_t.tolist(),
+        "time_to_1pct_median_s": _fmt_time(np.median(t1)),
+        "time_to_1pct_p90_s": _fmt_time(np.sort(t1)[max(int(math.ceil(0.9 * t1.size)) - 1, 0)]),
+        "fraction_reaching_1pct": float(np.isfinite(t1).mean()),
+        "fraction_off_10pct_at_10s": float(off10.mean()),
+        "rmse_at": {}, "ratio_to_crlb_at": {}, "std_over_rmse_at": {}, "rms_std_over_rmse_at": {},
+        "median_abs_error_at": {},
+    }
+    if ts[-1] > 10.5:
+        out["fraction_off_10pct_at_end"] = float((~np.all(rel[:, -1] <= 0.10, axis=1)).mean())
+        out["rmse_at_end"] = rmse_t[-1].tolist()
+    for t in REPORT_TIMES + ((float(ts[-1]),) if ts[-1] > 10.5 else ()):
+        i = int(np.argmin(np.abs(ts - t)))
+        key = f"{t:g}"
+        out["rmse_at"][key] = rmse_t[i].tolist()
+        out["median_abs_error_at"][key] = (np.median(np.abs(e[:, i]), axis=0).tolist() if finite.any()
+                                           else [math.nan] * 4)
+        s = std[finite, i]
+        good = bool(np.all(np.isfinite(s)) and s.size)
+        out["std_over_rmse_at"][key] = (np.mean(s, axis=0) / rmse_t[i]).tolist() if good else [math.nan] * 4
+        # sqrt(mean std²) / RMSE: the fairer ratio across random scenes of different bounds
+        out["rms_std_over_rmse_at"][key] = (np.sqrt(np.mean(s**2, axis=0)) / rmse_t[i]).tolist() if good \
+            else [math.nan] * 4
+        if full_bound is not None:
+            j = int(np.argmin(np.abs(bound_t - t)))
+            out["ratio_to_crlb_at"][key] = (rmse_t[i] / full_bound[j]).tolist()
+    return out
+
+
+def summarise_batch(cell, full_end):
+    est, truth, ok = cell["intrinsics"], cell["truth"], cell["ok"].astype(bool)
+    err = est - truth
+    finite = np.all(np.isfinite(est), axis=1)
+    rmse = np.sqrt(np.mean(err[finite] ** 2, axis=0))
+    rel = np.abs(err) / np.abs(truth)
+    return {
+        "n_runs": int(est.shape[0]), "n_nonfinite": int((~finite).sum()), "n_not_successful": int((~ok).sum()),
+        "rmse_at_end": rmse.tolist(), "median_abs_error_at_end": np.median(np.abs(err[finite]), axis=0).tolist(),
+        "ratio_to_crlb_at_end": (rmse / full_end).tolist() if full_end is not None else None,
+        "std_over_rmse_at_end": (np.mean(cell["std"][finite], axis=0) / rmse).tolist(),
+        "fraction_off_10pct_at_end": float((~np.all(rel <= 0.10, axis=1)).mean()),
+        "steps_mean": float(np.mean(cell["steps"])),
+    }
+
+
+def time_estimators(n_big: int = 1024, repeats: int = 3) -> dict:
+    """µs per frame of each online estimator at batch 1 and ``n_big`` (white, paper scene)."""
+    out = {}
+    pts = jnp.broadcast_to(jnp.asarray(_paper.POINTS, float), (n_big, 4, 3))
+    keys = jax.random.split(jax.random.PRNGKey(123), n_big)
+    cfg0 = config("white", "ekf")
+    recs = jax.jit(jax.vmap(lambda p, k: _pipeline(cfg0, p, k)[1]))(pts, keys)
+    rec1 = jax.tree_util.tree_map(lambda x: x[0] if isinstance(x, jax.Array) and x.ndim and x.shape[0] == n_big
+                                  else x, recs)
+    n_frames = int(rec1.ts.shape[0])
+    for name in ONLINE:
+        cfg = config("white", name)
+        ob = cfg.observer
+
+        def solve(rec, cfg=cfg, ob=ob):
+            return cj.solve_observer(build_estimator(cfg, rec), rec, ob.initial.array(), substeps=ob.substeps,
+                                     interpolation=ob.interpolation, method="scan", throw=False).intrinsics
+
+        f1 = eqx.filter_jit(solve)
+        fb = eqx.filter_jit(eqx.filter_vmap(solve))
+        row = {}
+        for label, f, rec, b in (("batch_1", f1, rec1, 1), (f"batch_{n_big}", fb, recs, n_big)):
+            jax.block_until_ready(f(rec))  # compile + warm
+            best = math.inf
+            for _ in range(repeats):
+                t0 = time.perf_counter()
+                jax.block_until_ready(f(rec))
+                best = min(best, time.perf_counter() - t0)
+            row[label] = 1e6 * best / (b * n_frames)
+        out[name] = row
+        print(f"  timing {name}: " + ", ".join(f"{k} {v:.2f} µs/frame" for k, v in row.items()), flush=True)
+    return {"us_per_frame": out, "frames_per_run": n_frames, "repeats": repeats,
+            "substeps": {n: int(config('white', n).observer.substeps) for n in ONLINE},
+            "machine": f"{os.cpu_count()}-core CPU ({platform.processor() or platform.machine()}), run under "
+                       f"taskset -c 1 (one core), jax {jax.__version__} {jax.default_backend()}"}
+
+
+def run(n: int, conditions, scene_sets, seed: int, cache) -> dict:
     results = {"config": {
-        "trials": n_trials, "noise_levels_px": list(noise_levels), "scene_sets": list(scene_sets),
-        "seed": seed, "guess_observers": np.asarray(GUESS).tolist(), "paper_points": POINTS,
-        "scenario": "780x582, fx fy u0 v0 = 710 700 390 290, eq 27 motion, 30 fps, 10 s; "
-                    "pixel noise white Gaussian of std sigma on every coordinate of every frame; "
-                    "gyro exact; no filter",
-        "paper_observer_gains": "tuned: gains = 'tuned-diagonal' (Lambda = 1e5 diag(1/G_jj), K = 100 I)"
-        if paper_gains == "tuned" else "defaults: gains = 'paper', the example gains (Lambda = diag(2e-8, 1e-3, 1e-3, "
-                                       "2e-8, 1e-3, 1e-3), K = 20 I)",
-        "recommended_observer_gains": "gains = 'recommended' (Lambda = 1.5*20*inv(G_hat), K = 20 I)",
-        "observers_read_at": "last frame (t = 10 s)",
-        "crlb_definition": "paper: sqrt(diag(CRLB)); random: sqrt(mean over scenes of diag(CRLB_scene))",
-        "rmse_definition": "sqrt(mean over trials with a finite estimate of (estimate - truth)^2), "
-                           "diverged trials included",
-        "diverged_definition": f"non-finite estimate, solver failure, or any |error| > {DIVERGED_REL:g} x truth",
+        "runs_per_cell": n, "conditions": {c: CONDITIONS[c][3] for c in conditions}, "scene_sets": list(scene_sets),
+        "seed": seed, "guess": list(_paper.GUESS), "paper_points": [list(p) for p in _paper.POINTS],
+        "ekf_pixel_std": {c: CONDITIONS[c][0] for c in conditions},
+        "ekf_gyro_std": {c: CONDITIONS[c][1] for c in conditions},
+        "bounds": {c: (None if CONDITIONS[c][2] is None else
+                       {"pixel_std": CONDITIONS[c][2][0], "gyro_std": CONDITIONS[c][2][1],
+                        "reference_only": CONDITIONS[c][2][2]}) for c in conditions},
         "jax": jax.__version__, "platform": platform.platform(), "cpu_count": os.cpu_count(),
-    }, "scenes": {}}
-    key = jax.random.PRNGKey(seed)
-    for s_idx, kind in enumerate(scene_sets):
-        k_scene, k_noise = jax.random.split(jax.random.fold_in(key, s_idx))
-        t0 = time.perf_counter()
-        pts, n_rejected = scene_points(kind, k_scene, n_trials)
-        crlb1 = np.asarray(crlb_std(pts))
-        rec = {"n_scenes_rejected": n_rejected, "n_trials": int(pts.shape[0]), "levels": {},
-               "crlb_std_at_1px_mean": crlb1.mean(axis=0).tolist(),
-               "crlb_std_at_1px_rms": np.sqrt((crlb1**2).mean(axis=0)).tolist(),
-               "crlb_std_at_1px_min": crlb1.min(axis=0).tolist(),
-               "crlb_std_at_1px_max": crlb1.max(axis=0).tolist(), "timing_s": {}}
-        rec["timing_s"]["scenes_and_crlb"] = time.perf_counter() - t0
-        for l_idx, std in enumerate(noise_levels):
-            keys = jax.random.split(jax.random.fold_in(k_noise, l_idx), pts.shape[0])
-            sd = jnp.asarray(std, float)
-            cell = None if cache is None else (
-                cache / f"{kind}_trials{n_trials}_seed{seed}_{paper_gains}_sigma{std:g}.npz")
+    }, "cells": {}, "curves": {}}
+    root = jax.random.PRNGKey(seed)
+    for cond in conditions:
+        c_idx = tuple(CONDITIONS).index(cond)
+        for kind in scene_sets:
+            k_scene, k_noise = jax.random.split(jax.random.fold_in(root, ("paper", "random").index(kind)))
             t0 = time.perf_counter()
-            fast, hit = _cached(cell and cell.with_name("fast_" + cell.name), lambda: jax.tree_util.tree_map(
-                np.asarray, fast_estimates(pts, keys, sd, paper_gains)))
+            pts, rejected = scene_points(cond, kind, k_scene, n)
+            keys = jax.random.split(jax.random.fold_in(k_noise, c_idx), n)
+            tag = f"{kind}_{cond}_n{n}_seed{seed}"
+            cells = {}
+            timing = {}
+            for est in ONLINE:
+                t1 = time.perf_counter()
+                cells[est], hit = _cached(cache and cache / f"{tag}_{est}.npz", lambda: jax.tree_util.tree_map(
+                    np.asarray, online_runs(config(cond, est), pts, keys)))
+                timing[est] = None if hit else time.perf_counter() - t1
             t1 = time.perf_counter()
-            slow, hit2 = _cached(cell and cell.with_name("batch_" + cell.name), lambda: jax.tree_util.tree_map(
-                np.asarray, batch_estimates(pts, keys, sd)))
-            t2 = time.perf_counter()
-            est = {**fast, **slow}
-            summary = summarise(est, fast["truth"], crlb1, std)
-            summary["batch_steps_mean"] = float(np.mean(slow["batch_steps"]))
-            summary["batch_steps_max"] = int(np.max(slow["batch_steps"]))
-            summary["batch_noise_std_mean"] = float(np.mean(slow["batch_noise_std"]))
-            rec["levels"][f"{std:g}"] = summary
-            rec["timing_s"][f"{std:g}"] = {"linear_and_observers_vmap": t1 - t0, "batch_lax_map": t2 - t1}
-            print(f"  [{kind}] σ = {std:g} px: {pts.shape[0]} trials, linear+observers {t1 - t0:.1f} s, "
-                  f"batch {t2 - t1:.1f} s" + (" (from the cache)" if hit and hit2 else ""), flush=True)
-        results["scenes"][kind] = rec
+            g = CONDITIONS[cond][1]
+            cells["batch"], hit = _cached(cache and cache / f"{tag}_batch.npz", lambda: jax.tree_util.tree_map(
+                np.asarray, batch_runs(config(cond, "batch"), pts, keys, g if g > 0 else None)))
+            timing["batch"] = None if hit else time.perf_counter() - t1
+            ts = cells["ekf"]["ts"][0]
+            bt = ts[::3] if len(ts[::3]) and ts[::3][-1] == ts[-1] else np.append(ts[::3], ts[-1])
+            t1 = time.perf_counter()
+            bounds, _ = _cached(cache and cache / f"{tag}_bounds.npz", lambda: (
+                {} if CONDITIONS[cond][2] is None else dict(zip(("full", "differences"),
+                                                                bound_curves(cond, pts, jnp.asarray(bt))))))
+            timing["bounds"] = time.perf_counter() - t1
+            full = bounds.get("full")
+            rec = {"n_scenes_rejected": rejected, "condition": CONDITIONS[cond][3], "estimators": {},
+                   "timing_s": timing}
+            for est in ONLINE:
+                rec["estimators"][est] = summarise_online(cells[est], ts, full, bt)
+            rec["estimators"]["batch"] = summarise_batch(cells["batch"], None if full is None else full[-1])
+            if full is not None:
+                rec["crlb_at"] = {f"{t:g}": full[int(np.argmin(np.abs(bt - t)))].tolist() for t in REPORT_TIMES}
+                rec["crlb_differences_at"] = {f"{t:g}": bounds["differences"][int(np.argmin(np.abs(bt - t)))].tolist()
+                                              for t in REPORT_TIMES}
+            results["cells"][f"{kind}/{cond}"] = rec
+            results["curves"][f"{kind}/{cond}"] = {
+                "t": ts.tolist(), "bound_t": bt.tolist(),
+                "crlb": None if full is None else full.tolist(),
+                "crlb_differences": None if full is None else bounds["differences"].tolist(),
+            }
+            print(f"[{kind}/{cond}] {n} runs in {time.perf_counter() - t0:.1f} s "
+                  f"({', '.join(f'{k} {v:.0f}s' for k, v in timing.items() if v is not None) or 'cached'})",
+                  flush=True)
     return results
 
 
-def _row(label, values, fmt="{:11.4g}", extra=""):
-    return f"{label}" + "".join(fmt.format(v) for v in values) + extra
+def _num(v, fmt="{:.3g}"):
+    if v is None:
+        return "—"
+    if isinstance(v, str):
+        return v
+    if not np.isfinite(v):
+        return "∞" if v > 0 else "nan"
+    return fmt.format(v)
 
 
-def print_table(results: dict) -> bool | None:
-    """Print the tables and the 1.25x check; returns whether it passed (None when
-    the paper scene at σ = 0.316 px was not run)."""
-    names = cj.INTRINSIC_NAMES
-    cfg = results["config"]
-    print("\nDefinitions: RMSE over trials with a finite estimate (diverged trials included); "
-          f"diverged = {cfg['diverged_definition']}; CRLB = {cfg['crlb_definition']}.")
-    print(f"Paper observer gains: {cfg['paper_observer_gains']}.")
-    verdict = None
-    for kind, rec in results["scenes"].items():
-        ref = "sqrt(mean CRLB variance) over the scenes" if kind == "random" else "sqrt(diag CRLB)"
-        print(f"\n=== {kind} scene{'s' if kind == 'random' else ''}: RMSE in px over {rec['n_trials']} "
-              f"trials per level (CRLB row: {ref}) ===")
-        head = f"{'σ px':>6} {'estimator':<22}" + "".join(f"{n:>11}" for n in names) + "   diverged"
-        print(head)
-        print("-" * len(head))
-        for lev, s in rec["levels"].items():
-            print(_row(f"{lev:>6} {'CRLB':<22}", s["crlb"]))
-            for name in ESTIMATORS:
-                r = s[name]
-                print(_row(f"{'':>6} {name:<22}", r["rmse"],
-                           extra=f"   {100 * r['divergence_fraction']:5.1f} %"))
-        print(f"\n[{kind}] median |error| in px (robust to the observers' diverged trials):")
-        for lev, s in rec["levels"].items():
-            for i, name in enumerate(ESTIMATORS):
-                print(_row(f"{lev if i == 0 else '':>6} {name:<22}", s[name]["median_abs_error"]))
-        print(f"\n[{kind}] batch LS RMSE / CRLB (issue 3 check: < {TARGET_RATIO} at σ = {CHECK_LEVEL} px, "
-              "paper scene):")
-        for lev, s in rec["levels"].items():
-            ratio = s["batch"]["ratio_to_crlb"]
-            ok = bool(np.all(np.isfinite(ratio)) and max(ratio) < TARGET_RATIO)
-            tag = ""
-            if lev == CHECK_LEVEL and kind == "paper":
-                verdict = ok
-                tag = "   <- CHECK: " + ("PASS" if ok else "FAIL")
-            print(f"  σ = {lev:>5} px: " + "  ".join(f"{n} {v:.3f}" for n, v in zip(names, ratio)) + tag)
-    if verdict is not None:
-        rec = results["scenes"]["paper"]
-        ratio = rec["levels"][CHECK_LEVEL]["batch"]["ratio_to_crlb"]
-        print(f"\nCHECK batch LS RMSE <= {TARGET_RATIO} x CRLB at σ = {CHECK_LEVEL} px, paper scene, "
-              f"{rec['n_trials']} trials: " + ", ".join(f"{n} {v:.3f}" for n, v in zip(names, ratio))
-              + f" -> {'PASS' if verdict else 'FAIL'}")
-    return verdict
+def table_rows(results):
+    """Markdown table, one row per (scene set, condition, estimator)."""
+    lines = ["| scenes | condition | estimator | RMSE fx/fy/u0/v0 at 10 s (px) | full CRLB at 10 s | RMSE / CRLB "
+             "| differenced bound at 10 s (fx/fy; u0, v0 ∞: not identifiable) | median t to 1 % (s) | reach 1 % "
+             "| > 10 % off at 10 s | mean std / RMSE at 10 s |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for key, rec in results["cells"].items():
+        kind, cond = key.split("/")
+        ref = results["config"]["bounds"].get(cond)
+        cr = rec.get("crlb_at", {}).get("10")
+        cd = rec.get("crlb_differences_at", {}).get("10")
+        for est in ESTIMATORS:
+            s = rec["estimators"][est]
+            if est == "batch":
+                r, ratio, so = s["rmse_at_end"], s["ratio_to_crlb_at_end"], s["std_over_rmse_at_end"]
+                t1, reach, off = "—", "—", s["fraction_off_10pct_at_end"]
+            else:
+                r = s["rmse_at"]["10"]
+                ratio = s["ratio_to_crlb_at"].get("10")
+                so = s["std_over_rmse_at"]["10"]
+                t1, reach, off = s["time_to_1pct_median_s"], s["fraction_reaching_1pct"], \
+                    s["fraction_off_10pct_at_10s"]
+            so_txt = "—" if so is None or not np.all(np.isfinite(so)) else " / ".join(_num(v, "{:.2f}") for v in so)
+            bound_txt = "—" if cr is None else " / ".join(_num(v) for v in cr) + (" (ref.)" if ref["reference_only"]
+                                                                                  else "")
+            ratio_txt = "—" if ratio is None or ref is None or ref["reference_only"] else \
+                " / ".join(_num(v, "{:.3g}") for v in ratio)
+            diff_txt = "—" if cd is None else " / ".join(_num(v) for v in cd[:2])
+            lines.append(f"| {kind} | {cond} | {est} | {' / '.join(_num(v) for v in r)} | {bound_txt} | {ratio_txt} "
+                         f"| {diff_txt} | {_num(t1, '{:.2f}')} | {_num(reach, '{:.0%}')} | {_num(off, '{:.1%}')} "
+                         f"| {so_txt} |")
+    return lines
 
 
-def write_csv(results: dict, path: str) -> None:
+def write_csv(results, path, curves_path):
     with open(path, "w", newline="") as fh:
         w = csv.writer(fh)
-        w.writerow(["scenes", "sigma_px", "estimator", "intrinsic", "rmse_px", "median_abs_error_px", "bias_px",
-                    "rmse_not_diverged_px", "crlb_px", "ratio_to_crlb", "divergence_fraction", "trials"])
-        for kind, rec in results["scenes"].items():
-            for lev, s in rec["levels"].items():
-                for name in ESTIMATORS:
-                    r = s[name]
-                    for i, n in enumerate(cj.INTRINSIC_NAMES):
-                        w.writerow([kind, lev, name, n, f"{r['rmse'][i]:.6g}", f"{r['median_abs_error'][i]:.6g}",
-                                    f"{r['bias'][i]:.6g}", f"{r['rmse_not_diverged'][i]:.6g}",
-                                    f"{s['crlb'][i]:.6g}", f"{r['ratio_to_crlb'][i]:.6g}",
-                                    f"{r['divergence_fraction']:.4f}", rec["n_trials"]])
+        w.writerow(["scenes", "condition", "estimator", "intrinsic", "rmse_10s_px", "crlb_10s_px",
+                    "crlb_differences_10s_px", "rmse_over_crlb_10s", "std_over_rmse_10s", "time_to_1pct_median_s",
+                    "fraction_reaching_1pct", "fraction_off_10pct_10s", "runs", "nonfinite"])
+        for key, rec in results["cells"].items():
+            kind, cond = key.split("/")
+            for est in ESTIMATORS:
+                s = rec["estimators"][est]
+                for i, name in enumerate(cj.INTRINSIC_NAMES):
+                    if est == "batch":
+                        row = [s["rmse_at_end"][i], s["std_over_rmse_at_end"][i], "", "",
+                               s["fraction_off_10pct_at_end"]]
+                    else:
+                        row = [s["rmse_at"]["10"][i], s["std_over_rmse_at"]["10"][i], s["time_to_1pct_median_s"],
+                               s["fraction_reaching_1pct"], s["fraction_off_10pct_at_10s"]]
+                    cr = rec.get("crlb_at", {}).get("10")
+                    cd = rec.get("crlb_differences_at", {}).get("10")
+                    w.writerow([kind, cond, est, name, row[0], "" if cr is None else cr[i],
+                                "" if cd is None else cd[i], "" if cr is None else row[0] / cr[i], row[1], row[2],
+                                row[3], row[4], s["n_runs"], s["n_nonfinite"]])
+    with open(curves_path, "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(["scenes", "condition", "series", "intrinsic", "t_s", "value_px"])
+        for key, cur in results["curves"].items():
+            kind, cond = key.split("/")
+            for est in ONLINE:
+                r = np.asarray(results["cells"][key]["estimators"][est]["rmse_t"])
+                for i, name in enumerate(cj.INTRINSIC_NAMES):
+                    for t, v in zip(cur["t"], r[:, i]):
+                        w.writerow([kind, cond, f"rmse_{est}", name, f"{t:.6g}", f"{v:.6g}"])
+            for series in ("crlb", "crlb_differences"):
+                if cur[series] is None:
+                    continue
+                b = np.asarray(cur[series])
+                for i, name in enumerate(cj.INTRINSIC_NAMES):
+                    for t, v in zip(cur["bound_t"], b[:, i]):
+                        w.writerow([kind, cond, series, name, f"{t:.6g}", f"{v:.6g}"])
 
 
-def plot(results: dict, path: str, stat: str = "rmse") -> None:
+def plot(results, cond, path):
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    kinds = list(results["scenes"])
-    fig, axes = plt.subplots(len(kinds), 4, figsize=(16, 3.8 * len(kinds) + 1.3), squeeze=False)
-    ylab = {"rmse": "RMSE (px)", "median_abs_error": "median |error| (px)"}[stat]
+    kinds = [k for k in results["config"]["scene_sets"] if f"{k}/{cond}" in results["cells"]]
+    fig, axes = plt.subplots(len(kinds), 4, figsize=(19, 3.9 * len(kinds) + 0.9), squeeze=False)
+    ref = results["config"]["bounds"][cond]
     for row, kind in enumerate(kinds):
-        rec = results["scenes"][kind]
-        levels = list(rec["levels"])
-        sig = np.array([float(v) for v in levels])
+        key = f"{kind}/{cond}"
+        rec, cur = results["cells"][key], results["curves"][key]
+        t = np.asarray(cur["t"])
         for col, name in enumerate(cj.INTRINSIC_NAMES):
             ax = axes[row, col]
-            bound = np.array([rec["levels"][lv]["crlb"][col] for lv in levels])
-            fine = np.geomspace(sig.min() / 1.3, sig.max() * 1.3, 50)
-            # The bound is exactly proportional to σ (Fisher information ∝ 1/σ²).
-            ax.plot(fine, np.mean(bound / sig) * fine, "-", color="0.35", lw=4, alpha=0.55,
-                    label="CRLB" + (" (random: √ of mean variance)" if "random" in kinds else ""),
-                    zorder=1)
-            for est in ESTIMATORS:
-                y = np.array([rec["levels"][lv][est][stat][col] for lv in levels])
-                ax.plot(sig, y, ls="--", lw=1.3, ms=6, label=LABELS[est], **STYLE[est], zorder=2)
-                div = [rec["levels"][lv][est]["divergence_fraction"] for lv in levels]
-                for x, v, d in zip(sig, y, div):
-                    if d > 0 and np.isfinite(v):  # share of diverged trials beside the marker
-                        ax.annotate(f"{100 * d:.0f}%" if d >= 0.01 else "<1%", (x, v), xytext=(5, 3), textcoords="offset points",
-                                    fontsize=7.5, color=STYLE[est]["color"])
-            ax.set_xscale("log")
+            for est in ONLINE:
+                r = np.asarray(rec["estimators"][est]["rmse_t"])[:, col]
+                ax.plot(t[1:], r[1:], color=COLORS[est], lw=1.4, label=LABELS[est])
+            b = rec["estimators"]["batch"]["rmse_at_end"][col]
+            ax.plot([t[-1]], [b], "o", color=COLORS["batch"], ms=7, label=LABELS["batch"], zorder=5)
+            if cur["crlb"] is not None:
+                bt = np.asarray(cur["bound_t"])
+                full, diff = np.asarray(cur["crlb"])[:, col], np.asarray(cur["crlb_differences"])[:, col]
+                sfx = " (reference:\nwhite σ = √0.1 px on every coordinate)" if ref["reference_only"] else ""
+                ax.plot(bt[1:], full[1:], color="0.3", lw=3.5, alpha=0.5,
+                        label="full CRLB (absolute pixels + gyro)" + sfx)
+                if np.any(np.isfinite(diff[1:])):  # inf at the first frames of some random scenes
+                    ax.plot(bt[1:], np.where(np.isfinite(diff[1:]), diff[1:], np.nan), color="0.3", lw=2.5, ls=":",
+                            label="differenced bound (y = pᵢ − p₁ only)" + sfx)
+                else:
+                    ax.text(0.03, 0.04, "differenced bound: ∞ (not identifiable from y)", transform=ax.transAxes,
+                            ha="left", va="bottom", fontsize=8, color="0.2",
+                            bbox=dict(facecolor="white", edgecolor="none", alpha=0.8))
+            if cond == "exp3":
+                ax.axvspan(6, 10, color="0.9", zorder=0)
             ax.set_yscale("log")
-            ax.set_xticks(sig)
-            ax.set_xticklabels([f"{v:g}" for v in sig])
-            ax.minorticks_off()
+            lo, hi = ax.get_ylim()
+            ax.set_ylim(lo, min(hi, YMAX))
             ax.grid(True, which="major", alpha=0.3)
             ax.set_title(f"{name}, {'paper scene' if kind == 'paper' else 'random scenes'}", fontsize=11)
-            if row == len(kinds) - 1:
-                ax.set_xlabel("pixel-noise std σ (px)")
+            ax.set_xlabel("time t (s)")
             if col == 0:
-                ax.set_ylabel(f"{ylab}, {rec['n_trials']} trials")
-    handles, labels = axes[0, 0].get_legend_handles_labels()
-    fig.legend(handles, labels, loc="lower center", bbox_to_anchor=(0.5, 0.018), ncol=3, fontsize=10, frameon=False)
-    other = "compare_estimators_median.png (median |error|)" if stat == "rmse" else "compare_estimators.png (RMSE)"
-    fig.text(0.5, 0.005, "n% beside a marker: share of diverged trials (non-finite, solver failure or an intrinsic "
-             f"off by > {100 * DIVERGED_REL:.0f} % of truth), included in the statistic; see also {other}"
-             + ("" if stat == "rmse" else "; an efficient unbiased estimator has median |error| = 0.674 x CRLB"),
-             ha="center", fontsize=9, color="0.3")
-    what = "RMSE" if stat == "rmse" else "Median |error|"
-    fig.suptitle(f"{what} of the intrinsics against pixel noise: 780×582 camera (fx, fy, u0, v0 = 710, 700, 390, "
-                 "290), eq 27 motion, 10 s at 30 fps, 4 points; observers from eq 28, read at 10 s", fontsize=12)
-    fig.tight_layout(rect=(0, 0.09, 1, 0.97))
-    fig.savefig(path, dpi=110)
+                ax.set_ylabel(f"RMSE (px), {rec['estimators']['ekf']['n_runs']} runs")
+    handles, labels = [], []
+    for ax in axes.flat:
+        for h, lab in zip(*ax.get_legend_handles_labels()):
+            if lab not in labels:
+                handles.append(h)
+                labels.append(lab)
+    fig.legend(handles, labels, loc="center left", bbox_to_anchor=(0.79, 0.5), fontsize=9.5, frameon=False)
+    extra = "; grey band: the ramp" if cond == "exp3" else ""
+    extra += f"; RMSE above {YMAX:g} px clipped"
+    fig.suptitle(f"RMSE of the intrinsics against time: {CONDITIONS[cond][3]}; online estimators from eq 28's "
+                 f"guess{extra}", fontsize=12)
+    fig.tight_layout(rect=(0, 0, 0.785, 0.96))
+    fig.savefig(path, dpi=100)
     plt.close(fig)
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--trials", type=int, default=200, help="noise draws (and random scenes) per level (default 200)")
-    ap.add_argument("--quick", action="store_true", help="40 trials per level (a smoke run; overrides --trials)")
+    ap.add_argument("--trials", type=int, default=200, help="runs per cell (default 200)")
+    ap.add_argument("--quick", action="store_true", help="16 runs per cell, into paper_figs/quick/")
     ap.add_argument("--scenes", nargs="+", choices=("paper", "random"), default=["paper", "random"])
-    ap.add_argument("--noise", nargs="+", type=float, default=list(NOISE_LEVELS), help="σ levels in px")
-    ap.add_argument("--paper-gains", choices=("tuned", "defaults"), default="tuned",
-                    help="diagonal gains of the paper's observer (module docstring)")
+    ap.add_argument("--conditions", nargs="+", choices=tuple(CONDITIONS), default=list(CONDITIONS))
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--out", default=os.path.join(OUT_DIR, "compare_estimators"),
-                    help="output path without extension (.json, .csv, .png, _median.png are written)")
-    ap.add_argument("--from-json", metavar="JSON", help="re-print and re-plot a saved run instead of running")
+    ap.add_argument("--out", default=None, help="output path without extension")
+    ap.add_argument("--no-timing", action="store_true", help="skip the µs-per-frame timing")
+    ap.add_argument("--repeats", type=int, default=3, help="timed repeats after the warm call (best is kept)")
+    ap.add_argument("--from-json", metavar="JSON", help="re-tabulate and re-plot a saved run")
     ap.add_argument("--cache", default=os.path.join(HERE, "..", "runs", "compare_estimators"),
-                    help="directory of finished cells: an interrupted run resumes from it ('' = none; clear it after changing the code)")
+                    help="directory of finished cells ('' = none; clear it after changing the code)")
     args = ap.parse_args(argv)
-    n_trials = 40 if args.quick else args.trials
-    if n_trials < 2:
-        ap.error("--trials must be at least 2")
+    n = 16 if args.quick else args.trials
+    enable_compilation_cache()  # the toolkit's persistent compilation cache: a rerun skips the compiles
+    out = args.out or os.path.join(OUT_DIR, "quick" if args.quick else "", "compare_estimators")
     if args.from_json:
         with open(args.from_json) as fh:
             results = json.load(fh)
     else:
         t0 = time.perf_counter()
         cache = pathlib.Path(args.cache) if args.cache else None
-        results = run(n_trials, args.noise, args.scenes, args.seed, args.paper_gains, cache)
+        # white and gyro first, then the timing, then the paper's experiments (cells are cached:
+        # a rerun of an interrupted run recomputes only what it had not finished).
+        first = [c for c in args.conditions if c in ("white", "gyro")]
+        rest = [c for c in args.conditions if c not in first]
+        results = run(n, first, args.scenes, args.seed, cache) if first else None
+        if not args.no_timing:
+            big = 64 if args.quick else 1024
+            tpath = cache and cache / f"timing_b{big}_r{args.repeats}.json"
+            if tpath is not None and tpath.is_file():
+                timing = json.loads(tpath.read_text())
+            else:
+                timing = time_estimators(big, args.repeats)
+                if tpath is not None:
+                    tpath.parent.mkdir(parents=True, exist_ok=True)
+                    tpath.write_text(json.dumps(timing))
+        if rest:
+            more = run(n, rest, args.scenes, args.seed, cache)
+            if results is None:
+                results = more
+            else:
+                for k in ("cells", "curves"):
+                    results[k].update(more[k])
+                for k in ("conditions", "ekf_pixel_std", "ekf_gyro_std", "bounds"):
+                    results["config"][k].update(more["config"][k])
+        if not args.no_timing:
+            results["timing"] = timing
         results["config"]["wall_time_s"] = time.perf_counter() - t0
-    verdict = print_table(results)
-    results["check_batch_within_1.25_crlb_at_0.316_paper"] = verdict
-    os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
-    with open(args.out + ".json", "w") as fh:
+    lines = table_rows(results)
+    print("\n".join(lines))
+    os.makedirs(os.path.dirname(os.path.abspath(out)), exist_ok=True)
+    with open(out + ".json", "w") as fh:
         json.dump(results, fh, indent=1, allow_nan=True)
-    write_csv(results, args.out + ".csv")
-    plot(results, args.out + ".png")
-    plot(results, args.out + "_median.png", stat="median_abs_error")
-    print(f"\nwall time {results['config']['wall_time_s']:.0f} s; wrote {args.out}.json, .csv, .png, _median.png")
+    with open(out + "_table.md", "w") as fh:
+        fh.write("\n".join(lines) + "\n")
+    write_csv(results, out + ".csv", out + "_curves.csv")
+    for cond in results["config"]["conditions"]:
+        plot(results, cond, out + ("" if cond == "white" else f"_{cond}") + ".png")
+    print(f"\nwall time {results['config']['wall_time_s']:.0f} s; wrote {out}.json, .csv, _curves.csv, _table.md, *.png")
     return 0
 
 
