@@ -43,6 +43,7 @@ def offset_arrays(delta, bias, *, duration=3.0, rate=200.0, pixel_std=0.0, gyro_
     return ts, om, px, gt, g
 
 
+@pytest.mark.slow  # ~18 s
 def test_general_model_equals_the_default_fit(short_truth):
     """The gyro-stream model given the frame-rate gyro as a raw stream is the default
     fit (same estimate and std), though solved by its own LM."""

@@ -75,7 +75,7 @@ def test_time_offset_and_bias_against_exact_rotations(tracks):
     np.testing.assert_allclose(np.asarray(jac), fd, atol=1e-4 * np.max(np.abs(fd)))
 
 
-@pytest.mark.parametrize("raw", [False, True])
+@pytest.mark.parametrize("raw", [False, pytest.param(True, marks=pytest.mark.slow)])  # True: ~13 s more
 def test_structured_elimination_equals_dense(tracks, raw):
     """∂p/∂u = A_k C_k, C Cᵀ, and the Schur complement of the Woodbury form against
     dense ``jax.jacfwd`` Jacobians and a dense solve, at a point with residuals."""

@@ -81,6 +81,7 @@ def test_scan_equals_diffrax_with_dropouts(truth, guess):
     assert _rel(b.state, full.state) > 1e-6
 
 
+@pytest.mark.slow  # ~35 s; scan = diffrax is covered by test_scan_equals_diffrax
 def test_scan_cubic_and_substeps(truth, guess):
     meas = _noisy(truth, 1)
     obs = recommended_observer(meas, guess)
@@ -145,6 +146,7 @@ class _PyTreeObserver(cj.AbstractEstimator):
         return jnp.concatenate(state)
 
 
+@pytest.mark.slow  # ~18 s; pytree states: the EKF and filtered-LS tests
 def test_any_estimator_with_pytree_state(truth, guess):
     meas = _noisy(truth, 2)
     obs = recommended_observer(meas, guess)
@@ -154,6 +156,7 @@ def test_any_estimator_with_pytree_state(truth, guess):
     assert isinstance(ys, tuple) and ys[1].shape == (truth.ts.shape[0], 6)
 
 
+@pytest.mark.slow  # ~27 s; gradients: test_solve's finite-difference test and test_tune's
 def test_scan_is_differentiable(truth, guess):
     meas = cj.measure(truth)
     obs = recommended_observer(meas, guess)

@@ -21,6 +21,7 @@ def _obs(scale):
     return cj.Fang2011Observer.diagonal(jnp.full(6, 20.0), scale * jnp.array([2e-8, 1e-3, 1e-3, 2e-8, 1e-3, 1e-3]))
 
 
+@pytest.mark.slow  # ~20 s; vmapped runs = single runs: the sweep tests
 def test_vmap_over_gains_and_noise_equals_loop(truth):
     keys = jax.random.split(jax.random.PRNGKey(0), 3)
     meas = jax.vmap(lambda k: cj.measure(truth, k, pixel_noise=cj.GaussianNoise(0.3)))(keys)
