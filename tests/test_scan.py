@@ -111,6 +111,7 @@ def test_quadratic_path_is_the_causal_parabola():
     assert not np.allclose(changed.evaluate(0.08)[1], path.evaluate(0.08)[1])
 
 
+@pytest.mark.slow  # ~16 s; vmapped = single runs: the sweep tests
 def test_vmapped_batch_equals_diffrax_and_loop(truth, guess):
     keys = jax.random.split(jax.random.PRNGKey(5), 3)
     meas = jax.vmap(lambda k: cj.measure(truth, k, pixel_noise=cj.GaussianNoise(0.3)))(keys)

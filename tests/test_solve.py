@@ -47,6 +47,7 @@ def test_full_spd_gain_and_diagonal_agree_when_diagonal(truth):
     np.testing.assert_array_equal(cj.solve_observer(d, meas, guess).state, cj.solve_observer(full, meas, guess).state)
 
 
+@pytest.mark.slow  # ~12 s
 def test_substeps_converge_and_cubic_path(truth):
     meas = cj.measure(truth)
     guess = jnp.asarray(PAPER_GUESS)
