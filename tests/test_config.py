@@ -13,8 +13,8 @@ from camobs_jax.cli import main
 
 # The shipped example with the paper's diagonal gain form written out (its comments dropped).
 BASE = "\n".join(ln for ln in Path("examples/paper_noise_off.toml").read_text().splitlines()
-                  if not ln.lstrip().startswith("#")).replace(
-    'gains = "recommended"', "k_output = [20.0, 20.0, 20.0, 20.0, 20.0, 20.0]\n"
+                  if not ln.lstrip().startswith("#")).replace('kind = "ekf"', 'kind = "fang2011"').replace(
+    'pixel_std = 0.316', "k_output = [20.0, 20.0, 20.0, 20.0, 20.0, 20.0]\n"
     "k_param = [2e-8, 1e-3, 1e-3, 2e-8, 1e-3, 1e-3]")
 
 

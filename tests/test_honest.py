@@ -125,7 +125,7 @@ def test_version_everywhere(tmp_path, capsys):
     with np.load(tmp_path / "run.npz") as run:
         version, doc = str(run["camobs_jax_version"]), json.loads(str(run["config"]))
     assert version == cj.__version__
-    assert doc["observer"]["kind"] == "fang2011" and doc["motion"]["duration"] == 2.0
+    assert doc["observer"]["kind"] == "ekf" and doc["motion"]["duration"] == 2.0
     assert parse_config(doc).to_doc() == doc      # the stored config reproduces the run's config
     assert main(["plot", str(tmp_path / "run.npz"), "--out", str(tmp_path / "figs")]) == 0
     assert {p.name for p in (tmp_path / "figs").iterdir()} == {"run_intrinsics.png", "run_output_errors.png"}

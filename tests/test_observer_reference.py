@@ -60,7 +60,8 @@ def test_simulate_matches_numpy_rk4_of_eqs_16_18(tmp_path):
     """``camobs-jax simulate`` with the paper's diagonal gain form (the example gains,
     the diffrax driver) against eqs 16-18 transcribed term by term into NumPy."""
     text = (ROOT / "examples" / "paper_noise_off.toml").read_text().replace(
-        'gains = "recommended"', 'driver = "diffrax"\nk_output = [20.0, 20.0, 20.0, 20.0, 20.0, 20.0]\n'
+        'kind = "ekf"', 'kind = "fang2011"').replace(
+        'pixel_std = 0.316', 'driver = "diffrax"\nk_output = [20.0, 20.0, 20.0, 20.0, 20.0, 20.0]\n'
         'k_param = [2e-8, 1e-3, 1e-3, 2e-8, 1e-3, 1e-3]')
     (tmp_path / "c.toml").write_text(text)
     out = tmp_path / "run.npz"
