@@ -1,5 +1,6 @@
 """Monte Carlo convergence study: 1000 random 4-point scenes, each observed at six
-pixel-noise levels (σ = 0, 0.01, 0.03, 0.1, 0.316, 1 px on every coordinate), recommended gains.
+pixel-noise levels (σ = 0, 0.01, 0.03, 0.1, 0.316, 1 px on every coordinate), the spec's estimator
+(the recommended online estimator, the pixel EKF, with σ_p = 0.316 px).
 
 Reads examples/sweep_mc_convergence.toml, runs it as a resumable sweep
 (sweeps/mc_convergence[_quick]), and writes into paper_figs/:
@@ -23,6 +24,9 @@ from camobs_jax import sweeps
 from camobs_jax.sweeps._plotting import plot_convergence_histogram, plot_metric_vs_axis
 
 
+ESTIMATOR = "pixel EKF (σ_p = 0.316 px)"   # examples/sweep_mc_convergence.toml
+
+
 def _quick(doc):
     doc["sweep"]["trajectories"] = 100
 
@@ -36,7 +40,7 @@ def main(argv=None):
     n = ds.sizes["trajectory"]
     fig = Figure(figsize=(7.5, 4.5))
     ax = plot_convergence_histogram(ds, by="noise.std", ax=fig.add_subplot())
-    ax.set_title(f"{n} random 4-point scenes, recommended gains, eq 27 motion, guess eq 28", fontsize=9)
+    ax.set_title(f"{n} random 4-point scenes, estimator: {ESTIMATOR}, eq 27 motion, guess eq 28", fontsize=9)
     fig.tight_layout()
     fig.savefig(figs / "mc_convergence_hist.png", dpi=120)
 
