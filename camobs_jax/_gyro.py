@@ -66,8 +66,8 @@ import numpy as np
 from jaxtyping import Array, Bool, Float, Int
 
 from ._errors import CamobsInputError
-from ._recording import Recording, is_traced
 from ._kinematics import rotation_from_quaternion
+from ._recording import Recording, is_traced
 
 STENCIL = 6
 

@@ -37,8 +37,8 @@ from ._batch import _lagrange_weights
 from ._camera import intrinsics_from_theta
 from ._errors import CamobsInputError
 from ._recording import Recording, is_traced
-from ._results import RESULTS, judge, raise_if_failed
 from ._regressor import regressor
+from ._results import RESULTS, judge, raise_if_failed
 
 DEFAULT_BANDWIDTH = 2.0  # λ, rad/s; see the docstring of calibrate_linear
 # Tikhonov weight on the Jacobi-scaled unknowns: keeps unexcited columns (ωz = 0) at 0.

@@ -37,9 +37,9 @@ import jax.numpy as jnp
 import numpy as np
 
 import camobs_jax as cj
+from camobs_jax import _paper
 from camobs_jax._batch import calibrate_batch
 from camobs_jax._crlb import crlb
-from camobs_jax import _paper
 from camobs_jax._recording import recording_from_arrays
 from camobs_jax._simulate import frame_rotations
 
