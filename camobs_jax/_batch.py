@@ -39,6 +39,7 @@ from jaxtyping import Array, ArrayLike, Bool, Float, Int
 
 from ._errors import CamobsInputError
 from ._gyro import GyroReprojectionModel, cct, eliminate, gyro_stream, stream_from_tracks
+from ._interp import lagrange_weights as _lagrange_weights
 from ._kinematics import quaternion_rate, rotation_from_quaternion
 from ._recording import Recording, is_traced
 from ._results import RESULTS, judge, raise_if_failed
@@ -53,16 +54,6 @@ STENCIL = 6
 # Rotations from sampled rates
 
 
-def _lagrange_weights(nodes: Float[ArrayLike, " S"], t: Float[ArrayLike, " M"]) -> Float[Array, "M S"]:
-    cols = []
-    size = nodes.shape[0]
-    for i in range(size):
-        w = jnp.ones_like(t)
-        for m in range(size):
-            if m != i:
-                w = w * (t - nodes[m]) / (nodes[i] - nodes[m])
-        cols.append(w)
-    return jnp.stack(cols, axis=-1)
 
 
 def interpolate_rates(

@@ -66,6 +66,7 @@ import numpy as np
 from jaxtyping import Array, Bool, Float, Int
 
 from ._errors import CamobsInputError
+from ._interp import lagrange_weights
 from ._kinematics import rotation_from_quaternion
 from ._recording import Recording, is_traced
 
@@ -157,17 +158,6 @@ def default_substeps(n_frames: int, n_samples: int) -> int:
 # Rotations
 
 
-def _lagrange(nodes, t):
-    """Weights (S,) of the Lagrange polynomial through ``nodes`` (S,) at ``t``."""
-    size = nodes.shape[0]
-    cols = []
-    for i in range(size):
-        w = jnp.ones_like(t)
-        for m in range(size):
-            if m != i:
-                w = w * (t - nodes[m]) / (nodes[i] - nodes[m])
-        cols.append(w)
-    return jnp.stack(cols)
 
 
 def stage_weights(ts, gt, delta, substeps: int, window: int):
@@ -181,7 +171,7 @@ def stage_weights(ts, gt, delta, substeps: int, window: int):
     ss = jnp.searchsorted(gt, tau, side="right")
     st = jnp.clip(ss - size // 2, 0, n_s - size)
     nodes = gt[st[..., None] + jnp.arange(size)[None, None, :]]
-    lw = jax.vmap(jax.vmap(_lagrange))(nodes, tau)  # (T-1, 2S+1, size)
+    lw = jax.vmap(jax.vmap(lagrange_weights))(nodes, tau)  # (T-1, 2S+1, size)
     w0 = jnp.clip(st[:, 0], 0, n_s - window)
     off = st - w0[:, None]
     onehot = (off[..., None, None] + jnp.arange(size)[None, None, :, None]) == jnp.arange(window)[None, None, None, :]  # (T-1,2S+1,size,W)

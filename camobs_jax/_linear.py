@@ -33,9 +33,9 @@ import lineax as lx
 import numpy as np
 from jaxtyping import Array, ArrayLike, Bool, Float, Int
 
-from ._batch import _lagrange_weights
 from ._camera import intrinsics_from_theta
 from ._errors import CamobsInputError
+from ._interp import lagrange_weights as _lagrange_weights
 from ._recording import Recording, is_traced
 from ._regressor import regressor
 from ._results import RESULTS, judge, raise_if_failed
