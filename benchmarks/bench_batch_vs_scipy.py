@@ -206,7 +206,7 @@ def main(argv=None) -> int:
         rec = bench(tracks, args.repeats)
         report(name, truth, rec)
         out["problems"][name] = {"truth": truth.tolist(), "n_frames": tracks.n_frames,
-                                 "n_tracks": tracks.n_tracks, "n_residuals": 2 * tracks.n_frames * tracks.n_tracks,
+                                 "n_points": tracks.n_points, "n_residuals": 2 * tracks.n_frames * tracks.n_points,
                                  **rec}
     with open(args.out, "w") as fh:
         json.dump(out, fh, indent=1)

@@ -123,13 +123,18 @@ class RunResult(eqx.Module):
         return solution_metrics(self.solution, self.truth, spec)
 
 
+def build_recording(cfg: RunConfig, scene_key, noise_key) -> tuple[Truth, Recording, jax.Array]:
+    """Scenario, truth and measurements: (truth, recording, whether the scene was
+    found and stays in view)."""
+    scenario, ok = build_scenario(cfg, scene_key)
+    truth = simulate_truth(scenario)
+    return truth, build_measurements(cfg, truth, noise_key), ok & jnp.all(truth.mask)
+
+
 def simulate_run(cfg: RunConfig, scene_key, noise_key) -> RunResult:
     """The pipeline, traceable end to end (jit, vmap, traced config values). A random
     scene that was not found gives ``RESULTS.no_scene``."""
-    scenario, ok = build_scenario(cfg, scene_key)
-    truth = simulate_truth(scenario)
-    ok = ok & jnp.all(truth.mask)
-    meas = build_measurements(cfg, truth, noise_key)
+    truth, meas, ok = build_recording(cfg, scene_key, noise_key)
     ob = cfg.observer
     est = build_estimator(cfg, meas)
     sol = solve_observer(est, meas, ob.initial.array(), substeps=ob.substeps, interpolation=ob.interpolation,
@@ -148,22 +153,31 @@ def run_config(cfg: RunConfig, *, keys=None, check: bool = True) -> RunResult:
     point in view, a random scene found), so bad input is an error before any compute."""
     scene_key, noise_key = config_keys(cfg) if keys is None else keys
     if check:
-        scenario, ok = build_scenario(cfg, scene_key)
-        if not bool(ok):
-            raise CamobsInputError(
-                f"[scene] no random scene of {cfg.n_points} points stays in the {cfg.image_size[0]}x"
-                f"{cfg.image_size[1]} image for the whole run; reduce [motion] amplitude or [scene] region")
-        try:
-            check_scenario(scenario)
-        except CamobsInputError as err:
-            raise CamobsInputError(f"[scene] points: {err}") from None
+        check_config_scene(cfg, scene_key)
         est = cfg.observer
         k0 = np.asarray(est.initial.array())
         w, h = cfg.image_size
         if not (0 <= k0[2] <= w and 0 <= k0[3] <= h):
             raise CamobsInputError(f"[observer] initial: the principal point ({k0[2]:g}, {k0[3]:g}) lies outside "
                                    f"the {w}x{h} image")
-    # Numbers as arrays: filter_jit would otherwise compile once per value.
-    traced = jax.tree_util.tree_map(
+    return _simulate_run_jit(traced_numbers(cfg), scene_key, noise_key)
+
+
+def traced_numbers(cfg: RunConfig) -> RunConfig:
+    """The config with its numbers as arrays, so that jit traces them (filter_jit
+    would otherwise compile once per value)."""
+    return jax.tree_util.tree_map(
         lambda x: jnp.asarray(x) if isinstance(x, (int, float)) and not isinstance(x, bool) else x, cfg)
-    return _simulate_run_jit(traced, scene_key, noise_key)
+
+
+def check_config_scene(cfg: RunConfig, scene_key) -> None:
+    """On the host: the scene is found, satisfies Assumption 1 and stays in view."""
+    scenario, ok = build_scenario(cfg, scene_key)
+    if not bool(ok):
+        raise CamobsInputError(
+            f"[scene] no random scene of {cfg.n_points} points stays in the {cfg.image_size[0]}x"
+            f"{cfg.image_size[1]} image for the whole run; reduce [motion] amplitude or [scene] region")
+    try:
+        check_scenario(scenario)
+    except CamobsInputError as err:
+        raise CamobsInputError(f"[scene] points: {err}") from None

@@ -108,9 +108,13 @@ def _vector_field(t, state, args):
 
 def step_grid(ts: Float[ArrayLike, " T"], substeps: int) -> Float[Array, " S"]:
     """Every frame time, with ``substeps`` equal steps in each interval."""
+    return jnp.concatenate([_interval_steps(ts, substeps).reshape(-1), ts[-1:]])
+
+
+def _interval_steps(ts, substeps: int) -> Float[Array, "I K"]:
+    """The step start times inside each frame interval, (T-1, substeps)."""
     frac = jnp.arange(substeps) / substeps
-    inner = ts[:-1, None] + (ts[1:] - ts[:-1])[:, None] * frac[None, :]
-    return jnp.concatenate([inner.reshape(-1), ts[-1:]])
+    return ts[:-1, None] + (ts[1:] - ts[:-1])[:, None] * frac[None, :]
 
 
 def _saver(estimator, save_state):
@@ -149,9 +153,7 @@ def _solve_intervals(estimator, meas, path, y0, solver, substeps, adjoint, save)
     """One diffeqsolve per frame interval (the grid of ``step_grid``), each followed
     by the discrete update at its end frame, as a ``lax.scan`` over the intervals."""
     ts = meas.ts
-    frac = jnp.arange(substeps) / substeps
-    inner = ts[:-1, None] + (ts[1:] - ts[:-1])[:, None] * frac[None, :]
-    grids = jnp.concatenate([inner, ts[1:, None]], axis=1)  # (T-1, substeps+1), rows of step_grid
+    grids = jnp.concatenate([_interval_steps(ts, substeps), ts[1:, None]], axis=1)  # rows of step_grid
     term = diffrax.ODETerm(_vector_field)
 
     def interval(carry, xs):

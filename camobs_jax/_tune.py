@@ -31,8 +31,7 @@ from jaxtyping import Array, ArrayLike, Float
 from ._config import RandomScene, RunConfig, parse_config
 from ._errors import CamobsInputError
 from ._options import Options, as_doc, fail, option, parse_options, table
-from ._run import build_measurements, build_scenario, config_keys, simulate_run
-from ._simulate import check_scenario, simulate_truth
+from ._run import build_recording, check_config_scene, config_keys, simulate_run, traced_numbers
 
 TIME_WEIGHTS = ("ramp", "window")
 INTRINSICS = ("fx", "fy", "u0", "v0")
@@ -160,12 +159,6 @@ def intrinsic_loss(
     return jnp.sum(jnp.asarray(weights_t)[:, None] * jnp.asarray(weights_k)[None, :] * rel**2)
 
 
-def _as_arrays(cfg):
-    """Numbers as arrays (as ``run_config`` does), so jit traces them."""
-    return jax.tree_util.tree_map(
-        lambda x: jnp.asarray(x) if isinstance(x, (int, float)) and not isinstance(x, bool) else x, cfg)
-
-
 def _runs(params, cfg: RunConfig, tune: TuneOptions, scene_keys, noise_keys):
     """Per-run loss and the estimated and true intrinsics, vmapped over the keys."""
     c = dataclasses.replace(cfg, observer=cfg.observer.with_tunable(params))
@@ -210,18 +203,12 @@ def _evaluate(params, cfg, tune, keys, batch: int):
 
 # --- scenes and noise draws ---
 
-def _scene_valid(cfg: RunConfig, key):
-    scenario, ok = build_scenario(cfg, key)
-    return ok & jnp.all(simulate_truth(scenario).mask)
-
-
-_scenes_valid = jax.jit(jax.vmap(_scene_valid, in_axes=(None, 0)))
+_scenes_valid = jax.jit(jax.vmap(lambda cfg, key: build_recording(cfg, key, key)[2], in_axes=(None, 0)))
 
 
 @jax.jit
 def _recording(cfg: RunConfig, scene_key, noise_key):
-    scenario, _ = build_scenario(cfg, scene_key)
-    return build_measurements(cfg, simulate_truth(scenario), noise_key)
+    return build_recording(cfg, scene_key, noise_key)[1]
 
 
 def run_keys(spec: TuneSpec) -> tuple[tuple[Array, Array], tuple[Array, Array]]:
@@ -234,14 +221,14 @@ def run_keys(spec: TuneSpec) -> tuple[tuple[Array, Array], tuple[Array, Array]]:
     scene_root, noise_root = jax.random.split(root)
     if t.config_scene:
         sk = config_keys(cfg)[0]
-        _check_config_scene(cfg, sk)
+        check_config_scene(cfg, sk)
         n_scene = 1 + t.held_out
         scene = jnp.broadcast_to(sk, (n_scene,) + sk.shape)
         train_idx, held_idx = [0], list(range(1, n_scene))
     else:
         need = t.scenes + t.held_out
         found = []
-        check = lambda keys: _scenes_valid(_as_arrays(cfg), keys)
+        check = lambda keys: _scenes_valid(traced_numbers(cfg), keys)
         start = 0
         while len(found) < need and start < 20 * need + 64:
             cand = jax.vmap(lambda i: jax.random.fold_in(scene_root, i))(jnp.arange(start, start + need + 8))
@@ -268,17 +255,6 @@ def run_keys(spec: TuneSpec) -> tuple[tuple[Array, Array], tuple[Array, Array]]:
 
     # A config scene's held-out runs are its own scene with other noise draws.
     return pairs(train_idx, 0), pairs(held_idx, 0)
-
-
-def _check_config_scene(cfg: RunConfig, key) -> None:
-    scenario, ok = build_scenario(cfg, key)
-    if not bool(ok):
-        raise CamobsInputError(f"[scene] no random scene of {cfg.n_points} points stays in the image for the "
-                               "whole run; reduce [motion] amplitude or [scene] region")
-    try:
-        check_scenario(scenario)
-    except CamobsInputError as err:
-        raise CamobsInputError(f"[scene] points: {err}") from None
 
 
 # --- the tuner ---
@@ -311,7 +287,7 @@ class TuneResult:
 def initial_parameters(spec: TuneSpec, scene_key, noise_key) -> dict:
     """The options' tunable parameters, designed on the first training recording."""
     cfg = spec.config
-    rec = _recording(_as_arrays(cfg), scene_key, noise_key)
+    rec = _recording(traced_numbers(cfg), scene_key, noise_key)
     params = cfg.observer.tunable(rec)
     if not params:
         fail("observer", "kind", f"{cfg.observer.TAG!r} has no tunable parameters")
@@ -323,7 +299,7 @@ def tune(spec: TuneSpec, *, progress: bool = True) -> TuneResult:
     import optax
     from tqdm.auto import tqdm
 
-    cfg, t = _as_arrays(spec.config), spec.tune
+    cfg, t = traced_numbers(spec.config), spec.tune
     train, held = run_keys(spec)
     params0 = initial_parameters(spec, train[0][0], train[1][0])
 

@@ -15,6 +15,7 @@ import pytest
 import camobs_jax as cj
 from camobs_jax import _tune
 from camobs_jax._config import load_config, read_toml
+from camobs_jax._run import traced_numbers
 from camobs_jax.cli import main
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
@@ -117,7 +118,7 @@ def test_rls_and_ekf_parameters():
 
 def _gradient_check(doc, n_dirs=3, h=1e-5):
     spec = _tune.parse_tune_spec(doc)
-    cfg = _tune._as_arrays(spec.config)
+    cfg = traced_numbers(spec.config)
     train, _ = _tune.run_keys(spec)
     p0 = _tune.initial_parameters(spec, train[0][0], train[1][0])
     (loss, _), grad = _tune.loss_and_grad(p0, cfg, spec.tune, *train)
