@@ -22,7 +22,6 @@ import numpy as np
 from . import _paper
 from ._config import RunConfig, parse_config
 from ._errors import CamobsInputError
-from ._metrics import relative_error, settle_time
 from ._regressor import output_from_pixels
 
 BAND = 0.01            # "converged": within 1 %
@@ -92,6 +91,8 @@ def _window_max(ts, rel, t0, t1):
 def _settled(ts, within, t_end=np.inf) -> float:
     """First time from which ``within`` holds up to ``t_end`` (exclusive); inf (never)
     when it does not hold before then, or only at the last frame before it."""
+    from ._metrics import settle_time  # here, so that `camobs-jax --help` stays light
+
     sel = ts < t_end
     return float(settle_time(jnp.asarray(ts[sel]), jnp.asarray(within[sel])))
 
@@ -121,6 +122,8 @@ def measure_claims(runs: dict, names, output_runs: dict) -> list[dict]:
     """``runs[(experiment, name)]`` = a ``RunResult``, ``output_runs`` the same runs
     started with an output error (experiments 1 and 2) -> one record per claim and
     estimator."""
+    from ._metrics import relative_error
+
     claims = []
 
     def add(cid, fig, text, est, metric, value, holds, unit=""):

@@ -3,14 +3,18 @@
 One entry function, :func:`estimate`, for the batch fit (maximum likelihood), the
 closed-form linear fit (eqs 14-15) and every registered online estimator
 (``observer`` is the recommended one). It returns an :class:`Estimate` whose
-``result`` (a :class:`~camobs_jax._results.RESULTS`) says whether the numbers can
-be trusted: besides the solver's own code, an estimate that is not finite, is
-implausible for the image, never moved from its start, or still moves at the end
-is not ``successful``."""
+``status`` (a :class:`~camobs_jax._results.RESULTS` name; ``result`` is the item)
+says whether the numbers can be trusted: besides the solver's own code, an estimate
+that is not finite, is implausible for the image, never moved from its start, or
+still moves at the end is not ``successful``.
+
+The job's checks speak result *names*, as RESULT.json does, so that the batch fit's
+exported program (:mod:`camobs_jax._aot`) runs without importing diffrax."""
 
 from __future__ import annotations
 
 import dataclasses
+import types
 
 import jax
 import jax.numpy as jnp
@@ -20,7 +24,7 @@ from ._camera import INTRINSIC_NAMES
 from ._errors import CamobsInputError
 from ._estimators import KINDS, RECOMMENDED_KIND, Intrinsics
 from ._recording import Recording
-from ._results import RESULTS, as_result, result_name
+from ._result_names import NAMES
 from ._scene import COLLINEAR_TOL, assumption_1_margin
 
 METHODS = ("batch", "linear", "observer") + tuple(KINDS)
@@ -32,20 +36,25 @@ WANDER_TOL, WANDER_WINDOW, UNMOVED = 0.01, 1.0, 1e-9
 @dataclasses.dataclass
 class Estimate:
     """``intrinsics`` [fx, fy, u0, v0]; ``std`` (4,) or None when the method gives none;
-    ``result``; ``details`` method-specific, JSON-ready."""
+    ``status`` a result name; ``details`` method-specific, JSON-ready."""
 
     method: str
     intrinsics: np.ndarray
     std: np.ndarray | None
-    result: RESULTS
+    status: str
     details: dict
 
     @property
-    def status(self) -> str:
-        return result_name(self.result)
+    def result(self):
+        """The :class:`~camobs_jax._results.RESULTS` item of ``status``."""
+        from ._results import result_from_name
+
+        return result_from_name(self.status)
 
     @property
     def message(self) -> str:
+        from ._results import RESULTS
+
         return RESULTS[self.result]
 
     @property
@@ -53,15 +62,15 @@ class Estimate:
         return self.status == "successful"
 
 
-def plausibility(k, image_size) -> RESULTS:
+def plausibility(k, image_size) -> str:
     """``implausible`` unless f is within (0.05, 20) image widths and the principal
     point lies in the image; ``non_finite`` for NaN/inf."""
     k = np.asarray(k, float)
     w, h = image_size
     if not np.all(np.isfinite(k)):
-        return RESULTS.non_finite
+        return "non_finite"
     ok = 0.05 * w < k[0] < 20 * w and 0.05 * w < k[1] < 20 * w and 0 <= k[2] <= w and 0 <= k[3] <= h
-    return RESULTS.successful if ok else RESULTS.implausible
+    return "successful" if ok else "implausible"
 
 
 # An estimate "explains" the tracks when predicting every track from its first
@@ -92,31 +101,35 @@ def explanation_rms(rec: Recording, k) -> float:
     return float(np.sqrt(np.sum(r**2) / max(int(model.n_observations), 1)))
 
 
-def consistency(rec: Recording, k) -> tuple[RESULTS, float, float]:
+def consistency(rec: Recording, k) -> tuple[str, float, float]:
     """``implausible`` when ``k`` does not explain the tracks: the residual of
     :func:`explanation_rms` exceeds ``EXPLAIN_FACTOR`` × the tracks' noise and
     ``EXPLAIN_FLOOR`` px. An estimate can be plausible for the image (an f of 4295 px
     is a telephoto lens) and still be wrong by 500 %: the data say so."""
     rms, noise = explanation_rms(rec, k), track_noise(rec)
     bad = not np.isfinite(rms) or rms > max(EXPLAIN_FACTOR * (noise if np.isfinite(noise) else 0.0), EXPLAIN_FLOOR)
-    return (RESULTS.implausible if bad else RESULTS.successful), rms, noise
+    return ("implausible" if bad else "successful"), rms, noise
 
 
-def _worst(*results) -> RESULTS:
-    for r in results:
-        if result_name(r) != "successful":
-            return as_result(r)
-    return RESULTS.successful
+def _worst(*names: str) -> str:
+    """The first result name that is not ``successful``."""
+    return next((n for n in names if n != "successful"), "successful")
 
 
-def settling(ts, ks, k0, std=None) -> RESULTS:
+def _name(result) -> str:
+    from ._results import result_name
+
+    return result_name(result)
+
+
+def settling(ts, ks, k0, std=None) -> str:
     """``not_converged`` when an online estimate never moved from its start ``k0`` or
     still changes by more than ``WANDER_TOL`` over the last ``WANDER_WINDOW`` s (and,
     for an estimator that reports its std, by more than 3 of them: a filter still
     moving within its own uncertainty is settling as it should)."""
     ts, ks, k0 = np.asarray(ts), np.asarray(ks), np.asarray(k0)
     if np.all(np.abs(ks[-1] - k0) <= UNMOVED * np.abs(k0)):
-        return RESULTS.not_converged
+        return "not_converged"
     last = ts >= ts[-1] - WANDER_WINDOW
     if last.sum() >= 2:
         spread = ks[last].max(0) - ks[last].min(0)
@@ -124,8 +137,8 @@ def settling(ts, ks, k0, std=None) -> RESULTS:
         if std is not None and np.all(np.isfinite(std)):
             moving &= spread > 3 * np.asarray(std)
         if np.any(moving):
-            return RESULTS.not_converged
-    return RESULTS.successful
+            return "not_converged"
+    return "successful"
 
 
 def start_frame(rec: Recording) -> tuple[int, np.ndarray]:
@@ -145,7 +158,7 @@ def online_guess(rec: Recording) -> tuple[np.ndarray, str]:
 
     w, h = rec.image_size
     lin = calibrate_linear(rec, throw=False)
-    if bool(lin.successful) and result_name(plausibility(lin.intrinsics, rec.image_size)) == "successful":
+    if bool(lin.successful) and plausibility(lin.intrinsics, rec.image_size) == "successful":
         return np.asarray(lin.intrinsics, float), "linear"
     return np.array([w, w, w / 2, h / 2], float), "generic"
 
@@ -155,8 +168,6 @@ def _fields(k, std=None) -> dict:
 
 
 def _batch(rec, *, bias, initial, gyro_std=None, time_offset=False):
-    from ._batch import calibrate_batch
-
     options = {}
     if gyro_std is not None:
         options["gyro_std"] = float(gyro_std)
@@ -167,12 +178,15 @@ def _batch(rec, *, bias, initial, gyro_std=None, time_offset=False):
     if raw:   # the offset is resolved finer from the gyro at its own rate
         options.update(gyro_t=rec.gyro_t, gyro=rec.gyro[:, :n_axes])
     if options:
+        from ._batch import calibrate_batch
+
         res = calibrate_batch(rec, estimate_gyro_bias=bias, initial_intrinsics=initial, throw=False, **options)
+        status = _name(res.result)
     else:
-        res = _exported_batch(rec, bias=bias, initial=initial)
+        res, status = _exported_batch(rec, bias=bias, initial=initial)
     k = np.asarray(res.intrinsics)
     # An implausible estimate says more (units, axes) than the solver's code for it.
-    result = _worst(plausibility(k, rec.image_size), res.result)
+    result = _worst(plausibility(k, rec.image_size), status)
     details = {"iterations": int(res.num_steps), "residual_rms": float(res.residual_rms),
                "residual_units": "px (reprojection)", "noise_std": float(res.noise_std),
                "covariance": np.asarray(res.covariance).tolist(),
@@ -193,27 +207,30 @@ def _batch(rec, *, bias, initial, gyro_std=None, time_offset=False):
 def _exported_batch(rec, *, bias, initial):
     """``calibrate_batch`` on the frame-rate model as one exported program
     (:mod:`camobs_jax._aot`): a second ``estimate`` on same-shaped tracks skips its
-    tracing. ``rec`` is validated already."""
+    tracing, and imports neither optimistix nor diffrax. Returns the
+    :class:`~camobs_jax._batch.BatchResult` fields (a namespace) and the result name.
+    ``rec`` is validated already."""
     from ._aot import exported_call
-    from ._batch import BatchResult, calibrate_batch
-    from ._results import NAMES, result_index
 
     size, has_z, has_initial = rec.image_size, rec.has_omega_z, initial is not None
-    names = [f.name for f in dataclasses.fields(BatchResult) if f.name != "result"]
 
-    def fit(ts, pixels, omega, mask, k0):
+    def fit(ts, pixels, omega, mask, k0):   # traced only when no program is kept yet
+        from ._batch import BatchResult, calibrate_batch
+        from ._results import result_index
+
         r = Recording(ts, pixels, omega, mask, image_size=size, has_omega_z=has_z)
         res = calibrate_batch(r, estimate_gyro_bias=bias, initial_intrinsics=k0 if has_initial else None,
                               throw=False)
-        out = {n: getattr(res, n) for n in names if getattr(res, n) is not None}
+        out = {f.name: getattr(res, f.name) for f in dataclasses.fields(BatchResult)
+               if f.name != "result" and getattr(res, f.name) is not None}
         out["result"] = result_index(res.result)
         return out
 
     k0 = np.zeros(4) if initial is None else np.asarray(initial, float)
     out = exported_call("calibrate_batch", fit, (rec.ts, rec.pixels, rec.omega, rec.mask, k0),
                         dict(image_size=size, has_omega_z=has_z, bias=bias, has_initial=has_initial))
-    result = getattr(RESULTS, NAMES[int(out.pop("result"))])
-    return BatchResult(result=result, **out)
+    status = NAMES[int(out.pop("result"))]
+    return types.SimpleNamespace(**out), status
 
 
 def _linear(rec, *, bandwidth):
@@ -222,7 +239,7 @@ def _linear(rec, *, bandwidth):
     bandwidth = DEFAULT_BANDWIDTH if bandwidth is None else bandwidth
     res = calibrate_linear(rec, bandwidth=bandwidth, throw=False)
     k = np.asarray(res.intrinsics)
-    result = _worst(plausibility(k, rec.image_size), res.result)
+    result = _worst(plausibility(k, rec.image_size), _name(res.result))
     details = {"iterations": 0, "residual_rms": float(res.residual_rms),
                "residual_units": "px/s (filtered regression)",
                "principal_point_alt": np.asarray(res.principal_point_alt).tolist(), "bandwidth": float(bandwidth)}
@@ -296,8 +313,9 @@ def _online(rec, method, *, initial, options, pixel_std=None, gyro_std=None, bia
     k = ks[-1]
     std = np.asarray(sol.std[-1])
     has_std = bool(np.all(np.isfinite(std)))
-    result = _worst(plausibility(k, rec.image_size), sol.result, settling(sol.ts, ks, guess, std if has_std else None))
-    explained = consistency(part, k) if result_name(result) == "successful" else (result, np.nan, np.nan)
+    result = _worst(plausibility(k, rec.image_size), _name(sol.result),
+                    settling(sol.ts, ks, guess, std if has_std else None))
+    explained = consistency(part, k) if result == "successful" else (result, np.nan, np.nan)
     result = _worst(result, explained[0])
     err = np.asarray(sol.output_error)
     rms = float(np.sqrt(np.nanmean(err**2))) if np.any(np.isfinite(err)) else float("nan")

@@ -11,6 +11,8 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, ArrayLike, Bool, Int
 
+from ._result_names import NAMES as NAMES
+
 
 class RESULTS(diffrax.RESULTS):  # pyright: ignore
     non_finite = "an estimate is not finite (NaN or inf)"
@@ -27,15 +29,6 @@ class RESULTS(diffrax.RESULTS):  # pyright: ignore
         "the estimate diverged: after the settle time an intrinsic was off by more than the divergence band "
         "(fx, fy outside [truth / (1 + d), truth·(1 + d)], u0, v0 more than d·|truth| off)"
     )
-
-
-# Every item's name, in the enumeration's order; ``len(RESULTS)`` checks it is complete.
-NAMES = (
-    "successful", "max_steps_reached", "singular", "breakdown", "stagnation", "conlim", "nonfinite_input",
-    "nonlinear_max_steps_reached", "nonlinear_divergence", "nonfinite", "dt_min_reached", "event_occurred",
-    "max_steps_rejected", "internal_error",
-    "non_finite", "implausible", "not_converged", "invalid_input", "no_scene", "diverged",
-)
 
 
 def as_result(result) -> "RESULTS":

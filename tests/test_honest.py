@@ -45,17 +45,17 @@ def test_gyro_in_degrees_is_implausible_with_a_units_hint(paper_file, tmp_path):
 
 def test_plausibility_and_settling_definitions():
     size = (780, 582)
-    assert cj.result_name(plausibility([710, 700, 390, 290], size)) == "successful"
+    assert plausibility([710, 700, 390, 290], size) == "successful"
     for bad in ([710, 402 * 0.05, 390, 290], [710, 4295 * 20, 390, 290], [710, 700, -5, 290], [-0.035, 700, 390, 290]):
-        assert cj.result_name(plausibility(bad, size)) == "implausible", bad
-    assert cj.result_name(plausibility([710, np.nan, 390, 290], size)) == "non_finite"
+        assert plausibility(bad, size) == "implausible", bad
+    assert plausibility([710, np.nan, 390, 290], size) == "non_finite"
     ts = np.linspace(0, 10, 301)
     k0 = np.array([500.0, 510.0, 400.0, 300.0])
     settled = PAPER_K + (k0 - PAPER_K) * np.exp(-2 * ts)[:, None]
-    assert cj.result_name(settling(ts, settled, k0)) == "successful"
-    assert cj.result_name(settling(ts, np.broadcast_to(k0, settled.shape), k0)) == "not_converged"   # never moved
+    assert settling(ts, settled, k0) == "successful"
+    assert settling(ts, np.broadcast_to(k0, settled.shape), k0) == "not_converged"   # never moved
     wandering = settled * (1 + 0.05 * np.sin(3 * ts))[:, None]
-    assert cj.result_name(settling(ts, wandering, k0)) == "not_converged"
+    assert settling(ts, wandering, k0) == "not_converged"
 
 
 def test_an_estimate_that_never_moves_is_not_converged(paper_file):
@@ -138,10 +138,10 @@ def test_wrong_but_plausible_intrinsics_do_not_explain_the_tracks(paper_file):
 
     rec = cj.load_tracks(paper_file / "rad.npz")
     status, rms, noise = consistency(rec, PAPER_K)
-    assert cj.result_name(status) == "successful" and 0.1 < noise < 0.4 and rms < 1.0
+    assert status == "successful" and 0.1 < noise < 0.4 and rms < 1.0
     for fy in (402.0, 4295.0):
         status, rms, _ = consistency(rec, [PAPER_K[0], fy, PAPER_K[2], PAPER_K[3]])
-        assert cj.result_name(status) == "implausible" and rms > 10.0
+        assert status == "implausible" and rms > 10.0
 
 
 def test_no_successful_status_for_a_diverged_online_estimate():

@@ -3,6 +3,9 @@
 
 import argparse
 import json
+import os
+import subprocess
+import sys
 
 import jax
 import jax.numpy as jnp
@@ -356,3 +359,29 @@ def test_estimate_observer_hd_camera_survives_loss_of_track_1(tmp_path):
     k = np.array([res[n] for n in ("fx", "fy", "u0", "v0")])
     np.testing.assert_allclose(k[:2], HD_K[:2], rtol=0.015)
     np.testing.assert_allclose(k[2:], HD_K[2:], atol=5.0)
+
+
+def test_repeated_batch_estimate_runs_its_kept_program_without_solver_imports(dropout_files, tmp_path):
+    """The command line keeps the batch fit as an exported program (``_aot``): a
+    second ``estimate --method batch`` on same-shaped tracks runs it without importing
+    diffrax, optimistix, lineax, xarray or matplotlib (what makes it fast), and gives
+    the numbers of the in-process fit."""
+    env = dict(os.environ, CAMOBS_JAX_CACHE_DIR=str(tmp_path / "cache"))
+    heavy = ("diffrax", "optimistix", "lineax", "xarray", "matplotlib")
+    code = ("import sys, json; from camobs_jax.cli import main; "
+            f"rc = main(['estimate', {str(dropout_files / 'tracks.npz')!r}, '--method', 'batch', '--out', sys.argv[1]]); "
+            f"print(json.dumps([rc, sorted(m for m in {heavy!r} if m in sys.modules)]))")
+    runs = []
+    for name in ("first.json", "second.json"):
+        out = subprocess.run([sys.executable, "-c", code, str(tmp_path / name)], env=env, capture_output=True,
+                             text=True, check=True)
+        runs.append(json.loads(out.stdout.strip().splitlines()[-1]))
+    assert runs[0][0] == 0 and "optimistix" in runs[0][1]     # the first one traces the fit
+    assert runs[1] == [0, []], runs[1]
+    assert len(list((tmp_path / "aot").glob("calibrate_batch-*.jaxexport"))) == 1
+    inproc = tmp_path / "inproc.json"
+    assert run_estimate([str(dropout_files / "tracks.npz"), "--method", "batch", "--out", str(inproc)]) == 0
+    a, b = _read(tmp_path / "second.json"), _read(inproc)
+    np.testing.assert_allclose([a[n] for n in ("fx", "fy", "u0", "v0", "fx_std")],
+                               [b[n] for n in ("fx", "fy", "u0", "v0", "fx_std")], rtol=1e-12)
+    assert a["status"] == b["status"] == "successful"

@@ -10,7 +10,7 @@ PKG = pathlib.Path(__file__).resolve().parents[1] / "camobs_jax"
 
 # Lower layers may not import higher ones.
 LAYERS = [
-    ("model", {"_errors", "_results", "_options", "_version", "_paper", "_camera", "_kinematics", "_regressor"}),
+    ("model", {"_errors", "_results", "_result_names", "_options", "_version", "_paper", "_camera", "_kinematics", "_regressor"}),
     ("points and recordings", {"_scene", "_recording"}),
     ("scenario", {"_motion", "_simulate"}),
     ("measurements", {"_measurements", "_tracks", "_video", "_tracking"}),
@@ -75,3 +75,26 @@ def test_library_does_not_import_application_layer():
     for rel, path in _modules():
         if RANK[_top(rel)] < RANK["_config"]:
             assert not (set(_imports(path, rel)) & app), rel
+
+
+def test_result_names_are_the_enumeration_in_order():
+    from camobs_jax._result_names import NAMES
+    from camobs_jax._results import RESULTS, result_from_name, result_index, result_name
+
+    assert len(NAMES) == len(RESULTS) and len(set(NAMES)) == len(NAMES)
+    for i, name in enumerate(NAMES):
+        item = result_from_name(name)
+        assert result_name(item) == name and int(result_index(item)) == i
+
+
+def test_importing_the_package_loads_no_solver_library():
+    """``import camobs_jax`` and the command line's parser stay light; names load on use."""
+    import subprocess
+    import sys
+
+    code = ("import sys, camobs_jax as cj, camobs_jax.cli as c; c.build_parser(); "
+            "heavy = [m for m in ('diffrax', 'optimistix', 'lineax', 'xarray', 'matplotlib', 'optax') "
+            "if m in sys.modules]; "
+            "assert not heavy, heavy; assert cj.calibrate_batch and 'optimistix' in sys.modules; "
+            "assert sorted(cj.__all__) == cj.__all__ and all(getattr(cj, n) is not None for n in cj.__all__)")
+    subprocess.run([sys.executable, "-c", code], check=True)
