@@ -294,6 +294,37 @@ def test_calibrate_batch_on_clean_clip(clean, tmp_path):
     assert np.all(np.abs(est[2:] - K_TRUE[2:]) < 10.0)
 
 
+def test_offset_and_bias_recovered_from_a_tracked_clip(tmp_path_factory, tmp_path):
+    """Video file with a 15 ms camera-gyro clock offset and a gyro bias of ~0.01 rad/s
+    (no moving object) -> ``camobs-jax track`` -> ``estimate --method batch --bias
+    --time-offset`` on the raw 200 Hz stream: offset within 2 ms, bias within 1e-3
+    rad/s, fx and fy within 1 %; without ``--time-offset`` and ``--bias`` the fit is
+    visibly worse (so the check can fail)."""
+    import json
+
+    from camobs_jax.cli import main
+
+    demo = _video.render_demo(tmp_path_factory.mktemp("offset") / "offset.avi", K_TRUE, motion(),
+                              duration=DURATION, fps=FPS, moving_object=False, gyro_noise_std=0.001, seed=9)
+    tracks = str(tmp_path / "tracks.npz")
+    assert main(["track", demo.video_path, "--gyro", demo.gyro_path, "--out", tracks, "--no-progress",
+                 "--max-output-tracks", "24"]) == 0
+    out = {}
+    for name, extra in (("full", ["--bias", "--time-offset"]), ("none", [])):
+        path = tmp_path / f"{name}.json"
+        main(["estimate", tracks, "--method", "batch", "--out", str(path), *extra])
+        out[name] = json.loads(path.read_text())
+    full, none = out["full"], out["none"]
+    assert full["status"] == "successful"
+    assert abs(full["time_offset"] - demo.clock_offset) < 2e-3 and full["time_offset_std"] < 2e-3
+    assert np.abs(np.asarray(full["gyro_bias"]) - demo.gyro_bias).max() < 1e-3
+    k = np.array([full[n] for n in cj.INTRINSIC_NAMES])
+    assert np.all(np.abs(k[:2] - K_TRUE[:2]) / K_TRUE[:2] < 0.01)
+    k_none = np.array([none[n] for n in cj.INTRINSIC_NAMES])
+    assert none["residual_rms"] > 2 * full["residual_rms"]
+    assert np.abs(k_none[:2] - K_TRUE[:2]).max() > 3 * np.abs(k[:2] - K_TRUE[:2]).max()
+
+
 # ---------------------------------------------------------------------------------
 # Forward-backward rejection
 
