@@ -73,6 +73,7 @@ from ._estimators import EstimatorOptions as EstimatorOptions
 from ._estimators import EKFOptions as EKFOptions
 from ._estimators import EKFState as EKFState
 from ._estimators import Fang2011Observer as Fang2011Observer
+from ._estimators import GatedFang2011Observer as GatedFang2011Observer
 from ._estimators import Fang2011Options as Fang2011Options
 from ._estimators import FilteredLeastSquares as FilteredLeastSquares
 from ._estimators import FilteredLSOptions as FilteredLSOptions

@@ -296,18 +296,33 @@ def _online(rec, method, *, initial, options, pixel_std=None, gyro_std=None, bia
     k = ks[-1]
     std = np.asarray(sol.std[-1])
     has_std = bool(np.all(np.isfinite(std)))
+    # Tracks dropped by the estimator's gate are judged as outliers: left out of the
+    # consistency check and of the output-error RMS (rows relative to a dropped point 1 too).
+    dropped = None if sol.dropped is None else np.asarray(sol.dropped)
+    kept = np.arange(part.n_points) if dropped is None else np.nonzero(~dropped[-1])[0]
     result = _worst(plausibility(k, rec.image_size), sol.result, settling(sol.ts, ks, guess, std if has_std else None))
-    explained = consistency(part, k) if result_name(result) == "successful" else (result, np.nan, np.nan)
+    if result_name(result) != "successful":
+        explained = (result, np.nan, np.nan)
+    elif kept.size == 0:
+        explained = (RESULTS.implausible, np.nan, np.nan)   # every track dropped
+    else:
+        explained = consistency(part.select(slice(None), kept), k)
     result = _worst(result, explained[0])
     err = np.asarray(sol.output_error)
+    if dropped is not None:
+        err = np.where(np.repeat(dropped[:, 1:] | dropped[:, :1], 2, axis=1), np.nan, err)
     rms = float(np.sqrt(np.nanmean(err**2))) if np.any(np.isfinite(err)) else float("nan")
     details = {"kind": kind, "iterations": int(sol.num_steps), "residual_rms": rms,
                "residual_units": "px (output error y - ŷ)", "initial": guess.tolist(),
                "initial_source": source, "start_time": float(part.ts[0]),
                "explanation_rms": explained[1], "track_noise": explained[2],
                "tracks_used": [int(rec.track_ids[i]) + 1 for i in sel], **noise_sources}
-    for key in ("pixel_std", "gyro_std"):
-        if hasattr(opts, key):
+    if dropped is not None:   # the gate's verdict: track ids (as tracks_used) and when each was dropped
+        gone = np.nonzero(dropped[-1])[0]
+        details["tracks_dropped"] = [int(rec.track_ids[sel[i]]) + 1 for i in gone]
+        details["tracks_dropped_at"] = [float(part.ts[int(np.argmax(dropped[:, i]))]) for i in gone]
+    for key in ("pixel_std", "gyro_std", "gate_probability", "gate_px"):
+        if getattr(opts, key, None) is not None:
             details[key] = float(getattr(opts, key))
     if bias:
         n_b = 3 if rec.has_omega_z else 2

@@ -81,6 +81,8 @@ class ObserverSolution(eqx.Module):
     ``std`` is the estimator's own standard deviation of (fx, fy, u0, v0)
     (``intrinsics_std``; NaN for estimators that report none). ``estimator_state``
     is the estimator's whole state per frame with ``save_state=True``, else None.
+    ``dropped`` says, per frame, which tracks the estimator's gate has dropped for
+    good (None for an estimator without a gate).
     D = 2N + 4 (the paper's state, eq 13), R = 2N - 2 (its output y)."""
 
     ts: Float[Array, " T"]
@@ -93,6 +95,7 @@ class ObserverSolution(eqx.Module):
     num_steps: Int[Array, ""]
     std: Float[Array, "T 4"]
     estimator_state: PyTree = None
+    dropped: Bool[Array, "T N"] | None = None
 
     @property
     def successful(self) -> Bool[Array, "*batch"]:
@@ -118,8 +121,10 @@ def _interval_steps(ts, substeps: int) -> Float[Array, "I K"]:
 
 
 def _saver(estimator, save_state):
-    """What is kept per frame: the paper's state, the reported std, [the state]."""
-    return lambda y: (estimator.paper_state(y), estimator.intrinsics_std(y), y if save_state else None)
+    """What is kept per frame: the paper's state, the reported std, [the state], the
+    dropped tracks (None without a gate)."""
+    return lambda y: (estimator.paper_state(y), estimator.intrinsics_std(y), y if save_state else None,
+                      estimator.dropped_tracks(y))
 
 
 @eqx.filter_jit
@@ -185,14 +190,14 @@ def _solve_scan(estimator, meas, intrinsics0, pixels0, substeps, interpolation, 
     return _solution(estimator, meas, *saved, RESULTS.successful, num_steps)
 
 
-def _solution(estimator, meas, state, std, full, result, num_steps) -> "ObserverSolution":
+def _solution(estimator, meas, state, std, full, dropped, result, num_steps) -> "ObserverSolution":
     y_hat, theta, k, alt = split_state(state)
     rows = jnp.repeat(meas.mask[:, 1:] & meas.mask[:, :1], 2, axis=1)
     y_meas = jax.vmap(output_from_pixels)(meas.pixels)
     err = jnp.where(rows, y_meas - y_hat, jnp.nan)
     result = judge(result, k, state)
     result = RESULTS.where(estimator.valid(), result, RESULTS.invalid_input)
-    return ObserverSolution(meas.ts, state, theta, k, alt, err, result, num_steps, std, full)
+    return ObserverSolution(meas.ts, state, theta, k, alt, err, result, num_steps, std, full, dropped)
 
 
 def solve_observer(

@@ -14,6 +14,8 @@ from ._fang2011 import ExampleGains as ExampleGains
 from ._fang2011 import ExplicitGains as ExplicitGains
 from ._fang2011 import Fang2011Observer as Fang2011Observer
 from ._fang2011 import Fang2011Options as Fang2011Options
+from ._fang2011 import GatedFang2011Observer as GatedFang2011Observer
+from ._fang2011 import GatedState as GatedState
 from ._fang2011 import RecommendedGains as RecommendedGains
 from ._fang2011 import TunedDiagonalGains as TunedDiagonalGains
 from ._fang2011 import error_dynamics as error_dynamics

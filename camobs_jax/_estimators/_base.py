@@ -37,6 +37,8 @@ class AbstractEstimator(eqx.Module):
     - ``intrinsics_std(state)``: the estimator's own standard deviation of
       (fx, fy, u0, v0), NaN where it has none.
     - ``paper_state(state)``: the estimate as the paper's state X̂ = (ŷ, θ̂) of eq 13.
+    - ``dropped_tracks(state)``: which tracks a gate has dropped for good (None for
+      an estimator without one).
     """
 
     has_update: ClassVar[bool] = False
@@ -77,6 +79,10 @@ class AbstractEstimator(eqx.Module):
     def intrinsics_std(self, state: PyTree) -> Float[Array, "4"]:
         """The reported standard deviation of (fx, fy, u0, v0); NaN: none."""
         return jnp.full(4, jnp.nan)
+
+    def dropped_tracks(self, state: PyTree) -> Bool[Array, " N"] | None:
+        """The tracks dropped by the estimator's gate (None: it has no gate)."""
+        return None
 
     @abc.abstractmethod
     def paper_state(self, state: PyTree) -> Float[Array, " D"]:

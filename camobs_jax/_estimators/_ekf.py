@@ -23,6 +23,20 @@ State x = (p_1, …, p_N, fx, fy, u0, v0[, b]) with p_i the current pixel of tra
   :math:`P^+ = (I - KH) P (I - KH)^T + K R K^T`, symmetrised, applied one
   coordinate at a time (R is diagonal, so this is the batch update, with no matrix
   inverse). Missing tracks skip their rows (zero gain).
+- **Gate** (``gate_probability``, ``drop_after``): before the update, each observed,
+  active track's innovation ν_i = z_i - p̂_i is tested against its own 2x2
+  innovation covariance S_i = H_i P H_iᵀ + R_i (the prior P_ii block + σ_p² I):
+  d_i² = ν_iᵀ S_i⁻¹ ν_i, χ² with 2 dof for a track that follows the static-scene
+  model, so the test passes d_i² <= -2 ln(1 - p) (13.8 for p = 0.999). A track that
+  fails is left out of this frame's update; one that fails ``drop_after`` tested
+  frames in a row is dropped for good (never used again, still predicted). Why
+  consecutive failures and not m of the last n: a track on a moving object or one
+  that slipped is no longer followed by the filter once gated (its prediction moves
+  with the camera, its pixels do not), so it fails every frame from then on, while
+  a consistent track fails a frame with probability 1 - p independently, so k in a
+  row has (1 - p)^k (1e-15 for p = 0.999, k = 5). A track that passes again between
+  failures is consistent on those frames, and its failed frames are skipped anyway;
+  one counter per track is all the state needs.
 - **Tracks.** Every track has preallocated slots. A track not seen in the first
   frame is inactive (held still, no cross-covariance) until it first appears; it
   then joins with its measured pixel, variance σ_p² and zero cross-covariance (that
@@ -57,7 +71,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jaxtyping import Array, Float
+from jaxtyping import Array, Bool, Float
 
 from .. import _paper
 from .._camera import theta_from_intrinsics
@@ -69,10 +83,22 @@ DEFAULT_PIXEL_STD = float(np.sqrt(_paper.EXP1_VARIANCE))   # 0.316 px, experimen
 DEFAULT_INTRINSICS_PRIOR_STD = (200.0, 200.0, 50.0, 50.0)
 DEFAULT_BIAS_PRIOR_STD = (0.01, 0.01, 0.01)
 DEFAULT_SAMPLE_PERIOD = 1.0 / 30.0
+# The innovation gate: χ²(2) probability of a consistent track passing, and how many
+# failed frames in a row drop a track (a sixth of a second at 30 fps).
+DEFAULT_GATE_PROBABILITY = 0.999
+DEFAULT_DROP_AFTER = 5
 
 
 def _f64(x):
     return jnp.asarray(x, dtype=float)
+
+
+def chi2_2dof_threshold(probability: Float[Array, "*B"]) -> Float[Array, "*B"]:
+    """The χ² quantile with 2 degrees of freedom, -2 ln(1 - p) (its CDF is
+    1 - exp(-x/2)); p = 0 means no gate (an infinite threshold)."""
+    p = jnp.asarray(probability, float)
+    safe = jnp.where(p > 0, p, 0.5)
+    return jnp.where(p > 0, -2.0 * jnp.log1p(-safe), jnp.inf)
 
 
 def omega3(omega: Float[Array, " W"]) -> Float[Array, "3"]:
@@ -103,12 +129,15 @@ def rotational_pixel_velocity(
 
 class EKFState(eqx.Module):
     """``mean`` (2N+4[+3],): pixels (point-major), fx, fy, u0, v0[, bias];
-    ``cov`` its covariance; ``active`` (N,) 1.0 once a track has joined (a float so
-    that it integrates like the rest, with rate 0)."""
+    ``cov`` its covariance; ``active`` (N,) 1.0 once a track has joined; ``fails``
+    (N,) the track's consecutive failed gate tests; ``dropped`` (N,) 1.0 once it has
+    been dropped (floats so that they integrate like the rest, with rate 0)."""
 
     mean: Float[Array, " M"]
     cov: Float[Array, "M M"]
     active: Float[Array, " N"]
+    fails: Float[Array, " N"]
+    dropped: Float[Array, " N"]
 
 
 class PixelEKF(AbstractEstimator):
@@ -122,6 +151,10 @@ class PixelEKF(AbstractEstimator):
     - ``intrinsics_walk`` (px/√s): random walk on (fx, fy, u0, v0); 0 = constant.
     - ``estimate_bias``: add a constant 3-axis gyro bias b to the state (prior 0 with
       std ``bias_prior_std`` rad/s, random walk ``bias_walk`` rad/s/√s).
+    - ``gate_probability`` p in [0, 1): the per-track innovation gate passes
+      d² = νᵀ S⁻¹ ν <= χ²₂(p) = -2 ln(1 - p); 0 = no gate.
+    - ``drop_after``: a track that fails this many tested frames in a row is dropped
+      for good; 0 = never drop (failed frames are still skipped).
 
     Every option is an array (vmappable, differentiable); values are checked when
     concrete (at construction and in ``check``), never under tracing.
@@ -139,6 +172,8 @@ class PixelEKF(AbstractEstimator):
     intrinsics_walk: Float[Array, "4"] = eqx.field(converter=_f64, default=(0.0, 0.0, 0.0, 0.0))
     bias_prior_std: Float[Array, "3"] = eqx.field(converter=_f64, default=DEFAULT_BIAS_PRIOR_STD)
     bias_walk: Float[Array, "3"] = eqx.field(converter=_f64, default=(0.0, 0.0, 0.0))
+    gate_probability: Float[Array, ""] = eqx.field(converter=_f64, default=DEFAULT_GATE_PROBABILITY)
+    drop_after: int = eqx.field(static=True, default=DEFAULT_DROP_AFTER)
     estimate_bias: bool = eqx.field(static=True, default=False)
     # Whether the gyro measures ωz (it then gets Q_ω noise too); None: it does when
     # the rates given to ``vector_field`` have 3 components.
@@ -155,7 +190,8 @@ class PixelEKF(AbstractEstimator):
     def _leaves(self):
         return dict(pixel_std=self.pixel_std, gyro_std=self.gyro_std, sample_period=self.sample_period,
                     intrinsics_prior_std=self.intrinsics_prior_std, intrinsics_walk=self.intrinsics_walk,
-                    bias_prior_std=self.bias_prior_std, bias_walk=self.bias_walk)
+                    bias_prior_std=self.bias_prior_std, bias_walk=self.bias_walk,
+                    gate_probability=self.gate_probability)
 
     def _concrete(self):
         return not any(isinstance(v, jax.core.Tracer) for v in self._leaves().values())
@@ -173,13 +209,19 @@ class PixelEKF(AbstractEstimator):
                 raise CamobsInputError(f"PixelEKF {name} must be > 0, got {a.tolist()}")
             if name not in positive and np.any(a < 0):
                 raise CamobsInputError(f"PixelEKF {name} must be >= 0, got {a.tolist()}")
+        if np.any(np.asarray(self.gate_probability) >= 1):
+            raise CamobsInputError(f"PixelEKF gate_probability must be < 1 (0: no gate), "
+                                   f"got {np.asarray(self.gate_probability).tolist()}")
+        if not isinstance(self.drop_after, int) or isinstance(self.drop_after, bool) or self.drop_after < 0:
+            raise CamobsInputError(f"PixelEKF drop_after must be an integer >= 0 (0: never drop), "
+                                   f"got {self.drop_after!r}")
 
     def check(self, n_points: int) -> None:
         if not self._concrete():
             return
         self._check_values()
         shapes = dict(pixel_std=(), gyro_std=(), sample_period=(), intrinsics_prior_std=(4,),
-                      intrinsics_walk=(4,), bias_prior_std=(3,), bias_walk=(3,))
+                      intrinsics_walk=(4,), bias_prior_std=(3,), bias_walk=(3,), gate_probability=())
         for name, v in self._leaves().items():
             if np.shape(v) != shapes[name]:
                 what = "a number" if shapes[name] == () else f"{shapes[name][0]} values"
@@ -193,7 +235,8 @@ class PixelEKF(AbstractEstimator):
         positive = jnp.all(jnp.stack([jnp.all(leaves[k] > 0) for k in
                                       ("pixel_std", "sample_period", "intrinsics_prior_std", "bias_prior_std")]))
         nonneg = jnp.all(jnp.stack([jnp.all(leaves[k] >= 0) for k in ("gyro_std", "intrinsics_walk", "bias_walk")]))
-        return finite & positive & nonneg
+        gate = (self.gate_probability >= 0) & (self.gate_probability < 1)
+        return finite & positive & nonneg & gate
 
     # -- state layout ------------------------------------------------------------
 
@@ -230,7 +273,8 @@ class PixelEKF(AbstractEstimator):
         if self.estimate_bias:
             parts.append(jnp.zeros(3, pix.dtype))
             var.append(self.bias_prior_std**2)
-        return EKFState(jnp.concatenate(parts), jnp.diag(jnp.concatenate(var)), mask0.astype(pix.dtype))
+        zeros = jnp.zeros(n, pix.dtype)
+        return EKFState(jnp.concatenate(parts), jnp.diag(jnp.concatenate(var)), mask0.astype(pix.dtype), zeros, zeros)
 
     def _point_jacobians(self, mean, omega, n):
         """Per track: ṗ_i = f(p_i, k, ω̃ - b) and its ``jax.jacfwd`` Jacobians
@@ -289,23 +333,47 @@ class PixelEKF(AbstractEstimator):
         # and G Q Gᵀ is formed symmetrically): this is the symmetrisation.
         dcov = fp + fp.T + noise
         dmean = jnp.concatenate([rates.reshape(-1), jnp.zeros(m - 2 * n, p.dtype)])
-        return EKFState(dmean, dcov, jnp.zeros_like(state.active))
+        zeros = jnp.zeros_like(state.active)
+        return EKFState(dmean, dcov, zeros, zeros, zeros)
+
+    def gate(self, state: EKFState, pixels: Float[Array, "N 2"], mask) -> tuple:
+        """Each track's squared Mahalanobis distance d² = νᵀ S⁻¹ ν of its innovation
+        ν = z - p̂ under S = P_ii + σ_p² I (the 2x2 prior block: the batch update's
+        S_i = H_i P H_iᵀ + R_i), and whether it was tested (observed, active, not
+        dropped) and passed (d² <= χ²₂(``gate_probability``))."""
+        n = pixels.shape[0]
+        nu = jnp.where(mask[:, None], pixels, 0.0) - jnp.where(mask[:, None], self.pixels(state), 0.0)
+        idx = 2 * jnp.arange(n)
+        r = self.pixel_std**2
+        s00, s11, s01 = state.cov[idx, idx] + r, state.cov[idx + 1, idx + 1] + r, state.cov[idx, idx + 1]
+        # the 2x2 inverse written out: S is positive definite (P is PSD, R > 0)
+        d2 = (s11 * nu[:, 0] ** 2 - 2 * s01 * nu[:, 0] * nu[:, 1] + s00 * nu[:, 1] ** 2) / (s00 * s11 - s01 * s01)
+        tested = mask & (state.active > 0.5) & (state.dropped < 0.5)
+        return d2, tested, d2 <= chi2_2dof_threshold(self.gate_probability)
 
     def update(self, t, state: EKFState, pixels, mask) -> EKFState:
-        """Joseph-form update on the observed active tracks; tracks seen for the first
-        time join (measured pixel, variance σ_p², no cross-covariance).
+        """Gate, then the Joseph-form update on the observed active tracks that pass it;
+        tracks seen for the first time join (measured pixel, variance σ_p², no
+        cross-covariance).
 
         R = σ_p² I is diagonal, so the update is done one coordinate at a time
         (exactly the batch update in exact arithmetic): for row j of H = [I 0],
         s = P_jj + σ_p², k = P e_j / s, x += k (z_j - x_j),
         P = (I - k e_jᵀ) P (I - k e_jᵀ)ᵀ + σ_p² k kᵀ, then P is symmetrised. No
-        matrix is inverted, each step keeps P positive semi-definite, and a missing
-        row is skipped by a zero gain."""
+        matrix is inverted, each step keeps P positive semi-definite, and a missing,
+        gated or dropped row is skipped by a zero gain. The gate is decided on the
+        prior P for every track at once, so the order of the rows does not matter."""
         n = pixels.shape[0]
         active = state.active > 0.5
         pix_hat = state.mean[: 2 * n].reshape(n, 2)
         z = jnp.where(mask[:, None], pixels, pix_hat).reshape(-1)   # NaN-safe where missing
-        rows = jnp.repeat(mask & active, 2)
+        _, tested, passed = self.gate(state, pixels, mask)
+        rows = jnp.repeat(tested & passed, 2)
+        # consecutive failures; an untested frame (missing) neither counts nor resets
+        fails = jnp.where(tested, jnp.where(passed, 0.0, state.fails + 1.0), state.fails)
+        dropped = state.dropped > 0.5
+        if self.drop_after > 0:
+            dropped = dropped | (fails >= self.drop_after)
         r = self.pixel_std**2
 
         def one_row(j, carry):
@@ -324,7 +392,11 @@ class PixelEKF(AbstractEstimator):
         new = jnp.concatenate([jnp.repeat(mask & ~active, 2), jnp.zeros(m - 2 * n, bool)])
         mean = jnp.where(new, jnp.concatenate([z, mean[2 * n :]]), mean)
         cov = jnp.where(new[:, None] | new[None, :], 0.0, cov) + jnp.diag(jnp.where(new, r, 0.0))
-        return EKFState(mean, cov, (active | mask).astype(state.active.dtype))
+        dt = state.active.dtype
+        return EKFState(mean, cov, (active | mask).astype(dt), fails, dropped.astype(dt))
+
+    def dropped_tracks(self, state: EKFState) -> Bool[Array, " N"]:
+        return state.dropped > 0.5
 
     def intrinsics_std(self, state: EKFState) -> Float[Array, "4"]:
         n = self.n_tracks(state)
@@ -364,6 +436,11 @@ class EKFOptions(EstimatorOptions):
     bias_prior_std: float = option(DEFAULT_BIAS_PRIOR_STD[0], lo=0, lo_open=True, unit="rad/s",
                                    doc="prior std of each bias axis (with estimate_bias)")
     bias_walk: float = option(0.0, lo=0, unit="rad/s/√s", doc="random walk on the bias (with estimate_bias)")
+    gate_probability: float = option(DEFAULT_GATE_PROBABILITY, lo=0, hi=1, hi_open=True,
+                                     doc="per-track innovation gate: a track passes when its Mahalanobis d² <= "
+                                         "the χ²(2 dof) quantile of this probability (0: no gate)")
+    drop_after: int = option(DEFAULT_DROP_AFTER, lo=0, traced=False,
+                             doc="drop a track for good after this many failed gate tests in a row (0: never)")
 
     def inactive(self):
         return set() if self.estimate_bias else {"bias_prior_std", "bias_walk"}
@@ -374,6 +451,7 @@ class EKFOptions(EstimatorOptions):
         return PixelEKF(pixel_std=self.pixel_std, gyro_std=self.gyro_std, sample_period=period,
                         intrinsics_prior_std=self.intrinsics_prior_std, intrinsics_walk=self.intrinsics_walk,
                         bias_prior_std=jnp.full(3, self.bias_prior_std), bias_walk=jnp.full(3, self.bias_walk),
+                        gate_probability=self.gate_probability, drop_after=self.drop_after,
                         estimate_bias=self.estimate_bias, measures_omega_z=rec.has_omega_z)
 
     def tunable(self, rec):

@@ -2,8 +2,9 @@
 
 
 import dataclasses
-from typing import no_type_check
+from typing import ClassVar, no_type_check
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -15,6 +16,9 @@ from .._errors import CamobsInputError
 from .._options import Options, Variants, fail, option, table, variants
 from .._regressor import output_from_pixels, regressor
 from ._base import AbstractEstimator, EstimatorOptions, Intrinsics
+
+# Failed gate tests in a row that drop a track (as the EKF's; a sixth of a second at 30 fps).
+DEFAULT_DROP_AFTER = 5
 
 
 def _row_mask(mask: Bool[ArrayLike, " N"]) -> Float[Array, " 2*N-2"]:
@@ -126,6 +130,112 @@ def _vector_field(k_output, gain, state, pixels, omega, mask):
     dy = w @ theta_hat + k_output * e
     dtheta = gain @ (w_pair.T @ e)
     return jnp.concatenate([dy, dtheta])
+
+
+class GatedState(eqx.Module):
+    """The paper observer's state ``x`` = X̂ (eq 13) plus, per track, ``ok`` (1.0: it
+    passed its last gate test and is used by the correction), ``fails`` (consecutive
+    failed tests) and ``dropped`` (1.0 once dropped for good); floats so that they
+    integrate like the rest, with rate 0."""
+
+    x: Float[Array, " D"]
+    ok: Float[Array, " N"]
+    fails: Float[Array, " N"]
+    dropped: Float[Array, " N"]
+
+
+def track_output_error(y_hat: Float[Array, " R"], pixels: Float[Array, "N 2"], tested: Bool[Array, " N"]
+                       ) -> Float[Array, " N"]:
+    """|e_i| per track, px, robust to the reference track: e_i = (p_i - p_1) - ŷ_i of
+    eq 13 (ŷ_1 ≡ 0) less its median over the tested tracks. With point 1 as the
+    reference every e_i carries point 1's own error, so an outlying point 1 would fail
+    every track; the median of p_i - ŷ_i (each track's estimate of p_1) replaces p_1,
+    and a consistent set of tracks shows |e| ≈ 0 whichever of them is point 1. NaN
+    where not tested, and for every track when none is tested."""
+    n = pixels.shape[0]
+    rel = jnp.concatenate([jnp.zeros((1, 2), y_hat.dtype), y_hat.reshape(n - 1, 2)])
+    p1 = jnp.where(tested[:, None], pixels - rel, jnp.nan)     # each track's p̂_1
+    e = p1 - jnp.nanmedian(p1, axis=0)[None, :]
+    return jnp.sqrt(jnp.sum(e * e, axis=-1))
+
+
+class GatedFang2011Observer(AbstractEstimator):
+    """The paper observer (eqs 16-18) with a per-track gate on its output error.
+
+    At every frame t_k (k >= 1, the drivers' discrete update) each observed track
+    that is not dropped is tested: |e_i| of :func:`track_output_error` <= ``gate_px``
+    (px). A track that fails is left out of the correction (its rows of K e and of
+    Λ Wᵀ e, as a missing track is: its ŷ_i is predicted by W θ̂) until the next
+    frame; one that fails ``drop_after`` tested frames in a row is dropped for good
+    (0: never drop). An excluded track is no longer pulled onto its pixels by K e,
+    so a track on an independently moving object keeps failing and is dropped. The
+    continuous part is the plain observer's on the tracks that pass.
+
+    The threshold must exceed the output error of consistent tracks, including the
+    transient from the initial guess (e_y ≈ W e_θ / k on the slow manifold)."""
+
+    observer: Fang2011Observer
+    gate_px: Float[Array, ""] = eqx.field(converter=lambda x: jnp.asarray(x, float))
+    drop_after: int = eqx.field(static=True, default=DEFAULT_DROP_AFTER)
+
+    has_update: ClassVar[bool] = True
+
+    def __check_init__(self):
+        if isinstance(self.gate_px, jax.core.Tracer):
+            return
+        g = np.asarray(self.gate_px)
+        if not np.all(np.isfinite(g)) or np.any(g <= 0):
+            raise CamobsInputError(f"gate_px must be a finite number > 0 px, got {g.tolist()}")
+        if not isinstance(self.drop_after, int) or isinstance(self.drop_after, bool) or self.drop_after < 0:
+            raise CamobsInputError(f"drop_after must be an integer >= 0 (0: never drop), got {self.drop_after!r}")
+
+    @property
+    def k_output(self) -> Float[Array, " M"]:
+        return self.observer.k_output
+
+    @property
+    def gain(self) -> Float[Array, "6 6"]:
+        return self.observer.gain
+
+    def check(self, n_points: int) -> None:
+        self.observer.check(n_points)
+        if not isinstance(self.gate_px, jax.core.Tracer) and np.shape(self.gate_px) != ():
+            raise CamobsInputError(f"gate_px must be a number, got shape {np.shape(self.gate_px)}")
+
+    def valid(self):
+        return self.observer.valid() & jnp.all(jnp.isfinite(self.gate_px)) & jnp.all(self.gate_px > 0)
+
+    def init(self, pixels0, mask0, intrinsics0) -> GatedState:
+        n = pixels0.shape[0]
+        x = self.observer.init(pixels0, mask0, intrinsics0)
+        return GatedState(x, jnp.ones(n, x.dtype), jnp.zeros(n, x.dtype), jnp.zeros(n, x.dtype))
+
+    def vector_field(self, t, state: GatedState, pixels, omega, mask) -> GatedState:
+        """Eqs 16-18 on the tracks that passed their last test (the others as missing)."""
+        dx = self.observer.vector_field(t, state.x, pixels, omega, mask & (state.ok > 0.5))
+        zeros = jnp.zeros_like(state.ok)
+        return GatedState(dx, zeros, zeros, zeros)
+
+    def update(self, t, state: GatedState, pixels, mask) -> GatedState:
+        """The gate test at frame t; the estimate itself does not jump."""
+        n = pixels.shape[0]
+        dropped = state.dropped > 0.5
+        tested = mask & ~dropped
+        err = track_output_error(state.x[: 2 * n - 2], pixels, tested)
+        passed = err <= self.gate_px                      # NaN (untested) fails
+        # consecutive failures; an untested frame (missing) neither counts nor resets
+        fails = jnp.where(tested, jnp.where(passed, 0.0, state.fails + 1.0), state.fails)
+        if self.drop_after > 0:
+            dropped = dropped | (fails >= self.drop_after)
+        ok = jnp.where(tested, passed, True) & ~dropped
+        dt = state.ok.dtype
+        return GatedState(state.x, ok.astype(dt), fails, dropped.astype(dt))
+
+    def dropped_tracks(self, state: GatedState) -> Bool[Array, " N"]:
+        return state.dropped > 0.5
+
+    def paper_state(self, state: GatedState) -> Float[Array, " D"]:
+        return state.x
 
 
 def error_dynamics(
@@ -256,6 +366,15 @@ class Fang2011Options(EstimatorOptions):
                                       aliases=(("paper", "example"),)),
                              default=RecommendedGains())
     gain_scale: float = option(1.0, lo=0, lo_open=True, doc="multiplies Λ")
+    gate_px: float | None = option(None, lo=0, lo_open=True, unit="px",
+                                   doc="per-track gate on the output error ‖e_i‖ (referenced to the median track): "
+                                       "a track above it is left out of the correction (unset: no gate)")
+    drop_after: int = option(DEFAULT_DROP_AFTER, lo=0, traced=False,
+                             doc="with gate_px: drop a track for good after this many failed frames in a row "
+                                 "(0: never)")
+
+    def inactive(self):
+        return {"drop_after"} if self.gate_px is None else set()
 
     def check_points(self, n_points, where):
         ko = self.gains.k_output
@@ -263,10 +382,18 @@ class Fang2011Options(EstimatorOptions):
             fail(where, "k_output", f"needs 2N-2 = {2 * n_points - 2} values for N = {n_points} points, "
                                     f"got {np.size(ko)}")
 
-    def design(self, rec) -> Fang2011Observer:
+    def _observer(self, rec) -> Fang2011Observer:
         k_out = self.gains.output_gain(rec.n_points)
         lam = self.gains.parameter_gain(rec, self.initial.array(), k_out)
         return Fang2011Observer(k_out, self.gain_scale * lam)
+
+    def design(self, rec) -> Fang2011Observer | GatedFang2011Observer:
+        """The observer; with ``gate_px``, wrapped in its gate (without it, exactly the
+        plain observer: no discrete update, the drivers' plain ODE path)."""
+        obs = self._observer(rec)
+        if self.gate_px is None:
+            return obs
+        return GatedFang2011Observer(obs, self.gate_px, self.drop_after)
 
     def tunable(self, rec):
         """log K (2N-2 values) and Λ = C Cᵀ through its Cholesky factor C, unconstrained:
@@ -275,7 +402,7 @@ class Fang2011Options(EstimatorOptions):
         span ~1e-8 to 1e-3). The values are those of :meth:`design` for ``rec``, so a
         data-dependent design (``recommended``, ``tuned-diagonal``) starts the tuner at
         what it gives for that recording."""
-        est = self.design(rec)
+        est = self._observer(rec)
         c = jnp.linalg.cholesky(0.5 * (est.gain + est.gain.T))
         d = jnp.diag(c)
         rows, cols = np.tril_indices(6, -1)
