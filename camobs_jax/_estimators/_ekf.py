@@ -71,7 +71,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jaxtyping import Array, Bool, Float
+from jaxtyping import Array, ArrayLike, Bool, Float
 
 from .. import _paper
 from .._camera import theta_from_intrinsics
@@ -93,7 +93,7 @@ def _f64(x):
     return jnp.asarray(x, dtype=float)
 
 
-def chi2_2dof_threshold(probability: Float[Array, "*B"]) -> Float[Array, "*B"]:
+def chi2_2dof_threshold(probability: Float[ArrayLike, "*B"]) -> Float[Array, "*B"]:
     """The χ² quantile with 2 degrees of freedom, -2 ln(1 - p) (its CDF is
     1 - exp(-x/2)); p = 0 means no gate (an infinite threshold)."""
     p = jnp.asarray(probability, float)
