@@ -490,6 +490,8 @@ def test_estimate_ekf_writes_history_and_estimates_the_noise(tmp_path):
     s = np.array([res[f"{n}_std"] for n in ("fx", "fy", "u0", "v0")])
     assert np.all(np.abs(k - PAPER_K) < 4 * s)
     assert h["fx"][-1] == res["fx"]
+    # its innovation gate is on by default and drops none of these consistent tracks
+    assert res["gate_probability"] == 0.999 and res["tracks_dropped"] == [] and res["tracks_dropped_at"] == []
     # a given σ is used as given, and noise options are refused where they do nothing
     assert main(["estimate", str(tmp_path / "t.npz"), "--method", "observer", "--pixel-std", "0.5",
                  "--gyro-std", "0.001", "--out", str(out)]) == 0

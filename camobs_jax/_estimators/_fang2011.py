@@ -1,4 +1,6 @@
-"""The paper's observer (eqs 16-18) and its error system (eqs 20-21)."""
+"""The paper's observer (eqs 16-18), its error system (eqs 20-21), and (beyond the
+paper) :class:`GatedFang2011Observer`, the observer with a per-track gate on its
+output error, checked at frame times by the drivers' discrete update."""
 
 
 import dataclasses
