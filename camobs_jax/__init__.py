@@ -47,8 +47,8 @@ _API = {
     # online estimators and their options
     "_estimators": (
         "KINDS", "AbstractEstimator", "EstimatorOptions", "EKFOptions", "EKFState", "Fang2011Observer",
-        "Fang2011Options", "GatedFang2011Observer", "FilteredLeastSquares", "FilteredLSOptions", "Intrinsics", "error_dynamics",
-        "least_squares_estimator", "PixelEKF", "recommended_observer",
+        "Fang2011Options", "GatedFang2011Observer", "FilteredLeastSquares", "FilteredLSOptions", "Intrinsics",
+        "error_dynamics", "least_squares_estimator", "PixelEKF", "recommended_observer",
     ),
     # drivers
     "_scan": ("scan_states",),
