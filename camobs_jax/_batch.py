@@ -30,11 +30,12 @@ rate), started from the fit with the gyro taken as exact."""
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-import optimistix as optx
 from jaxtyping import Array, ArrayLike, Bool, Float, Int
 
 from ._errors import CamobsInputError
@@ -267,7 +268,12 @@ class BatchResult(eqx.Module):
     ``time_offset_std`` (0 when not estimated); ``gyro_std`` the gyro noise σ_g used
     (rad/s per sample, given or estimated; 0 when the gyro is taken as exact);
     ``gyro_rates`` (G, 3) the body rates at the gyro samples (estimated when the gyro
-    noise is modelled, else the readings minus the bias).
+    noise is modelled, else the readings minus the bias); ``weights`` (T, N) the final
+    robust (IRLS) weight of each observation (1 where observed under the linear loss,
+    0 where missing or the track is rejected); ``rejected_tracks`` (N,) the tracks the
+    outlier test rejected (masked out of the final fit; none under the linear loss);
+    ``track_residual`` (N,) each track's median normalised residual |e|/σ̂, the
+    statistic of that test.
 
     With a time offset, ``full_covariance`` is over [intrinsics, bearings, bias, δ];
     with gyro noise it is the marginal over these, the gyro readings eliminated."""
@@ -289,6 +295,9 @@ class BatchResult(eqx.Module):
     time_offset_std: Float[Array, ""] | None = None
     gyro_std: Float[Array, ""] | None = None
     gyro_rates: Float[Array, "G 3"] | None = None
+    weights: Float[Array, "T N"] | None = None
+    rejected_tracks: Bool[Array, " N"] | None = None
+    track_residual: Float[Array, " N"] | None = None
 
     @property
     def successful(self) -> Bool[Array, "*batch"]:
@@ -312,44 +321,297 @@ def _build_model(tracks: Recording, n_bias: int, substeps: int) -> ReprojectionM
     return ReprojectionModel.from_tracks(tracks, n_bias, substeps)
 
 
-def _residual_fn(z, args):
-    model, x0, scale = args
-    return model.residuals(x0 + scale * z)
-
-
 def _bias_std(cov, first: int, n_bias: int):
     d = jnp.sqrt(jnp.diag(cov))
     return jnp.zeros(3, cov.dtype).at[:n_bias].set(d[first : first + n_bias])
 
 
+# ---------------------------------------------------------------------------------
+# Robust losses (IRLS) and the per-track outlier test
+
+LOSSES = ("linear", "huber", "cauchy")
+# Tuning constants in units of the robust scale σ̂, for ρ on the 2-D residual norm
+# |e_tn|/σ̂: each gives 98 % efficiency under Gaussian pixel noise (for the radial
+# loss in 2-D; 95 % would be 1.50 and 2.55), so that on clean data the robust fit
+# stays within ~0.15 std of the ML fit.
+LOSS_C = {"huber": 1.94, "cauchy": 3.64}
+# The median of |e|/σ for a 2-D Gaussian residual of std σ per coordinate (Rayleigh):
+# σ̂ = median |e| / RAYLEIGH_MEDIAN is consistent for σ (1.4826·MAD is for 1-D data).
+RAYLEIGH_MEDIAN = float(np.sqrt(2.0 * np.log(2.0)))
+# A track is an outlier when the median of its normalised residuals |e|/σ̂ exceeds
+# this: 3.0 is the 98.9 % point of an inlier's, so an inlier track of n frames is
+# rejected only if half its frames lie in that 1.1 % tail (~1e-4 at n = 5).
+REJECT_MEDIAN = 3.0
+DEFAULT_ROBUST_ROUNDS = 5
+
+
+def robust_weights(r: Float[ArrayLike, "..."], loss: str, c: float) -> Float[Array, "..."]:
+    """IRLS weight w = ψ(r)/r of normalised residual norms r = |e|/σ̂: Huber
+    min(1, c/r), Cauchy 1/(1 + (r/c)²), linear 1."""
+    r = jnp.asarray(r)
+    if loss == "huber":
+        return jnp.minimum(1.0, c / jnp.maximum(r, 1e-300))
+    if loss == "cauchy":
+        return 1.0 / (1.0 + (r / c) ** 2)
+    return jnp.ones_like(r)
+
+
+def _slope(r, loss: str, c: float):
+    """Isotropic mean slope of the influence w(r)·e per coordinate, w + w'(r)·r/2:
+    the sandwich's bread (Huber c/(2r) beyond c, Cauchy w²)."""
+    if loss == "huber":
+        return jnp.where(r <= c, 1.0, c / (2.0 * jnp.maximum(r, 1e-300)))
+    if loss == "cauchy":
+        return robust_weights(r, loss, c) ** 2
+    return jnp.ones_like(r)
+
+
+class _Robust(NamedTuple):
+    weights: Array    # (T, N) IRLS weights, 0 where missing or rejected
+    rejected: Array   # (N,) bool
+    scale: Array      # σ̂ (px)
+    track_stat: Array  # (N,) median |e|/σ̂ per track (0 for a track never observed)
+    norm: Array       # (T, N) |e|/σ̂
+
+
+def _robust_state(e, mask, rejected, loss: str, c: float, reject: float, pixel_std, n_fixed: int):
+    """Scale, weights and outlier test from residuals ``e`` (T, N, 2). σ̂ is the
+    median residual norm over the observations of the tracks not in ``rejected``
+    (/RAYLEIGH_MEDIAN, times √(m/(m - P)) for the fitted parameters), or
+    ``pixel_std``; the test uses it on every track, the weights exclude the
+    rejected ones."""
+    norm = jnp.sqrt(jnp.sum(e**2, axis=-1))
+    active = mask & ~rejected[None, :]
+    if pixel_std is None:
+        med = jnp.nanmedian(jnp.where(active, norm, jnp.nan))
+        m = 2.0 * jnp.sum(active)
+        p = n_fixed + 2.0 * jnp.sum(jnp.any(active, axis=0))
+        s = med / RAYLEIGH_MEDIAN * jnp.sqrt(m / jnp.maximum(m - p, 1.0))
+        # Noise-free data: keep the weights defined (residuals at round-off).
+        s = jnp.maximum(jnp.where(jnp.isfinite(s), s, 1.0), 1e-12)
+    else:
+        s = jnp.asarray(pixel_std, norm.dtype)
+    r = norm / s
+    stat = jnp.nanmedian(jnp.where(mask, r, jnp.nan), axis=0)
+    stat = jnp.where(jnp.isfinite(stat), stat, 0.0)
+    new_rejected = stat > reject if loss != "linear" else jnp.zeros_like(rejected)
+    w = jnp.where(mask & ~new_rejected[None, :], robust_weights(r, loss, c), 0.0)
+    return _Robust(w, new_rejected, s, stat, r)
+
+
+def _irls(x, fit, resid, refit, mask, loss: str, c: float, rounds: int, reject: float, pixel_std, n_fixed: int):
+    """Plain ML from ``x``, then (robust losses) ``rounds`` rounds of: weights, scale
+    and outlier test from the residuals, a weighted fit warm-started at the last
+    one, and the bearings of rejected tracks refitted alone (so that the test of the
+    next round sees them at their own best fit, and a track can come back).
+    ``fit(x, w) -> (x, steps, converged)``, ``resid(x) -> e (T, N, 2)``,
+    ``refit(x, rejected) -> x``. Returns ``(x, robust state at x with the rejected
+    set the last fit used, steps, converged)``."""
+    n = mask.shape[1]
+    none = jnp.zeros(n, bool)
+    x, steps, conv = fit(x, mask.astype(x.dtype))
+    if loss == "linear":
+        return x, _robust_state(resid(x), mask, none, loss, c, reject, pixel_std, n_fixed), steps, conv
+
+    def body(carry, _):
+        x, rejected, steps, _ = carry
+        rob = _robust_state(resid(x), mask, rejected, loss, c, reject, pixel_std, n_fixed)
+        x, st, cv = fit(x, rob.weights)
+        x = refit(x, rob.rejected)
+        return (x, rob.rejected, steps + st, cv), None
+
+    (x, rejected, steps, conv), _ = jax.lax.scan(body, (x, none, steps, conv), None, length=rounds)
+    rob = _robust_state(resid(x), mask, rejected, loss, c, reject, pixel_std, n_fixed)
+    # Report the rejected set the last fit used (the test at x may differ only if
+    # the rounds had not settled).
+    w = jnp.where(rejected[None, :], 0.0, jnp.where(mask, robust_weights(rob.norm, loss, c), 0.0))
+    return x, rob._replace(weights=w, rejected=rejected), steps, conv
+
+
+def _refit_bearings(x, rejected, parts, n: int, iterations: int = 3):
+    """Gauss-Newton on the bearings of the ``rejected`` tracks alone (intrinsics and
+    every other track held): each is a 2-unknown problem of its own. ``parts(x) ->
+    (e (T, N, 2), ∂pred/∂(a_n, b_n) (T, N, 2, 2))``."""
+
+    def one(x, _):
+        e, jb = parts(x)
+        h = jnp.einsum("tnci,tncj->nij", jb, jb)
+        g = jnp.einsum("tnci,tnc->ni", jb, e)
+        dg = jnp.diagonal(h, axis1=1, axis2=2)
+        h = h + jnp.eye(2, dtype=h.dtype)[None] * jnp.where(dg > 0, 1e-12 * dg, 1.0)[:, None, :]
+        det = h[:, 0, 0] * h[:, 1, 1] - h[:, 0, 1] * h[:, 1, 0]
+        d = jnp.stack([h[:, 1, 1] * g[:, 0] - h[:, 0, 1] * g[:, 1],
+                       h[:, 0, 0] * g[:, 1] - h[:, 1, 0] * g[:, 0]], axis=-1) / det[:, None]
+        d = jnp.where(rejected[:, None] & jnp.isfinite(d), d, 0.0)
+        return x.at[4 : 4 + 2 * n].add(d.reshape(-1)), None
+
+    return jax.lax.scan(one, x, None, length=iterations)[0]
+
+
+def _assemble(loc, wt, e=None, n_bias: int = 0):
+    """Σ wt·JᵀJ (and Σ wt·Jᵀe) over observations from the local Jacobians ``loc``
+    (T, N, 2, L) over [fx, fy, u0, v0, a_n, b_n, bias...] of each track: per-track
+    L×L blocks scattered into the P×P matrix (the bearings of different tracks never
+    meet), ~(L/P)² of the flops of a dense JᵀJ."""
+    n = loc.shape[1]
+    lw = loc * wt[..., None, None]
+    blocks = jnp.einsum("tnci,tncj->nij", lw, loc)
+    idx = np.concatenate([np.broadcast_to(np.arange(4), (n, 4)), 4 + 2 * np.arange(n)[:, None] + np.arange(2),
+                          np.broadcast_to(4 + 2 * n + np.arange(n_bias), (n, n_bias))], axis=1)
+    p = 4 + 2 * n + n_bias
+    h = jnp.zeros((p, p), loc.dtype).at[idx[:, :, None], idx[:, None, :]].add(blocks)
+    if e is None:
+        return h
+    g = jnp.zeros(p, loc.dtype).at[idx].add(jnp.einsum("tnci,tnc->ni", lw, e))
+    return h, g
+
+
+def _with_unit_diagonal(h):
+    """1 on the diagonal of parameters with no information (a rejected or never
+    observed track's bearing), so that the solve and the inverse exist; their
+    rows and columns are 0 otherwise, so the rest is unchanged."""
+    dg = jnp.diag(h)
+    return h + jnp.diag(jnp.where(dg > 0, 0.0, 1.0))
+
+
+def _sandwich(bread, meat, dof_factor):
+    """A⁻¹ B A⁻¹ (Huber's sandwich), the bread inverted in Jacobi scaling."""
+    inv = _jacobi_inverse(_with_unit_diagonal(bread))
+    cov = dof_factor * inv @ meat @ inv
+    return 0.5 * (cov + cov.T)
+
+
+def _robust_covariance(loc_or_jac, e, rob: _Robust, loss: str, c: float, n_params, assemble):
+    """Covariance of the M-estimate at its solution: A⁻¹ B A⁻¹ with A = Σ a_i JᵢᵀJᵢ
+    (a_i = w + w'r/2, the influence's mean slope), B = Σ b_i JᵢᵀJᵢ (b_i = w²|e|²/2,
+    the per-coordinate variance of the weighted residual) over the inlier
+    observations, times m/(m - P). It does not assume the weights are right."""
+    live = rob.weights > 0
+    a = jnp.where(live, _slope(rob.norm, loss, c), 0.0)
+    b = jnp.where(live, 0.5 * rob.weights**2 * jnp.sum(e**2, axis=-1), 0.0)
+    m = 2.0 * jnp.sum(live)
+    return _sandwich(assemble(loc_or_jac, a), assemble(loc_or_jac, b), m / jnp.maximum(m - n_params, 1.0))
+
+
+# ---------------------------------------------------------------------------------
+# The frame-rate fit: Levenberg-Marquardt on structured normal equations
+
+
+def frame_parts(model: ReprojectionModel, x: Float[ArrayLike, " P"]):
+    """Residuals e (T, N, 2) (observed - predicted, 0 where missing) and each track's
+    local Jacobian ∂pred/∂[fx, fy, u0, v0, a_n, b_n, bias...] (T, N, 2, 6 + n_bias)
+    at ``x``: analytic in the intrinsics and bearings (the rotations held: no
+    re-integration), through the rotation chain for the bias columns only."""
+    k, ab, bias = model.unpack(x)
+    n = model.n_points
+    rot = model.rotations(bias)
+    g0 = rot[model.ref]
+    d = jnp.einsum("nji,nj->ni", g0, jnp.concatenate([ab, jnp.ones_like(ab[:, :1])], axis=1))
+    m = jnp.einsum("tij,nj->tni", rot, d)
+    iz = 1.0 / m[..., 2]
+    xn, yn = m[..., 0] * iz, m[..., 1] * iz
+    pred = jnp.stack([k[0] * xn + k[2], k[1] * yn + k[3]], axis=-1)
+    e = jnp.where(model.mask[..., None], model.pixels - pred, 0.0)
+    # ∂m/∂(a, b) = Q_t Q_refᵀ[:, :2]; then the projection's derivative.
+    gt = jnp.einsum("tij,nkj->tnik", rot, g0[:, :2, :])
+    du = k[0] * iz[..., None] * (gt[..., 0, :] - xn[..., None] * gt[..., 2, :])
+    dv = k[1] * iz[..., None] * (gt[..., 1, :] - yn[..., None] * gt[..., 2, :])
+    one, zero = jnp.ones_like(xn), jnp.zeros_like(xn)
+    loc = jnp.stack([jnp.concatenate([jnp.stack([xn, zero, one, zero], axis=-1), du], axis=-1),
+                     jnp.concatenate([jnp.stack([zero, yn, zero, one], axis=-1), dv], axis=-1)], axis=2)
+    if model.n_bias:
+        first = 4 + 2 * n
+        jb = jax.jacfwd(lambda b: model.predict(jnp.concatenate([x[:first], b])))(x[first:])
+        loc = jnp.concatenate([loc, jb], axis=-1)
+    return e, jnp.where(model.mask[..., None, None], loc, 0.0)
+
+
+class _FrameLMState(eqx.Module):
+    x: Array
+    lam: Array
+    cost: Array
+    hess: Array
+    grad: Array
+    steps: Array
+    done: Array
+
+
+def _frame_lm(model: ReprojectionModel, x, wt, max_steps: int, rtol: float, atol: float, lam0: float = 1e-3):
+    """Levenberg-Marquardt on ½ Σ wt·|e|² of the frame-rate model: normal equations
+    assembled per track (:func:`_assemble`), damping λ·diag(H), a Jacobi-scaled
+    Cholesky solve (P = 4 + 2N unknowns), and one model evaluation per step (residual
+    and Jacobian at the trial point together, kept if the step is taken). It stops
+    when the Gauss-Newton step's predicted decrease is below ``rtol``·cost (+ the
+    cost of a 1e-9 px rms misfit: the round-off level of noise-free data), or every
+    step component is below ``atol + rtol·|x|``, or λ overflows. Under vmap the loop
+    runs until every member stops; finished members keep their state."""
+    nb = model.n_bias
+    floor = 0.5 * 1e-18 * jnp.sum(wt)
+
+    def lin(xx):
+        e, loc = frame_parts(model, xx)
+        h, g = _assemble(loc, wt, e, nb)
+        return 0.5 * jnp.sum(wt * jnp.sum(e**2, axis=-1)), h, g
+
+    def step(st: _FrameLMState):
+        dg = jnp.diag(st.hess)
+        a = _with_unit_diagonal(st.hess) + st.lam * jnp.diag(dg + 1e-30 * jnp.max(dg))
+        dx = _jacobi_solve(a, st.grad)
+        predicted = dx @ st.grad
+        xn = st.x + dx
+        cn, hn, gn = lin(xn)
+        ok = jnp.isfinite(cn) & (cn <= st.cost)
+        tiny = jnp.all(jnp.abs(dx) <= atol + rtol * jnp.abs(st.x))
+        done = (predicted <= rtol * st.cost + floor) | tiny | (st.lam > 1e14) | ~jnp.all(jnp.isfinite(dx))
+        keep = lambda new, old: jnp.where(ok, new, old)  # noqa: E731
+        return _FrameLMState(keep(xn, st.x), jnp.where(ok, jnp.maximum(st.lam / 5, 1e-12), st.lam * 8),
+                             keep(cn, st.cost), keep(hn, st.hess), keep(gn, st.grad), st.steps + 1, done)
+
+    c0, h0, g0 = lin(x)
+    st = _FrameLMState(x, jnp.asarray(lam0, x.dtype), c0, h0, g0, jnp.asarray(0), jnp.asarray(False))
+    st = jax.lax.while_loop(lambda s: (~s.done) & (s.steps < max_steps), step, st)
+    return st.x, st.steps, st.done
+
+
 @eqx.filter_jit
-def _fit(model: ReprojectionModel, k0, image_size, max_steps: int, rtol: float, atol: float, pixel_std=None):
+def _fit(model: ReprojectionModel, k0, image_size, max_steps: int, rtol: float, atol: float, pixel_std=None,
+         loss: str = "linear", c: float = 1.0, rounds: int = DEFAULT_ROBUST_ROUNDS, reject: float = REJECT_MEDIAN):
     k_start = rotation_guess(model, image_size) if k0 is None else k0
     x0 = model.pack(k_start, initial_bearings(k_start, model))
-    # Jacobi scaling: unit Jacobian columns at the start, so that LM's isotropic damping
-    # treats fx (hundreds of px), bearings (~0.1) and bias (~1e-3 rad/s) alike.
-    col = jnp.sqrt(jnp.sum(model.jacobian(x0) ** 2, axis=0))
-    scale = 1.0 / jnp.where(col > 0, col, 1.0)
-    solver = optx.LevenbergMarquardt(rtol=rtol, atol=atol)
-    sol = optx.least_squares(_residual_fn, solver, jnp.zeros_like(x0), args=(model, x0, scale),
-                             max_steps=max_steps, throw=False)
-    x = x0 + scale * sol.value
-    r = model.residuals(x)
-    ssr = jnp.sum(r**2)
-    m = model.n_observations
-    dof = jnp.maximum(m - model.n_params, 1)
-    sigma2 = ssr / dof if pixel_std is None else jnp.asarray(pixel_std, float) ** 2
-    cov = gauss_newton_covariance(model.jacobian(x), sigma2)
+    n, nb = model.n_points, model.n_bias
+
+    def bearing_parts(xx):
+        e, loc = frame_parts(model, xx)
+        return e, loc[..., 4:6]
+
+    x, rob, steps, conv = _irls(
+        x0, lambda xx, wt: _frame_lm(model, xx, wt, max_steps, rtol, atol),
+        lambda xx: frame_parts(model, xx)[0], lambda xx, rej: _refit_bearings(xx, rej, bearing_parts, n),
+        model.mask, loss, c, rounds, reject, pixel_std, 4 + nb)
+    e, loc = frame_parts(model, x)
+    inlier = model.mask & ~rob.rejected[None, :]
+    m = 2 * jnp.sum(inlier)
+    ssr = jnp.sum(jnp.where(inlier[..., None], e, 0.0) ** 2)
+    if loss == "linear":
+        dof = jnp.maximum(m - model.n_params, 1)
+        sigma2 = ssr / dof if pixel_std is None else jnp.asarray(pixel_std, float) ** 2
+        cov = sigma2 * _jacobi_inverse(_assemble(loc, model.mask.astype(x.dtype), n_bias=nb))
+    else:
+        sigma2 = rob.scale**2
+        n_params = 4 + nb + 2 * jnp.sum(jnp.any(inlier, axis=0))
+        cov = _robust_covariance(loc, e, rob, loss, c, n_params, lambda lc, w: _assemble(lc, w, n_bias=nb))
     k, bearings, bias = model.unpack(x)
     zero = jnp.zeros((), x.dtype)
     std = jnp.sqrt(jnp.diag(cov)[:4])
+    result = judge(RESULTS.where(conv, RESULTS.successful, RESULTS.nonlinear_max_steps_reached), k, std)
     return BatchResult(
         intrinsics=k, covariance=cov[:4, :4], std=std, bearings=bearings,
-        gyro_bias=bias, full_covariance=cov, residuals=r.reshape(model.pixels.shape),
+        gyro_bias=bias, full_covariance=cov, residuals=e,
         residual_rms=jnp.sqrt(ssr / jnp.maximum(m, 1)), noise_std=jnp.sqrt(sigma2),
-        num_steps=sol.stats["num_steps"], result=judge(sol.result, k, std), initial_intrinsics=k_start,
-        gyro_bias_std=_bias_std(cov, 4 + 2 * model.n_points, model.n_bias), time_offset=zero,
+        num_steps=steps, result=result, initial_intrinsics=k_start,
+        gyro_bias_std=_bias_std(cov, 4 + 2 * n, nb), time_offset=zero,
         time_offset_std=zero, gyro_std=zero, gyro_rates=model.omega - bias[None, :],
+        weights=rob.weights, rejected_tracks=rob.rejected, track_residual=rob.track_stat,
     )
 
 
@@ -384,26 +646,34 @@ class _LMState(eqx.Module):
     chol: Array
 
 
-def _lm(model, x, u, w, wg, noisy: bool, max_steps: int, tol: float = 1e-12, lam0: float = 1e-4):
+def _lm(model, x, u, w, wg, noisy: bool, max_steps: int, tol: float = 1e-12, lam0: float = 1e-4, obs_w=None):
     """Levenberg-Marquardt on -log L (:mod:`camobs_jax._gyro`). Without gyro noise
     over θ alone (u = the readings), damping λ·diag(H). With it over (θ, u): each step
     eliminates u exactly (Schur complement, Woodbury form) and damps the reduced
     system, S + λ·diag(S) (u is then solved given the θ step; its block is strongly
     convex through the gyro term). It stops when the predicted decrease of the damped
     Gauss-Newton model is below ``tol``·cost (a minimum to that accuracy). The state
-    keeps the last reduced system (S, Y_θ, K's factor) for the covariance."""
+    keeps the last reduced system (S, Y_θ, K's factor) for the covariance.
+    ``obs_w`` (T, N) weights each observation's pixel rows (robust IRLS; 0 drops it)."""
     u_meas = model.measured_u()
     p = x.shape[0]
     floor = 0.5 * w * 1e-18 * model.n_observations
+    sw = None if obs_w is None else jnp.repeat(jnp.sqrt(obs_w).reshape(-1), 2)
+
+    def weighted(r):
+        return r if sw is None else r * sw
 
     def cost_of(xx, uu):
-        r = model.residuals(xx, uu)
+        r = weighted(model.residuals(xx, uu))
         c = 0.5 * w * jnp.sum(r**2)
         return c + 0.5 * wg * jnp.sum((u_meas - uu) ** 2) if noisy else c
 
     def step(st: _LMState):
         if noisy:
             lin = model.linearize(st.x, st.u)
+            if obs_w is not None:
+                q = jnp.sqrt(obs_w)[..., None]
+                lin = lin._replace(e=lin.e * q, jac=lin.jac * q[..., None], a=lin.a * q[..., None])
             el = eliminate(lin, u_meas - st.u, w, wg, cc=cct(lin, u.size, model.band), band=model.band)
             sch = el.schur
             dx = _jacobi_solve(sch + st.lam * jnp.diag(jnp.diag(sch)), el.rhs)
@@ -412,11 +682,13 @@ def _lm(model, x, u, w, wg, noisy: bool, max_steps: int, tol: float = 1e-12, lam
             keep = (sch, el.y[:, :p], el.chol)
         else:
             jac = model.jacobian(st.x, st.u).reshape(-1, p)
-            e = model.residuals(st.x, st.u)
+            if sw is not None:
+                jac = jac * sw[:, None]
+            e = weighted(model.residuals(st.x, st.u))
             hess = w * jac.T @ jac
             g = w * jac.T @ e
             dg = jnp.diag(hess)
-            dx = _jacobi_solve(hess + st.lam * jnp.diag(dg + 1e-30 * jnp.max(dg)), g)
+            dx = _jacobi_solve(_with_unit_diagonal(hess) + st.lam * jnp.diag(dg + 1e-30 * jnp.max(dg)), g)
             du = jnp.zeros_like(st.u)
             predicted = dx @ g
             keep = (hess, st.y_theta, st.chol)
@@ -452,35 +724,65 @@ def _covariance_pieces(st: _LMState, wg):
 
 @eqx.filter_jit
 def _fit_general(model, k0, image_size, max_steps: int, pixel_std, gyro_std, noisy: bool,
-                 estimate_gyro_std: bool, outer_steps: int):
+                 estimate_gyro_std: bool, outer_steps: int, loss: str = "linear", c: float = 1.0,
+                 rounds: int = DEFAULT_ROBUST_ROUNDS, reject: float = REJECT_MEDIAN):
     k_start = rotation_guess(model, image_size) if k0 is None else k0
     x = model.pack(k_start, initial_bearings(k_start, model))
     m_obs = model.n_observations
     u = model.measured_u()
-    # θ with the gyro as exact: the whole fit without gyro noise, the start with it.
-    st = _lm(model, x, u, 1.0, 1.0, False, max_steps, 1e-14, 1e-3)
-    x, steps, conv = st.x, st.steps, st.done
+    n = model.n_points
+    shape = model.pixels.shape
+    robust = loss != "linear"
+
+    def fit(xx, wt):
+        # θ with the gyro as exact: the whole fit without gyro noise, the start with it.
+        st = _lm(model, xx, u, 1.0, 1.0, False, max_steps, 1e-14, 1e-3, obs_w=wt if robust else None)
+        return st.x, st.steps, st.done
+
+    def bearing_parts(xx):
+        jac = model.jacobian(xx)[..., 4 : 4 + 2 * n].reshape(shape[:2] + (2, n, 2))
+        return model.residuals(xx).reshape(shape), jnp.moveaxis(jnp.diagonal(jac, axis1=1, axis2=3), -1, 1)
+
+    x, rob, steps, conv = _irls(
+        x, fit, lambda xx: model.residuals(xx).reshape(shape),
+        lambda xx, rej: _refit_bearings(xx, rej, bearing_parts, n),
+        model.mask, loss, c, rounds, reject, pixel_std, model.n_params - 2 * n)
+    inlier = (model.mask & ~rob.rejected[None, :]) if robust else model.mask
+    n_params = model.n_params - 2 * jnp.sum(~jnp.any(inlier, axis=0))
+    m_in = 2 * jnp.sum(inlier)
     r = model.residuals(x)
-    sigma2 = (jnp.sum(r**2) / jnp.maximum(m_obs - model.n_params, 1) if pixel_std is None
-              else jnp.asarray(pixel_std, float) ** 2)
+    if robust:
+        sigma2 = rob.scale**2
+    else:
+        sigma2 = (jnp.sum(r**2) / jnp.maximum(m_obs - model.n_params, 1) if pixel_std is None
+                  else jnp.asarray(pixel_std, float) ** 2)
     if not noisy:
-        cov = gauss_newton_covariance(model.jacobian(x).reshape(-1, x.shape[0]), sigma2)
+        jac = model.jacobian(x)
+        if robust:
+            cov = _robust_covariance(jac, r.reshape(shape), rob, loss, c, n_params,
+                                     lambda j, w: jnp.einsum("tnci,tn,tncj->ij", j, w, j))
+        else:
+            cov = gauss_newton_covariance(jac.reshape(-1, x.shape[0]), sigma2)
         sg2 = jnp.zeros((), x.dtype)
     else:
         sg2 = jnp.asarray(gyro_std, float) ** 2
         n_u, n_p = u.size, x.shape[0]
         # Variance components (Helmert / Förstner): fit at (σ², σ_g²), then set each to
         # SSR/(m - r) of its group (r its redundancy share), ``outer_steps`` times; the
-        # result is that of the last fit, its covariance at the weights it used.
-        n_outer = outer_steps if (pixel_std is None or estimate_gyro_std) else 1
+        # result is that of the last fit, its covariance at the weights it used. With a
+        # robust loss the pixel weights are the final IRLS weights (held) over σ̂², σ̂
+        # the robust scale (not re-estimated: weighted residuals understate it).
+        wt = rob.weights if robust else None
+        n_outer = outer_steps if ((pixel_std is None and not robust) or estimate_gyro_std) else 1
 
         def outer(carry, _):
             x, u, sigma2, sg2, steps, _, _, _ = carry
-            st = _lm(model, x, u, 1.0 / sigma2, 1.0 / sg2, True, max_steps)
+            st = _lm(model, x, u, 1.0 / sigma2, 1.0 / sg2, True, max_steps, obs_w=wt)
             cov, r_g = _covariance_pieces(st, 1.0 / sg2)
             ssr_p = jnp.sum(model.residuals(st.x, st.u) ** 2)
             ssr_g = jnp.sum((model.measured_u() - st.u) ** 2)
-            s2 = ssr_p / jnp.maximum(m_obs - (n_p + n_u - r_g), 1.0) if pixel_std is None else sigma2
+            s2 = ssr_p / jnp.maximum(m_obs - (n_p + n_u - r_g), 1.0) if (pixel_std is None and not robust) \
+                else sigma2
             g2 = ssr_g / jnp.maximum(n_u - r_g, 1.0) if estimate_gyro_std else sg2
             return (st.x, st.u, s2, g2, steps + st.steps, st.done, cov, (sigma2, sg2)), None
 
@@ -489,20 +791,25 @@ def _fit_general(model, k0, image_size, max_steps: int, pixel_std, gyro_std, noi
         carry, _ = jax.lax.scan(outer, carry, None, length=n_outer)
         x, u, _, _, steps, conv, cov, (sigma2, sg2) = carry
         r = model.residuals(x, u)
-    ssr = jnp.sum(r**2)
+        if robust:   # the weights at the final θ, u (the rejected set held)
+            held = rob.rejected
+            rob = _robust_state(r.reshape(shape), model.mask, held, loss, c, reject, pixel_std, model.n_params - 2 * n)
+            w = jnp.where(held[None, :] | ~model.mask, 0.0, robust_weights(rob.norm, loss, c))
+            rob = rob._replace(weights=w, rejected=held)
+    ssr = jnp.sum(jnp.where(inlier[..., None], r.reshape(shape), 0.0) ** 2)
     k, ab, bias, offset = model.unpack(x)
     std = jnp.sqrt(jnp.diag(cov)[:4])
     result = judge(RESULTS.where(conv, RESULTS.successful, RESULTS.nonlinear_max_steps_reached), k, std)
-    n = model.n_points
     zero = jnp.zeros((), x.dtype)
     return BatchResult(
         intrinsics=k, covariance=cov[:4, :4], std=std,
         bearings=model.bearings_at_reference(x, u), gyro_bias=bias, full_covariance=cov,
-        residuals=r.reshape(model.pixels.shape), residual_rms=jnp.sqrt(ssr / jnp.maximum(m_obs, 1)),
+        residuals=r.reshape(shape), residual_rms=jnp.sqrt(ssr / jnp.maximum(m_in, 1)),
         noise_std=jnp.sqrt(sigma2), num_steps=steps, result=result, initial_intrinsics=k_start,
         gyro_bias_std=_bias_std(cov, 4 + 2 * n, model.n_bias), time_offset=offset,
         time_offset_std=jnp.sqrt(cov[-1, -1]) if model.estimate_offset else zero, gyro_std=jnp.sqrt(sg2),
-        gyro_rates=model.body_rates(u, bias),
+        gyro_rates=model.body_rates(u, bias), weights=rob.weights, rejected_tracks=rob.rejected,
+        track_residual=rob.track_stat,
     )
 
 
@@ -540,6 +847,10 @@ def calibrate_batch(
     gyro_t: ArrayLike | list | None = None,
     gyro: ArrayLike | list | None = None,
     variance_steps: int = 3,
+    loss: str = "linear",
+    loss_c: float | None = None,
+    robust_rounds: int = DEFAULT_ROBUST_ROUNDS,
+    reject_threshold: float = REJECT_MEDIAN,
     throw: bool = True,
 ) -> BatchResult:
     r"""Maximum-likelihood intrinsics from tracks and gyro by Levenberg-Marquardt on
@@ -570,9 +881,32 @@ def calibrate_batch(
       the gyro clock (e.g. 200 Hz), used instead of the tracks' frame-rate ``omega``.
       It must cover the frames.
 
+    - ``loss``: ``"linear"`` (plain maximum likelihood, the default), ``"huber"`` or
+      ``"cauchy"``: a robust loss ρ(|e_tn|/σ̂) on each observation's 2-D residual e_tn
+      (track n, frame t), by iteratively reweighted least squares. After the plain
+      fit, ``robust_rounds`` rounds each (i) estimate the scale σ̂ = median |e| /
+      √(2 ln 2) over the observations of the tracks not rejected (the consistent
+      median for 2-D Gaussian residuals; ``pixel_std`` instead when given), (ii)
+      test every track: rejected when the median of its |e|/σ̂ exceeds
+      ``reject_threshold`` (default 3: 98.9 % of an inlier's normalised residuals
+      are below it), (iii) weight each observation by w = ψ(r)/r (Huber
+      min(1, c/r), Cauchy 1/(1 + (r/c)²), r = |e|/σ̂; rejected tracks 0) and
+      refit, warm-started (rejected tracks' bearings are refitted alone, so a track
+      can come back). ``loss_c`` is c in units of σ̂ (default 1.94 Huber, 3.64 Cauchy:
+      98 % efficiency at Gaussian noise). The result names the rejected tracks
+      (``rejected_tracks``) and gives the final ``weights``. Its covariance is Huber's
+      sandwich A⁻¹BA⁻¹ over the inliers (A = Σ (w + w'r/2) JᵀJ, B = Σ w²|e|²/2 JᵀJ,
+      times m/(m - P)), so ``std`` does not rely on the weights being right; with
+      ``gyro_std`` it is the weighted fit's Schur complement at the final weights.
+      ``noise_std`` is then σ̂. All shapes stay fixed (rejection is a mask), so it
+      jits and vmaps as the linear loss does.
+
     Solvers: without these options (``gyro_std``, ``estimate_time_offset``,
-    ``initial_time_offset``, ``gyro_t``), ``optimistix.LevenbergMarquardt`` with
-    ``rtol``/``atol`` on the frame-rate model. With any of them, the
+    ``initial_time_offset``, ``gyro_t``), a Levenberg-Marquardt on the frame-rate
+    model whose normal equations are assembled track by track from an analytic
+    Jacobian (the rotations integrated once), solved by a Jacobi-scaled Cholesky; it
+    stops when the Gauss-Newton step's predicted decrease is below ``rtol``·cost or
+    every step component is below ``atol + rtol·|x|``. With any of them, the
     Levenberg-Marquardt of :mod:`camobs_jax._gyro`'s model, stopped when the
     predicted decrease is below 1e-12 of the cost (``rtol``/``atol`` are not used);
     ``substeps`` (RK4 steps per frame) defaults to 2, or more for a gyro faster than
@@ -604,18 +938,26 @@ def calibrate_batch(
         raise CamobsInputError("a raw gyro stream needs both gyro_t and gyro")
     if not isinstance(variance_steps, int) or variance_steps < 1:
         raise CamobsInputError(f"variance_steps must be an integer >= 1, got {variance_steps!r}")
+    if not isinstance(loss, str) or loss not in LOSSES:
+        raise CamobsInputError(f"loss must be one of {', '.join(LOSSES)}, got {loss!r}")
+    if not isinstance(robust_rounds, int) or isinstance(robust_rounds, bool) or robust_rounds < 1:
+        raise CamobsInputError(f"robust_rounds must be an integer >= 1, got {robust_rounds!r}")
+    _check_number("loss_c", loss_c)
+    _check_number("reject_threshold", reject_threshold)
+    c = float(LOSS_C.get(loss, 1.0) if loss_c is None else loss_c)
+    robust = dict(loss=loss, c=c, rounds=robust_rounds, reject=float(reject_threshold))
     noisy = estimate_gyro_std or not (gyro_std is None or (not is_traced(gyro_std) and float(gyro_std) == 0.0))
     offset_given = is_traced(initial_time_offset) or float(initial_time_offset) != 0.0
     if not (noisy or estimate_time_offset or gyro_t is not None or offset_given):
         n_bias = (3 if tracks.has_omega_z else 2) if estimate_gyro_bias else 0
         model = _build_model(tracks, n_bias, DEFAULT_SUBSTEPS if substeps is None else substeps)
-        return _thrown(_fit(model, k0, tracks.image_size, max_steps, rtol, atol, pixel_std), throw)
+        return _thrown(_fit(model, k0, tracks.image_size, max_steps, rtol, atol, pixel_std, **robust), throw)
     stream = stream_from_tracks(tracks) if gyro_t is None else gyro_stream(gyro_t, gyro, tracks.ts)
     n_bias = stream.n_axes if estimate_gyro_bias else 0
     model = _build_general(tracks, stream, n_bias, estimate_time_offset, substeps, initial_time_offset)
     sg0 = 1e-3 if estimate_gyro_std else (gyro_std if noisy else 0.0)
     return _thrown(_fit_general(model, k0, tracks.image_size, max_steps, pixel_std, sg0, noisy,
-                                estimate_gyro_std, variance_steps), throw)
+                                estimate_gyro_std, variance_steps, **robust), throw)
 
 
 def _thrown(res: BatchResult, throw: bool) -> BatchResult:

@@ -1,0 +1,158 @@
+"""Robust batch estimation: Huber / Cauchy IRLS, the per-track outlier test, and the
+robust default of ``camobs-jax estimate --method batch``."""
+
+import json
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import camobs_jax as cj
+from camobs_jax import cli
+from camobs_jax._batch import calibrate_batch
+from camobs_jax._errors import CamobsInputError
+from camobs_jax._tracks import save_tracks
+
+from .helpers import PAPER_K, PAPER_POINTS
+
+SIGMA = 0.3
+DURATION = 5.0
+# The paper's 4 points and 4 more, static, in the image for the whole eq 27 motion.
+EXTRA = [[0.3, 0.25, 3.2], [-0.4, -0.05, 3.0], [0.05, -0.25, 2.7], [-0.1, 0.1, 3.8]]
+POINTS = PAPER_POINTS + EXTRA
+# Tracks 2 and 6 follow something moving: drifts of a few px/s (a point on a moving
+# object), on top of the same pixel noise.
+OUTLIERS = (2, 6)
+DRIFT = np.array([[3.0, -2.0], [-2.5, 2.5]])   # px/s
+
+
+@pytest.fixture(scope="module")
+def truth():
+    return cj.simulate_truth(cj.paper_scenario(POINTS, duration=DURATION))
+
+
+def noisy(truth, key, outliers=True):
+    meas = cj.measure(truth, jax.random.PRNGKey(key), pixel_noise=cj.GaussianNoise(SIGMA))
+    if not outliers:
+        return meas
+    t = np.asarray(meas.ts)[:, None]
+    px = np.asarray(meas.pixels).copy()
+    for n, v in zip(OUTLIERS, DRIFT):
+        px[:, n] += t * v
+    return eqx.tree_at(lambda r: r.pixels, meas, jnp.asarray(px))
+
+
+@pytest.fixture(scope="module")
+def with_outliers(truth):
+    return noisy(truth, 11)
+
+
+@pytest.mark.parametrize("loss", ["huber", "cauchy"])
+def test_outlier_tracks_rejected_and_estimate_unbiased(with_outliers, loss):
+    plain = calibrate_batch(with_outliers)
+    rob = calibrate_batch(with_outliers, loss=loss)
+    assert bool(rob.successful)
+    rejected = np.nonzero(np.asarray(rob.rejected_tracks))[0]
+    assert rejected.tolist() == list(OUTLIERS)
+    assert not np.any(np.asarray(plain.rejected_tracks))
+    # Rejected tracks carry no weight; the inliers are mostly at weight 1.
+    w = np.asarray(rob.weights)
+    assert np.all(w[:, list(OUTLIERS)] == 0.0)
+    inl = np.delete(w, OUTLIERS, axis=1)
+    assert np.all((inl > 0) & (inl <= 1)) and np.median(inl) == 1.0 if loss == "huber" else np.median(inl) > 0.8
+    err_rob = (np.asarray(rob.intrinsics) - PAPER_K) / np.asarray(rob.std)
+    err_ml = (np.asarray(plain.intrinsics) - PAPER_K) / np.asarray(plain.std)
+    print(loss, "robust error / std", err_rob, "plain ML error / std", err_ml,
+          "robust error px", np.asarray(rob.intrinsics) - PAPER_K, "ML error px", np.asarray(plain.intrinsics) - PAPER_K)
+    assert np.all(np.abs(err_rob) < 2.5), err_rob
+    assert np.max(np.abs(err_ml)) > 10, err_ml
+    # σ̂ from the inliers is the pixel noise; the ML σ̂ is inflated by the drifts.
+    assert 0.9 * SIGMA < float(rob.noise_std) < 1.1 * SIGMA
+    assert float(plain.noise_std) > 2 * SIGMA
+    # The test statistic: outliers far above the threshold, inliers near the Rayleigh median 1.18.
+    stat = np.asarray(rob.track_residual)
+    assert np.all(stat[list(OUTLIERS)] > 10) and np.all(np.delete(stat, OUTLIERS) < 1.6)
+
+
+def test_clean_data_robust_equals_ml_and_rejects_nothing(truth):
+    meas = noisy(truth, 12, outliers=False)
+    plain = calibrate_batch(meas)
+    for loss in ("huber", "cauchy"):
+        rob = calibrate_batch(meas, loss=loss)
+        assert bool(rob.successful) and not np.any(np.asarray(rob.rejected_tracks))
+        diff = (np.asarray(rob.intrinsics) - np.asarray(plain.intrinsics)) / np.asarray(plain.std)
+        print(loss, "robust - ML, in ML std", diff, "std ratio", np.asarray(rob.std) / np.asarray(plain.std))
+        assert np.all(np.abs(diff) < 0.3), diff
+        # The sandwich std is that of a 98 %-efficient estimator: a few % above ML's.
+        ratio = np.asarray(rob.std) / np.asarray(plain.std)
+        assert np.all((ratio > 0.97) & (ratio < 1.2)), ratio
+    # A single-frame glitch is down-weighted, not a reason to reject its track.
+    px = np.asarray(meas.pixels).copy()
+    px[75, 1] += [8.0, -6.0]
+    rob = calibrate_batch(eqx.tree_at(lambda r: r.pixels, meas, jnp.asarray(px)), loss="huber")
+    assert not np.any(np.asarray(rob.rejected_tracks))
+    assert float(rob.weights[75, 1]) < 0.1   # c/r = 1.94 / (10 px / 0.3 px)
+
+
+def test_vmap_over_trials_with_robust_loss(truth):
+    keys = [21, 22, 23]
+    stacked = jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *[noisy(truth, k) for k in keys])
+    fit = eqx.filter_jit(eqx.filter_vmap(lambda r: calibrate_batch(r, loss="huber")))
+    res = fit(stacked)
+    assert res.intrinsics.shape == (3, 4) and res.rejected_tracks.shape == (3, len(POINTS))
+    assert bool(jnp.all(res.successful))
+    for i, k in enumerate(keys):
+        one = calibrate_batch(noisy(truth, k), loss="huber")
+        np.testing.assert_allclose(np.asarray(res.intrinsics[i]), np.asarray(one.intrinsics), rtol=1e-8)
+        np.testing.assert_array_equal(np.asarray(res.rejected_tracks[i]), np.asarray(one.rejected_tracks))
+        assert np.nonzero(np.asarray(one.rejected_tracks))[0].tolist() == list(OUTLIERS)
+
+
+def test_general_path_robust(with_outliers):
+    """The gyro-stream model (here: the frame-rate gyro given as a raw stream) takes
+    the robust loss too, and agrees with the frame-rate fit."""
+    short = with_outliers.select(slice(0, 61), np.arange(len(POINTS)))   # 2 s keeps the dense general LM quick
+    ref = calibrate_batch(short, loss="huber")
+    res = calibrate_batch(short, loss="huber", gyro_t=short.ts, gyro=short.omega[:, :2])
+    assert bool(res.successful)
+    np.testing.assert_array_equal(np.asarray(res.rejected_tracks), np.asarray(ref.rejected_tracks))
+    np.testing.assert_allclose(np.asarray(res.intrinsics), np.asarray(ref.intrinsics), atol=1e-3 * float(ref.std[0]))
+    np.testing.assert_allclose(np.asarray(res.std), np.asarray(ref.std), rtol=1e-3)
+
+
+@pytest.mark.parametrize("kwargs, message", [
+    (dict(loss="l2"), "loss must be one of linear, huber, cauchy, got 'l2'"),
+    (dict(loss="Huber"), "loss must be one of linear, huber, cauchy, got .Huber."),
+    (dict(loss="huber", loss_c=-1.0), "loss_c must be a number > 0"),
+    (dict(loss="huber", robust_rounds=0), "robust_rounds must be an integer >= 1"),
+    (dict(loss="cauchy", reject_threshold=float("nan")), "reject_threshold must be a number > 0"),
+])
+def test_bad_loss_options(with_outliers, kwargs, message):
+    with pytest.raises(CamobsInputError, match=message):
+        calibrate_batch(with_outliers, **kwargs)
+
+
+def test_cli_default_is_robust_and_writes_rejections(with_outliers, tmp_path, capsys):
+    path = tmp_path / "tracks.npz"
+    save_tracks(path, with_outliers)
+    out, out_lin = tmp_path / "robust.json", tmp_path / "linear.json"
+    assert cli.main(["estimate", str(path), "--method", "batch", "--out", str(out)]) == 0, capsys.readouterr()
+    assert cli.main(["estimate", str(path), "--method", "batch", "--loss", "linear", "--out", str(out_lin)]) == 0
+    rob, lin = json.loads(out.read_text()), json.loads(out_lin.read_text())
+    assert rob["loss"] == "huber" and lin["loss"] == "linear"
+    # 1-based file columns, as ``tracks_used`` of the online methods.
+    assert rob["rejected_tracks"] == [n + 1 for n in OUTLIERS] and lin["rejected_tracks"] == []
+    w = rob["track_weights"]
+    assert len(w) == len(POINTS) and all(w[n] == 0.0 for n in OUTLIERS)
+    assert all(0.8 < w[n] <= 1.0 for n in range(len(POINTS)) if n not in OUTLIERS)
+    k_rob = np.array([rob[n] for n in cj.INTRINSIC_NAMES])
+    k_lin = np.array([lin[n] for n in cj.INTRINSIC_NAMES])
+    std = np.array([rob[f"{n}_std"] for n in cj.INTRINSIC_NAMES])
+    assert np.all(np.abs(k_rob - PAPER_K) < 2.5 * std) and np.max(np.abs(k_lin - PAPER_K) / std) > 10
+    with pytest.raises(SystemExit):
+        cli.main(["estimate", str(path), "--loss", "l1", "--out", str(out)])
+    assert "invalid choice: 'l1'" in capsys.readouterr().err
+    # --loss applies to the batch fit only.
+    assert cli.main(["estimate", str(path), "--method", "linear", "--loss", "huber", "--out", str(out_lin)]) == 2
