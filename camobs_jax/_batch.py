@@ -7,8 +7,17 @@ Q' = -[ω - b]× Q is integrated from the sampled gyro (b: an optional constant 
 bias), and the pixel is p = A m / m_z (eq 6). Unknowns: k = [fx, fy, u0, v0], the
 bearings (2 per track), optionally b. Under white Gaussian pixel noise the maximum
 likelihood estimate minimises the sum of squared reprojection errors over the
-observed (mask) entries; it is solved by ``optimistix.LevenbergMarquardt`` in
-Jacobi-scaled coordinates, started from a closed-form guess (``rotation_guess``).
+observed (mask) entries; it is solved by a Levenberg-Marquardt whose normal
+equations are assembled track by track from an analytic Jacobian (each bearing meets
+only its own track: P = 4 + 2N unknowns, a Jacobi-scaled Cholesky solve), started
+from a closed-form guess (``rotation_guess``). Its per-observation work is laid out
+with the frames as the minor axis, so that ``vmap`` over Monte Carlo trials
+vectorises (``benchmarks/bench_batch_vs_scipy.py``).
+
+With ``loss="huber"`` or ``"cauchy"`` the fit is an M-estimate by iteratively
+reweighted least squares (a robust scale from the median residual norm, weights per
+observation, a per-track outlier test whose rejected tracks are masked out, and
+Huber's sandwich covariance): see :func:`calibrate_batch`.
 
 The gyro samples are taken as instantaneous rates at the frame times and are
 interpolated by the quintic through the 6 nearest samples (error O(h⁶): the
@@ -40,8 +49,6 @@ from jaxtyping import Array, ArrayLike, Bool, Float, Int
 
 from ._errors import CamobsInputError
 from ._gyro import GyroReprojectionModel, cct, eliminate, gyro_stream, stream_from_tracks
-from ._interp import lagrange_weights as _lagrange_weights
-from ._kinematics import quaternion_rate, rotation_from_quaternion
 from ._recording import Recording, is_traced
 from ._results import RESULTS, judge, raise_if_failed
 from ._results import result_name as result_name
@@ -64,16 +71,71 @@ def interpolate_rates(
     by the quintic through the ``STENCIL`` = 6 samples nearest the interval
     (one-sided at the ends)."""
     n = ts.shape[0]
-    size = min(STENCIL, n)
     if n < 2:
         raise CamobsInputError(f"need at least 2 gyro samples, got {n}")
-    k = jnp.arange(n - 1)
-    start = jnp.clip(k - (size // 2 - 1), 0, n - size)
-    idx = start[:, None] + jnp.arange(size)[None, :]
+    return jnp.transpose(jnp.stack(_rates_soa(ts, omega, substeps)), (2, 1, 0))
+
+
+def _rates_soa(ts, omega, substeps: int):
+    """:func:`interpolate_rates` as 3 arrays (ωx, ωy, ωz), each (R, T-1) with the
+    intervals minor (vectorised along them; see :func:`_soa_blocks`)."""
+    n = ts.shape[0]
+    size = min(STENCIL, n)
+    om_t = jnp.transpose(omega)
+    if size == STENCIL:
+        # Interval k reads samples start_k + i, start_k = clip(k - 2, 0, n - 6): a slice
+        # of the samples padded by 2 at each end (static, where a gather under vmap is
+        # several times slower on the CPU).
+        def window(v, i):
+            return jnp.pad(v[..., i : i + n - 5], [(0, 0)] * (v.ndim - 1) + [(2, 2)], mode="edge")
+    else:
+        k = jnp.arange(n - 1)
+        start = jnp.clip(k - (size // 2 - 1), 0, n - size)
+
+        def window(v, i):
+            return v[..., start + i]
+
+    nodes = [window(ts, i) for i in range(size)]                     # size × (T-1,)
+    om = [window(om_t, i) for i in range(size)]                      # size × (3, T-1)
     frac = jnp.arange(2 * substeps + 1) / (2 * substeps)
-    t_eval = ts[:-1, None] + (ts[1:] - ts[:-1])[:, None] * frac[None, :]
-    w = jax.vmap(_lagrange_weights)(ts[idx], t_eval)  # (T-1, 2S+1, STENCIL)
-    return jnp.einsum("kji,kia->kja", w, omega[idx])
+    t_eval = ts[None, :-1] + (ts[1:] - ts[:-1])[None, :] * frac[:, None]   # (R, T-1)
+    out = [jnp.zeros_like(t_eval) for _ in range(3)]
+    for i in range(size):
+        w = jnp.ones_like(t_eval)
+        for m in range(size):
+            if m != i:
+                w = w * (t_eval - nodes[m][None, :]) * (1.0 / (nodes[i] - nodes[m]))[None, :]
+        out = [o + w * om[i][a][None, :] for a, o in enumerate(out)]
+    return out
+
+
+def _quat_rate_soa(q, w):
+    """``quaternion_rate`` on component arrays: q = (w, x, y, z), ω = (ωx, ωy, ωz)."""
+    qw, qx, qy, qz = q
+    a, b, c = -w[0], -w[1], -w[2]
+    return (0.5 * (-a * qx - b * qy - c * qz), 0.5 * (a * qw + b * qz - c * qy),
+            0.5 * (-a * qz + b * qw + c * qx), 0.5 * (a * qy - b * qx + c * qw))
+
+
+def _increments_soa(rates, h, substeps: int):
+    """Each interval's quaternion φ (4 arrays (T-1,)), φ' = ½ (0, -ω) ⊗ φ from φ = 1 by
+    RK4 with ``substeps`` steps, on the rates of :func:`_rates_soa`."""
+    one = jnp.ones_like(h)
+    q = (one, 0 * one, 0 * one, 0 * one)
+
+    def axpy(q, k, c):
+        return tuple(qi + c * ki for qi, ki in zip(q, k))
+
+    for j in range(substeps):
+        w0, wm, w1 = ([r[2 * j + i] for r in rates] for i in range(3))
+        k1 = _quat_rate_soa(q, w0)
+        k2 = _quat_rate_soa(axpy(q, k1, 0.5 * h), wm)
+        k3 = _quat_rate_soa(axpy(q, k2, 0.5 * h), wm)
+        k4 = _quat_rate_soa(axpy(q, k3, h), w1)
+        q = tuple(qi + h / 6 * (a + 2 * b + 2 * c + d) for qi, a, b, c, d in zip(q, k1, k2, k3, k4))
+        norm = jnp.sqrt(sum(qi**2 for qi in q))
+        q = tuple(qi / norm for qi in q)
+    return q
 
 
 def _quat_mul(p, q):
@@ -88,25 +150,18 @@ def _quat_mul(p, q):
     ], axis=-1)
 
 
-def _interval_increment(w, h, substeps: int):
-    """The quaternion φ of one frame interval, φ' = ½ (0, -ω) ⊗ φ from φ = 1, by RK4."""
-    q = jnp.array([1.0, 0.0, 0.0, 0.0], dtype=w.dtype)
-    for j in range(substeps):
-        w0, wm, w1 = w[2 * j], w[2 * j + 1], w[2 * j + 2]
-        k1 = quaternion_rate(q, w0)
-        k2 = quaternion_rate(q + 0.5 * h * k1, wm)
-        k3 = quaternion_rate(q + 0.5 * h * k2, wm)
-        k4 = quaternion_rate(q + h * k3, w1)
-        q = q + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-        q = q / jnp.linalg.norm(q)
-    return q
-
-
 def rotations_from_rates(rates: Float[ArrayLike, "I R 3"], ts: Float[ArrayLike, " T"]) -> Float[Array, "T 3 3"]:
     """Q(t_k) from the rates at the RK4 stage times (see :func:`interpolate_rates`)."""
+    return _rotations_soa(jnp.moveaxis(rates, -1, 0).swapaxes(1, 2), ts)
+
+
+def _rotations_soa(rates: Float[ArrayLike, "3 R I"], ts: Float[ArrayLike, " T"]) -> Float[Array, "T 3 3"]:
+    """:func:`rotations_from_rates` on the rates of :func:`_rates_soa` (stacked)."""
     substeps = (rates.shape[1] - 1) // 2
     hs = (ts[1:] - ts[:-1]) / substeps
-    phis = jax.vmap(lambda w, h: _interval_increment(w, h, substeps))(rates, hs)
+    # The increments in structure-of-arrays form (intervals minor): under vmap, the
+    # per-interval 4-vectors would leave XLA a minor dimension of 4.
+    phis = jnp.stack(_increments_soa(rates, hs, substeps), axis=-1)
     # q_k = φ_{k-1} ⊗ ... ⊗ φ_0: later increments multiply on the left.
     q0 = jnp.array([1.0, 0.0, 0.0, 0.0], dtype=rates.dtype)
 
@@ -116,7 +171,17 @@ def rotations_from_rates(rates: Float[ArrayLike, "I R 3"], ts: Float[ArrayLike, 
 
     _, qs = jax.lax.scan(chain, q0, phis)
     qs = jnp.concatenate([q0[None], qs])
-    return jax.vmap(rotation_from_quaternion)(qs)
+    return _rotation_soa(qs)
+
+
+def _rotation_soa(qs):
+    """Rotation matrices (T, 3, 3) of unit quaternions (T, 4), component-wise."""
+    qs = qs / jnp.sqrt(jnp.sum(qs**2, axis=-1, keepdims=True))
+    w, x, y, z = qs[:, 0], qs[:, 1], qs[:, 2], qs[:, 3]
+    rows = [[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]]
+    return jnp.stack([jnp.stack(r, axis=-1) for r in rows], axis=-2)
 
 
 def sampled_rotations(
@@ -153,14 +218,16 @@ class ReprojectionModel(eqx.Module):
     pixels: Float[Array, "T N 2"]
     mask: Bool[Array, "T N"]
     ref: Int[Array, " N"]
-    rates: Float[Array, "I R 3"]
+    rates: Float[Array, "3 R I"]   # ω at the RK4 stage points, by axis (see _rates_soa)
     rotations0: Float[Array, "T 3 3"]
     n_bias: int = eqx.field(static=True)
 
     @classmethod
     def from_tracks(cls, tracks: Recording, n_bias: int = 0, substeps: int = DEFAULT_SUBSTEPS):
-        rates = interpolate_rates(tracks.ts, tracks.omega, substeps)
-        rot = rotations_from_rates(rates, tracks.ts)
+        if tracks.ts.shape[0] < 2:
+            raise CamobsInputError(f"need at least 2 gyro samples, got {tracks.ts.shape[0]}")
+        rates = jnp.stack(_rates_soa(tracks.ts, tracks.omega, substeps))
+        rot = _rotations_soa(rates, tracks.ts)
         return cls(tracks.ts, tracks.omega, tracks.pixels, tracks.mask, reference_frames(tracks.mask),
                    rates, rot, n_bias)
 
@@ -190,7 +257,7 @@ class ReprojectionModel(eqx.Module):
             return self.rotations0
         # The gyro reads ω + b, so the body rate is the reading minus the bias (the
         # interpolant of a constant is the constant, so b comes off the rates).
-        return rotations_from_rates(self.rates - bias[None, None, :], self.ts)
+        return _rotations_soa(self.rates - bias[:, None, None], self.ts)
 
     def predict(self, x: Float[ArrayLike, " P"]) -> Float[Array, "T N 2"]:
         """Pixels of every track at every frame (observed or not), eq 6."""
@@ -230,15 +297,21 @@ def rotation_guess(model: ReprojectionModel | GyroReprojectionModel, image_size)
     observations. Falls back to f = image width where a rate is not excited."""
     w, h = float(image_size[0]), float(image_size[1])
     rot = model.rotations0
-    rel = jnp.einsum("tij,nkj->tnik", rot, rot[model.ref])
-    rho_x = 0.5 * (rel[..., 2, 1] - rel[..., 1, 2])
-    rho_y = 0.5 * (rel[..., 0, 2] - rel[..., 2, 0])
+    # Component-wise, frames minor (see _soa_blocks): rel_ik = (Q_t Q_refᵀ)_ik, (N, T).
+    rt, g0 = jnp.moveaxis(rot, 0, -1), rot[model.ref]
+
+    def rel(i, k):
+        return sum(rt[i, j][None, :] * g0[:, k, j : j + 1] for j in range(3))
+
+    rho_x = 0.5 * (rel(2, 1) - rel(1, 2))
+    rho_y = 0.5 * (rel(0, 2) - rel(2, 0))
     first = model.pixels[model.ref, jnp.arange(model.n_points)]
-    dp = jnp.where(model.mask[..., None], model.pixels - first[None], 0.0)
-    m = model.mask.astype(float)
+    m = model.mask.T.astype(float)
+    px = jnp.transpose(model.pixels, (2, 1, 0))
+    du, dv = m * (px[0] - first[:, :1]), m * (px[1] - first[:, 1:])
     sy, sx = jnp.sum(m * rho_y**2), jnp.sum(m * rho_x**2)
-    fx = jnp.sum(m * dp[..., 0] * rho_y) / jnp.where(sy > 0, sy, 1.0)
-    fy = -jnp.sum(m * dp[..., 1] * rho_x) / jnp.where(sx > 0, sx, 1.0)
+    fx = jnp.sum(du * rho_y) / jnp.where(sy > 0, sy, 1.0)
+    fy = -jnp.sum(dv * rho_x) / jnp.where(sx > 0, sx, 1.0)
     # A rotation of under ~1e-4 rad rms carries no usable scale.
     n_obs = jnp.maximum(jnp.sum(m), 1.0)
     ok_x = (sy / n_obs > 1e-8) & jnp.isfinite(fx) & (fx > 0)
@@ -342,7 +415,10 @@ RAYLEIGH_MEDIAN = float(np.sqrt(2.0 * np.log(2.0)))
 # this: 3.0 is the 98.9 % point of an inlier's, so an inlier track of n frames is
 # rejected only if half its frames lie in that 1.1 % tail (~1e-4 at n = 5).
 REJECT_MEDIAN = 3.0
-DEFAULT_ROBUST_ROUNDS = 5
+DEFAULT_ROBUST_ROUNDS = 4
+# Relative tolerance of the fits whose result only seeds the next IRLS round (the
+# weights move more than this between rounds); the last round uses ``rtol``.
+ROUND_RTOL = 1e-6
 
 
 def robust_weights(r: Float[ArrayLike, "..."], loss: str, c: float) -> Float[Array, "..."]:
@@ -366,6 +442,30 @@ def _slope(r, loss: str, c: float):
     return jnp.ones_like(r)
 
 
+def masked_median(v: Float[ArrayLike, "T N"], mask: Bool[ArrayLike, "T N"], axis: int | None = None):
+    """The lower median of ``v`` over the ``mask`` entries (over all, or along
+    ``axis``; NaN where there are none): the smallest entry with at least half of them
+    at or below it, by bisection on the count (40 halvings, to 1e-12 of the range,
+    then the largest entry below the bound).
+    Under vmap on the CPU this is several times faster than a sort (``nanmedian``)."""
+    v = jnp.asarray(v)
+    big = jnp.finfo(v.dtype).max
+    lo = jnp.min(jnp.where(mask, v, big), axis=axis)
+    hi = jnp.max(jnp.where(mask, v, -big), axis=axis)
+    need = jnp.ceil(jnp.sum(mask, axis=axis) / 2.0)
+    expand = (lambda a: a) if axis is None else (lambda a: jnp.expand_dims(a, axis))
+
+    def halve(_, bounds):
+        lo, hi = bounds
+        mid = 0.5 * (lo + hi)
+        ok = jnp.sum(mask & (v <= expand(mid)), axis=axis) >= need
+        return jnp.where(ok, lo, mid), jnp.where(ok, mid, hi)
+
+    lo, hi = jax.lax.fori_loop(0, 40, halve, (lo, hi))
+    med = jnp.max(jnp.where(mask & (v <= expand(hi)), v, -big), axis=axis)
+    return jnp.where(need > 0, med, jnp.nan)
+
+
 class _Robust(NamedTuple):
     weights: Array    # (T, N) IRLS weights, 0 where missing or rejected
     rejected: Array   # (N,) bool
@@ -374,16 +474,19 @@ class _Robust(NamedTuple):
     norm: Array       # (T, N) |e|/σ̂
 
 
-def _robust_state(e, mask, rejected, loss: str, c: float, reject: float, pixel_std, n_fixed: int):
+def _robust_state(e, mask, rejected, loss: str, c: float, reject: float, pixel_std, n_fixed: int,
+                  statistic: bool = True):
     """Scale, weights and outlier test from residuals ``e`` (T, N, 2). σ̂ is the
     median residual norm over the observations of the tracks not in ``rejected``
     (/RAYLEIGH_MEDIAN, times √(m/(m - P)) for the fitted parameters), or
     ``pixel_std``; the test uses it on every track, the weights exclude the
-    rejected ones."""
+    rejected ones. Without ``statistic`` the per-track medians are not computed
+    (``track_stat`` is 0): the test "median > threshold" is decided by counting
+    (fewer than half the frames at or below the threshold), which is the same."""
     norm = jnp.sqrt(jnp.sum(e**2, axis=-1))
     active = mask & ~rejected[None, :]
     if pixel_std is None:
-        med = jnp.nanmedian(jnp.where(active, norm, jnp.nan))
+        med = masked_median(norm, active)
         m = 2.0 * jnp.sum(active)
         p = n_fixed + 2.0 * jnp.sum(jnp.any(active, axis=0))
         s = med / RAYLEIGH_MEDIAN * jnp.sqrt(m / jnp.maximum(m - p, 1.0))
@@ -392,9 +495,15 @@ def _robust_state(e, mask, rejected, loss: str, c: float, reject: float, pixel_s
     else:
         s = jnp.asarray(pixel_std, norm.dtype)
     r = norm / s
-    stat = jnp.nanmedian(jnp.where(mask, r, jnp.nan), axis=0)
-    stat = jnp.where(jnp.isfinite(stat), stat, 0.0)
-    new_rejected = stat > reject if loss != "linear" else jnp.zeros_like(rejected)
+    rt, mt = r.T, mask.T   # frames minor: reduced along the fast axis
+    if statistic:
+        stat = masked_median(rt, mt, axis=1)
+        stat = jnp.where(jnp.isfinite(stat), stat, 0.0)
+    else:
+        stat = jnp.zeros(r.shape[1], r.dtype)
+    n_obs = jnp.sum(mt, axis=1)
+    above = (jnp.sum(mt & (rt <= reject), axis=1) < jnp.ceil(n_obs / 2.0)) & (n_obs > 0)
+    new_rejected = above if loss != "linear" else jnp.zeros_like(rejected)
     w = jnp.where(mask & ~new_rejected[None, :], robust_weights(r, loss, c), 0.0)
     return _Robust(w, new_rejected, s, stat, r)
 
@@ -404,23 +513,24 @@ def _irls(x, fit, resid, refit, mask, loss: str, c: float, rounds: int, reject: 
     and outlier test from the residuals, a weighted fit warm-started at the last
     one, and the bearings of rejected tracks refitted alone (so that the test of the
     next round sees them at their own best fit, and a track can come back).
-    ``fit(x, w) -> (x, steps, converged)``, ``resid(x) -> e (T, N, 2)``,
+    ``fit(x, w, final) -> (x, steps, converged)`` (``final`` false: a round whose
+    result only seeds the next, to a looser tolerance), ``resid(x) -> e (T, N, 2)``,
     ``refit(x, rejected) -> x``. Returns ``(x, robust state at x with the rejected
     set the last fit used, steps, converged)``."""
     n = mask.shape[1]
     none = jnp.zeros(n, bool)
-    x, steps, conv = fit(x, mask.astype(x.dtype))
+    x, steps, conv = fit(x, mask.astype(x.dtype), jnp.asarray(loss == "linear"))
     if loss == "linear":
         return x, _robust_state(resid(x), mask, none, loss, c, reject, pixel_std, n_fixed), steps, conv
 
-    def body(carry, _):
+    def body(carry, i):
         x, rejected, steps, _ = carry
-        rob = _robust_state(resid(x), mask, rejected, loss, c, reject, pixel_std, n_fixed)
-        x, st, cv = fit(x, rob.weights)
+        rob = _robust_state(resid(x), mask, rejected, loss, c, reject, pixel_std, n_fixed, statistic=False)
+        x, st, cv = fit(x, rob.weights, i == rounds - 1)
         x = refit(x, rob.rejected)
         return (x, rob.rejected, steps + st, cv), None
 
-    (x, rejected, steps, conv), _ = jax.lax.scan(body, (x, none, steps, conv), None, length=rounds)
+    (x, rejected, steps, conv), _ = jax.lax.scan(body, (x, none, steps, conv), jnp.arange(rounds))
     rob = _robust_state(resid(x), mask, rejected, loss, c, reject, pixel_std, n_fixed)
     # Report the rejected set the last fit used (the test at x may differ only if
     # the rounds had not settled).
@@ -428,15 +538,14 @@ def _irls(x, fit, resid, refit, mask, loss: str, c: float, rounds: int, reject: 
     return x, rob._replace(weights=w, rejected=rejected), steps, conv
 
 
-def _refit_bearings(x, rejected, parts, n: int, iterations: int = 3):
+def _refit_bearings(x, rejected, parts, n: int, iterations: int = 2):
     """Gauss-Newton on the bearings of the ``rejected`` tracks alone (intrinsics and
     every other track held): each is a 2-unknown problem of its own. ``parts(x) ->
-    (e (T, N, 2), ∂pred/∂(a_n, b_n) (T, N, 2, 2))``."""
+    (h (N, 2, 2), g (N, 2))``, each track's Gauss-Newton matrix and right-hand side
+    in its bearing (unit weights)."""
 
     def one(x, _):
-        e, jb = parts(x)
-        h = jnp.einsum("tnci,tncj->nij", jb, jb)
-        g = jnp.einsum("tnci,tnc->ni", jb, e)
+        h, g = parts(x)
         dg = jnp.diagonal(h, axis1=1, axis2=2)
         h = h + jnp.eye(2, dtype=h.dtype)[None] * jnp.where(dg > 0, 1e-12 * dg, 1.0)[:, None, :]
         det = h[:, 0, 0] * h[:, 1, 1] - h[:, 0, 1] * h[:, 1, 0]
@@ -448,21 +557,22 @@ def _refit_bearings(x, rejected, parts, n: int, iterations: int = 3):
     return jax.lax.scan(one, x, None, length=iterations)[0]
 
 
-def _assemble(loc, wt, e=None, n_bias: int = 0):
-    """Σ wt·JᵀJ (and Σ wt·Jᵀe) over observations from the local Jacobians ``loc``
-    (T, N, 2, L) over [fx, fy, u0, v0, a_n, b_n, bias...] of each track: per-track
-    L×L blocks scattered into the P×P matrix (the bearings of different tracks never
-    meet), ~(L/P)² of the flops of a dense JᵀJ."""
-    n = loc.shape[1]
-    lw = loc * wt[..., None, None]
-    blocks = jnp.einsum("tnci,tncj->nij", lw, loc)
-    idx = np.concatenate([np.broadcast_to(np.arange(4), (n, 4)), 4 + 2 * np.arange(n)[:, None] + np.arange(2),
-                          np.broadcast_to(4 + 2 * n + np.arange(n_bias), (n, n_bias))], axis=1)
-    p = 4 + 2 * n + n_bias
-    h = jnp.zeros((p, p), loc.dtype).at[idx[:, :, None], idx[:, None, :]].add(blocks)
-    if e is None:
+def _place_blocks(blocks, gl, n: int, n_bias: int):
+    """The P×P matrix (and P-vector) from per-track L×L blocks (N, L, L) over
+    [fx, fy, u0, v0, a_n, b_n, bias...] (and (N, L)): the bearings of different tracks
+    never meet, so their part is block diagonal. Built densely (no scatter)."""
+    kk, kb, kz = blocks[:, :4, :4].sum(0), blocks[:, :4, 4:6], blocks[:, :4, 6:].sum(0)
+    bb, bz, zz = blocks[:, 4:6, 4:6], blocks[:, 4:6, 6:], blocks[:, 6:, 6:].sum(0)
+    hkb = jnp.transpose(kb, (1, 0, 2)).reshape(4, 2 * n)
+    eye = jnp.eye(n, dtype=blocks.dtype)
+    hbb = (bb[:, :, None, :] * eye[:, None, :, None]).reshape(2 * n, 2 * n)
+    hbz = bz.reshape(2 * n, n_bias)
+    h = jnp.concatenate([jnp.concatenate([kk, hkb, kz], axis=1),
+                         jnp.concatenate([hkb.T, hbb, hbz], axis=1),
+                         jnp.concatenate([kz.T, hbz.T, zz], axis=1)], axis=0)
+    if gl is None:
         return h
-    g = jnp.zeros(p, loc.dtype).at[idx].add(jnp.einsum("tnci,tnc->ni", lw, e))
+    g = jnp.concatenate([gl[:, :4].sum(0), gl[:, 4:6].reshape(-1), gl[:, 6:].sum(0)])
     return h, g
 
 
@@ -526,6 +636,87 @@ def frame_parts(model: ReprojectionModel, x: Float[ArrayLike, " P"]):
     return e, jnp.where(model.mask[..., None, None], loc, 0.0)
 
 
+def _soa_blocks(rt, g0, px, mask_w, x, n: int):
+    """Cost ½ Σ w|e|², the per-track blocks of Σ w JᵀJ (N, 6, 6) and of Σ w Jᵀe
+    (N, 6), and the residuals (e_u, e_v) (N, T) of the frame-rate model without a
+    gyro bias, in structure-of-arrays form: every per-observation quantity is an
+    (N, T) array with the frames minor, so that XLA vectorises along T (under vmap,
+    (B, T, N, 2, 6)-shaped intermediates with minor dimensions of 2-6, and
+    einsums over them, are several times slower). ``rt`` (3, 3, T) the rotations, ``g0`` (N, 3, 3) those of the reference
+    frames, ``px`` (2, N, T) the pixels, ``mask_w`` (N, T) the weights (0 where
+    missing)."""
+    k, ab = x[:4], x[4 : 4 + 2 * n].reshape(n, 2)
+    d = g0[:, 0, :] * ab[:, :1] + g0[:, 1, :] * ab[:, 1:] + g0[:, 2, :]            # (N, 3) = Q_refᵀ [a, b, 1]
+
+    def rot_apply(v):   # (N, 3) -> 3 × (N, T): Q_t v_n
+        return [sum(rt[i, j][None, :] * v[:, j : j + 1] for j in range(3)) for i in range(3)]
+
+    m = rot_apply(d)
+    ga, gb = rot_apply(g0[:, 0, :]), rot_apply(g0[:, 1, :])                      # ∂m/∂a, ∂m/∂b
+    iz = 1.0 / m[2]
+    xn, yn = m[0] * iz, m[1] * iz
+    w = mask_w
+    eu = jnp.where(w > 0, px[0] - (k[0] * xn + k[2]), 0.0)
+    ev = jnp.where(w > 0, px[1] - (k[1] * yn + k[3]), 0.0)
+    fu, fv = k[0] * iz, k[1] * iz
+    ua, ub = fu * (ga[0] - xn * ga[2]), fu * (gb[0] - xn * gb[2])
+    va, vb = fv * (ga[1] - yn * ga[2]), fv * (gb[1] - yn * gb[2])
+
+    # Per-track 6×6 blocks over [fx, fy, u0, v0, a_n, b_n] from the local rows
+    # u = [xn, 0, 1, 0, ua, ub], v = [0, yn, 0, 1, va, vb]: one reduction over the
+    # frames per distinct entry. (Stacking the products, or the rows for a batched
+    # matrix product, is ~5× slower under vmap on the CPU: concatenations and small
+    # batched dots.)
+    def s(a):
+        return jnp.sum(w * a, axis=-1)
+
+    wu, wv = w * eu, w * ev
+    cost = 0.5 * jnp.sum(wu * eu + wv * ev)
+    zero = jnp.zeros((n,), x.dtype)
+    sw, sx, sy = jnp.sum(w, axis=-1), s(xn), s(yn)
+    hka = [s(xn * ua), s(yn * va), s(ua), s(va)]
+    hkb = [s(xn * ub), s(yn * vb), s(ub), s(vb)]
+    hab = s(ua * ub + va * vb)
+    rows = [
+        [s(xn * xn), zero, sx, zero, hka[0], hkb[0]],
+        [zero, s(yn * yn), zero, sy, hka[1], hkb[1]],
+        [sx, zero, sw, zero, hka[2], hkb[2]],
+        [zero, sy, zero, sw, hka[3], hkb[3]],
+        [hka[0], hka[1], hka[2], hka[3], s(ua * ua + va * va), hab],
+        [hkb[0], hkb[1], hkb[2], hkb[3], hab, s(ub * ub + vb * vb)],
+    ]
+    blocks = jnp.stack([jnp.stack(r, axis=-1) for r in rows], axis=-2)             # (N, 6, 6)
+    gl = jnp.stack([jnp.sum(wu * xn, -1), jnp.sum(wv * yn, -1), jnp.sum(wu, -1), jnp.sum(wv, -1),
+                    jnp.sum(wu * ua + wv * va, -1), jnp.sum(wu * ub + wv * vb, -1)], axis=-1)
+    return cost, blocks, gl, (eu, ev)
+
+
+def _frame_kernel(model: ReprojectionModel):
+    """``f(x, w (N, T)) -> (cost, blocks (N, L, L), rhs (N, L), e (T, N, 2))`` for the
+    frame-rate model: :func:`_soa_blocks` with the rotations, pixels and mask laid
+    out once (frames minor) when there is no gyro bias; the general local
+    Jacobian (:func:`frame_parts`) with one."""
+    n = model.n_points
+    if model.n_bias == 0:
+        rt = jnp.moveaxis(model.rotations0, 0, -1)
+        g0 = model.rotations0[model.ref]
+        px = jnp.transpose(model.pixels, (2, 1, 0))
+
+        def soa(x, w):
+            cost, blocks, gl, (eu, ev) = _soa_blocks(rt, g0, px, w, x, n)
+            return cost, blocks, gl, jnp.transpose(jnp.stack([eu, ev], axis=-1), (1, 0, 2))
+
+        return soa
+
+    def general(x, w):
+        e, loc = frame_parts(model, x)
+        lw = loc * w.T[..., None, None]
+        return (0.5 * jnp.sum(w.T * jnp.sum(e**2, axis=-1)), jnp.einsum("tnci,tncj->nij", lw, loc),
+                jnp.einsum("tnci,tnc->ni", lw, e), e)
+
+    return general
+
+
 class _FrameLMState(eqx.Module):
     x: Array
     lam: Array
@@ -536,22 +727,23 @@ class _FrameLMState(eqx.Module):
     done: Array
 
 
-def _frame_lm(model: ReprojectionModel, x, wt, max_steps: int, rtol: float, atol: float, lam0: float = 1e-3):
+def _frame_lm(model: ReprojectionModel, x, wt, max_steps: int, rtol, atol: float, lam0: float = 1e-3):
     """Levenberg-Marquardt on ½ Σ wt·|e|² of the frame-rate model: normal equations
-    assembled per track (:func:`_assemble`), damping λ·diag(H), a Jacobi-scaled
+    assembled per track (:func:`_frame_kernel`), damping λ·diag(H), a Jacobi-scaled
     Cholesky solve (P = 4 + 2N unknowns), and one model evaluation per step (residual
     and Jacobian at the trial point together, kept if the step is taken). It stops
     when the Gauss-Newton step's predicted decrease is below ``rtol``·cost (+ the
     cost of a 1e-9 px rms misfit: the round-off level of noise-free data), or every
     step component is below ``atol + rtol·|x|``, or λ overflows. Under vmap the loop
     runs until every member stops; finished members keep their state."""
-    nb = model.n_bias
+    nb, n = model.n_bias, model.n_points
     floor = 0.5 * 1e-18 * jnp.sum(wt)
+    kernel = _frame_kernel(model)
+    w_nt = wt.T
 
     def lin(xx):
-        e, loc = frame_parts(model, xx)
-        h, g = _assemble(loc, wt, e, nb)
-        return 0.5 * jnp.sum(wt * jnp.sum(e**2, axis=-1)), h, g
+        cost, blocks, gl, _ = kernel(xx, w_nt)
+        return cost, *_place_blocks(blocks, gl, n, nb)
 
     def step(st: _FrameLMState):
         dg = jnp.diag(st.hess)
@@ -580,26 +772,32 @@ def _fit(model: ReprojectionModel, k0, image_size, max_steps: int, rtol: float, 
     x0 = model.pack(k_start, initial_bearings(k_start, model))
     n, nb = model.n_points, model.n_bias
 
+    kernel = _frame_kernel(model)
+    unit = model.mask.T.astype(x0.dtype)
+
     def bearing_parts(xx):
-        e, loc = frame_parts(model, xx)
-        return e, loc[..., 4:6]
+        _, blocks, gl, _ = kernel(xx, unit)
+        return blocks[:, 4:6, 4:6], gl[:, 4:6]
+
+    def normal_matrix(w):
+        return _place_blocks(kernel(x, w.T)[1], None, n, nb)
 
     x, rob, steps, conv = _irls(
-        x0, lambda xx, wt: _frame_lm(model, xx, wt, max_steps, rtol, atol),
-        lambda xx: frame_parts(model, xx)[0], lambda xx, rej: _refit_bearings(xx, rej, bearing_parts, n),
+        x0, lambda xx, wt, final: _frame_lm(model, xx, wt, max_steps, jnp.where(final, rtol, ROUND_RTOL), atol),
+        lambda xx: kernel(xx, unit)[3], lambda xx, rej: _refit_bearings(xx, rej, bearing_parts, n),
         model.mask, loss, c, rounds, reject, pixel_std, 4 + nb)
-    e, loc = frame_parts(model, x)
+    e = kernel(x, unit)[3]
     inlier = model.mask & ~rob.rejected[None, :]
     m = 2 * jnp.sum(inlier)
     ssr = jnp.sum(jnp.where(inlier[..., None], e, 0.0) ** 2)
     if loss == "linear":
         dof = jnp.maximum(m - model.n_params, 1)
         sigma2 = ssr / dof if pixel_std is None else jnp.asarray(pixel_std, float) ** 2
-        cov = sigma2 * _jacobi_inverse(_assemble(loc, model.mask.astype(x.dtype), n_bias=nb))
+        cov = sigma2 * _jacobi_inverse(_with_unit_diagonal(normal_matrix(model.mask.astype(x.dtype))))
     else:
         sigma2 = rob.scale**2
         n_params = 4 + nb + 2 * jnp.sum(jnp.any(inlier, axis=0))
-        cov = _robust_covariance(loc, e, rob, loss, c, n_params, lambda lc, w: _assemble(lc, w, n_bias=nb))
+        cov = _robust_covariance(None, e, rob, loss, c, n_params, lambda _, w: normal_matrix(w))
     k, bearings, bias = model.unpack(x)
     zero = jnp.zeros((), x.dtype)
     std = jnp.sqrt(jnp.diag(cov)[:4])
@@ -646,7 +844,7 @@ class _LMState(eqx.Module):
     chol: Array
 
 
-def _lm(model, x, u, w, wg, noisy: bool, max_steps: int, tol: float = 1e-12, lam0: float = 1e-4, obs_w=None):
+def _lm(model, x, u, w, wg, noisy: bool, max_steps: int, tol=1e-12, lam0: float = 1e-4, obs_w=None):
     """Levenberg-Marquardt on -log L (:mod:`camobs_jax._gyro`). Without gyro noise
     over θ alone (u = the readings), damping λ·diag(H). With it over (θ, u): each step
     eliminates u exactly (Schur complement, Woodbury form) and damps the reduced
@@ -734,14 +932,17 @@ def _fit_general(model, k0, image_size, max_steps: int, pixel_std, gyro_std, noi
     shape = model.pixels.shape
     robust = loss != "linear"
 
-    def fit(xx, wt):
+    def fit(xx, wt, final):
         # θ with the gyro as exact: the whole fit without gyro noise, the start with it.
-        st = _lm(model, xx, u, 1.0, 1.0, False, max_steps, 1e-14, 1e-3, obs_w=wt if robust else None)
+        st = _lm(model, xx, u, 1.0, 1.0, False, max_steps, jnp.where(final, 1e-14, ROUND_RTOL), 1e-3,
+                 obs_w=wt if robust else None)
         return st.x, st.steps, st.done
 
     def bearing_parts(xx):
         jac = model.jacobian(xx)[..., 4 : 4 + 2 * n].reshape(shape[:2] + (2, n, 2))
-        return model.residuals(xx).reshape(shape), jnp.moveaxis(jnp.diagonal(jac, axis1=1, axis2=3), -1, 1)
+        jb = jnp.moveaxis(jnp.diagonal(jac, axis1=1, axis2=3), -1, 1)   # (T, N, 2, 2): track n's own columns
+        e = model.residuals(xx).reshape(shape)
+        return jnp.einsum("tnci,tncj->nij", jb, jb), jnp.einsum("tnci,tnc->ni", jb, e)
 
     x, rob, steps, conv = _irls(
         x, fit, lambda xx: model.residuals(xx).reshape(shape),

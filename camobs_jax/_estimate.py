@@ -154,7 +154,13 @@ def _fields(k, std=None) -> dict:
     return {"intrinsics": np.asarray(k, float), "std": None if std is None else np.asarray(std, float)}
 
 
-def _batch(rec, *, bias, initial, gyro_std=None, time_offset=False):
+# The loss of ``estimate --method batch`` unless ``--loss`` says otherwise: real
+# tracks include some that follow moving things or slip, and on clean data the Huber
+# fit is within ~0.2 std of plain ML (tests/test_robust.py).
+DEFAULT_BATCH_LOSS = "huber"
+
+
+def _batch(rec, *, bias, initial, gyro_std=None, time_offset=False, loss=DEFAULT_BATCH_LOSS):
     from ._batch import calibrate_batch
 
     options = {}
@@ -167,16 +173,17 @@ def _batch(rec, *, bias, initial, gyro_std=None, time_offset=False):
     if raw:   # the offset is resolved finer from the gyro at its own rate
         options.update(gyro_t=rec.gyro_t, gyro=rec.gyro[:, :n_axes])
     if options:
-        res = calibrate_batch(rec, estimate_gyro_bias=bias, initial_intrinsics=initial, throw=False, **options)
+        res = calibrate_batch(rec, estimate_gyro_bias=bias, initial_intrinsics=initial, throw=False, loss=loss,
+                              **options)
     else:
-        res = _exported_batch(rec, bias=bias, initial=initial)
+        res = _exported_batch(rec, bias=bias, initial=initial, loss=loss)
     k = np.asarray(res.intrinsics)
     # An implausible estimate says more (units, axes) than the solver's code for it.
     result = _worst(plausibility(k, rec.image_size), res.result)
     details = {"iterations": int(res.num_steps), "residual_rms": float(res.residual_rms),
                "residual_units": "px (reprojection)", "noise_std": float(res.noise_std),
                "covariance": np.asarray(res.covariance).tolist(),
-               "initial": np.asarray(res.initial_intrinsics).tolist()}
+               "initial": np.asarray(res.initial_intrinsics).tolist(), **_robust_details(rec, res, loss)}
     if gyro_std is not None:
         details["gyro_std"] = float(gyro_std)
     if time_offset:
@@ -190,7 +197,21 @@ def _batch(rec, *, bias, initial, gyro_std=None, time_offset=False):
     return Estimate("batch", k, np.asarray(res.std), result, details)
 
 
-def _exported_batch(rec, *, bias, initial):
+def _robust_details(rec, res, loss) -> dict:
+    """The loss, the rejected tracks (1-based file columns, as ``tracks_used``), each
+    track's mean final weight over its observed frames (0 when rejected) and its
+    median normalised residual |e|/σ̂ (the outlier test's statistic)."""
+    mask = np.asarray(rec.mask)
+    w = np.asarray(res.weights)
+    n_obs = mask.sum(axis=0)
+    mean_w = np.where(n_obs > 0, (w * mask).sum(axis=0) / np.maximum(n_obs, 1), 0.0)
+    ids = np.asarray(rec.track_ids) + 1
+    return {"loss": loss, "rejected_tracks": [int(i) for i in ids[np.asarray(res.rejected_tracks)]],
+            "track_columns": [int(i) for i in ids], "track_weights": [float(v) for v in mean_w],
+            "track_residual": [float(v) for v in np.asarray(res.track_residual)]}
+
+
+def _exported_batch(rec, *, bias, initial, loss=DEFAULT_BATCH_LOSS):
     """``calibrate_batch`` on the frame-rate model as one exported program
     (:mod:`camobs_jax._aot`): a second ``estimate`` on same-shaped tracks skips its
     tracing. ``rec`` is validated already."""
@@ -204,14 +225,14 @@ def _exported_batch(rec, *, bias, initial):
     def fit(ts, pixels, omega, mask, k0):
         r = Recording(ts, pixels, omega, mask, image_size=size, has_omega_z=has_z)
         res = calibrate_batch(r, estimate_gyro_bias=bias, initial_intrinsics=k0 if has_initial else None,
-                              throw=False)
+                              throw=False, loss=loss)
         out = {n: getattr(res, n) for n in names if getattr(res, n) is not None}
         out["result"] = result_index(res.result)
         return out
 
     k0 = np.zeros(4) if initial is None else np.asarray(initial, float)
     out = exported_call("calibrate_batch", fit, (rec.ts, rec.pixels, rec.omega, rec.mask, k0),
-                        dict(image_size=size, has_omega_z=has_z, bias=bias, has_initial=has_initial))
+                        dict(image_size=size, has_omega_z=has_z, bias=bias, has_initial=has_initial, loss=loss))
     result = getattr(RESULTS, NAMES[int(out.pop("result"))])
     return BatchResult(result=result, **out)
 
@@ -322,13 +343,14 @@ def _online(rec, method, *, initial, options, pixel_std=None, gyro_std=None, bia
 
 def estimate(rec: Recording, method: str = "batch", *, initial=None, bias: bool = False,
              bandwidth: float | None = None, options=None, pixel_std: float | None = None,
-             gyro_std: float | None = None, time_offset: bool = False) -> Estimate:
+             gyro_std: float | None = None, time_offset: bool = False, loss: str | None = None) -> Estimate:
     """Estimate [fx, fy, u0, v0] from a validated recording.
 
     ``method``: ``batch`` (maximum likelihood, ``calibrate_batch``; ``bias`` adds a
     constant gyro bias; ``gyro_std`` models white gyro noise of that std in rad/s per
     sample; ``time_offset`` estimates a camera-gyro time offset, from the raw gyro
-    stream when the recording has one), ``linear`` (``calibrate_linear``; ``bandwidth`` its filter
+    stream when the recording has one; ``loss`` ``huber`` (default), ``cauchy`` or
+    ``linear`` (plain ML): see ``calibrate_batch``), ``linear`` (``calibrate_linear``; ``bandwidth`` its filter
     corner), ``observer`` (the recommended online estimator) or any ``[observer]``
     kind (``options`` its options; defaults otherwise). An online estimator with a
     noise model (``ekf``) takes ``pixel_std`` (px; default: estimated from the tracks'
@@ -345,6 +367,10 @@ def estimate(rec: Recording, method: str = "batch", *, initial=None, bias: bool 
         raise CamobsInputError("--gyro-std (gyro noise) is modelled by --method batch or ekf, not linear")
     if gyro_std is not None and method == "batch" and not (np.isfinite(gyro_std) and gyro_std >= 0):
         raise CamobsInputError(f"--gyro-std must be a finite number >= 0, got {gyro_std}")
+    if loss is not None and method != "batch":
+        raise CamobsInputError(f"--loss (a robust loss) applies to --method batch only, not {method}")
+    if loss is not None and loss not in ("linear", "huber", "cauchy"):
+        raise CamobsInputError(f"--loss must be linear, huber or cauchy, got {loss!r}")
     if time_offset and method != "batch":
         raise CamobsInputError("--time-offset (a camera-gyro time offset) is estimated by --method batch only")
     if bias and method == "linear":
@@ -361,7 +387,8 @@ def estimate(rec: Recording, method: str = "batch", *, initial=None, bias: bool 
         if method == "linear":
             raise CamobsInputError("--initial has no effect with --method linear (it is closed form)")
     if method == "batch":
-        return _batch(rec, bias=bias, initial=initial, gyro_std=gyro_std, time_offset=time_offset)
+        return _batch(rec, bias=bias, initial=initial, gyro_std=gyro_std, time_offset=time_offset,
+                      loss=DEFAULT_BATCH_LOSS if loss is None else loss)
     if method == "linear":
         return _linear(rec, bandwidth=bandwidth)
     return _online(rec, method, initial=initial, options=options, pixel_std=pixel_std, gyro_std=gyro_std,

@@ -111,15 +111,19 @@ def test_vmap_over_trials_with_robust_loss(truth):
 
 
 def test_general_path_robust(with_outliers):
-    """The gyro-stream model (here: the frame-rate gyro given as a raw stream) takes
-    the robust loss too, and agrees with the frame-rate fit."""
-    short = with_outliers.select(slice(0, 61), np.arange(len(POINTS)))   # 2 s keeps the dense general LM quick
-    ref = calibrate_batch(short, loss="huber")
-    res = calibrate_batch(short, loss="huber", gyro_t=short.ts, gyro=short.omega[:, :2])
-    assert bool(res.successful)
-    np.testing.assert_array_equal(np.asarray(res.rejected_tracks), np.asarray(ref.rejected_tracks))
-    np.testing.assert_allclose(np.asarray(res.intrinsics), np.asarray(ref.intrinsics), atol=1e-3 * float(ref.std[0]))
-    np.testing.assert_allclose(np.asarray(res.std), np.asarray(ref.std), rtol=1e-3)
+    """The gyro-stream model (here: the frame-rate gyro given as a raw stream, on the
+    first 2 s to keep its dense LM quick) takes the robust loss too: it rejects the
+    drifting tracks and lands within its std of the truth, where plain ML does not."""
+    short = with_outliers.select(slice(0, 61), np.arange(len(POINTS)))
+    kw = dict(gyro_t=short.ts, gyro=short.omega[:, :2])
+    res = calibrate_batch(short, loss="huber", **kw)
+    plain = calibrate_batch(short, **kw)
+    assert bool(res.successful) and float(res.gyro_std) == 0.0
+    assert np.nonzero(np.asarray(res.rejected_tracks))[0].tolist() == list(OUTLIERS)
+    err = (np.asarray(res.intrinsics) - PAPER_K) / np.asarray(res.std)
+    err_ml = (np.asarray(plain.intrinsics) - PAPER_K) / np.asarray(plain.std)
+    print("general path: robust error / std", err, "plain", err_ml)
+    assert np.all(np.abs(err) < 2.5) and np.max(np.abs(err_ml)) > 3   # 2 s: drifts of 5-7 px
 
 
 @pytest.mark.parametrize("kwargs, message", [
@@ -156,3 +160,36 @@ def test_cli_default_is_robust_and_writes_rejections(with_outliers, tmp_path, ca
     assert "invalid choice: 'l1'" in capsys.readouterr().err
     # --loss applies to the batch fit only.
     assert cli.main(["estimate", str(path), "--method", "linear", "--loss", "huber", "--out", str(out_lin)]) == 2
+
+
+@pytest.mark.parametrize("n_bias", [0, 2])
+def test_structured_normal_equations_match_jacfwd(with_outliers, n_bias):
+    """The LM's per-track normal equations (analytic Jacobian, frames-minor layout)
+    are Σ w JᵀJ and Σ w Jᵀe of ``jax.jacfwd`` of the residual, with robust weights
+    and missing observations."""
+    from camobs_jax._batch import ReprojectionModel, _frame_kernel, _place_blocks
+
+    rec = with_outliers.select(slice(0, 40), np.arange(len(POINTS)))
+    mask = np.asarray(rec.mask).copy()
+    mask[5:12, 1] = False
+    mask[:20, 3] = False
+    rec = eqx.tree_at(lambda r: r.mask, rec, jnp.asarray(mask))
+    model = ReprojectionModel.from_tracks(rec, n_bias=n_bias)
+    n = model.n_points
+    rng = np.random.default_rng(3)
+    x = model.pack(PAPER_K * 1.01, np.asarray(POINTS)[:, :2] / np.asarray(POINTS)[:, 2:] + 0.01,
+                   np.array([0.002, -0.001])[:n_bias] if n_bias else None)
+    w = jnp.asarray(rng.uniform(0.2, 1.0, mask.shape) * mask)
+
+    @eqx.filter_jit
+    def both(model, x, w):
+        cost, blocks, gl, e = _frame_kernel(model)(x, w.T)
+        return cost, *_place_blocks(blocks, gl, n, n_bias), e, model.jacobian(x), model.residuals(x)
+
+    cost, h, g, e, jac, r = both(model, x, w)
+    jac, r = np.asarray(jac), np.asarray(r)           # ∂residual/∂x = -∂pred/∂x
+    wr = np.repeat(np.asarray(w).reshape(-1), 2)
+    np.testing.assert_allclose(np.asarray(h), jac.T @ (wr[:, None] * jac), rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(np.asarray(g), -jac.T @ (wr * r), rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(float(cost), 0.5 * np.sum(wr * r**2), rtol=1e-12)
+    np.testing.assert_allclose(np.asarray(e).reshape(-1), r, atol=1e-12)

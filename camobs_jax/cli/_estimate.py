@@ -27,6 +27,9 @@ def register(subparsers) -> None:
     p.add_argument("--time-offset", action="store_true",
                    help="batch: also estimate a constant camera-gyro time offset (frames exposed at t + delta on "
                         "the gyro clock), from the raw gyro stream when the tracks file has one")
+    p.add_argument("--loss", choices=("huber", "cauchy", "linear"), default=None,
+                   help="batch: robust loss on each track's reprojection error, with outlier tracks rejected "
+                        "(default huber); linear: plain maximum likelihood")
     p.add_argument("--pixel-std", type=float, default=None, metavar="S",
                    help="ekf: pixel noise std in px (default: estimated from the tracks' second differences)")
     p.add_argument("--gyro-std", type=float, default=None, metavar="G",
@@ -46,7 +49,7 @@ def run(args) -> int:
     check_output_file(args.out)
     rec = load_tracks(args.tracks, image_size=args.image_size)
     res = estimate(rec, args.method, initial=args.initial, bias=args.bias, bandwidth=args.bandwidth,
-                   pixel_std=args.pixel_std, gyro_std=args.gyro_std, time_offset=args.time_offset)
+                   pixel_std=args.pixel_std, gyro_std=args.gyro_std, time_offset=args.time_offset, loss=args.loss)
     out = {"method": res.method}
     for i, name in enumerate(INTRINSIC_NAMES):
         out[name] = float(res.intrinsics[i])
