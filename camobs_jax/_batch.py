@@ -636,23 +636,21 @@ def frame_parts(model: ReprojectionModel, x: Float[ArrayLike, " P"]):
     return e, jnp.where(model.mask[..., None, None], loc, 0.0)
 
 
-def _soa_blocks(rt, g0, px, mask_w, x, n: int):
+def _soa_blocks(rel, px, mask_w, x, n: int):
     """Cost ½ Σ w|e|², the per-track blocks of Σ w JᵀJ (N, 6, 6) and of Σ w Jᵀe
     (N, 6), and the residuals (e_u, e_v) (N, T) of the frame-rate model without a
     gyro bias, in structure-of-arrays form: every per-observation quantity is an
     (N, T) array with the frames minor, so that XLA vectorises along T (under vmap,
-    (B, T, N, 2, 6)-shaped intermediates with minor dimensions of 2-6, and
-    einsums over them, are several times slower). ``rt`` (3, 3, T) the rotations, ``g0`` (N, 3, 3) those of the reference
-    frames, ``px`` (2, N, T) the pixels, ``mask_w`` (N, T) the weights (0 where
-    missing)."""
+    (B, T, N, 2, 6)-shaped intermediates with minor dimensions of 2-6, and einsums
+    over them, are several times slower). ``rel`` (3, 3, N, T): rel[c, i] the i-th
+    component of Q_t Q_refᵀ e_c, so that the direction of track n at frame t is
+    m = a·rel[0] + b·rel[1] + rel[2] and ∂m/∂a = rel[0], ∂m/∂b = rel[1] (fixed: the
+    rotations do not depend on x); ``px`` (2, N, T) the pixels, ``mask_w`` (N, T)
+    the weights (0 where missing)."""
     k, ab = x[:4], x[4 : 4 + 2 * n].reshape(n, 2)
-    d = g0[:, 0, :] * ab[:, :1] + g0[:, 1, :] * ab[:, 1:] + g0[:, 2, :]            # (N, 3) = Q_refᵀ [a, b, 1]
-
-    def rot_apply(v):   # (N, 3) -> 3 × (N, T): Q_t v_n
-        return [sum(rt[i, j][None, :] * v[:, j : j + 1] for j in range(3)) for i in range(3)]
-
-    m = rot_apply(d)
-    ga, gb = rot_apply(g0[:, 0, :]), rot_apply(g0[:, 1, :])                      # ∂m/∂a, ∂m/∂b
+    a, b = ab[:, :1], ab[:, 1:]
+    ga, gb = rel[0], rel[1]
+    m = [a * ga[i] + b * gb[i] + rel[2, i] for i in range(3)]
     iz = 1.0 / m[2]
     xn, yn = m[0] * iz, m[1] * iz
     w = mask_w
@@ -700,10 +698,13 @@ def _frame_kernel(model: ReprojectionModel):
     if model.n_bias == 0:
         rt = jnp.moveaxis(model.rotations0, 0, -1)
         g0 = model.rotations0[model.ref]
+        # rel[c, i] = (Q_t Q_refᵀ)_ic, once per fit.
+        rel = jnp.stack([jnp.stack([sum(rt[i, j][None, :] * g0[:, c, j : j + 1] for j in range(3))
+                                    for i in range(3)]) for c in range(3)])
         px = jnp.transpose(model.pixels, (2, 1, 0))
 
         def soa(x, w):
-            cost, blocks, gl, (eu, ev) = _soa_blocks(rt, g0, px, w, x, n)
+            cost, blocks, gl, (eu, ev) = _soa_blocks(rel, px, w, x, n)
             return cost, blocks, gl, jnp.transpose(jnp.stack([eu, ev], axis=-1), (1, 0, 2))
 
         return soa
@@ -727,7 +728,7 @@ class _FrameLMState(eqx.Module):
     done: Array
 
 
-def _frame_lm(model: ReprojectionModel, x, wt, max_steps: int, rtol, atol: float, lam0: float = 1e-3):
+def _frame_lm(model: ReprojectionModel, x, wt, max_steps: int, rtol, atol: float, lam0: float = 1e-5):
     """Levenberg-Marquardt on ½ Σ wt·|e|² of the frame-rate model: normal equations
     assembled per track (:func:`_frame_kernel`), damping λ·diag(H), a Jacobi-scaled
     Cholesky solve (P = 4 + 2N unknowns), and one model evaluation per step (residual
@@ -735,7 +736,9 @@ def _frame_lm(model: ReprojectionModel, x, wt, max_steps: int, rtol, atol: float
     when the Gauss-Newton step's predicted decrease is below ``rtol``·cost (+ the
     cost of a 1e-9 px rms misfit: the round-off level of noise-free data), or every
     step component is below ``atol + rtol·|x|``, or λ overflows. Under vmap the loop
-    runs until every member stops; finished members keep their state."""
+    runs until every member stops; finished members keep their state. λ starts at
+    1e-5 (in units of diag H): from the closed-form start the Gauss-Newton step is
+    good, and 1e-3 took 7 steps where this takes 4 on the paper problem."""
     nb, n = model.n_bias, model.n_points
     floor = 0.5 * 1e-18 * jnp.sum(wt)
     kernel = _frame_kernel(model)
