@@ -314,13 +314,14 @@ def main(argv=None) -> int:
         "ekf_pp_rel_end": max(abs(results["EKF (gated)"]["errors"]["u0_px"]) / K_TRUE[2],
                               abs(results["EKF (gated)"]["errors"]["v0_px"]) / K_TRUE[3]),
     }
-    holds = {
+    holds = {  # plain bools for JSON
         "robust_f_rel": checks["robust_f_rel"] < TARGETS["f_rel"],
         "robust_pp_px": checks["robust_pp_px"] < TARGETS["pp_px"],
         "robust_offset_s": checks["robust_offset_s"] < TARGETS["offset_s"],
         "robust_bias": checks["robust_bias"] < TARGETS["bias"],
         "ekf_rel_end": max(checks["ekf_rel_end"], checks["ekf_pp_rel_end"]) < TARGETS["online_rel"],
     }
+    holds = {k: bool(v) for k, v in holds.items()}
     tracking = {"n_tracks": int(rec.n_points), "n_frames": int(rec.n_frames),
                 "n_on_object": int(outliers.sum()), "rejected": np.nonzero(rejected)[0].tolist(),
                 "rejected_on_object": int((rejected & outliers).sum()),
