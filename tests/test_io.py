@@ -376,7 +376,7 @@ def test_repeated_batch_estimate_runs_its_kept_program_without_solver_imports(dr
         out = subprocess.run([sys.executable, "-c", code, str(tmp_path / name)], env=env, capture_output=True,
                              text=True, check=True)
         runs.append(json.loads(out.stdout.strip().splitlines()[-1]))
-    assert runs[0][0] == 0 and "optimistix" in runs[0][1]     # the first one traces the fit
+    assert runs[0][0] == 0 and "diffrax" in runs[0][1]     # the first one traces the fit (via _results)
     assert runs[1] == [0, []], runs[1]
     assert len(list((tmp_path / "aot").glob("calibrate_batch-*.jaxexport"))) == 1
     inproc = tmp_path / "inproc.json"

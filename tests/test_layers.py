@@ -95,6 +95,6 @@ def test_importing_the_package_loads_no_solver_library():
     code = ("import sys, camobs_jax as cj, camobs_jax.cli as c; c.build_parser(); "
             "heavy = [m for m in ('diffrax', 'optimistix', 'lineax', 'xarray', 'matplotlib', 'optax') "
             "if m in sys.modules]; "
-            "assert not heavy, heavy; assert cj.calibrate_batch and 'optimistix' in sys.modules; "
+            "assert not heavy, heavy; assert cj.solve_observer and 'diffrax' in sys.modules; "
             "assert sorted(cj.__all__) == cj.__all__ and all(getattr(cj, n) is not None for n in cj.__all__)")
     subprocess.run([sys.executable, "-c", code], check=True)
