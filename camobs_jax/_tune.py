@@ -12,7 +12,8 @@ and, after it, constant (``time_weight = "window"``) or growing linearly from 0 
 ``settle`` to its largest value at the last frame (``"ramp"``). The runs are
 ``simulate_run`` (the one pipeline) vmapped over (scene key, noise key) pairs; the
 gradient is reverse mode through the ``lax.scan`` driver (``jax.value_and_grad``);
-Adam (optax) takes the steps. The tuned gains are the ones with the lowest training
+Adam (optax) takes the steps, on the gradient of L / L(start) so that they do not
+depend on the loss's scale. The tuned gains are the ones with the lowest training
 loss seen (Adam's last step need not be its best), written back in the kind's own
 keys, so ``DIR/tuned.toml`` is a runnable ``simulate`` config."""
 
@@ -211,8 +212,9 @@ def _recording(cfg: RunConfig, scene_key, noise_key):
     return build_recording(cfg, scene_key, noise_key)[1]
 
 
-def run_keys(spec: TuneSpec) -> tuple[tuple[Array, Array], tuple[Array, Array]]:
-    """((scene keys, noise keys) of the training runs, the same of the held-out runs).
+def run_keys(spec: TuneSpec) -> tuple[tuple[Array, Array], tuple[Array, Array] | None]:
+    """((scene keys, noise keys) of the training runs, the same of the held-out runs, or None
+    without held-out runs).
 
     Random scenes are drawn from ``[tune] seed``; candidates whose scene is not found
     or leaves the image are skipped. Each scene gets ``noise_draws`` noise keys."""
@@ -307,6 +309,7 @@ def tune(spec: TuneSpec, *, progress: bool = True) -> TuneResult:
     state = opt.init(params0)
     params, history, losses = params0, [], []
     bar = tqdm(range(t.steps + 1), desc="tune", unit="step", disable=not progress, leave=False)
+    scale = None
     for i in bar:
         (loss, _), grad = loss_and_grad(params, cfg, t, *train)
         loss = float(loss)
@@ -315,6 +318,12 @@ def tune(spec: TuneSpec, *, progress: bool = True) -> TuneResult:
         bar.set_postfix(loss=f"{loss:.3e}")
         if i == t.steps:
             break
+        if scale is None:
+            scale = 1.0 / loss if math.isfinite(loss) and loss > 0 else 1.0
+        # Adam sees the gradient of L / L(start): its eps (1e-8) is absolute, and the loss of an
+        # accurate estimator (a squared relative error, ~1e-8 for the EKF) has gradients below it,
+        # which shrank Adam's steps ~1000x. Adam is otherwise invariant to the scale.
+        grad = jax.tree_util.tree_map(lambda g: g * scale, grad)
         updates, state = opt.update(grad, state, params)
         params = optax.apply_updates(params, updates)
     bar.close()
