@@ -35,6 +35,7 @@ import numpy as np
 import camobs_jax as cj
 from camobs_jax import _tune, sweeps
 from camobs_jax._config import read_toml
+from camobs_jax._results import NAMES
 from camobs_jax._run import build_scenario, simulate_run, traced_numbers
 from camobs_jax.sweeps._trajectory import trajectory_keys
 
@@ -82,11 +83,27 @@ def make_evaluator(metric_spec):
             m = r.metrics(metric_spec)
             return dict(rms=m.rms_error, diverged=m.diverged, converged=m.converged,
                         converge_time=m.converge_time, k_hat=r.solution.intrinsics, k_true=r.truth.intrinsics,
-                        ts=r.solution.ts)
+                        ts=r.solution.ts, status=m.status)
 
         return jax.vmap(one)(sk, nk)
 
     return ev
+
+
+def old_band_median(out, settle=5.0, band=10.0):
+    """Median RMS fx after 5 s under the divergence band of paper_figs/gain_sweep_best.json
+    (2026-12-13: fx, fy within a factor 1 + 10, u0, v0 within 10·|truth|; today's band is 0.5),
+    to connect these numbers with that file's; a run that failed otherwise stays diverged."""
+    k, kt, ts = (np.asarray(out[n]) for n in ("k_hat", "k_true", "ts"))
+    band_only = np.asarray(out["status"]) == NAMES.index("diverged")
+    steady = (ts >= ts[:, :1] + settle) | (np.arange(ts.shape[1]) == ts.shape[1] - 1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        ratio = k[..., :2] / kt[..., :2]
+        bad = (np.any((ratio > 1 + band) | (ratio < 1 / (1 + band)), -1)
+               | np.any(np.abs(k[..., 2:] - kt[..., 2:]) / np.abs(kt[..., 2:]) > band, -1) | ~np.all(np.isfinite(k), -1))
+    div = (np.asarray(out["diverged"]) & ~band_only) | np.any(steady & bad, -1)
+    rms = np.where(div, np.inf, np.asarray(out["rms"])[:, 0])
+    return {"band": band, "median_rms_fx_px": float(np.median(rms)), "fraction_diverged": float(div.mean())}
 
 
 def summarise(out):
@@ -245,6 +262,7 @@ def main(argv=None):
             out = ev(cfg, params, *keys)
             s = summarise(out)
             s["seconds"] = time.perf_counter() - t0
+            s["old_divergence_band"] = old_band_median(out)
             results[sname][rname] = s
             print(f"{sname:15s} {rname:55s} median {s['median_rms_fx_px']:9.3f} px "
                   f"[{s['q25_rms_fx_px']:.3f}, {s['q75_rms_fx_px']:.3f}]  conv {s['fraction_converged']:.3f} "
@@ -308,6 +326,9 @@ def main(argv=None):
         "grid_evaluator_check_max_abs_diff_px": check,
         "tuning": tuned, "loss_picked_on_validation": best_loss, "ekf_tune_spec": ekf_doc,
         "test": results, "summary": summary, "crlb": crlb,
+        "curves_set_A": {"t_s": ts.tolist(), "quantiles": [0.25, 0.5, 0.75],
+                         "abs_fx_error_px": {k: np.where(np.isfinite(q), q, None).tolist() for k, q in curves.items()},
+                         "crlb_t_s": times.tolist(), "crlb_std_fx_px_median": np.median(std_fx, axis=0).tolist()},
         "verdict": {s: {"grid_best_median_px": r[next(iter(runs))]["median_rms_fx_px"],
                         "tuned_median_px": r[fang_name]["median_rms_fx_px"],
                         "tuned_over_grid": r[fang_name]["median_rms_fx_px"] / r[next(iter(runs))]["median_rms_fx_px"],
@@ -316,11 +337,12 @@ def main(argv=None):
     }
     json_out.write_text(json.dumps(out, indent=1, default=lambda x: np.asarray(x).tolist()) + "\n")
     print(json.dumps(out["verdict"], indent=1))
-    figure(fig_out, ts, curves, times, std_fx, results, runs, gname, gscale, fang_name, ekf_name, args)
+    figure(fig_out, ts, curves, times, std_fx, results, runs, gname, gscale, fang_name, ekf_name,
+           tuned["ekf:" + best_loss.split(":")[1]]["tuned_observer"]["pixel_std"])
     print(f"wrote {json_out} and {fig_out}")
 
 
-def figure(path, ts, curves, times, std_fx, results, runs, gname, gscale, fang_name, ekf_name, args):
+def figure(path, ts, curves, times, std_fx, results, runs, gname, gscale, fang_name, ekf_name, tuned_std):
     from matplotlib.figure import Figure
 
     names = list(runs)
@@ -331,7 +353,7 @@ def figure(path, ts, curves, times, std_fx, results, runs, gname, gscale, fang_n
                                                                     "training scene, fixed)",
               fang_name: f"paper observer, tuned (loss {fang_name.split(':')[1].split()[0]})",
               "EKF default (pixel_std 0.316 px)": "EKF, default σ_p = 0.316 px",
-              ekf_name: "EKF, tuned σ_p"}
+              ekf_name: f"EKF, tuned σ_p = {tuned_std:.3g} px (true σ = {SIGMA} px)"}
     colors = dict(zip(show, ("C0", "C7", "C3", "C1", "C2")))
     fig = Figure(figsize=(16, 9.0))
     a, b = fig.add_subplot(1, 2, 1), fig.add_subplot(1, 2, 2)
@@ -349,7 +371,7 @@ def figure(path, ts, curves, times, std_fx, results, runs, gname, gscale, fang_n
     a.text(5.05, 0.98, "metric window t ≥ 5 s", transform=a.get_xaxis_transform(), va="top", fontsize=8,
            color="0.3")
     a.set_xlabel("time t (s)")
-    a.set_ylabel("|f̂x − fx| (px): median over scenes, band 25–75 %")
+    a.set_ylabel("|fx estimate − fx| (px): median over scenes, band 25–75 %\n(a diverged run counts as ∞)")
     a.set_title(f"Error against time, σ = {SIGMA} px, {n} held-out scenes (set A: the grid's scenes)", fontsize=10)
     a.set_ylim(1e-2, 1e3)
     a.grid(True, which="major", alpha=0.3)

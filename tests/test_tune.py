@@ -156,8 +156,8 @@ def test_reverse_mode_gradient_other_kinds(observer):
 def test_adam_steps_do_not_depend_on_the_loss_scale():
     # Adam's eps (1e-8) is absolute: on a loss ~1e-9 (an accurate estimator's squared relative
     # error) its steps had shrunk ~1000x and the tuner did not move. Weights scale L linearly.
-    results = [cj.tune(_tune.parse_tune_spec(_doc(held_out=0, learning_rate=0.05,
-                                                  weights={n: w for n in "fx fy u0 v0".split()})),
+    # (only the traced weights differ from _doc(): the compiled loss of the tests above is reused)
+    results = [cj.tune(_tune.parse_tune_spec(_doc(weights={n: w for n in "fx fy u0 v0".split()})),
                        progress=False) for w in (1.0, 1e-9)]
     big, small = results[0].losses, results[1].losses
     assert abs(big[-1] - big[0]) > 1e-3 * big[0]            # the steps change the loss
