@@ -18,7 +18,7 @@ infinitely bad), as gain_sweep.py ranks its cells.
 
 Writes experiments/tune_vs_grid.json and paper_figs/tune_vs_grid.png; caches in sweeps/tune_vs_grid/.
 
-    PYTHONPATH=. .venv/bin/python experiments/tune_vs_grid.py [--quick] [--steps 40] [--train-scenes 32]
+    PYTHONPATH=. .venv/bin/python experiments/tune_vs_grid.py [--quick] [--steps 60] [--train-scenes 32]
 """
 
 import argparse
@@ -151,7 +151,7 @@ def main(argv=None):
     ap.add_argument("--test-scenes", type=int, default=64)
     ap.add_argument("--train-scenes", type=int, default=32)
     ap.add_argument("--validation-scenes", type=int, default=16)
-    ap.add_argument("--steps", type=int, default=40)
+    ap.add_argument("--steps", type=int, default=60)
     ap.add_argument("--learning-rate", type=float, default=0.05)
     ap.add_argument("--losses", default=",".join(LOSSES), help="comma-separated subset of " + ", ".join(LOSSES))
     ap.add_argument("--work", default=None, help="cache directory (default sweeps/tune_vs_grid[_quick])")
