@@ -72,16 +72,19 @@ def render(folder: str, seed: int):
                               seed=seed)
 
 
-def run_cli(argv) -> None:
+def run_cli(argv, reuse: str | None = None) -> None:
+    if reuse is not None and os.path.exists(reuse):
+        print(f"(reusing {reuse})")
+        return
     print("$ camobs-jax " + " ".join(argv))
     rc = cli(argv)
     if rc not in (0, 1):
         raise SystemExit(f"camobs-jax {argv[0]} failed with status {rc}")
 
 
-def estimate(tracks: str, folder: str, name: str, extra) -> dict:
+def estimate(tracks: str, folder: str, name: str, extra, reuse: bool = False) -> dict:
     out = os.path.join(folder, f"{name}.json")
-    run_cli(["estimate", tracks, "--out", out, *extra])
+    run_cli(["estimate", tracks, "--out", out, *extra], out if reuse else None)
     with open(out) as fh:
         return json.load(fh)
 
@@ -189,7 +192,8 @@ def figure(path, demo, rec, results, ekf_history, outliers, rejected) -> None:
         ok, img = cap.read()
     cap.release()
     ax.imshow(img[..., 0], cmap="gray", vmin=0, vmax=255)
-    px, mask = np.asarray(rec.pixels), np.asarray(rec.mask)
+    mask = np.asarray(rec.mask)
+    px = np.where(mask[..., None], np.asarray(rec.pixels), np.nan)
     lo = max(frame_no - 20, 0)
     for i in range(px.shape[1]):
         if not mask[frame_no, i]:
@@ -261,21 +265,25 @@ def main(argv=None) -> int:
     ap.add_argument("--figure", default=os.path.join(ROOT, "paper_figs", "video_demo.png"))
     ap.add_argument("--boards", type=int, default=15)
     ap.add_argument("--seed", type=int, default=11)
+    ap.add_argument("--reuse", action="store_true", help="keep the tracks and estimates already in --work")
     args = ap.parse_args(argv)
     os.makedirs(args.work, exist_ok=True)
     t0 = time.perf_counter()
     demo = render(args.work, args.seed)
     tracks = os.path.join(args.work, "tracks.npz")
-    run_cli(["track", demo.video_path, "--gyro", demo.gyro_path, "--out", tracks, "--no-progress"])
+    run_cli(["track", demo.video_path, "--gyro", demo.gyro_path, "--out", tracks, "--no-progress"],
+            tracks if args.reuse else None)
     rec = cj.load_tracks(tracks)
     outliers = outlier_truth(demo, rec)
     g = ["--gyro-std", str(GYRO_NOISE)]
-    robust = estimate(tracks, args.work, "batch_robust", ["--method", "batch", "--bias", "--time-offset", *g])
+    robust = estimate(tracks, args.work, "batch_robust", ["--method", "batch", "--bias", "--time-offset", *g],
+                      args.reuse)
     plain = estimate(tracks, args.work, "batch_linear", ["--method", "batch", "--bias", "--time-offset",
-                                                         "--loss", "linear", *g])
-    ekf = estimate(tracks, args.work, "ekf", ["--method", "ekf", "--bias", *g])
-    rejected = np.zeros(rec.n_points, bool)
-    rejected[np.asarray(robust.get("rejected_tracks", []), int)] = True
+                                                         "--loss", "linear", *g], args.reuse)
+    ekf = estimate(tracks, args.work, "ekf", ["--method", "ekf", "--bias", *g], args.reuse)
+    # RESULT.json names tracks by their 1-based file column (rec.track_ids + 1).
+    rejected = np.isin(np.asarray(rec.track_ids) + 1, robust.get("rejected_tracks", []))
+    dropped = np.isin(np.asarray(rec.track_ids) + 1, ekf.get("tracks_dropped", []))
 
     true_bias = np.asarray(GYRO_BIAS)
     results = {}
@@ -326,7 +334,9 @@ def main(argv=None) -> int:
                 "n_on_object": int(outliers.sum()), "rejected": np.nonzero(rejected)[0].tolist(),
                 "rejected_on_object": int((rejected & outliers).sum()),
                 "rejected_static": int((rejected & ~outliers).sum()),
-                "on_object_not_rejected": int((outliers & ~rejected).sum())}
+                "on_object_not_rejected": int((outliers & ~rejected).sum()),
+                "ekf_dropped": int(dropped.sum()), "ekf_dropped_on_object": int((dropped & outliers).sum()),
+                "ekf_dropped_static": int((dropped & ~outliers).sum())}
     figure(args.figure, demo, rec, results, ekf["history"], outliers, rejected)
     doc = {"config": {"intrinsics": K_TRUE.tolist(), "image_size": IMAGE_SIZE, "fps": FPS, "duration_s": DURATION,
                       "image": IMAGE, "gyro_rate_hz": GYRO_RATE, "gyro_noise_std": GYRO_NOISE,
