@@ -348,6 +348,9 @@ class BatchResult(eqx.Module):
     ``track_residual`` (N,) each track's median normalised residual |e|/σ̂, the
     statistic of that test.
 
+    Parameters the data do not inform (the bearings of a rejected or never observed
+    track) have NaN rows and columns in ``full_covariance``, on every solver path.
+
     With a time offset, ``full_covariance`` is over [intrinsics, bearings, bias, δ];
     with gyro noise it is the marginal over these, the gyro readings eliminated."""
 
@@ -584,11 +587,25 @@ def _with_unit_diagonal(h):
     return h + jnp.diag(jnp.where(dg > 0, 0.0, 1.0))
 
 
+def _blank_uninformed(cov, info):
+    """NaN in the rows and columns of ``cov`` whose parameter has no information
+    (``info``'s diagonal 0: a rejected or never observed track's bearing), so that
+    ``full_covariance`` says "not estimated" the same way on every path."""
+    none = ~(jnp.diag(info) > 0)
+    return jnp.where(none[:, None] | none[None, :], jnp.nan, cov)
+
+
+def _info_inverse(info):
+    """``info``⁻¹ (Jacobi-scaled Cholesky) over the informed parameters, NaN rows
+    and columns for the others (:func:`_blank_uninformed`)."""
+    return _blank_uninformed(_jacobi_inverse(_with_unit_diagonal(info)), info)
+
+
 def _sandwich(bread, meat, dof_factor):
     """A⁻¹ B A⁻¹ (Huber's sandwich), the bread inverted in Jacobi scaling."""
     inv = _jacobi_inverse(_with_unit_diagonal(bread))
     cov = dof_factor * inv @ meat @ inv
-    return 0.5 * (cov + cov.T)
+    return _blank_uninformed(0.5 * (cov + cov.T), bread)
 
 
 def _robust_covariance(loc_or_jac, e, rob: _Robust, loss: str, c: float, n_params, assemble):
@@ -796,7 +813,7 @@ def _fit(model: ReprojectionModel, k0, image_size, max_steps: int, rtol: float, 
     if loss == "linear":
         dof = jnp.maximum(m - model.n_params, 1)
         sigma2 = ssr / dof if pixel_std is None else jnp.asarray(pixel_std, float) ** 2
-        cov = sigma2 * _jacobi_inverse(_with_unit_diagonal(normal_matrix(model.mask.astype(x.dtype))))
+        cov = sigma2 * _info_inverse(normal_matrix(model.mask.astype(x.dtype)))
     else:
         sigma2 = rob.scale**2
         n_params = 4 + nb + 2 * jnp.sum(jnp.any(inlier, axis=0))
@@ -876,8 +893,12 @@ def _lm(model, x, u, w, wg, noisy: bool, max_steps: int, tol=1e-12, lam0: float 
                 q = jnp.sqrt(obs_w)[..., None]
                 lin = lin._replace(e=lin.e * q, jac=lin.jac * q[..., None], a=lin.a * q[..., None])
             el = eliminate(lin, u_meas - st.u, w, wg, cc=cct(lin, u.size, model.band), band=model.band)
+            # A rejected or never observed track's bearing has all-zero rows and
+            # columns in S (weight 0): unit diagonal there, so the solve exists
+            # (its step is 0); the raw S is kept for the covariance.
             sch = el.schur
-            dx = _jacobi_solve(sch + st.lam * jnp.diag(jnp.diag(sch)), el.rhs)
+            su = _with_unit_diagonal(sch)
+            dx = _jacobi_solve(su + st.lam * jnp.diag(jnp.diag(su)), el.rhs)
             du = (el.y[:, p] - el.y[:, :p] @ dx).reshape(st.u.shape)
             predicted = dx @ el.grad + du.reshape(-1) @ el.grad_u
             keep = (sch, el.y[:, :p], el.chol)
@@ -914,13 +935,15 @@ def _lm(model, x, u, w, wg, noisy: bool, max_steps: int, tol=1e-12, lam0: float 
 def _covariance_pieces(st: _LMState, wg):
     """From the last reduced system of an LM run: Cov_θθ = S⁻¹ and the gyro
     redundancy r_g = wg·tr(Cov_uu), tr(Cov_uu) = tr(H_uu⁻¹) + tr(S⁻¹ Y_θᵀ Y_θ) (the
-    share of the gyro readings the fit has used)."""
-    cov = _jacobi_inverse(st.schur)
+    share of the gyro readings the fit has used). Parameters without information
+    (S's diagonal 0) get NaN rows and columns (:func:`_info_inverse`; they do not
+    enter r_g: their columns of Y_θ are 0)."""
+    cov = _jacobi_inverse(_with_unit_diagonal(st.schur))
     n_k = st.chol.shape[0]
     linv = jax.scipy.linalg.solve_triangular(st.chol, jnp.eye(n_k, dtype=st.chol.dtype), lower=True)
     tr_huu_inv = (st.u.size - n_k + jnp.sum(linv**2)) / wg
     tr_cov_uu = tr_huu_inv + jnp.sum(cov * (st.y_theta.T @ st.y_theta))
-    return cov, wg * tr_cov_uu
+    return _blank_uninformed(cov, st.schur), wg * tr_cov_uu
 
 
 @eqx.filter_jit
@@ -966,7 +989,8 @@ def _fit_general(model, k0, image_size, max_steps: int, pixel_std, gyro_std, noi
             cov = _robust_covariance(jac, r.reshape(shape), rob, loss, c, n_params,
                                      lambda j, w: jnp.einsum("tnci,tn,tncj->ij", j, w, j))
         else:
-            cov = gauss_newton_covariance(jac.reshape(-1, x.shape[0]), sigma2)
+            jf = jac.reshape(-1, x.shape[0])
+            cov = sigma2 * _info_inverse(jf.T @ jf)
         sg2 = jnp.zeros((), x.dtype)
     else:
         sg2 = jnp.asarray(gyro_std, float) ** 2

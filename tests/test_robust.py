@@ -74,6 +74,10 @@ def test_outlier_tracks_rejected_and_estimate_unbiased(with_outliers, loss):
     # The test statistic: outliers far above the threshold, inliers near the Rayleigh median 1.18.
     stat = np.asarray(rob.track_residual)
     assert np.all(stat[list(OUTLIERS)] > 10) and np.all(np.delete(stat, OUTLIERS) < 1.6)
+    # The rejected tracks' bearings are not estimated: NaN rows in full_covariance.
+    bad = [4 + 2 * n + i for n in OUTLIERS for i in range(2)]
+    cov = np.asarray(rob.full_covariance)
+    assert np.all(np.isnan(cov[bad])) and np.all(np.isfinite(np.delete(np.delete(cov, bad, 0), bad, 1)))
 
 
 def test_clean_data_robust_equals_ml_and_rejects_nothing(truth):
@@ -193,3 +197,22 @@ def test_structured_normal_equations_match_jacfwd(with_outliers, n_bias):
     np.testing.assert_allclose(np.asarray(g), -jac.T @ (wr * r), rtol=1e-9, atol=1e-9)
     np.testing.assert_allclose(float(cost), 0.5 * np.sum(wr * r**2), rtol=1e-12)
     np.testing.assert_allclose(np.asarray(e).reshape(-1), r, atol=1e-12)
+
+
+@pytest.mark.parametrize("extra", [dict(), dict(estimate_time_offset=True)], ids=["noise", "noise+offset"])
+def test_gyro_noise_path_robust(with_outliers, extra):
+    """With gyro noise modelled (the Schur-complement LM), the rejected tracks'
+    bearings have no information (zero rows in S): the fit still converges, its std
+    is finite and the bearings' rows of ``full_covariance`` are NaN."""
+    short = with_outliers.select(slice(0, 61), np.arange(len(POINTS)))
+    res = calibrate_batch(short, loss="huber", gyro_std=0.002, throw=False, **extra)
+    assert cj.result_name(res.result) == "successful"
+    assert np.all(np.isfinite(np.asarray(res.std)))
+    assert np.nonzero(np.asarray(res.rejected_tracks))[0].tolist() == list(OUTLIERS)
+    err = (np.asarray(res.intrinsics) - PAPER_K) / np.asarray(res.std)
+    print("gyro-noise path: robust error / std", err, extra)
+    assert np.all(np.abs(err) < 3.0), err
+    cov = np.asarray(res.full_covariance)
+    bad = [4 + 2 * n + i for n in OUTLIERS for i in range(2)]
+    assert np.all(np.isnan(cov[bad])) and np.all(np.isnan(cov[:, bad]))
+    assert np.all(np.isfinite(np.delete(np.delete(cov, bad, 0), bad, 1)))
