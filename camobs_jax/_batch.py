@@ -516,10 +516,10 @@ def _irls(x, fit, resid, refit, mask, loss: str, c: float, rounds: int, reject: 
     and outlier test from the residuals, a weighted fit warm-started at the last
     one, and the bearings of rejected tracks refitted alone (so that the test of the
     next round sees them at their own best fit, and a track can come back).
-    ``fit(x, w, final) -> (x, steps, converged)`` (``final`` false: a round whose
+    ``fit(x, w, final) -> (x, steps, code)`` (an :func:`_lm_code`; ``final`` false: a round whose
     result only seeds the next, to a looser tolerance), ``resid(x) -> e (T, N, 2)``,
     ``refit(x, rejected) -> x``. Returns ``(x, robust state at x with the rejected
-    set the last fit used, steps, converged)``."""
+    set the last fit used, steps, the last fit's code)``."""
     n = mask.shape[1]
     none = jnp.zeros(n, bool)
     x, steps, conv = fit(x, mask.astype(x.dtype), jnp.asarray(loss == "linear"))
@@ -742,7 +742,27 @@ class _FrameLMState(eqx.Module):
     hess: Array
     grad: Array
     steps: Array
-    done: Array
+    converged: Array
+    failed: Array
+
+
+# How a Levenberg-Marquardt run ended (an int code, carried through scans/vmaps):
+LM_CONVERGED, LM_MAX_STEPS, LM_DIVERGED = 0, 1, 2
+
+
+def _lm_code(converged, failed):
+    """``LM_CONVERGED`` if ``converged``, ``LM_DIVERGED`` if ``failed`` (λ overflowed
+    or the step is not finite), else ``LM_MAX_STEPS`` (still running at the cap)."""
+    return jnp.where(converged, LM_CONVERGED, jnp.where(failed, LM_DIVERGED, LM_MAX_STEPS)).astype(jnp.int32)
+
+
+def _lm_result(code) -> RESULTS:
+    """The solver part of the result: successful only for a converged run;
+    ``nonlinear_divergence`` when λ overflowed or a step was not finite,
+    ``nonlinear_max_steps_reached`` when it ran out of steps."""
+    return RESULTS.where(code == LM_CONVERGED, RESULTS.successful,
+                         RESULTS.where(code == LM_DIVERGED, RESULTS.nonlinear_divergence,
+                                       RESULTS.nonlinear_max_steps_reached))
 
 
 def _frame_lm(model: ReprojectionModel, x, wt, max_steps: int, rtol, atol: float, lam0: float = 1e-5):
@@ -751,8 +771,12 @@ def _frame_lm(model: ReprojectionModel, x, wt, max_steps: int, rtol, atol: float
     Cholesky solve (P = 4 + 2N unknowns), and one model evaluation per step (residual
     and Jacobian at the trial point together, kept if the step is taken). It stops
     when the Gauss-Newton step's predicted decrease is below ``rtol``·cost (+ the
-    cost of a 1e-9 px rms misfit: the round-off level of noise-free data), or every
-    step component is below ``atol + rtol·|x|``, or λ overflows. Under vmap the loop
+    cost of a 1e-9 px rms misfit: the round-off level of noise-free data), or an
+    accepted step's components (times 1 + λ) are all below ``atol + rtol·|x|`` (converged), or
+    when λ overflows 1e14 or a step is not finite (failed: a run that never
+    converged is not reported as one). The predicted decrease is that of the damped
+    step times (1 + λ), so that a large λ (which shrinks the step and its predicted
+    decrease without any convergence) does not pass for a minimum. Under vmap the loop
     runs until every member stops; finished members keep their state. λ starts at
     1e-5 (in units of diag H): from the closed-form start the Gauss-Newton step is
     good, and 1e-3 took 7 steps where this takes 4 on the paper problem."""
@@ -773,16 +797,21 @@ def _frame_lm(model: ReprojectionModel, x, wt, max_steps: int, rtol, atol: float
         xn = st.x + dx
         cn, hn, gn = lin(xn)
         ok = jnp.isfinite(cn) & (cn <= st.cost)
-        tiny = jnp.all(jnp.abs(dx) <= atol + rtol * jnp.abs(st.x))
-        done = (predicted <= rtol * st.cost + floor) | tiny | (st.lam > 1e14) | ~jnp.all(jnp.isfinite(dx))
+        # Only an accepted step counts as tiny, and scaled by (1 + λ) as the
+        # predicted decrease: a large λ shrinks the steps without convergence.
+        tiny = ok & jnp.all((1.0 + st.lam) * jnp.abs(dx) <= atol + rtol * jnp.abs(st.x))
+        converged = ((1.0 + st.lam) * predicted <= rtol * st.cost + floor) | tiny
+        failed = ~converged & ((st.lam > 1e14) | ~jnp.all(jnp.isfinite(dx)))
         keep = lambda new, old: jnp.where(ok, new, old)  # noqa: E731
         return _FrameLMState(keep(xn, st.x), jnp.where(ok, jnp.maximum(st.lam / 5, 1e-12), st.lam * 8),
-                             keep(cn, st.cost), keep(hn, st.hess), keep(gn, st.grad), st.steps + 1, done)
+                             keep(cn, st.cost), keep(hn, st.hess), keep(gn, st.grad), st.steps + 1,
+                             converged, failed)
 
     c0, h0, g0 = lin(x)
-    st = _FrameLMState(x, jnp.asarray(lam0, x.dtype), c0, h0, g0, jnp.asarray(0), jnp.asarray(False))
-    st = jax.lax.while_loop(lambda s: (~s.done) & (s.steps < max_steps), step, st)
-    return st.x, st.steps, st.done
+    false = jnp.asarray(False)
+    st = _FrameLMState(x, jnp.asarray(lam0, x.dtype), c0, h0, g0, jnp.asarray(0), false, false)
+    st = jax.lax.while_loop(lambda s: ~(s.converged | s.failed) & (s.steps < max_steps), step, st)
+    return st.x, st.steps, _lm_code(st.converged, st.failed)
 
 
 @eqx.filter_jit
@@ -821,7 +850,7 @@ def _fit(model: ReprojectionModel, k0, image_size, max_steps: int, rtol: float, 
     k, bearings, bias = model.unpack(x)
     zero = jnp.zeros((), x.dtype)
     std = jnp.sqrt(jnp.diag(cov)[:4])
-    result = judge(RESULTS.where(conv, RESULTS.successful, RESULTS.nonlinear_max_steps_reached), k, std)
+    result = judge(_lm_result(conv), k, std)
     return BatchResult(
         intrinsics=k, covariance=cov[:4, :4], std=std, bearings=bearings,
         gyro_bias=bias, full_covariance=cov, residuals=e,
@@ -858,7 +887,8 @@ class _LMState(eqx.Module):
     lam: Array
     cost: Array
     steps: Array
-    done: Array
+    converged: Array
+    failed: Array
     schur: Array
     y_theta: Array
     chol: Array
@@ -870,7 +900,9 @@ def _lm(model, x, u, w, wg, noisy: bool, max_steps: int, tol=1e-12, lam0: float 
     eliminates u exactly (Schur complement, Woodbury form) and damps the reduced
     system, S + λ·diag(S) (u is then solved given the θ step; its block is strongly
     convex through the gyro term). It stops when the predicted decrease of the damped
-    Gauss-Newton model is below ``tol``·cost (a minimum to that accuracy). The state
+    Gauss-Newton model, times (1 + λ), is below ``tol``·cost (a minimum to that
+    accuracy: converged), and fails when λ overflows 1e14 or a step is not finite
+    (``converged``/``failed``; :func:`_lm_code`). The state
     keeps the last reduced system (S, Y_θ, K's factor) for the covariance.
     ``obs_w`` (T, N) weights each observation's pixel rows (robust IRLS; 0 drops it)."""
     u_meas = model.measured_u()
@@ -920,16 +952,18 @@ def _lm(model, x, u, w, wg, noisy: bool, max_steps: int, tol=1e-12, lam0: float 
         # A step rejected by rounding at the minimum ends the loop here instead of
         # raising λ without end; ``floor`` is the cost of a 1e-9 px rms misfit (the
         # round-off level of noise-free data).
-        done = (predicted <= tol * st.cost + floor) | (st.lam > 1e14)
+        # λ overflowing (or a non-finite step) is a failure, not a minimum.
+        converged = (1.0 + st.lam) * predicted <= tol * st.cost + floor
+        failed = ~converged & ((st.lam > 1e14) | ~jnp.all(jnp.isfinite(dx)) | ~jnp.all(jnp.isfinite(du)))
         return _LMState(jnp.where(ok, xn, st.x), jnp.where(ok, un, st.u),
                         jnp.where(ok, jnp.maximum(st.lam / 5, 1e-12), st.lam * 8), jnp.where(ok, cn, st.cost),
-                        st.steps + 1, done, *keep)
+                        st.steps + 1, converged, failed, *keep)
 
     n_k = 3 * (model.ts.shape[0] - 1) if noisy else 1
-    st = _LMState(x, u, jnp.asarray(lam0), cost_of(x, u), jnp.asarray(0), jnp.asarray(False),
+    st = _LMState(x, u, jnp.asarray(lam0), cost_of(x, u), jnp.asarray(0), jnp.asarray(False), jnp.asarray(False),
                   jnp.zeros((p, p), x.dtype), jnp.zeros((u.size if noisy else 1, p), x.dtype),
                   jnp.zeros((n_k, n_k), x.dtype))
-    return jax.lax.while_loop(lambda s: (~s.done) & (s.steps < max_steps), step, st)
+    return jax.lax.while_loop(lambda s: ~(s.converged | s.failed) & (s.steps < max_steps), step, st)
 
 
 def _covariance_pieces(st: _LMState, wg):
@@ -962,7 +996,7 @@ def _fit_general(model, k0, image_size, max_steps: int, pixel_std, gyro_std, noi
         # θ with the gyro as exact: the whole fit without gyro noise, the start with it.
         st = _lm(model, xx, u, 1.0, 1.0, False, max_steps, jnp.where(final, 1e-14, ROUND_RTOL), 1e-3,
                  obs_w=wt if robust else None)
-        return st.x, st.steps, st.done
+        return st.x, st.steps, _lm_code(st.converged, st.failed)
 
     def bearing_parts(xx):
         jac = model.jacobian(xx)[..., 4 : 4 + 2 * n].reshape(shape[:2] + (2, n, 2))
@@ -1012,7 +1046,8 @@ def _fit_general(model, k0, image_size, max_steps: int, pixel_std, gyro_std, noi
             s2 = ssr_p / jnp.maximum(m_obs - (n_p + n_u - r_g), 1.0) if (pixel_std is None and not robust) \
                 else sigma2
             g2 = ssr_g / jnp.maximum(n_u - r_g, 1.0) if estimate_gyro_std else sg2
-            return (st.x, st.u, s2, g2, steps + st.steps, st.done, cov, (sigma2, sg2)), None
+            return (st.x, st.u, s2, g2, steps + st.steps, _lm_code(st.converged, st.failed), cov,
+                    (sigma2, sg2)), None
 
         p = model.n_params
         carry = (x, u, sigma2, sg2, steps, conv, jnp.zeros((p, p), x.dtype), (sigma2, sg2))
@@ -1027,7 +1062,7 @@ def _fit_general(model, k0, image_size, max_steps: int, pixel_std, gyro_std, noi
     ssr = jnp.sum(jnp.where(inlier[..., None], r.reshape(shape), 0.0) ** 2)
     k, ab, bias, offset = model.unpack(x)
     std = jnp.sqrt(jnp.diag(cov)[:4])
-    result = judge(RESULTS.where(conv, RESULTS.successful, RESULTS.nonlinear_max_steps_reached), k, std)
+    result = judge(_lm_result(conv), k, std)
     zero = jnp.zeros((), x.dtype)
     return BatchResult(
         intrinsics=k, covariance=cov[:4, :4], std=std,

@@ -140,6 +140,26 @@ def test_result_codes_and_throw(paper_truth):
     assert result_name(calibrate_batch(tracks).result) == "successful"
 
 
+def test_lm_failure_is_not_reported_as_convergence(paper_truth):
+    """λ overflowing, a non-finite start and a fit stopped after one step from a bad
+    start are failures (not ``successful``)."""
+    from camobs_jax._batch import LM_DIVERGED, _frame_lm, initial_bearings
+    from camobs_jax._results import result_name
+
+    tracks = cj.measure(paper_truth, jax.random.PRNGKey(5), pixel_noise=cj.GaussianNoise(0.3))
+    model = ReprojectionModel.from_tracks(tracks)
+    k0 = jnp.asarray(PAPER_K * 1.3)
+    x0 = model.pack(k0, initial_bearings(k0, model))
+    # λ past its overflow: every step is tiny and "decreases" nothing: not a minimum.
+    _, steps, code = eqx.filter_jit(_frame_lm)(model, x0, model.mask.astype(float), 50, 1e-10, 1e-10, lam0=1e15)
+    assert int(code) == LM_DIVERGED and int(steps) == 1
+    res = calibrate_batch(tracks, initial_intrinsics=PAPER_K * 1.3, max_steps=1, throw=False)
+    assert result_name(res.result) == "nonlinear_max_steps_reached"
+    res = calibrate_batch(tracks, initial_intrinsics=[np.nan, 800.0, 320.0, 240.0], throw=False)
+    assert not bool(res.successful)
+    assert result_name(calibrate_batch(tracks, initial_intrinsics=PAPER_K * 1.3).result) == "successful"
+
+
 def test_covariance_matches_monte_carlo_and_crlb(paper_truth):
     """vmapped fits of 24 noisy runs: the spread matches the reported std, which
     matches the Cramér-Rao bound at the same noise."""
