@@ -61,7 +61,11 @@ def test_outlier_tracks_rejected_and_estimate_unbiased(with_outliers, loss):
     w = np.asarray(rob.weights)
     assert np.all(w[:, list(OUTLIERS)] == 0.0)
     inl = np.delete(w, OUTLIERS, axis=1)
-    assert np.all((inl > 0) & (inl <= 1)) and np.median(inl) == 1.0 if loss == "huber" else np.median(inl) > 0.8
+    assert np.all((inl > 0) & (inl <= 1))
+    if loss == "huber":
+        assert np.median(inl) == 1.0
+    else:
+        assert np.median(inl) > 0.8, np.median(inl)
     err_rob = (np.asarray(rob.intrinsics) - PAPER_K) / np.asarray(rob.std)
     err_ml = (np.asarray(plain.intrinsics) - PAPER_K) / np.asarray(plain.std)
     print(loss, "robust error / std", err_rob, "plain ML error / std", err_ml,
