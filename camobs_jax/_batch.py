@@ -406,6 +406,9 @@ def _bias_std(cov, first: int, n_bias: int):
 # Robust losses (IRLS) and the per-track outlier test
 
 LOSSES = ("linear", "huber", "cauchy")
+# ``calibrate_batch(solver=...)``: the structured Levenberg-Marquardt (default), or
+# optimistix's, the reference to compare against (frame-rate model, linear loss).
+SOLVERS = ("structured", "optimistix")
 # Tuning constants in units of the robust scale σ̂, for ρ on the 2-D residual norm
 # |e_tn|/σ̂: each gives 98 % efficiency under Gaussian pixel noise (for the radial
 # loss in 2-D; 95 % would be 1.50 and 2.55), so that on clean data the robust fit
@@ -862,6 +865,52 @@ def _fit(model: ReprojectionModel, k0, image_size, max_steps: int, rtol: float, 
     )
 
 
+def _residual_fn(z, args):
+    model, x0, scale = args
+    return model.residuals(x0 + scale * z)
+
+
+@eqx.filter_jit
+def _fit_optimistix(model: ReprojectionModel, k0, image_size, max_steps: int, rtol: float, atol: float,
+                    pixel_std=None):
+    """The reference solver (``solver="optimistix"``, linear loss, frame-rate model):
+    ``optx.LevenbergMarquardt`` on ``model.residuals`` in Jacobi-scaled variables
+    (unit Jacobian columns at the start, so that its isotropic damping treats fx,
+    bearings and bias alike), dense Jacobian; the covariance as :func:`_fit`'s."""
+    import optimistix as optx
+
+    k_start = rotation_guess(model, image_size) if k0 is None else k0
+    x0 = model.pack(k_start, initial_bearings(k_start, model))
+    col = jnp.sqrt(jnp.sum(model.jacobian(x0) ** 2, axis=0))
+    scale = 1.0 / jnp.where(col > 0, col, 1.0)
+    solver = optx.LevenbergMarquardt(rtol=rtol, atol=atol)
+    sol = optx.least_squares(_residual_fn, solver, jnp.zeros_like(x0), args=(model, x0, scale),
+                             max_steps=max_steps, throw=False)
+    x = x0 + scale * sol.value
+    n, nb = model.n_points, model.n_bias
+    unit = model.mask.T.astype(x.dtype)
+    kernel = _frame_kernel(model)
+    _, blocks, _, e = kernel(x, unit)
+    m = 2 * jnp.sum(model.mask)
+    ssr = jnp.sum(e**2)
+    dof = jnp.maximum(m - model.n_params, 1)
+    sigma2 = ssr / dof if pixel_std is None else jnp.asarray(pixel_std, float) ** 2
+    cov = sigma2 * _info_inverse(_place_blocks(blocks, None, n, nb))
+    rob = _robust_state(e, model.mask, jnp.zeros(n, bool), "linear", 1.0, REJECT_MEDIAN, pixel_std, 4 + nb)
+    k, bearings, bias = model.unpack(x)
+    zero = jnp.zeros((), x.dtype)
+    std = jnp.sqrt(jnp.diag(cov)[:4])
+    return BatchResult(
+        intrinsics=k, covariance=cov[:4, :4], std=std, bearings=bearings,
+        gyro_bias=bias, full_covariance=cov, residuals=e,
+        residual_rms=jnp.sqrt(ssr / jnp.maximum(m, 1)), noise_std=jnp.sqrt(sigma2),
+        num_steps=sol.stats["num_steps"], result=judge(sol.result, k, std), initial_intrinsics=k_start,
+        gyro_bias_std=_bias_std(cov, 4 + 2 * n, nb), time_offset=zero,
+        time_offset_std=zero, gyro_std=zero, gyro_rates=model.omega - bias[None, :],
+        weights=rob.weights, rejected_tracks=rob.rejected, track_residual=rob.track_stat,
+    )
+
+
 # ---------------------------------------------------------------------------------
 # The fit with a gyro stream of its own: time offset, raw gyro, gyro noise
 
@@ -1114,6 +1163,7 @@ def calibrate_batch(
     loss_c: float | None = None,
     robust_rounds: int = DEFAULT_ROBUST_ROUNDS,
     reject_threshold: float = REJECT_MEDIAN,
+    solver: str = "structured",
     throw: bool = True,
 ) -> BatchResult:
     r"""Maximum-likelihood intrinsics from tracks and gyro by Levenberg-Marquardt on
@@ -1175,6 +1225,14 @@ def calibrate_batch(
     ``substeps`` (RK4 steps per frame) defaults to 2, or more for a gyro faster than
     the frames. ``max_steps`` bounds each Levenberg-Marquardt run.
 
+    ``solver``: ``"structured"`` (the default: the Levenberg-Marquardt solvers
+    above) or ``"optimistix"``, the reference to compare against:
+    ``optimistix.LevenbergMarquardt(rtol, atol)`` with ``optimistix.least_squares``
+    on the frame-rate model's residuals (dense Jacobian, Jacobi-scaled variables),
+    its covariance computed as the default's. It takes the frame-rate model with
+    ``loss="linear"`` only (``estimate_gyro_bias`` included); other options raise
+    :class:`CamobsInputError`. Its ``result`` is optimistix's code (promoted).
+
     Jit- and vmap-friendly: ``eqx.filter_vmap(calibrate_batch)`` over stacked
     :class:`Recording` works (shapes, hence N, fixed), with any of the options (bind
     them with a lambda); success is ``result.successful`` (a
@@ -1207,13 +1265,23 @@ def calibrate_batch(
         raise CamobsInputError(f"robust_rounds must be an integer >= 1, got {robust_rounds!r}")
     _check_number("loss_c", loss_c)
     _check_number("reject_threshold", reject_threshold)
+    if not isinstance(solver, str) or solver not in SOLVERS:
+        raise CamobsInputError(f"solver must be one of {', '.join(SOLVERS)}, got {solver!r}")
     c = float(LOSS_C.get(loss, 1.0) if loss_c is None else loss_c)
     robust = dict(loss=loss, c=c, rounds=robust_rounds, reject=float(reject_threshold))
     noisy = estimate_gyro_std or not (gyro_std is None or (not is_traced(gyro_std) and float(gyro_std) == 0.0))
     offset_given = is_traced(initial_time_offset) or float(initial_time_offset) != 0.0
-    if not (noisy or estimate_time_offset or gyro_t is not None or offset_given):
+    frame_rate = not (noisy or estimate_time_offset or gyro_t is not None or offset_given)
+    if solver == "optimistix" and (loss != "linear" or not frame_rate):
+        raise CamobsInputError(
+            'solver="optimistix" (the reference solver) takes the frame-rate model with loss="linear" only: '
+            "no robust loss, gyro_std, estimate_time_offset, initial_time_offset or raw gyro stream "
+            f"(got loss={loss!r}{'' if frame_rate else ' and a gyro-stream option'})")
+    if frame_rate:
         n_bias = (3 if tracks.has_omega_z else 2) if estimate_gyro_bias else 0
         model = _build_model(tracks, n_bias, DEFAULT_SUBSTEPS if substeps is None else substeps)
+        if solver == "optimistix":
+            return _thrown(_fit_optimistix(model, k0, tracks.image_size, max_steps, rtol, atol, pixel_std), throw)
         return _thrown(_fit(model, k0, tracks.image_size, max_steps, rtol, atol, pixel_std, **robust), throw)
     stream = stream_from_tracks(tracks) if gyro_t is None else gyro_stream(gyro_t, gyro, tracks.ts)
     n_bias = stream.n_axes if estimate_gyro_bias else 0

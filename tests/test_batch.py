@@ -195,3 +195,24 @@ def test_model_predicts_truth(paper_truth):
     pts = np.asarray(PAPER_POINTS)
     x = model.pack(PAPER_K, pts[:, :2] / pts[:, 2:])
     np.testing.assert_allclose(np.asarray(model.predict(x)), np.asarray(paper_truth.pixels), atol=1e-7)
+
+
+def test_optimistix_reference_agrees(paper_truth):
+    """The structured LM and the optimistix reference (``solver="optimistix"``) find
+    the same minimum and covariance on a noisy paper-scene fit."""
+    from camobs_jax._errors import CamobsInputError
+
+    tracks = cj.measure(paper_truth, jax.random.PRNGKey(9), pixel_noise=cj.GaussianNoise(0.5))
+    res = calibrate_batch(tracks)
+    ref = calibrate_batch(tracks, solver="optimistix")
+    assert bool(res.successful) and bool(ref.successful)
+    print("structured - optimistix", np.asarray(res.intrinsics) - np.asarray(ref.intrinsics),
+          "steps", int(res.num_steps), int(ref.num_steps))
+    np.testing.assert_allclose(np.asarray(res.intrinsics), np.asarray(ref.intrinsics), rtol=1e-6)
+    np.testing.assert_allclose(np.asarray(res.std), np.asarray(ref.std), rtol=1e-6)
+    np.testing.assert_allclose(float(res.noise_std), float(ref.noise_std), rtol=1e-6)
+    for kw in (dict(loss="huber"), dict(gyro_std=0.002)):
+        with pytest.raises(CamobsInputError, match='solver="optimistix"'):
+            calibrate_batch(tracks, solver="optimistix", **kw)
+    with pytest.raises(CamobsInputError, match="solver must be one of structured, optimistix"):
+        calibrate_batch(tracks, solver="scipy")
