@@ -449,12 +449,13 @@ def _slope(r, loss: str, c: float):
 
 
 def masked_median(v: Float[ArrayLike, "T N"], mask: Bool[ArrayLike, "T N"], axis: int | None = None):
-    """The lower median of ``v`` over the ``mask`` entries (over all, or along
-    ``axis``; NaN where there are none): the smallest entry with at least half of them
+    """The lower median of ``v`` over the finite ``mask`` entries (over all, or along
+    ``axis``; NaN where there are none; NaN and ±inf entries are ignored): the smallest entry with at least half of them
     at or below it, by bisection on the count (40 halvings, to 1e-12 of the range,
     then the largest entry below the bound).
     Under vmap on the CPU this is several times faster than a sort (``nanmedian``)."""
     v = jnp.asarray(v)
+    mask = jnp.asarray(mask) & jnp.isfinite(v)
     big = jnp.finfo(v.dtype).max
     lo = jnp.min(jnp.where(mask, v, big), axis=axis)
     hi = jnp.max(jnp.where(mask, v, -big), axis=axis)
@@ -538,9 +539,10 @@ def _irls(x, fit, resid, refit, mask, loss: str, c: float, rounds: int, reject: 
 
     (x, rejected, steps, conv), _ = jax.lax.scan(body, (x, none, steps, conv), jnp.arange(rounds))
     rob = _robust_state(resid(x), mask, rejected, loss, c, reject, pixel_std, n_fixed)
-    # Report the rejected set the last fit used (the test at x may differ only if
-    # the rounds had not settled).
+    # Report the rejected set the last fit used; the test at x differs only if the
+    # rounds had not settled: then the fit is not converged (LM_UNSETTLED).
     w = jnp.where(rejected[None, :], 0.0, jnp.where(mask, robust_weights(rob.norm, loss, c), 0.0))
+    conv = jnp.where((conv == LM_CONVERGED) & jnp.any(rob.rejected != rejected), LM_UNSETTLED, conv)
     return x, rob._replace(weights=w, rejected=rejected), steps, conv
 
 
@@ -751,6 +753,9 @@ class _FrameLMState(eqx.Module):
 
 # How a Levenberg-Marquardt run ended (an int code, carried through scans/vmaps):
 LM_CONVERGED, LM_MAX_STEPS, LM_DIVERGED = 0, 1, 2
+# The IRLS rounds did not settle: the outlier test at the final fit rejects other
+# tracks than the set that fit used (RESULTS.not_converged).
+LM_UNSETTLED = 3
 
 
 def _lm_code(converged, failed):
@@ -762,10 +767,12 @@ def _lm_code(converged, failed):
 def _lm_result(code) -> RESULTS:
     """The solver part of the result: successful only for a converged run;
     ``nonlinear_divergence`` when λ overflowed or a step was not finite,
-    ``nonlinear_max_steps_reached`` when it ran out of steps."""
+    ``nonlinear_max_steps_reached`` when it ran out of steps, ``not_converged`` when
+    the IRLS rounds did not settle (``LM_UNSETTLED``)."""
     return RESULTS.where(code == LM_CONVERGED, RESULTS.successful,
                          RESULTS.where(code == LM_DIVERGED, RESULTS.nonlinear_divergence,
-                                       RESULTS.nonlinear_max_steps_reached))
+                                       RESULTS.where(code == LM_UNSETTLED, RESULTS.not_converged,
+                                                     RESULTS.nonlinear_max_steps_reached)))
 
 
 def _frame_lm(model: ReprojectionModel, x, wt, max_steps: int, rtol, atol: float, lam0: float = 1e-5):
@@ -1101,7 +1108,9 @@ def _fit_general(model, k0, image_size, max_steps: int, pixel_std, gyro_std, noi
         p = model.n_params
         carry = (x, u, sigma2, sg2, steps, conv, jnp.zeros((p, p), x.dtype), (sigma2, sg2))
         carry, _ = jax.lax.scan(outer, carry, None, length=n_outer)
+        irls_code = conv
         x, u, _, _, steps, conv, cov, (sigma2, sg2) = carry
+        conv = jnp.where((irls_code == LM_UNSETTLED) & (conv == LM_CONVERGED), LM_UNSETTLED, conv)
         r = model.residuals(x, u)
         if robust:   # the weights at the final θ, u (the rejected set held)
             held = rob.rejected

@@ -220,3 +220,29 @@ def test_gyro_noise_path_robust(with_outliers, extra):
     bad = [4 + 2 * n + i for n in OUTLIERS for i in range(2)]
     assert np.all(np.isnan(cov[bad])) and np.all(np.isnan(cov[:, bad]))
     assert np.all(np.isfinite(np.delete(np.delete(cov, bad, 0), bad, 1)))
+
+
+def test_irls_unsettled_is_not_converged_and_median_ignores_non_finite():
+    """The IRLS reports ``not_converged`` when the outlier test at its final fit
+    rejects other tracks than that fit used; ``masked_median`` skips NaN and inf."""
+    from camobs_jax._batch import LM_CONVERGED, LM_UNSETTLED, _irls, masked_median
+
+    v = jnp.array([[1.0, jnp.nan], [3.0, jnp.inf], [2.0, -jnp.inf]])
+    assert float(masked_median(v, jnp.ones((3, 2), bool))) == 2.0
+    np.testing.assert_array_equal(np.asarray(masked_median(v, jnp.ones((3, 2), bool), axis=0)), [2.0, np.nan])
+    base = jnp.asarray(np.random.default_rng(0).normal(0.0, 1.0, (20, 5, 2)))
+    mask = jnp.ones((20, 5), bool)
+
+    def fit(x, w, final):   # each fit moves x by 1; no solver of its own to fail
+        return x + 1.0, jnp.asarray(1), jnp.asarray(LM_CONVERGED, jnp.int32)
+
+    def run(flip):   # track 0 drifts at odd x only (flip), or always
+        def resid(x):
+            bad = ((jnp.round(x[0]) % 2) == 1) if flip else True
+            return base.at[:, 0].add(jnp.where(bad, 50.0, 0.0))
+        return _irls(jnp.zeros(1), fit, resid, lambda x, rej: x, mask, "huber", 1.94, 1, 3.0, 1.0, 2)
+
+    _, rob, _, code = run(flip=True)
+    assert int(code) == LM_UNSETTLED and bool(rob.rejected[0])
+    _, rob, _, code = run(flip=False)
+    assert int(code) == LM_CONVERGED and np.asarray(rob.rejected).tolist() == [True] + [False] * 4
