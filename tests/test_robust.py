@@ -49,7 +49,7 @@ def with_outliers(truth):
     return noisy(truth, 11)
 
 
-@pytest.mark.parametrize("loss", ["huber", "cauchy"])
+@pytest.mark.parametrize("loss", ["huber", pytest.param("cauchy", marks=pytest.mark.slow)])   # cauchy: same code path
 def test_outlier_tracks_rejected_and_estimate_unbiased(with_outliers, loss):
     plain = calibrate_batch(with_outliers)
     rob = calibrate_batch(with_outliers, loss=loss)
@@ -118,6 +118,7 @@ def test_vmap_over_trials_with_robust_loss(truth):
         assert np.nonzero(np.asarray(one.rejected_tracks))[0].tolist() == list(OUTLIERS)
 
 
+@pytest.mark.slow   # the general path with a robust loss is also test_gyro_noise_path_robust[noise]
 def test_general_path_robust(with_outliers):
     """The gyro-stream model (here: the frame-rate gyro given as a raw stream, on the
     first 2 s to keep its dense LM quick) takes the robust loss too: it rejects the
@@ -203,7 +204,8 @@ def test_structured_normal_equations_match_jacfwd(with_outliers, n_bias):
     np.testing.assert_allclose(np.asarray(e).reshape(-1), r, atol=1e-12)
 
 
-@pytest.mark.parametrize("extra", [dict(), dict(estimate_time_offset=True)], ids=["noise", "noise+offset"])
+@pytest.mark.parametrize("extra", [dict(), pytest.param(dict(estimate_time_offset=True), marks=pytest.mark.slow)],
+                         ids=["noise", "noise+offset"])
 def test_gyro_noise_path_robust(with_outliers, extra):
     """With gyro noise modelled (the Schur-complement LM), the rejected tracks'
     bearings have no information (zero rows in S): the fit still converges, its std

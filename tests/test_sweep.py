@@ -447,6 +447,8 @@ def _perturb(meta, axis, value):
         new = np.minimum(new, meta["hi"] * 0.999)
     if meta.get("lo") is not None and not np.all(a > 0):
         new = a + 0.01
+    if np.array_equal(new, a):   # at the upper bound already (e.g. a probability of 0.999): go down
+        new = a * 0.95
     return new.tolist() if new.ndim else float(new)
 
 
