@@ -18,6 +18,21 @@ from .._options import Options, option, table
 INTERPOLATIONS = ("linear", "cubic", "quadratic")
 
 
+# A gated track that fails this many tested frames in a row is dropped (a sixth of a second at 30 fps).
+DEFAULT_DROP_AFTER = 5
+
+
+def count_gate_failures(tested: Bool[Array, " N"], passed: Bool[Array, " N"], fails: Float[Array, " N"],
+                        dropped: Bool[Array, " N"], drop_after: int) -> tuple[Float[Array, " N"], Bool[Array, " N"]]:
+    """Every gate's bookkeeping: consecutive failures (an untested frame, e.g. a missing
+    track, neither counts nor resets) and tracks dropped for good after ``drop_after``
+    of them (0: never)."""
+    fails = jnp.where(tested, jnp.where(passed, 0.0, fails + 1.0), fails)
+    if drop_after > 0:
+        dropped = dropped | (fails >= drop_after)
+    return fails, dropped
+
+
 class AbstractEstimator(eqx.Module):
     """An online estimator of the intrinsics driven by pixels and gyro.
 

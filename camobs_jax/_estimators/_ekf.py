@@ -77,16 +77,20 @@ from .. import _paper
 from .._camera import theta_from_intrinsics
 from .._errors import CamobsInputError
 from .._options import option, table
-from ._base import INTERPOLATIONS, AbstractEstimator, EstimatorOptions
+from ._base import (
+    DEFAULT_DROP_AFTER,
+    INTERPOLATIONS,
+    AbstractEstimator,
+    EstimatorOptions,
+    count_gate_failures,
+)
 
 DEFAULT_PIXEL_STD = float(np.sqrt(_paper.EXP1_VARIANCE))   # 0.316 px, experiment 1's noise
 DEFAULT_INTRINSICS_PRIOR_STD = (200.0, 200.0, 50.0, 50.0)
 DEFAULT_BIAS_PRIOR_STD = (0.01, 0.01, 0.01)
 DEFAULT_SAMPLE_PERIOD = 1.0 / 30.0
-# The innovation gate: χ²(2) probability of a consistent track passing, and how many
-# failed frames in a row drop a track (a sixth of a second at 30 fps).
+# The innovation gate: χ²(2) probability of a consistent track passing (drop_after: _base).
 DEFAULT_GATE_PROBABILITY = 0.999
-DEFAULT_DROP_AFTER = 5
 
 
 def _f64(x):
@@ -369,11 +373,7 @@ class PixelEKF(AbstractEstimator):
         z = jnp.where(mask[:, None], pixels, pix_hat).reshape(-1)   # NaN-safe where missing
         _, tested, passed = self.gate(state, pixels, mask)
         rows = jnp.repeat(tested & passed, 2)
-        # consecutive failures; an untested frame (missing) neither counts nor resets
-        fails = jnp.where(tested, jnp.where(passed, 0.0, state.fails + 1.0), state.fails)
-        dropped = state.dropped > 0.5
-        if self.drop_after > 0:
-            dropped = dropped | (fails >= self.drop_after)
+        fails, dropped = count_gate_failures(tested, passed, state.fails, state.dropped > 0.5, self.drop_after)
         r = self.pixel_std**2
 
         def one_row(j, carry):

@@ -17,10 +17,7 @@ from .._camera import theta_from_intrinsics
 from .._errors import CamobsInputError
 from .._options import Options, Variants, fail, option, table, variants
 from .._regressor import output_from_pixels, regressor
-from ._base import AbstractEstimator, EstimatorOptions, Intrinsics
-
-# Failed gate tests in a row that drop a track (as the EKF's; a sixth of a second at 30 fps).
-DEFAULT_DROP_AFTER = 5
+from ._base import DEFAULT_DROP_AFTER, AbstractEstimator, EstimatorOptions, Intrinsics, count_gate_failures
 
 
 def _row_mask(mask: Bool[ArrayLike, " N"]) -> Float[Array, " 2*N-2"]:
@@ -225,10 +222,7 @@ class GatedFang2011Observer(AbstractEstimator):
         tested = mask & ~dropped
         err = track_output_error(state.x[: 2 * n - 2], pixels, tested)
         passed = err <= self.gate_px                      # NaN (untested) fails
-        # consecutive failures; an untested frame (missing) neither counts nor resets
-        fails = jnp.where(tested, jnp.where(passed, 0.0, state.fails + 1.0), state.fails)
-        if self.drop_after > 0:
-            dropped = dropped | (fails >= self.drop_after)
+        fails, dropped = count_gate_failures(tested, passed, state.fails, dropped, self.drop_after)
         ok = jnp.where(tested, passed, True) & ~dropped
         dt = state.ok.dtype
         return GatedState(state.x, ok.astype(dt), fails, dropped.astype(dt))
