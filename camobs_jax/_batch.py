@@ -838,14 +838,24 @@ def _fit(model: ReprojectionModel, k0, image_size, max_steps: int, rtol: float, 
         _, blocks, gl, _ = kernel(xx, unit)
         return blocks[:, 4:6, 4:6], gl[:, 4:6]
 
-    def normal_matrix(w):
-        return _place_blocks(kernel(x, w.T)[1], None, n, nb)
-
     x, rob, steps, conv = _irls(
         x0, lambda xx, wt, final: _frame_lm(model, xx, wt, max_steps, jnp.where(final, rtol, ROUND_RTOL), atol),
         lambda xx: kernel(xx, unit)[3], lambda xx, rej: _refit_bearings(xx, rej, bearing_parts, n),
         model.mask, loss, c, rounds, reject, pixel_std, 4 + nb)
-    e = kernel(x, unit)[3]
+    return _frame_result(model, x, k_start, rob, loss, c, pixel_std, steps, _lm_result(conv))
+
+
+def _frame_result(model: ReprojectionModel, x, k_start, rob, loss: str, c: float, pixel_std, steps, code):
+    """The frame-rate fit's :class:`BatchResult` at ``x`` (either solver): σ̂ and the
+    covariance (Gauss-Newton for the linear loss, the sandwich over the inliers for a
+    robust one), ``code`` the solver's result before :func:`judge`."""
+    n, nb = model.n_points, model.n_bias
+    kernel = _frame_kernel(model)
+
+    def normal_matrix(w):
+        return _place_blocks(kernel(x, w.T)[1], None, n, nb)
+
+    e = kernel(x, model.mask.T.astype(x.dtype))[3]
     inlier = model.mask & ~rob.rejected[None, :]
     m = 2 * jnp.sum(inlier)
     ssr = jnp.sum(jnp.where(inlier[..., None], e, 0.0) ** 2)
@@ -860,12 +870,11 @@ def _fit(model: ReprojectionModel, k0, image_size, max_steps: int, rtol: float, 
     k, bearings, bias = model.unpack(x)
     zero = jnp.zeros((), x.dtype)
     std = jnp.sqrt(jnp.diag(cov)[:4])
-    result = judge(_lm_result(conv), k, std)
     return BatchResult(
         intrinsics=k, covariance=cov[:4, :4], std=std, bearings=bearings,
         gyro_bias=bias, full_covariance=cov, residuals=e,
         residual_rms=jnp.sqrt(ssr / jnp.maximum(m, 1)), noise_std=jnp.sqrt(sigma2),
-        num_steps=steps, result=result, initial_intrinsics=k_start,
+        num_steps=steps, result=judge(code, k, std), initial_intrinsics=k_start,
         gyro_bias_std=_bias_std(cov, 4 + 2 * n, nb), time_offset=zero,
         time_offset_std=zero, gyro_std=zero, gyro_rates=model.omega - bias[None, :],
         weights=rob.weights, rejected_tracks=rob.rejected, track_residual=rob.track_stat,
@@ -894,28 +903,10 @@ def _fit_optimistix(model: ReprojectionModel, k0, image_size, max_steps: int, rt
     sol = optx.least_squares(_residual_fn, solver, jnp.zeros_like(x0), args=(model, x0, scale),
                              max_steps=max_steps, throw=False)
     x = x0 + scale * sol.value
-    n, nb = model.n_points, model.n_bias
-    unit = model.mask.T.astype(x.dtype)
-    kernel = _frame_kernel(model)
-    _, blocks, _, e = kernel(x, unit)
-    m = 2 * jnp.sum(model.mask)
-    ssr = jnp.sum(e**2)
-    dof = jnp.maximum(m - model.n_params, 1)
-    sigma2 = ssr / dof if pixel_std is None else jnp.asarray(pixel_std, float) ** 2
-    cov = sigma2 * _info_inverse(_place_blocks(blocks, None, n, nb))
-    rob = _robust_state(e, model.mask, jnp.zeros(n, bool), "linear", 1.0, REJECT_MEDIAN, pixel_std, 4 + nb)
-    k, bearings, bias = model.unpack(x)
-    zero = jnp.zeros((), x.dtype)
-    std = jnp.sqrt(jnp.diag(cov)[:4])
-    return BatchResult(
-        intrinsics=k, covariance=cov[:4, :4], std=std, bearings=bearings,
-        gyro_bias=bias, full_covariance=cov, residuals=e,
-        residual_rms=jnp.sqrt(ssr / jnp.maximum(m, 1)), noise_std=jnp.sqrt(sigma2),
-        num_steps=sol.stats["num_steps"], result=judge(sol.result, k, std), initial_intrinsics=k_start,
-        gyro_bias_std=_bias_std(cov, 4 + 2 * n, nb), time_offset=zero,
-        time_offset_std=zero, gyro_std=zero, gyro_rates=model.omega - bias[None, :],
-        weights=rob.weights, rejected_tracks=rob.rejected, track_residual=rob.track_stat,
-    )
+    e = _frame_kernel(model)(x, model.mask.T.astype(x.dtype))[3]
+    rob = _robust_state(e, model.mask, jnp.zeros(model.n_points, bool), "linear", 1.0, REJECT_MEDIAN, pixel_std,
+                        4 + model.n_bias)
+    return _frame_result(model, x, k_start, rob, "linear", 1.0, pixel_std, sol.stats["num_steps"], sol.result)
 
 
 # ---------------------------------------------------------------------------------
