@@ -21,8 +21,9 @@ substeps per frame). Conditions (``CONDITIONS``), all on section 4's camera and 
 - ``exp3``: experiment 3: noise-free, fx, fy, u0, v0 each grow by 6 px/s from 6 s to 10 s (eq 29), run to
   14 s; errors are against the intrinsics *at each frame*; the EKF gets σ_p = 0.316 px and no random
   walk (its constant-intrinsics model, the default);
-- ``gyro``: ``white`` plus white gyro noise of 0.003 rad/s per sample on ωx, ωy; the EKF and batch ML
-  are told σ_g = 0.003.
+- ``gyro``: ``white`` plus white gyro noise of 0.002 rad/s per sample on ωx, ωy (``--gyro-std``;
+  the published paper-scene cell of 2026-12-16 used 0.003); the EKF and batch ML are told σ_g.
+  ``--no-batch`` leaves batch ML out (with gyro noise it takes most of the time).
 
 Scene sets: ``paper`` (the four points of section 4, fixed; only the noise changes) and ``random`` (a new
 random 4-point scene per run, ``cj.random_scene`` on the condition's scenario, the same scene keys in
@@ -91,7 +92,7 @@ from camobs_jax._run import build_estimator, build_measurements, build_scenario
 HERE = os.path.dirname(os.path.abspath(__file__))
 OUT_DIR = os.path.join(HERE, "..", "paper_figs")
 SIGMA = 0.316
-GYRO_SIGMA = 0.003
+GYRO_SIGMA = 0.002   # rad/s per sample: issue 8's gyro condition (``--gyro-std`` changes it)
 EXP1_SIGMA = math.sqrt(_paper.EXP1_VARIANCE)
 ONLINE = ("diagonal", "recommended", "filtered-ls", "ekf")
 ESTIMATORS = ONLINE + ("batch",)
@@ -111,7 +112,8 @@ YMAX = 1e4  # the figures clip RMSE above this (px); the JSON has every value
 def _doc(cond: str) -> dict:
     if cond in ("white", "gyro"):
         doc = experiment_doc(1)
-        doc["noise"] = {"kind": "gaussian", "std": SIGMA, **({"gyro_std": GYRO_SIGMA} if cond == "gyro" else {})}
+        doc["noise"] = {"kind": "gaussian", "std": SIGMA,
+                        **({"gyro_std": CONDITIONS["gyro"][1]} if cond == "gyro" else {})}
         return doc
     return experiment_doc({"exp1": 1, "exp2": 2, "exp3": 3}[cond])
 
@@ -123,8 +125,14 @@ CONDITIONS = {
              "experiment 1: variance 0.1 px² on half the coordinates + 5 Hz low-pass, 10 s"),
     "exp2": (SIGMA, 0.0, None, "experiment 2: noise-free but one frame of 3 px noise at 6 s, 10 s"),
     "exp3": (SIGMA, 0.0, None, "experiment 3: noise-free, intrinsics ramp +6 px/s from 6 s to 10 s, 14 s"),
-    "gyro": (SIGMA, GYRO_SIGMA, (SIGMA, GYRO_SIGMA, False), "white σ = 0.316 px + gyro noise 0.003 rad/s per sample"),
+    "gyro": (SIGMA, GYRO_SIGMA, (SIGMA, GYRO_SIGMA, False), f"white σ = 0.316 px + gyro noise {GYRO_SIGMA:g} rad/s per sample"),
 }
+
+
+def set_gyro_sigma(value: float) -> None:
+    """The gyro condition at another per-sample gyro noise std (rad/s)."""
+    v = float(value)
+    CONDITIONS["gyro"] = (SIGMA, v, (SIGMA, v, False), f"white σ = 0.316 px + gyro noise {v:g} rad/s per sample")
 
 
 def config(cond: str, est: str):
@@ -330,7 +338,7 @@ def time_estimators(n_big: int = 1024, repeats: int = 3) -> dict:
                        f"taskset -c 1 (one core), jax {jax.__version__} {jax.default_backend()}"}
 
 
-def run(n: int, conditions, scene_sets, seed: int, cache) -> dict:
+def run(n: int, conditions, scene_sets, seed: int, cache, with_batch: bool = True) -> dict:
     results = {"config": {
         "runs_per_cell": n, "conditions": {c: CONDITIONS[c][3] for c in conditions}, "scene_sets": list(scene_sets),
         "seed": seed, "guess": list(_paper.GUESS), "paper_points": [list(p) for p in _paper.POINTS],
@@ -349,7 +357,7 @@ def run(n: int, conditions, scene_sets, seed: int, cache) -> dict:
             t0 = time.perf_counter()
             pts, rejected = scene_points(cond, kind, k_scene, n)
             keys = jax.random.split(jax.random.fold_in(k_noise, c_idx), n)
-            tag = f"{kind}_{cond}_n{n}_seed{seed}"
+            tag = f"{kind}_{cond}_n{n}_seed{seed}" + (f"_g{CONDITIONS[cond][1]:g}" if cond == "gyro" else "")
             cells = {}
             timing = {}
             for est in ONLINE:
@@ -359,9 +367,10 @@ def run(n: int, conditions, scene_sets, seed: int, cache) -> dict:
                 timing[est] = None if hit else time.perf_counter() - t1
             t1 = time.perf_counter()
             g = CONDITIONS[cond][1]
-            cells["batch"], hit = _cached(cache and cache / f"{tag}_batch.npz", lambda: jax.tree_util.tree_map(
-                np.asarray, batch_runs(config(cond, "batch"), pts, keys, g if g > 0 else None)))
-            timing["batch"] = None if hit else time.perf_counter() - t1
+            if with_batch:
+                cells["batch"], hit = _cached(cache and cache / f"{tag}_batch.npz", lambda: jax.tree_util.tree_map(
+                    np.asarray, batch_runs(config(cond, "batch"), pts, keys, g if g > 0 else None)))
+                timing["batch"] = None if hit else time.perf_counter() - t1
             ts = cells["ekf"]["ts"][0]
             bt = ts[::3] if len(ts[::3]) and ts[::3][-1] == ts[-1] else np.append(ts[::3], ts[-1])
             t1 = time.perf_counter()
@@ -374,7 +383,8 @@ def run(n: int, conditions, scene_sets, seed: int, cache) -> dict:
                    "timing_s": timing}
             for est in ONLINE:
                 rec["estimators"][est] = summarise_online(cells[est], ts, full, bt)
-            rec["estimators"]["batch"] = summarise_batch(cells["batch"], None if full is None else full[-1])
+            if with_batch:
+                rec["estimators"]["batch"] = summarise_batch(cells["batch"], None if full is None else full[-1])
             if full is not None:
                 rec["crlb_at"] = {f"{t:g}": full[int(np.argmin(np.abs(bt - t)))].tolist() for t in REPORT_TIMES}
                 rec["crlb_differences_at"] = {f"{t:g}": bounds["differences"][int(np.argmin(np.abs(bt - t)))].tolist()
@@ -413,6 +423,8 @@ def table_rows(results):
         cr = rec.get("crlb_at", {}).get("10")
         cd = rec.get("crlb_differences_at", {}).get("10")
         for est in ESTIMATORS:
+            if est not in rec["estimators"]:   # --no-batch
+                continue
             s = rec["estimators"][est]
             if est == "batch":
                 r, ratio, so = s["rmse_at_end"], s["ratio_to_crlb_at_end"], s["std_over_rmse_at_end"]
@@ -444,6 +456,8 @@ def write_csv(results, path, curves_path):
         for key, rec in results["cells"].items():
             kind, cond = key.split("/")
             for est in ESTIMATORS:
+                if est not in rec["estimators"]:
+                    continue
                 s = rec["estimators"][est]
                 for i, name in enumerate(cj.INTRINSIC_NAMES):
                     if est == "batch":
@@ -494,8 +508,9 @@ def plot(results, cond, path):
             for est in ONLINE:
                 r = np.asarray(rec["estimators"][est]["rmse_t"])[:, col]
                 ax.plot(t[1:], r[1:], color=COLORS[est], lw=1.4, label=LABELS[est])
-            b = rec["estimators"]["batch"]["rmse_at_end"][col]
-            ax.plot([t[-1]], [b], "o", color=COLORS["batch"], ms=7, label=LABELS["batch"], zorder=5)
+            if "batch" in rec["estimators"]:
+                b = rec["estimators"]["batch"]["rmse_at_end"][col]
+                ax.plot([t[-1]], [b], "o", color=COLORS["batch"], ms=7, label=LABELS["batch"], zorder=5)
             if cur["crlb"] is not None:
                 bt = np.asarray(cur["bound_t"])
                 full, diff = np.asarray(cur["crlb"])[:, col], np.asarray(cur["crlb_differences"])[:, col]
@@ -544,11 +559,15 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", default=None, help="output path without extension")
     ap.add_argument("--no-timing", action="store_true", help="skip the µs-per-frame timing")
+    ap.add_argument("--no-batch", action="store_true", help="skip batch ML (with gyro noise it is the slow part)")
+    ap.add_argument("--gyro-std", type=float, default=GYRO_SIGMA,
+                    help=f"gyro noise of the gyro condition, rad/s per sample (default {GYRO_SIGMA:g})")
     ap.add_argument("--repeats", type=int, default=3, help="timed repeats after the warm call (best is kept)")
     ap.add_argument("--from-json", metavar="JSON", help="re-tabulate and re-plot a saved run")
     ap.add_argument("--cache", default=os.path.join(HERE, "..", "runs", "compare_estimators"),
                     help="directory of finished cells ('' = none; clear it after changing the code)")
     args = ap.parse_args(argv)
+    set_gyro_sigma(args.gyro_std)
     n = 16 if args.quick else args.trials
     enable_compilation_cache()  # the toolkit's persistent compilation cache: a rerun skips the compiles
     out = args.out or os.path.join(OUT_DIR, "quick" if args.quick else "", "compare_estimators")
@@ -562,7 +581,7 @@ def main(argv=None) -> int:
         # a rerun of an interrupted run recomputes only what it had not finished).
         first = [c for c in args.conditions if c in ("white", "gyro")]
         rest = [c for c in args.conditions if c not in first]
-        results = run(n, first, args.scenes, args.seed, cache) if first else None
+        results = run(n, first, args.scenes, args.seed, cache, not args.no_batch) if first else None
         if not args.no_timing:
             big = 64 if args.quick else 1024
             tpath = cache and cache / f"timing_b{big}_r{args.repeats}.json"
@@ -574,7 +593,7 @@ def main(argv=None) -> int:
                     tpath.parent.mkdir(parents=True, exist_ok=True)
                     tpath.write_text(json.dumps(timing))
         if rest:
-            more = run(n, rest, args.scenes, args.seed, cache)
+            more = run(n, rest, args.scenes, args.seed, cache, not args.no_batch)
             if results is None:
                 results = more
             else:

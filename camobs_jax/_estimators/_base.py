@@ -144,16 +144,15 @@ class EstimatorOptions(Options):
                                 doc="samples between frames: linear (causal), quadratic (causal, curvature-corrected) or cubic (Catmull-Rom)")
     driver: str = option("scan", choices=("scan", "diffrax"), traced=False,
                          doc="scan: lax.scan RK4 (fast); diffrax: diffeqsolve, the reference (same steps)")
-    start_offset: float = option(0.0, traced=False, unit="px",
+    start_offset: float = option(0.0, unit="px",
                                  doc="start from the first frame's pixels moved by ±this (signs alternate by "
                                      "point and axis): a real initial output error")
 
     def initial_pixels(self, rec) -> Float[Array, "N 2"]:
         """The pixels the estimator starts from: the first frame's, moved by
-        ``start_offset`` with sign (-1)^(i + a) for point i, axis a."""
+        ``start_offset`` with sign (-1)^(i + a) for point i, axis a (traced: runs that
+        differ only in it share one compiled program; 0 leaves the pixels exact)."""
         p0 = rec.pixels[0]
-        if self.start_offset == 0:
-            return p0
         n = p0.shape[0]
         sign = jnp.where((jnp.arange(n)[:, None] + jnp.arange(2)[None, :]) % 2 == 0, 1.0, -1.0)
         return p0 + self.start_offset * sign
