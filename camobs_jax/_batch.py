@@ -425,6 +425,10 @@ DEFAULT_ROBUST_ROUNDS = 4
 # Relative tolerance of the fits whose result only seeds the next IRLS round (the
 # weights move more than this between rounds); the last round uses ``rtol``.
 ROUND_RTOL = 1e-6
+# Levenberg-Marquardt steps of an intermediate IRLS round: its weights are replaced
+# after it, so converging it is wasted work (under vmap every trial waits for the
+# slowest); the plain start and the last round run to convergence.
+ROUND_STEPS = 1
 
 
 def robust_weights(r: Float[ArrayLike, "..."], loss: str, c: float) -> Float[Array, "..."]:
@@ -520,21 +524,23 @@ def _irls(x, fit, resid, refit, mask, loss: str, c: float, rounds: int, reject: 
     and outlier test from the residuals, a weighted fit warm-started at the last
     one, and the bearings of rejected tracks refitted alone (so that the test of the
     next round sees them at their own best fit, and a track can come back).
-    ``fit(x, w, final) -> (x, steps, code)`` (an :func:`_lm_code`; ``final`` false: a round whose
-    result only seeds the next, to a looser tolerance), ``resid(x) -> e (T, N, 2)``,
-    ``refit(x, rejected) -> x``. Returns ``(x, robust state at x with the rejected
+    ``fit(x, w, rejected, final, one) -> (x, steps, code)`` (an :func:`_lm_code`; ``final``
+    false: a fit whose result only seeds the next round, to a looser tolerance; ``one``: an
+    intermediate round, ``ROUND_STEPS`` steps at most), ``resid(x) -> e (T, N, 2)``,
+    ``refit(x, rejected) -> x``, or None where ``fit`` refits the rejected tracks'
+    bearings itself (:func:`_frame_lm`). Returns ``(x, robust state at x with the rejected
     set the last fit used, steps, the last fit's code)``."""
     n = mask.shape[1]
     none = jnp.zeros(n, bool)
-    x, steps, conv = fit(x, mask.astype(x.dtype), jnp.asarray(loss == "linear"))
+    x, steps, conv = fit(x, mask.astype(x.dtype), none, jnp.asarray(loss == "linear"), jnp.asarray(False))
     if loss == "linear":
         return x, _robust_state(resid(x), mask, none, loss, c, reject, pixel_std, n_fixed), steps, conv
 
     def body(carry, i):
         x, rejected, steps, _ = carry
         rob = _robust_state(resid(x), mask, rejected, loss, c, reject, pixel_std, n_fixed, statistic=False)
-        x, st, cv = fit(x, rob.weights, i == rounds - 1)
-        x = refit(x, rob.rejected)
+        x, st, cv = fit(x, rob.weights, rob.rejected, i == rounds - 1, i < rounds - 1)
+        x = x if refit is None else refit(x, rob.rejected)
         return (x, rob.rejected, steps + st, cv), None
 
     (x, rejected, steps, conv), _ = jax.lax.scan(body, (x, none, steps, conv), jnp.arange(rounds))
@@ -775,7 +781,8 @@ def _lm_result(code) -> RESULTS:
                                                      RESULTS.nonlinear_max_steps_reached)))
 
 
-def _frame_lm(model: ReprojectionModel, x, wt, max_steps: int, rtol, atol: float, lam0: float = 1e-5):
+def _frame_lm(model: ReprojectionModel, x, wt, max_steps: int | Array, rtol, atol: float, lam0: float = 1e-5,
+              rejected=None):
     """Levenberg-Marquardt on ½ Σ wt·|e|² of the frame-rate model: normal equations
     assembled per track (:func:`_frame_kernel`), damping λ·diag(H), a Jacobi-scaled
     Cholesky solve (P = 4 + 2N unknowns), and one model evaluation per step (residual
@@ -789,21 +796,33 @@ def _frame_lm(model: ReprojectionModel, x, wt, max_steps: int, rtol, atol: float
     decrease without any convergence) does not pass for a minimum. Under vmap the loop
     runs until every member stops; finished members keep their state. λ starts at
     1e-5 (in units of diag H): from the closed-form start the Gauss-Newton step is
-    good, and 1e-3 took 7 steps where this takes 4 on the paper problem."""
+    good, and 1e-3 took 7 steps where this takes 4 on the paper problem.
+
+    ``rejected`` (N,) (IRLS): those tracks (weight 0 in ``wt``) have their bearings
+    fitted alongside, each on its own (unit weights, decoupled from the intrinsics
+    and bias, outside the cost), so that the next outlier test sees them at their
+    own best fit; the step on them does not count towards the predicted decrease."""
     nb, n = model.n_bias, model.n_points
     floor = 0.5 * 1e-18 * jnp.sum(wt)
     kernel = _frame_kernel(model)
-    w_nt = wt.T
+    rejected = jnp.zeros(n, bool) if rejected is None else rejected
+    w_nt = jnp.where(rejected[:, None], model.mask.T.astype(wt.dtype), wt.T)
+    idx = jnp.arange(6 + nb)
+    own = (idx >= 4) & (idx < 6)
+    keep_h = ~rejected[:, None, None] | (own[None, :, None] & own[None, None, :])
+    keep_g = ~rejected[:, None] | own[None, :]
+    live = jnp.concatenate([jnp.ones(4, bool), jnp.repeat(~rejected, 2), jnp.ones(nb, bool)])
 
     def lin(xx):
-        cost, blocks, gl, _ = kernel(xx, w_nt)
-        return cost, *_place_blocks(blocks, gl, n, nb)
+        _, blocks, gl, e = kernel(xx, w_nt)
+        cost = 0.5 * jnp.sum(wt[..., None] * e**2)
+        return cost, *_place_blocks(jnp.where(keep_h, blocks, 0.0), jnp.where(keep_g, gl, 0.0), n, nb)
 
     def step(st: _FrameLMState):
         dg = jnp.diag(st.hess)
         a = _with_unit_diagonal(st.hess) + st.lam * jnp.diag(dg + 1e-30 * jnp.max(dg))
         dx = _jacobi_solve(a, st.grad)
-        predicted = dx @ st.grad
+        predicted = jnp.where(live, dx, 0.0) @ st.grad
         xn = st.x + dx
         cn, hn, gn = lin(xn)
         ok = jnp.isfinite(cn) & (cn <= st.cost)
@@ -829,18 +848,15 @@ def _fit(model: ReprojectionModel, k0, image_size, max_steps: int, rtol: float, 
          loss: str = "linear", c: float = 1.0, rounds: int = DEFAULT_ROBUST_ROUNDS, reject: float = REJECT_MEDIAN):
     k_start = rotation_guess(model, image_size) if k0 is None else k0
     x0 = model.pack(k_start, initial_bearings(k_start, model))
-    n, nb = model.n_points, model.n_bias
+    nb = model.n_bias
 
     kernel = _frame_kernel(model)
     unit = model.mask.T.astype(x0.dtype)
 
-    def bearing_parts(xx):
-        _, blocks, gl, _ = kernel(xx, unit)
-        return blocks[:, 4:6, 4:6], gl[:, 4:6]
-
     x, rob, steps, conv = _irls(
-        x0, lambda xx, wt, final: _frame_lm(model, xx, wt, max_steps, jnp.where(final, rtol, ROUND_RTOL), atol),
-        lambda xx: kernel(xx, unit)[3], lambda xx, rej: _refit_bearings(xx, rej, bearing_parts, n),
+        x0, lambda xx, wt, rej, final, one: _frame_lm(model, xx, wt, jnp.where(one, ROUND_STEPS, max_steps),
+                                                       jnp.where(final, rtol, ROUND_RTOL), atol, rejected=rej),
+        lambda xx: kernel(xx, unit)[3], None,
         model.mask, loss, c, rounds, reject, pixel_std, 4 + nb)
     return _frame_result(model, x, k_start, rob, loss, c, pixel_std, steps, _lm_result(conv))
 
@@ -941,7 +957,7 @@ class _LMState(eqx.Module):
     chol: Array
 
 
-def _lm(model, x, u, w, wg, noisy: bool, max_steps: int, tol=1e-12, lam0: float = 1e-4, obs_w=None):
+def _lm(model, x, u, w, wg, noisy: bool, max_steps: int | Array, tol=1e-12, lam0: float = 1e-4, obs_w=None):
     """Levenberg-Marquardt on -log L (:mod:`camobs_jax._gyro`). Without gyro noise
     over θ alone (u = the readings), damping λ·diag(H). With it over (θ, u): each step
     eliminates u exactly (Schur complement, Woodbury form) and damps the reduced
@@ -1039,9 +1055,10 @@ def _fit_general(model, k0, image_size, max_steps: int, pixel_std, gyro_std, noi
     shape = model.pixels.shape
     robust = loss != "linear"
 
-    def fit(xx, wt, final):
+    def fit(xx, wt, _rejected, final, one):
         # θ with the gyro as exact: the whole fit without gyro noise, the start with it.
-        st = _lm(model, xx, u, 1.0, 1.0, False, max_steps, jnp.where(final, 1e-14, ROUND_RTOL), 1e-3,
+        st = _lm(model, xx, u, 1.0, 1.0, False, jnp.where(one, ROUND_STEPS, max_steps),
+                 jnp.where(final, 1e-14, ROUND_RTOL), 1e-3,
                  obs_w=wt if robust else None)
         return st.x, st.steps, _lm_code(st.converged, st.failed)
 
