@@ -425,10 +425,6 @@ DEFAULT_ROBUST_ROUNDS = 4
 # Relative tolerance of the fits whose result only seeds the next IRLS round (the
 # weights move more than this between rounds); the last round uses ``rtol``.
 ROUND_RTOL = 1e-6
-# Levenberg-Marquardt steps of an intermediate IRLS round: its weights are replaced
-# after it, so converging it is wasted work (under vmap every trial waits for the
-# slowest); the plain start and the last round run to convergence.
-ROUND_STEPS = 1
 
 
 def robust_weights(r: Float[ArrayLike, "..."], loss: str, c: float) -> Float[Array, "..."]:
@@ -524,22 +520,22 @@ def _irls(x, fit, resid, refit, mask, loss: str, c: float, rounds: int, reject: 
     and outlier test from the residuals, a weighted fit warm-started at the last
     one, and the bearings of rejected tracks refitted alone (so that the test of the
     next round sees them at their own best fit, and a track can come back).
-    ``fit(x, w, rejected, final, one) -> (x, steps, code)`` (an :func:`_lm_code`; ``final``
-    false: a fit whose result only seeds the next round, to a looser tolerance; ``one``: an
-    intermediate round, ``ROUND_STEPS`` steps at most), ``resid(x) -> e (T, N, 2)``,
+    ``fit(x, w, rejected, final) -> (x, steps, code)`` (an :func:`_lm_code`; ``final``
+    false: a fit whose result only seeds the next round, to a looser tolerance),
+    ``resid(x) -> e (T, N, 2)``,
     ``refit(x, rejected) -> x``, or None where ``fit`` refits the rejected tracks'
     bearings itself (:func:`_frame_lm`). Returns ``(x, robust state at x with the rejected
     set the last fit used, steps, the last fit's code)``."""
     n = mask.shape[1]
     none = jnp.zeros(n, bool)
-    x, steps, conv = fit(x, mask.astype(x.dtype), none, jnp.asarray(loss == "linear"), jnp.asarray(False))
+    x, steps, conv = fit(x, mask.astype(x.dtype), none, jnp.asarray(loss == "linear"))
     if loss == "linear":
         return x, _robust_state(resid(x), mask, none, loss, c, reject, pixel_std, n_fixed), steps, conv
 
     def body(carry, i):
         x, rejected, steps, _ = carry
         rob = _robust_state(resid(x), mask, rejected, loss, c, reject, pixel_std, n_fixed, statistic=False)
-        x, st, cv = fit(x, rob.weights, rob.rejected, i == rounds - 1, i < rounds - 1)
+        x, st, cv = fit(x, rob.weights, rob.rejected, i == rounds - 1)
         x = x if refit is None else refit(x, rob.rejected)
         return (x, rob.rejected, steps + st, cv), None
 
@@ -781,7 +777,7 @@ def _lm_result(code) -> RESULTS:
                                                      RESULTS.nonlinear_max_steps_reached)))
 
 
-def _frame_lm(model: ReprojectionModel, x, wt, max_steps: int | Array, rtol, atol: float, lam0: float = 1e-5,
+def _frame_lm(model: ReprojectionModel, x, wt, max_steps: int, rtol, atol: float, lam0: float = 1e-5,
               rejected=None):
     """Levenberg-Marquardt on ½ Σ wt·|e|² of the frame-rate model: normal equations
     assembled per track (:func:`_frame_kernel`), damping λ·diag(H), a Jacobi-scaled
@@ -854,8 +850,8 @@ def _fit(model: ReprojectionModel, k0, image_size, max_steps: int, rtol: float, 
     unit = model.mask.T.astype(x0.dtype)
 
     x, rob, steps, conv = _irls(
-        x0, lambda xx, wt, rej, final, one: _frame_lm(model, xx, wt, jnp.where(one, ROUND_STEPS, max_steps),
-                                                       jnp.where(final, rtol, ROUND_RTOL), atol, rejected=rej),
+        x0, lambda xx, wt, rej, final: _frame_lm(model, xx, wt, max_steps, jnp.where(final, rtol, ROUND_RTOL), atol,
+                                                 rejected=rej),
         lambda xx: kernel(xx, unit)[3], None,
         model.mask, loss, c, rounds, reject, pixel_std, 4 + nb)
     return _frame_result(model, x, k_start, rob, loss, c, pixel_std, steps, _lm_result(conv))
@@ -957,7 +953,7 @@ class _LMState(eqx.Module):
     chol: Array
 
 
-def _lm(model, x, u, w, wg, noisy: bool, max_steps: int | Array, tol=1e-12, lam0: float = 1e-4, obs_w=None):
+def _lm(model, x, u, w, wg, noisy: bool, max_steps: int, tol=1e-12, lam0: float = 1e-4, obs_w=None):
     """Levenberg-Marquardt on -log L (:mod:`camobs_jax._gyro`). Without gyro noise
     over θ alone (u = the readings), damping λ·diag(H). With it over (θ, u): each step
     eliminates u exactly (Schur complement, Woodbury form) and damps the reduced
@@ -1055,10 +1051,9 @@ def _fit_general(model, k0, image_size, max_steps: int, pixel_std, gyro_std, noi
     shape = model.pixels.shape
     robust = loss != "linear"
 
-    def fit(xx, wt, _rejected, final, one):
+    def fit(xx, wt, _rejected, final):
         # θ with the gyro as exact: the whole fit without gyro noise, the start with it.
-        st = _lm(model, xx, u, 1.0, 1.0, False, jnp.where(one, ROUND_STEPS, max_steps),
-                 jnp.where(final, 1e-14, ROUND_RTOL), 1e-3,
+        st = _lm(model, xx, u, 1.0, 1.0, False, max_steps, jnp.where(final, 1e-14, ROUND_RTOL), 1e-3,
                  obs_w=wt if robust else None)
         return st.x, st.steps, _lm_code(st.converged, st.failed)
 

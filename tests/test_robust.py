@@ -235,7 +235,7 @@ def test_irls_unsettled_is_not_converged_and_median_ignores_non_finite():
     base = jnp.asarray(np.random.default_rng(0).normal(0.0, 1.0, (20, 5, 2)))
     mask = jnp.ones((20, 5), bool)
 
-    def fit(x, w, rejected, final, one):   # each fit moves x by 1; no solver of its own to fail
+    def fit(x, w, rejected, final):   # each fit moves x by 1; no solver of its own to fail
         return x + 1.0, jnp.asarray(1), jnp.asarray(LM_CONVERGED, jnp.int32)
 
     def run(flip):   # track 0 drifts at odd x only (flip), or always
