@@ -34,3 +34,14 @@ def pytest_unconfigure(config):
 @pytest.fixture(scope="session")
 def rng():
     return np.random.default_rng(20110901)
+
+
+# The longest files first (seconds on the 2-core CPU, 2026-12-18): xdist hands out whole
+# files in collection order, and a long file started last leaves the other worker idle.
+_LONGEST_FIRST = ("test_sweep.py", "test_crlb.py", "test_robust.py", "test_io.py", "test_batch.py",
+                  "test_ekf.py", "test_tracking.py", "test_figures.py")
+
+
+def pytest_collection_modifyitems(config, items):
+    rank = {name: i for i, name in enumerate(_LONGEST_FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))   # stable: the rest keep their order
