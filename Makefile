@@ -20,10 +20,9 @@ $(TEST): $(BASE)
 figures: $(BASE)
 	$(VENV)/bin/camobs-jax figures --out paper_figs
 
-# Two workers on two cores: the suite is mostly XLA compilation, one core per program.
+# One worker per core (at most 4): the suite is mostly XLA compilation, one core per program.
 test: $(TEST)
 	$(PY) -m pytest -q -n auto --maxprocesses 4 --dist loadfile
-
 
 test-all: $(TEST)
 	$(PY) -m pytest -q -m "" -n auto --maxprocesses 4 --dist loadfile

@@ -118,6 +118,11 @@ def _doc(cond: str) -> dict:
     return experiment_doc({"exp1": 1, "exp2": 2, "exp3": 3}[cond])
 
 
+def _gyro_condition(g: float):
+    """The ``gyro`` condition at per-sample gyro noise std ``g`` (rad/s)."""
+    return (SIGMA, g, (SIGMA, g, False), f"white σ = 0.316 px + gyro noise {g:g} rad/s per sample")
+
+
 # condition -> (EKF pixel σ, EKF gyro σ, bound: None or (pixel σ, gyro σ, is_reference_only), description)
 CONDITIONS = {
     "white": (SIGMA, 0.0, (SIGMA, 0.0, False), "white σ = 0.316 px, exact gyro, 10 s"),
@@ -125,14 +130,8 @@ CONDITIONS = {
              "experiment 1: variance 0.1 px² on half the coordinates + 5 Hz low-pass, 10 s"),
     "exp2": (SIGMA, 0.0, None, "experiment 2: noise-free but one frame of 3 px noise at 6 s, 10 s"),
     "exp3": (SIGMA, 0.0, None, "experiment 3: noise-free, intrinsics ramp +6 px/s from 6 s to 10 s, 14 s"),
-    "gyro": (SIGMA, GYRO_SIGMA, (SIGMA, GYRO_SIGMA, False), f"white σ = 0.316 px + gyro noise {GYRO_SIGMA:g} rad/s per sample"),
+    "gyro": _gyro_condition(GYRO_SIGMA),
 }
-
-
-def set_gyro_sigma(value: float) -> None:
-    """The gyro condition at another per-sample gyro noise std (rad/s)."""
-    v = float(value)
-    CONDITIONS["gyro"] = (SIGMA, v, (SIGMA, v, False), f"white σ = 0.316 px + gyro noise {v:g} rad/s per sample")
 
 
 def config(cond: str, est: str):
@@ -338,6 +337,15 @@ def time_estimators(n_big: int = 1024, repeats: int = 3) -> dict:
                        f"taskset -c 1 (one core), jax {jax.__version__} {jax.default_backend()}"}
 
 
+def cell_runs(cond: str, kind: str, n: int, seed: int):
+    """The scenes (n, 4, 3), the number of random scenes rejected, and the noise keys of
+    the (``kind``, ``cond``) cell: the same runs for every estimator and every script."""
+    k_scene, k_noise = jax.random.split(jax.random.fold_in(jax.random.PRNGKey(seed), ("paper", "random").index(kind)))
+    pts, rejected = scene_points(cond, kind, k_scene, n)
+    keys = jax.random.split(jax.random.fold_in(k_noise, tuple(CONDITIONS).index(cond)), n)
+    return pts, rejected, keys
+
+
 def run(n: int, conditions, scene_sets, seed: int, cache, with_batch: bool = True) -> dict:
     results = {"config": {
         "runs_per_cell": n, "conditions": {c: CONDITIONS[c][3] for c in conditions}, "scene_sets": list(scene_sets),
@@ -349,14 +357,10 @@ def run(n: int, conditions, scene_sets, seed: int, cache, with_batch: bool = Tru
                         "reference_only": CONDITIONS[c][2][2]}) for c in conditions},
         "jax": jax.__version__, "platform": platform.platform(), "cpu_count": os.cpu_count(),
     }, "cells": {}, "curves": {}}
-    root = jax.random.PRNGKey(seed)
     for cond in conditions:
-        c_idx = tuple(CONDITIONS).index(cond)
         for kind in scene_sets:
-            k_scene, k_noise = jax.random.split(jax.random.fold_in(root, ("paper", "random").index(kind)))
             t0 = time.perf_counter()
-            pts, rejected = scene_points(cond, kind, k_scene, n)
-            keys = jax.random.split(jax.random.fold_in(k_noise, c_idx), n)
+            pts, rejected, keys = cell_runs(cond, kind, n, seed)
             tag = f"{kind}_{cond}_n{n}_seed{seed}" + (f"_g{CONDITIONS[cond][1]:g}" if cond == "gyro" else "")
             cells = {}
             timing = {}
@@ -567,7 +571,7 @@ def main(argv=None) -> int:
     ap.add_argument("--cache", default=os.path.join(HERE, "..", "runs", "compare_estimators"),
                     help="directory of finished cells ('' = none; clear it after changing the code)")
     args = ap.parse_args(argv)
-    set_gyro_sigma(args.gyro_std)
+    CONDITIONS["gyro"] = _gyro_condition(float(args.gyro_std))
     n = 16 if args.quick else args.trials
     enable_compilation_cache()  # the toolkit's persistent compilation cache: a rerun skips the compiles
     out = args.out or os.path.join(OUT_DIR, "quick" if args.quick else "", "compare_estimators")

@@ -50,21 +50,17 @@ def batch_upto(cfg, points, keys, n_frames: int):
 def cell(kind: str, n: int, seed: int) -> dict:
     """The runs of ``compare_estimators.run``'s (kind, white) cell, and both estimators at TIMES."""
     cond = "white"
-    root = jax.random.PRNGKey(seed)
-    k_scene, k_noise = jax.random.split(jax.random.fold_in(root, ("paper", "random").index(kind)))
-    pts, _ = ce.scene_points(cond, kind, k_scene, n)
-    keys = jax.random.split(jax.random.fold_in(k_noise, tuple(ce.CONDITIONS).index(cond)), n)
+    pts, _, keys = ce.cell_runs(cond, kind, n, seed)
     ekf = jax.tree_util.tree_map(np.asarray, ce.online_runs(ce.config(cond, "ekf"), pts, keys))
     ts = ekf["ts"][0]
     cfg = ce.config(cond, "batch")
-    uniq = pts[:1] if bool(jax.numpy.all(pts == pts[:1])) else pts   # the paper scene: once
-    bound = np.asarray(ce._bound_std(cfg, uniq, ce.SIGMA, 0.0, jax.numpy.asarray(TIMES), "full", False))
+    crlb_at = ce.bound_curves(cond, pts, jax.numpy.asarray(TIMES))[0]   # (times, 4), RMS over the scenes
     out = {"times_s": list(TIMES), "runs": n, "ekf_over_crlb": [], "batch_over_crlb": [], "ekf_over_batch": [],
            "batch_successful": [], "crlb_rms_px": []}
     for j, t in enumerate(TIMES):
         i = int(np.argmin(np.abs(ts - t)))
         k, truth, ok = jax.tree_util.tree_map(np.asarray, batch_upto(cfg, pts, keys, i + 1))
-        crlb = np.sqrt(np.mean(bound[:, j] ** 2, axis=0))   # rms over the scenes (one scene: itself)
+        crlb = crlb_at[j]
         r_ekf = np.sqrt(np.mean((ekf["intrinsics"][:, i] - ekf["truth"][:, i]) ** 2, axis=0))
         r_b = np.sqrt(np.mean((k - truth) ** 2, axis=0))
         out["ekf_over_crlb"].append((r_ekf / crlb).tolist())
