@@ -29,6 +29,16 @@ OUTPUT_SIGMAS = 2.0    # output band: this many noise stds of y ...
 OUTPUT_WINDOW = 15     # frames (0.5 s) of the windowed RMS
 OUTPUT_FLOOR = 0.05    # ... and at least this (px)
 START_OFFSET = 5.0     # px: the initial output error of the output-claim runs
+# The EKF is told experiment 1's noise: σ = √0.1 px on the coordinates that carry it
+# and this on the noise-free ones, its own model error (the gyro interpolation, the
+# 5 Hz filter's lag on a nonlinear motion): with σ = 1e-4 px on every coordinate the
+# EKF's deterministic error was ~2e-3 px, and a floor of 0.001 px made its reported
+# std 3-10x too small over 200 runs (0.01 px: 1.05-3x too large).
+NOISE_FREE_FLOOR = 0.01  # px
+# ... and experiment 3's ramp as a random walk on the intrinsics (the EKF has no
+# ramp model). Over 7-10 s a walk of 1 px/√s left fy 3.0 % off, 3 px/√s 1.26 %, and
+# 10 px/√s 0.79 % but 3.6 % before the ramp: 3, half the ramp's 6 px/s, is not tuned further.
+RAMP_WALK = 3.0          # px/√s
 
 _GUESS = dict(zip(("fx", "fy", "u0", "v0"), _paper.GUESS))
 
@@ -41,7 +51,8 @@ ESTIMATOR_PRESETS = {
     "example": ({"kind": "fang2011", "gains": "example"},
                 "paper's observer, weak example diagonal gains (not the paper's: it gives none)"),
     "filtered-ls": ({"kind": "filtered-ls"}, "filtered least squares (beyond the paper)"),
-    "ekf": ({"kind": "ekf"}, "EKF on the un-differenced eq 11, σ_p = 0.316 px (beyond the paper)"),
+    "ekf": ({"kind": "ekf"}, "EKF on the un-differenced eq 11, σ_p = 0.316 px (exp. 1: its noise pattern; "
+                             "exp. 3: a 3 px/√s walk; beyond the paper)"),
 }
 DEFAULT_ESTIMATORS = ("diagonal", "recommended", "ekf")
 
@@ -74,9 +85,29 @@ def with_estimator(doc: dict, name: str, *, start_offset: float = 0.0) -> RunCon
     if name not in ESTIMATOR_PRESETS:
         raise CamobsInputError(f"unknown estimator {name!r}; choose from {', '.join(ESTIMATOR_PRESETS)}")
     table = dict(ESTIMATOR_PRESETS[name][0], initial=doc.get("observer", {}).get("initial", dict(_GUESS)))
+    if table["kind"] == "ekf":
+        table.update(ekf_model_keys(doc))
     if start_offset:
         table["start_offset"] = start_offset
     return parse_config(dict(doc, observer=table))
+
+
+def ekf_model_keys(doc: dict) -> dict:
+    """What the EKF's ``[observer]`` table is told of ``doc``'s experiment: for experiment
+    1's noise pattern (``kind = "paper"``), σ per track and axis (``NOISE_FREE_FLOOR``
+    where it has none); for a ramp of the intrinsics (experiment 3), a random walk of
+    ``RAMP_WALK``. Otherwise nothing (σ_p = 0.316 px on every coordinate, constant intrinsics)."""
+    from ._measurements import PaperGlobalNoise  # here, so that `camobs-jax --help` stays light
+
+    out = {}
+    noise = doc.get("noise", {})
+    if noise.get("kind") == "paper":
+        on = np.asarray(PaperGlobalNoise.pattern(len(doc["scene"]["points"])))
+        std = np.sqrt(noise.get("variance", _paper.EXP1_VARIANCE))
+        out["pixel_std_per_track"] = np.where(on, std, NOISE_FREE_FLOOR).tolist()
+    if "ramp" in doc.get("camera", {}):
+        out["intrinsics_walk"] = [RAMP_WALK] * 4
+    return out
 
 
 def label(name: str) -> str:

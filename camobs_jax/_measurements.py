@@ -8,7 +8,7 @@ import abc
 import equinox as eqx
 import jax
 import jax.numpy as jnp
-from jaxtyping import Array, ArrayLike, Float
+from jaxtyping import Array, ArrayLike, Bool, Float
 
 from . import _paper
 from ._recording import Recording
@@ -42,10 +42,14 @@ class PaperGlobalNoise(AbstractPixelNoise):
 
     variance: Float[Array, ""] | float = _paper.EXP1_VARIANCE
 
+    @staticmethod
+    def pattern(n: int) -> Bool[Array, "N 2"]:
+        """Which coordinates carry the noise: x of points 1, 3, …, y of points 2, 4, …."""
+        odd = jnp.arange(n) % 2 == 0  # point 1, 3, ... (1-based)
+        return jnp.stack([odd, ~odd], axis=-1)
+
     def sample(self, key, ts, shape):
-        n = shape[1]
-        odd = (jnp.arange(n) % 2 == 0)  # point 1, 3, ... (1-based)
-        sel = jnp.stack([odd, ~odd], axis=-1).astype(float)
+        sel = self.pattern(shape[1]).astype(float)
         return jnp.sqrt(self.variance) * sel[None] * jax.random.normal(key, shape)
 
 

@@ -127,14 +127,44 @@ def _saver(estimator, save_state):
                       estimator.dropped_tracks(y))
 
 
+def _passes(estimator, ts, run):
+    """``run(estimator) -> (saved, result, num_steps)``, once, or for a two-pass
+    estimator (``relinearise_time`` t_r > 0) twice: the second pass linearised about the
+    first's intrinsics at the frame nearest t_r, frame i. Frames before i keep the first
+    pass's values (each estimate then uses only the data up to its own time); the
+    first failure and the steps of both passes are reported. The passes are a
+    ``lax.scan`` of length 2, so the solve is traced and compiled once."""
+    t_r = estimator.relinearise_time()
+    if not t_r:
+        return run(estimator)
+    i = jnp.argmin(jnp.abs(ts - (ts[0] + t_r)))
+
+    def one(carry, _):
+        out = run(estimator.with_reference(*carry))
+        k = split_state(out[0][0][i])[2]
+        return (k, ts[i]), out
+
+    start = (jnp.full(4, jnp.nan, ts.dtype), jnp.asarray(-jnp.inf, ts.dtype))
+    _, (saved, result, num_steps) = jax.lax.scan(one, start, None, length=2)
+    first = jnp.arange(ts.shape[0]) < i
+    saved = jax.tree_util.tree_map(
+        lambda a: jnp.where(first.reshape((-1,) + (1,) * (a.ndim - 2)), a[0], a[1]), saved)
+    r0, r1 = (jax.tree_util.tree_map(lambda a, j=j: a[j], result) for j in (0, 1))
+    enum = r0._enumeration   # diffrax's RESULTS or ours, whichever ``run`` returns
+    return saved, enum.where(r0 == enum.successful, r1, r0), num_steps.sum()
+
+
 @eqx.filter_jit
 def _solve(estimator, meas, intrinsics0, pixels0, solver, substeps, interpolation, adjoint, save_state):
     path = FramePath(meas.ts, meas.pixels, meas.omega, meas.mask, interpolation)
-    y0 = estimator.init(pixels0, meas.mask[0], intrinsics0)
     if estimator.has_update:
-        saved, result, num_steps = _solve_intervals(estimator, meas, path, y0, solver, substeps, adjoint,
-                                                    _saver(estimator, save_state))
+        def run(est):
+            y0 = est.init(pixels0, meas.mask[0], intrinsics0)
+            return _solve_intervals(est, meas, path, y0, solver, substeps, adjoint, _saver(est, save_state))
+
+        saved, result, num_steps = _passes(estimator, meas.ts, run)
         return _solution(estimator, meas, *saved, result, num_steps)
+    y0 = estimator.init(pixels0, meas.mask[0], intrinsics0)
     grid = step_grid(meas.ts, substeps)
     sol = diffrax.diffeqsolve(
         diffrax.ODETerm(_vector_field),
@@ -183,11 +213,14 @@ def _solve_intervals(estimator, meas, path, y0, solver, substeps, adjoint, save)
 
 @eqx.filter_jit
 def _solve_scan(estimator, meas, intrinsics0, pixels0, substeps, interpolation, save_state):
-    y0 = estimator.init(pixels0, meas.mask[0], intrinsics0)
-    saved = scan_states(estimator, meas, y0, substeps=substeps, interpolation=interpolation,
-                        save=_saver(estimator, save_state))
-    num_steps = jnp.asarray((meas.ts.shape[0] - 1) * substeps)
-    return _solution(estimator, meas, *saved, RESULTS.successful, num_steps)
+    def run(est):
+        y0 = est.init(pixels0, meas.mask[0], intrinsics0)
+        saved = scan_states(est, meas, y0, substeps=substeps, interpolation=interpolation,
+                            save=_saver(est, save_state))
+        return saved, RESULTS.successful, jnp.asarray((meas.ts.shape[0] - 1) * substeps)
+
+    saved, result, num_steps = _passes(estimator, meas.ts, run)
+    return _solution(estimator, meas, *saved, result, num_steps)
 
 
 def _solution(estimator, meas, state, std, full, dropped, result, num_steps) -> "ObserverSolution":

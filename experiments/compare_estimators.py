@@ -6,7 +6,8 @@ Estimators (every online one from eq 28's guess (500, 510, 400, 300), the config
 - ``recommended``: the paper's observer, ``gains = "recommended"`` (Λ = 1.5·20·Ĝ⁻¹, K = 20 I);
 - ``filtered-ls``: Kreisselmeier filters + recursive least squares (k = 2 1/s, prior 0.05 s);
 - ``ekf``: the pixel EKF on the un-differenced eq 11 (``kind = "ekf"``; quadratic gyro interpolation,
-  1 RK4 step per frame), given the condition's true pixel σ and gyro σ (below);
+  1 RK4 step per frame, the first second relinearised), given the condition's true pixel σ and gyro σ
+  (below; what it is told of each experiment is ``_claims.ekf_model_keys``, as in the figures);
 - ``batch``: maximum likelihood on the whole record (``calibrate_batch``, ``gyro_std=`` under gyro
   noise, σ estimated from the residuals), read at the last frame only.
 
@@ -15,12 +16,13 @@ substeps per frame). Conditions (``CONDITIONS``), all on section 4's camera and 
 
 - ``white``: white Gaussian σ = 0.316 px on every pixel coordinate, exact gyro, no filter; 10 s;
 - ``exp1``: experiment 1 (``_claims.experiment_doc(1)``): variance 0.1 px² on x of points 1, 3 and y of
-  points 2, 4, then the causal 5 Hz low-pass on pixels and gyro; the EKF gets σ_p = √0.1 px;
+  points 2, 4, then the causal 5 Hz low-pass on pixels and gyro; the EKF gets that pattern:
+  σ_p = √0.1 px on those coordinates and 0.01 px (``_claims.NOISE_FREE_FLOOR``) on the noise-free ones;
 - ``exp2``: experiment 2: noise-free except one frame of 3 px white noise at 6 s; the EKF gets its
   default σ_p = 0.316 px (an EKF cannot take σ = 0 and is not told about the disturbed frame);
 - ``exp3``: experiment 3: noise-free, fx, fy, u0, v0 each grow by 6 px/s from 6 s to 10 s (eq 29), run to
-  14 s; errors are against the intrinsics *at each frame*; the EKF gets σ_p = 0.316 px and no random
-  walk (its constant-intrinsics model, the default);
+  14 s; errors are against the intrinsics *at each frame*; the EKF gets σ_p = 0.316 px and a random
+  walk of 3 px/√s on each intrinsic (``_claims.RAMP_WALK``);
 - ``gyro``: ``white`` plus white gyro noise of 0.002 rad/s per sample on ωx, ωy (``--gyro-std``;
   the published paper-scene cell of 2026-12-16 used 0.003); the EKF and batch ML are told σ_g.
   ``--no-batch`` leaves batch ML out (with gyro noise it takes most of the time).
@@ -83,7 +85,7 @@ import camobs_jax as cj
 from camobs_jax import _paper
 from camobs_jax._batch import calibrate_batch
 from camobs_jax._cache import enable_compilation_cache
-from camobs_jax._claims import experiment_doc
+from camobs_jax._claims import ekf_model_keys, experiment_doc
 from camobs_jax._config import parse_config
 from camobs_jax._crlb import crlb
 from camobs_jax._metrics import settle_time
@@ -142,7 +144,7 @@ def config(cond: str, est: str):
              "filtered-ls": {"kind": "filtered-ls"},
              "batch": {"kind": "filtered-ls"},  # unused: batch reads only the measurements
              "ekf": {"kind": "ekf", "pixel_std": CONDITIONS[cond][0], "gyro_std": CONDITIONS[cond][1],
-                     "interpolation": "quadratic", "substeps": 1}}[est]
+                     "interpolation": "quadratic", "substeps": 1, **ekf_model_keys(doc)}}[est]
     cfg = parse_config(dict(doc, observer=dict(table, initial=init)))
     # Numbers as arrays (as run_config does): one compile per structure.
     return jax.tree_util.tree_map(

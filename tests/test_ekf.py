@@ -62,14 +62,15 @@ def _np_ekf(ts, pixels, omega, mask, k0, opts, substeps=10):
     n = pixels.shape[1]
     bias = opts["estimate_bias"]
     m = 2 * n + (7 if bias else 4)
-    sp2 = opts["pixel_std"] ** 2
+    sp2 = np.broadcast_to(np.asarray(opts["pixel_std"], float) ** 2, (n, 2)).ravel()   # per row
+    off2 = opts.get("start_offset", 0.0) ** 2
     n_axes = omega.shape[1]
     q_w = opts["gyro_std"] ** 2 * opts["sample_period"] * np.array([1, 1, 1 if n_axes == 3 else 0])
     q_rw = np.concatenate([np.asarray(opts["intrinsics_walk"]) ** 2] + ([np.asarray(opts["bias_walk"]) ** 2]
                                                                          if bias else []))
     active = mask[0].copy()
     x = np.concatenate([np.where(mask[0][:, None], pixels[0], k0[2:]).ravel(), k0] + ([np.zeros(3)] if bias else []))
-    var = np.concatenate([np.full(2 * n, sp2), np.asarray(opts["intrinsics_prior_std"]) ** 2]
+    var = np.concatenate([sp2 + off2, np.asarray(opts["intrinsics_prior_std"]) ** 2]
                          + ([np.asarray(opts["bias_prior_std"]) ** 2] if bias else []))
     cov = np.diag(var)
 
@@ -82,6 +83,8 @@ def _np_ekf(ts, pixels, omega, mask, k0, opts, substeps=10):
             w = w - mean[2 * n + 4 :]
         F = np.zeros((m, m))
         G = np.zeros((m, 3))
+        B = np.zeros((m, 4))          # how the intrinsics' walk moves the state: p_i = K m_i
+        B[2 * n : 2 * n + 4] = np.eye(4)
         dmean = np.zeros(m)
         for i in range(n):
             if not active[i]:
@@ -94,8 +97,10 @@ def _np_ekf(ts, pixels, omega, mask, k0, opts, substeps=10):
             if bias:
                 F[r, 2 * n + 4 :] = -jw
             G[r] = jw
-        dp = F @ p + p @ F.T + G @ np.diag(q_w) @ G.T
-        dp[2 * n :, 2 * n :] += np.diag(q_rw)
+            xn, yn = (mean[2 * i] - k[2]) / k[0], (mean[2 * i + 1] - k[3]) / k[1]
+            B[r] = [[xn, 0, 1, 0], [0, yn, 0, 1]]
+        dp = F @ p + p @ F.T + G @ np.diag(q_w) @ G.T + B @ np.diag(q_rw[:4]) @ B.T
+        dp[2 * n + 4 :, 2 * n + 4 :] += np.diag(q_rw[4:])
         return np.concatenate([dmean, dp.ravel()])
 
     means, covs, acts = [x], [cov], [active.copy()]
@@ -106,17 +111,18 @@ def _np_ekf(ts, pixels, omega, mask, k0, opts, substeps=10):
         rows = np.concatenate([[2 * i, 2 * i + 1] for i in obs]).astype(int) if len(obs) else np.zeros(0, int)
         if len(rows):
             H = np.eye(m)[rows]
-            S = H @ cov @ H.T + sp2 * np.eye(len(rows))
+            R = np.diag(sp2[rows])
+            S = H @ cov @ H.T + R
             K = cov @ H.T @ np.linalg.inv(S)
             x = x + K @ (pixels[j + 1].ravel()[rows] - H @ x)
             A = np.eye(m) - K @ H
-            cov = A @ cov @ A.T + sp2 * K @ K.T
+            cov = A @ cov @ A.T + K @ R @ K.T
         for i in np.nonzero(mask[j + 1] & ~active)[0]:
             r = [2 * i, 2 * i + 1]
             x[r] = pixels[j + 1, i]
             cov[r, :] = 0.0
             cov[:, r] = 0.0
-            cov[r, r] = sp2
+            cov[r, r] = sp2[r]
             active[i] = True
         means.append(x.copy())
         covs.append(cov.copy())
@@ -233,6 +239,59 @@ def test_late_and_lost_tracks(ref_run, truth5):
 
 
 # ---------------------------------------------------------------------------------
+# Noise per track and axis, a start with an output error, the relinearised second pass
+
+
+def test_per_track_noise_and_start_offset_match_numpy_reference(truth, guess):
+    """σ per track and axis (experiment 1's pattern with 0.01 px on its noise-free
+    coordinates) and a start with an output error (prior variance σ² + offset²)."""
+    std = np.where(np.asarray(cj.PaperGlobalNoise.pattern(4)), SIGMA, 0.01)
+    meas = cj.measure(truth, jax.random.PRNGKey(3), pixel_noise=cj.PaperGlobalNoise())
+    meas = jax.tree_util.tree_map(lambda a: a[:31] if getattr(a, "ndim", 0) and a.shape[0] == 61 else a, meas)
+    sign = np.where((np.arange(4)[:, None] + np.arange(2)) % 2 == 0, 1.0, -1.0)
+    p0 = np.asarray(meas.pixels[0]) + 2.0 * sign
+    ekf = cj.PixelEKF(pixel_std=jnp.asarray(std), start_offset=2.0, gate_probability=0.0)
+    sol = cj.solve_observer(ekf, meas, guess, method="scan", substeps=2, save_state=True, initial_pixels=p0)
+    pixels = np.asarray(meas.pixels).copy()
+    pixels[0] = p0
+    opts = dict(pixel_std=std, start_offset=2.0, gyro_std=0.0, sample_period=1 / 30,
+                intrinsics_prior_std=(200.0, 200.0, 50.0, 50.0), intrinsics_walk=(0.0,) * 4, estimate_bias=False)
+    means, covs, _ = _np_ekf(np.asarray(meas.ts), pixels, np.asarray(meas.omega), np.asarray(meas.mask),
+                             np.asarray(guess), opts, substeps=2)
+    st = sol.estimator_state
+    np.testing.assert_allclose(np.diagonal(np.asarray(st.cov[0]))[:8], std.ravel() ** 2 + 4.0, rtol=1e-15)
+    assert _rel(st.mean, means) < 1e-9 and _rel(st.cov, covs) < 1e-9
+    # the exact coordinates dominate: well inside 1 % after one second of data
+    assert np.all(np.abs(np.asarray(sol.intrinsics[-1]) - PAPER_K) / PAPER_K < 0.005)
+
+
+def test_relinearised_second_pass(truth, guess):
+    """Frames before t_r are the first pass, which is the plain filter; from t_r on, the
+    filter linearised about the first pass's intrinsics at t_r; both drivers agree."""
+    meas = cj.measure(truth, jax.random.PRNGKey(5), pixel_noise=cj.GaussianNoise(SIGMA))
+    plain = cj.PixelEKF(pixel_std=SIGMA)
+    two = cj.PixelEKF(pixel_std=SIGMA, relinearise_at=1.0)
+    a, b = _solve1(plain, meas, guess), _solve1(two, meas, guess)
+    i = 30                                              # t = 1 s
+    np.testing.assert_array_equal(np.asarray(b.state[:i]), np.asarray(a.state[:i]))
+    np.testing.assert_array_equal(np.asarray(b.std[:i]), np.asarray(a.std[:i]))
+    ref = _solve1(plain.with_reference(a.intrinsics[i], meas.ts[i]), meas, guess)
+    assert _rel(b.state[i:], ref.state[i:]) < 1e-12 and _rel(b.std[i:], ref.std[i:]) < 1e-12
+    shift = np.abs(np.asarray(b.intrinsics[-1] - a.intrinsics[-1])) / np.asarray(b.std[-1])
+    assert np.all(shift < 1.0) and np.max(shift) > 1e-3, shift     # a real change, within the noise
+    assert int(b.num_steps) == 2 * int(a.num_steps) and bool(b.successful)
+    c = cj.solve_observer(two, meas, guess, method="diffrax", interpolation="quadratic")
+    assert _rel(c.state, b.state) < 1e-12 and _rel(c.std, b.std) < 1e-12 and int(c.num_steps) == int(b.num_steps)
+    # linearised about the estimate itself, the prediction is the plain one, bit for bit
+    st = jax.tree_util.tree_map(lambda x: x[10], a.estimator_state)
+    at = plain.with_reference(plain.intrinsics(st), jnp.inf)
+    args = (meas.ts[10], st, meas.pixels[10], meas.omega[10], meas.mask[10])
+    d0, d1 = plain.vector_field(*args), at.vector_field(*args)
+    np.testing.assert_array_equal(np.asarray(d1.mean), np.asarray(d0.mean))
+    np.testing.assert_array_equal(np.asarray(d1.cov), np.asarray(d0.cov))
+
+
+# ---------------------------------------------------------------------------------
 # Convergence, fixed point, interpolation bias
 
 
@@ -337,12 +396,16 @@ def test_every_estimator_accepts_two_or_three_gyro_axes(truth, guess):
     d = vf(ekf_q, y_eye, w)
     F = np.zeros((12, 12))
     G = np.zeros((12, 3))
+    B = np.vstack([np.zeros((8, 4)), np.eye(4)])      # the walk moves the pixels: p = K m
+    fx, fy, u0, v0 = PAPER_GUESS
     rates = []
     for i in range(4):
-        r, jp, jk, jw = _np_rates(np.asarray(meas.pixels[0, i]), np.asarray(guess), np.asarray(w))
+        q = np.asarray(meas.pixels[0, i])
+        r, jp, jk, jw = _np_rates(q, np.asarray(guess), np.asarray(w))
         rates.append(r)
         F[2 * i : 2 * i + 2, 2 * i : 2 * i + 2], F[2 * i : 2 * i + 2, 8:], G[2 * i : 2 * i + 2] = jp, jk, jw
-    dp = F + F.T + 0.01**2 / 30 * G @ G.T + np.diag([0.0] * 8 + [0.01, 0.04, 0.09, 0.16])
+        B[2 * i : 2 * i + 2] = [[(q[0] - u0) / fx, 0, 1, 0], [0, (q[1] - v0) / fy, 0, 1]]
+    dp = F + F.T + 0.01**2 / 30 * G @ G.T + B @ np.diag([0.01, 0.04, 0.09, 0.16]) @ B.T
     np.testing.assert_allclose(d.mean[:8], np.ravel(rates), rtol=1e-12)
     np.testing.assert_allclose(d.cov, dp, rtol=1e-10, atol=1e-12 * np.max(np.abs(dp)))
     # the continuous observers report no std, the EKF its prior
@@ -396,11 +459,14 @@ def test_bad_options_fail_clearly(truth, guess):
                       (dict(pixel_std=0.3, intrinsics_prior_std=(200.0, 0.0, 50.0, 50.0)), "intrinsics_prior_std"),
                       (dict(pixel_std=0.3, intrinsics_walk=(0.0, -1.0, 0.0, 0.0)), "intrinsics_walk must be >= 0"),
                       (dict(pixel_std=0.3, bias_prior_std=(0.01, float("inf"), 0.01)), "bias_prior_std must be finite"),
-                      (dict(pixel_std=0.3, bias_walk=(-1.0, 0.0, 0.0)), "bias_walk must be >= 0")]:
+                      (dict(pixel_std=0.3, bias_walk=(-1.0, 0.0, 0.0)), "bias_walk must be >= 0"),
+                      (dict(pixel_std=0.3, start_offset=-1.0), "start_offset must be >= 0"),
+                      (dict(pixel_std=0.3, relinearise_at=-1.0), "relinearise_at must be a time >= 0")]:
         with pytest.raises(cj.CamobsInputError, match=match):
             cj.PixelEKF(**kw)
     meas = cj.measure(truth)
     for kw, match in [(dict(pixel_std=jnp.array([0.3, 0.3])), "pixel_std must be a number"),
+                      (dict(pixel_std=jnp.full((3, 2), 0.3)), r"one \(x, y\) pair per track \(4 x 2\)"),
                       (dict(pixel_std=0.3, intrinsics_prior_std=(200.0, 200.0, 50.0)), "intrinsics_prior_std must be 4"),
                       (dict(pixel_std=0.3, bias_walk=(0.0, 0.0)), "bias_walk must be 3")]:
         with pytest.raises(cj.CamobsInputError, match=match):
@@ -456,6 +522,9 @@ def test_kind_ekf_in_config_is_validated_and_runs():
     for bad, match in [({"pixel_std": 0.0}, r"\[observer\] pixel_std"),
                        ({"gyro_std": -1.0}, r"\[observer\] gyro_std"),
                        ({"intrinsics_prior_std": [1.0, 2.0]}, r"\[observer\] intrinsics_prior_std"),
+                       ({"pixel_std_per_track": [[0.3, 0.3]] * 3}, r"\[observer\] pixel_std_per_track: needs one"),
+                       ({"pixel_std_per_track": [[0.3, 0.0]] * 4}, r"\[observer\] pixel_std_per_track"),
+                       ({"relinearise_at": -1.0}, r"\[observer\] relinearise_at"),
                        ({"k": 20.0}, r"\[observer\] k")]:
         with pytest.raises(cj.CamobsInputError, match=match):
             _config({"kind": "ekf", **bad})

@@ -54,6 +54,9 @@ class AbstractEstimator(eqx.Module):
     - ``paper_state(state)``: the estimate as the paper's state X̂ = (ŷ, θ̂) of eq 13.
     - ``dropped_tracks(state)``: which tracks a gate has dropped for good (None for
       an estimator without one).
+    - ``relinearise_time()`` and ``with_reference(k, t)``: an estimator that runs
+      twice, the second time linearised about the first pass's intrinsics at t_r
+      (0: one pass, the default).
     """
 
     has_update: ClassVar[bool] = False
@@ -98,6 +101,16 @@ class AbstractEstimator(eqx.Module):
     def dropped_tracks(self, state: PyTree) -> Bool[Array, " N"] | None:
         """The tracks dropped by the estimator's gate (None: it has no gate)."""
         return None
+
+    def relinearise_time(self) -> float:
+        """Two-pass estimators: the time t_r (s after the first frame) up to which a
+        second pass is linearised about the first pass's intrinsics at t_r (see
+        :meth:`with_reference`); 0: one pass."""
+        return 0.0
+
+    def with_reference(self, intrinsics: Float[ArrayLike, "4"], until: Float[ArrayLike, ""]) -> "AbstractEstimator":
+        """The second pass's estimator (only called when :meth:`relinearise_time` > 0)."""
+        raise NotImplementedError
 
     @abc.abstractmethod
     def paper_state(self, state: PyTree) -> Float[Array, " D"]:

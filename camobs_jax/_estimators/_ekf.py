@@ -60,8 +60,29 @@ Monte Carlo spread, and the filter's RMSE against a Fisher bound with gyro noise
 The z axis gets this noise only when the measurements carry ωz; with (ωx, ωy) alone
 the camera is taken as pan-tilt (ωz = 0 exactly, eq 10).
 
+Relinearisation (``relinearise_at`` t_r > 0; 1 s in ``[observer] kind = "ekf"``).
+For a static parameter the filter's estimate at t_r is also its smoothed estimate
+for every earlier time. Early in a run the intrinsics are poorly determined (the
+paper's motion starts at rest), their estimate wanders by tens of px, and the
+Jacobians of the prediction are taken at those points; the information gathered
+then is summarised with the wrong Jacobians and never revisited. On the paper scene
+(200 runs, σ = 0.316 px) this cost 13 % over batch ML on the same data at 2 s in
+fx, and the same with the run started at the true intrinsics (so it is not the
+guess). The drivers therefore run the filter twice (``_solve.solve_observer``): the
+second pass linearises the prediction of every interval up to frame t_r about the
+first pass's intrinsics at t_r, k_r, i.e. it propagates the mean by
+f(p̂, k_r) + ∂f/∂k|_{k_r} (k̂ - k_r) and takes F, G at (p̂, k_r); after t_r it is
+the plain EKF. This is one Gauss-Newton step of the first second in the iterated
+extended Kalman smoother (Bell 1994): a second step changed nothing measurable.
+The estimates before t_r are the first pass's, so every reported value uses only
+data up to its own time.
+
 Random walks: ``intrinsics_walk`` (px/√s; e.g. for the eq 29 ramp of 6 px/s) and
-``bias_walk`` (rad/s/√s) add diag(walk²) to Ṗ on their rows.
+``bias_walk`` (rad/s/√s). The bias walk adds diag(walk²) to Ṗ on its rows. The
+intrinsics' walk moves the pixels with the intrinsics, since a point's pixel is
+p_i = K m_i with its normalised coordinates m_i fixed by the rotation alone: it adds
+B diag(walk²) Bᵀ with B = [∂p_i/∂k; I_4; 0], ∂p_x/∂(fx, fy, u0, v0) = (x, 0, 1, 0)
+and ∂p_y/∂(…) = (0, y, 0, 1), x = (p_x - u0)/fx, y = (p_y - v0)/fy.
 """
 
 import dataclasses
@@ -76,7 +97,7 @@ from jaxtyping import Array, ArrayLike, Bool, Float
 from .. import _paper
 from .._camera import theta_from_intrinsics
 from .._errors import CamobsInputError
-from .._options import option, table
+from .._options import fail, option, table
 from ._base import (
     DEFAULT_DROP_AFTER,
     INTERPOLATIONS,
@@ -91,6 +112,8 @@ DEFAULT_BIAS_PRIOR_STD = (0.01, 0.01, 0.01)
 DEFAULT_SAMPLE_PERIOD = 1.0 / 30.0
 # The innovation gate: χ²(2) probability of a consistent track passing (drop_after: _base).
 DEFAULT_GATE_PROBABILITY = 0.999
+# [observer] kind = "ekf": relinearise the first second (module docstring).
+DEFAULT_RELINEARISE_AT = 1.0
 
 
 def _f64(x):
@@ -147,7 +170,12 @@ class EKFState(eqx.Module):
 class PixelEKF(AbstractEstimator):
     """Continuous-discrete EKF on eq 11 (eq 9 with v = 0); see the module docstring.
 
-    - ``pixel_std`` σ_p (px): white measurement noise on every observed coordinate.
+    - ``pixel_std`` σ_p (px): white measurement noise on every observed coordinate,
+      or (N, 2): one σ per track and axis (e.g. experiment 1, whose noise is on x of
+      points 1, 3 and y of points 2, 4 only).
+    - ``start_offset`` (px): the known error of the starting pixels (a start with an
+      output error, ``[observer] start_offset``); their prior variance is
+      σ_p² + offset² (else the gate rejects every track at the first frames).
     - ``gyro_std`` σ_g (rad/s): std of each gyro sample; 0 = exact gyro. Converted to
       the density Q_ω = σ_g² ``sample_period`` (rad²/s).
     - ``sample_period`` h (s): the gyro sample period (the frame period, 1/30 s).
@@ -169,8 +197,9 @@ class PixelEKF(AbstractEstimator):
     on the paper scene 10 substeps moved the estimates by < 2e-5 of their std
     (measured), at a tenth of the cost."""
 
-    pixel_std: Float[Array, ""] = eqx.field(converter=_f64)
+    pixel_std: Float[Array, ""] | Float[Array, "N 2"] = eqx.field(converter=_f64)
     gyro_std: Float[Array, ""] = eqx.field(converter=_f64, default=0.0)
+    start_offset: Float[Array, ""] = eqx.field(converter=_f64, default=0.0)
     sample_period: Float[Array, ""] = eqx.field(converter=_f64, default=DEFAULT_SAMPLE_PERIOD)
     intrinsics_prior_std: Float[Array, "4"] = eqx.field(converter=_f64, default=DEFAULT_INTRINSICS_PRIOR_STD)
     intrinsics_walk: Float[Array, "4"] = eqx.field(converter=_f64, default=(0.0, 0.0, 0.0, 0.0))
@@ -182,6 +211,13 @@ class PixelEKF(AbstractEstimator):
     # Whether the gyro measures ωz (it then gets Q_ω noise too); None: it does when
     # the rates given to ``vector_field`` have 3 components.
     measures_omega_z: bool | None = eqx.field(static=True, default=None)
+    # Two passes, the second linearised about the first's intrinsics at this time (s
+    # after the first frame; 0: one pass, the plain EKF). See the module docstring.
+    relinearise_at: float = eqx.field(static=True, default=0.0)
+    # Set by the drivers for the second pass: the intrinsics that the prediction is
+    # linearised about, up to time ``reference_until`` (-inf: never).
+    reference_intrinsics: Float[Array, "4"] = eqx.field(converter=_f64, default=(np.nan,) * 4)
+    reference_until: Float[Array, ""] = eqx.field(converter=_f64, default=-np.inf)
 
     has_update: ClassVar[bool] = True
     joins_late_tracks: ClassVar[bool] = True
@@ -192,7 +228,8 @@ class PixelEKF(AbstractEstimator):
     # -- validation --------------------------------------------------------------
 
     def _leaves(self):
-        return dict(pixel_std=self.pixel_std, gyro_std=self.gyro_std, sample_period=self.sample_period,
+        return dict(pixel_std=self.pixel_std, gyro_std=self.gyro_std, start_offset=self.start_offset,
+                    sample_period=self.sample_period,
                     intrinsics_prior_std=self.intrinsics_prior_std, intrinsics_walk=self.intrinsics_walk,
                     bias_prior_std=self.bias_prior_std, bias_walk=self.bias_walk,
                     gate_probability=self.gate_probability)
@@ -216,6 +253,9 @@ class PixelEKF(AbstractEstimator):
         if np.any(np.asarray(self.gate_probability) >= 1):
             raise CamobsInputError(f"PixelEKF gate_probability must be < 1 (0: no gate), "
                                    f"got {np.asarray(self.gate_probability).tolist()}")
+        if not (np.isfinite(self.relinearise_at) and self.relinearise_at >= 0):
+            raise CamobsInputError(f"PixelEKF relinearise_at must be a time >= 0 s (0: one pass), "
+                                   f"got {self.relinearise_at!r}")
         if not isinstance(self.drop_after, int) or isinstance(self.drop_after, bool) or self.drop_after < 0:
             raise CamobsInputError(f"PixelEKF drop_after must be an integer >= 0 (0: never drop), "
                                    f"got {self.drop_after!r}")
@@ -224,10 +264,13 @@ class PixelEKF(AbstractEstimator):
         if not self._concrete():
             return
         self._check_values()
-        shapes = dict(pixel_std=(), gyro_std=(), sample_period=(), intrinsics_prior_std=(4,),
+        shapes = dict(pixel_std=(), gyro_std=(), start_offset=(), sample_period=(), intrinsics_prior_std=(4,),
                       intrinsics_walk=(4,), bias_prior_std=(3,), bias_walk=(3,), gate_probability=())
+        if np.shape(self.pixel_std) not in ((), (n_points, 2)):
+            raise CamobsInputError(f"PixelEKF pixel_std must be a number or one (x, y) pair per track "
+                                   f"({n_points} x 2), got shape {np.shape(self.pixel_std)}")
         for name, v in self._leaves().items():
-            if np.shape(v) != shapes[name]:
+            if name != "pixel_std" and np.shape(v) != shapes[name]:
                 what = "a number" if shapes[name] == () else f"{shapes[name][0]} values"
                 raise CamobsInputError(f"PixelEKF {name} must be {what}, got shape {np.shape(v)}")
         if n_points < 1:
@@ -238,7 +281,8 @@ class PixelEKF(AbstractEstimator):
         finite = jnp.all(jnp.stack([jnp.all(jnp.isfinite(v)) for v in leaves.values()]))
         positive = jnp.all(jnp.stack([jnp.all(leaves[k] > 0) for k in
                                       ("pixel_std", "sample_period", "intrinsics_prior_std", "bias_prior_std")]))
-        nonneg = jnp.all(jnp.stack([jnp.all(leaves[k] >= 0) for k in ("gyro_std", "intrinsics_walk", "bias_walk")]))
+        nonneg = jnp.all(jnp.stack([jnp.all(leaves[k] >= 0) for k in ("gyro_std", "intrinsics_walk", "bias_walk",
+                                                                       "start_offset")]))
         gate = (self.gate_probability >= 0) & (self.gate_probability < 1)
         return finite & positive & nonneg & gate
 
@@ -247,6 +291,10 @@ class PixelEKF(AbstractEstimator):
     @property
     def _n_extra(self) -> int:
         return 7 if self.estimate_bias else 4
+
+    def _pixel_var(self, n: int) -> Float[Array, "N 2"]:
+        """σ_p² per track and axis."""
+        return jnp.broadcast_to(self.pixel_std**2, (n, 2))
 
     @staticmethod
     def n_tracks(state: EKFState) -> int:
@@ -268,35 +316,53 @@ class PixelEKF(AbstractEstimator):
     # -- the estimator interface -------------------------------------------------
 
     def init(self, pixels0, mask0, intrinsics0) -> EKFState:
-        """First frame's observed pixels with variance σ_p², the guess with the
+        """First frame's observed pixels with variance σ_p² (+ start_offset²), the guess with the
         prior std, b = 0; unobserved tracks wait inactive at the guessed principal point."""
         intrinsics0 = jnp.asarray(intrinsics0, float)
         n = pixels0.shape[0]
         pix = jnp.where(mask0[:, None], pixels0, intrinsics0[None, 2:4]).reshape(-1)
-        parts, var = [pix, intrinsics0], [jnp.full(2 * n, self.pixel_std**2), self.intrinsics_prior_std**2]
+        var0 = self._pixel_var(n) + self.start_offset**2
+        parts, var = [pix, intrinsics0], [var0.reshape(-1), self.intrinsics_prior_std**2]
         if self.estimate_bias:
             parts.append(jnp.zeros(3, pix.dtype))
             var.append(self.bias_prior_std**2)
         zeros = jnp.zeros(n, pix.dtype)
         return EKFState(jnp.concatenate(parts), jnp.diag(jnp.concatenate(var)), mask0.astype(pix.dtype), zeros, zeros)
 
-    def _point_jacobians(self, mean, omega, n):
+    def _point_jacobians(self, t, mean, omega, n):
         """Per track: ṗ_i = f(p_i, k, ω̃ - b) and its ``jax.jacfwd`` Jacobians
         ∂f/∂p_i (N, 2, 2), ∂f/∂k (N, 2, 4), ∂f/∂ω (N, 2, 3). F = ∂f/∂x is block
         structured: [[blockdiag(∂f/∂p_i), ∂f/∂k, -∂f/∂ω], [0, 0, 0]], G = [∂f/∂ω; 0].
+        Before ``reference_until`` all of them are taken at k_r =
+        ``reference_intrinsics`` and f is its first-order expansion about k_r (the
+        relinearised pass); otherwise k_r = k̂ and the expansion term is exactly 0.
 
         (One jacfwd in the stacked 9-vector (p_i, k, ω): on CPU it compiles to far
         fewer kernels than ``jacfwd(..., argnums=(0, 1, 2))``, and runs ~10x faster.)"""
         pix = mean[: 2 * n].reshape(n, 2)
         k = mean[2 * n : 2 * n + 4]
         w = omega - mean[2 * n + 4 : 2 * n + 7] if self.estimate_bias else omega
+        k_lin = jnp.where(t < self.reference_until, self.reference_intrinsics, k)
 
         def one(z):
             return rotational_pixel_velocity(z[2:6], z[:2], z[6:9])
 
-        z = jnp.concatenate([pix, jnp.broadcast_to(k, (n, 4)), jnp.broadcast_to(w, (n, 3))], axis=1)
+        z = jnp.concatenate([pix, jnp.broadcast_to(k_lin, (n, 4)), jnp.broadcast_to(w, (n, 3))], axis=1)
         jac = jax.vmap(jax.jacfwd(one))(z)                   # (N, 2, 9)
-        return jax.vmap(one)(z), jac[..., :2], jac[..., 2:6], jac[..., 6:9]
+        jk = jac[..., 2:6]
+        dk = k - k_lin
+        rates = jax.vmap(one)(z) + sum(jk[..., c] * dk[c] for c in range(4))
+        return rates, jac[..., :2], jk, jac[..., 6:9]
+
+    # -- the two-pass drivers' protocol (``_solve.solve_observer``) ------------------
+
+    def relinearise_time(self) -> float:
+        return self.relinearise_at
+
+    def with_reference(self, intrinsics: Float[ArrayLike, "4"], until: Float[ArrayLike, ""]) -> "PixelEKF":
+        """This filter, linearising its prediction about ``intrinsics`` up to time ``until``."""
+        return eqx.tree_at(lambda e: (e.reference_intrinsics, e.reference_until), self,
+                           (jnp.asarray(intrinsics, float), jnp.asarray(until, float)))
 
     def _process_noise(self, n_axes: int, dtype) -> tuple[Float[Array, "3"], Float[Array, " C"]]:
         """Diagonal Q_ω (rad²/s; z only if the gyro measures it) and the random-walk
@@ -315,7 +381,7 @@ class PixelEKF(AbstractEstimator):
         n = pixels.shape[0]
         m = state.mean.shape[0]
         w = omega3(omega)
-        rates, jp, jk, jw = self._point_jacobians(state.mean, w, n)
+        rates, jp, jk, jw = self._point_jacobians(t, state.mean, w, n)
         act = state.active[:, None, None]
         rates, jp, jk, jw = rates * act[..., 0], jp * act, jk * act, jw * act
         jc = jnp.concatenate([jk, -jw], axis=-1) if self.estimate_bias else jk   # ∂f/∂(k[, b])
@@ -331,8 +397,17 @@ class PixelEKF(AbstractEstimator):
         q_omega, q_rw = self._process_noise(axes, p.dtype)
         g = jw.reshape(2 * n, 3)
         gqg = sum(q_omega[a] * g[:, a : a + 1] * g[None, :, a] for a in range(3))   # G Q_ω Gᵀ
-        noise = jnp.pad(gqg, ((0, m - 2 * n), (0, m - 2 * n))) + jnp.diag(
-            jnp.concatenate([jnp.zeros(2 * n, p.dtype), q_rw]))
+        # The intrinsics' walk moves the pixels with them (p_i = K m_i at fixed normalised
+        # m_i): B = [∂p_i/∂k; I_4; 0] and the noise B diag(q_k) Bᵀ. (On the k rows alone
+        # the pixels would not follow, and the gate would drop every track on a ramp.)
+        pix, k = state.mean[: 2 * n].reshape(n, 2), state.mean[2 * n : 2 * n + 4]
+        one, zero = jnp.ones(n, p.dtype), jnp.zeros(n, p.dtype)
+        xn, yn = (pix[:, 0] - k[2]) / k[0], (pix[:, 1] - k[3]) / k[1]
+        bp = jnp.stack([jnp.stack([xn, zero, one, zero], -1), jnp.stack([zero, yn, zero, one], -1)], 1) * act
+        b = jnp.concatenate([bp.reshape(2 * n, 4), jnp.eye(4, dtype=p.dtype), jnp.zeros((m - 2 * n - 4, 4), p.dtype)])
+        bqb = sum(q_rw[c] * b[:, c : c + 1] * b[None, :, c] for c in range(4))
+        noise = jnp.pad(gqg, ((0, m - 2 * n), (0, m - 2 * n))) + bqb + jnp.diag(
+            jnp.concatenate([jnp.zeros(2 * n + 4, p.dtype), q_rw[4:]]))
         # P Fᵀ is taken as (F P)ᵀ, so Ṗ is symmetric to the last bit (x + y = y + x,
         # and G Q Gᵀ is formed symmetrically): this is the symmetrisation.
         dcov = fp + fp.T + noise
@@ -348,8 +423,8 @@ class PixelEKF(AbstractEstimator):
         n = pixels.shape[0]
         nu = jnp.where(mask[:, None], pixels, 0.0) - jnp.where(mask[:, None], self.pixels(state), 0.0)
         idx = 2 * jnp.arange(n)
-        r = self.pixel_std**2
-        s00, s11, s01 = state.cov[idx, idx] + r, state.cov[idx + 1, idx + 1] + r, state.cov[idx, idx + 1]
+        r = self._pixel_var(n)
+        s00, s11, s01 = state.cov[idx, idx] + r[:, 0], state.cov[idx + 1, idx + 1] + r[:, 1], state.cov[idx, idx + 1]
         # the 2x2 inverse written out: S is positive definite (P is PSD, R > 0)
         d2 = (s11 * nu[:, 0] ** 2 - 2 * s01 * nu[:, 0] * nu[:, 1] + s00 * nu[:, 1] ** 2) / (s00 * s11 - s01 * s01)
         tested = mask & (state.active > 0.5) & (state.dropped < 0.5)
@@ -374,11 +449,12 @@ class PixelEKF(AbstractEstimator):
         _, tested, passed = self.gate(state, pixels, mask)
         rows = jnp.repeat(tested & passed, 2)
         fails, dropped = count_gate_failures(tested, passed, state.fails, state.dropped > 0.5, self.drop_after)
-        r = self.pixel_std**2
+        r_rows = self._pixel_var(n).reshape(-1)
 
         def one_row(j, carry):
             mean, p = carry
             use = rows[j].astype(p.dtype)
+            r = r_rows[j]
             col = p[:, j]
             k = col * (use / (col[j] + r))
             mean = mean + k * (z[j] - mean[j])
@@ -391,7 +467,8 @@ class PixelEKF(AbstractEstimator):
         m = mean.shape[0]
         new = jnp.concatenate([jnp.repeat(mask & ~active, 2), jnp.zeros(m - 2 * n, bool)])
         mean = jnp.where(new, jnp.concatenate([z, mean[2 * n :]]), mean)
-        cov = jnp.where(new[:, None] | new[None, :], 0.0, cov) + jnp.diag(jnp.where(new, r, 0.0))
+        r_all = jnp.concatenate([r_rows, jnp.zeros(m - 2 * n, r_rows.dtype)])
+        cov = jnp.where(new[:, None] | new[None, :], 0.0, cov) + jnp.diag(jnp.where(new, r_all, 0.0))
         dt = state.active.dtype
         return EKFState(mean, cov, (active | mask).astype(dt), fails, dropped.astype(dt))
 
@@ -427,6 +504,9 @@ class EKFOptions(EstimatorOptions):
                                 doc="samples between frames; quadratic: no gyro-interpolation bias")
     pixel_std: float = option(DEFAULT_PIXEL_STD, lo=0, lo_open=True, unit="px",
                               doc="measurement noise σ_p per pixel coordinate (default: experiment 1's)")
+    pixel_std_per_track: np.ndarray | None = option(None, shape=("N", 2), lo=0, lo_open=True, unit="px",
+                                                    doc="σ_p per track and axis, one [x, y] pair per track "
+                                                        "(replaces pixel_std; e.g. experiment 1's noise pattern)")
     gyro_std: float = option(0.0, lo=0, unit="rad/s", doc="gyro noise σ_g per sample (0: exact gyro)")
     intrinsics_prior_std: np.ndarray = option(list(DEFAULT_INTRINSICS_PRIOR_STD), shape=(4,), lo=0, lo_open=True,
                                               unit="px", doc="prior std of (fx, fy, u0, v0) around `initial`")
@@ -441,23 +521,38 @@ class EKFOptions(EstimatorOptions):
                                          "the χ²(2 dof) quantile of this probability (0: no gate)")
     drop_after: int = option(DEFAULT_DROP_AFTER, lo=0, traced=False,
                              doc="drop a track for good after this many failed gate tests in a row (0: never)")
+    relinearise_at: float = option(DEFAULT_RELINEARISE_AT, lo=0, traced=False, unit="s",
+                                   doc="run twice; the second pass linearises the prediction up to this time about "
+                                       "the first pass's intrinsics then (0: one pass)")
 
     def inactive(self):
-        return set() if self.estimate_bias else {"bias_prior_std", "bias_walk"}
+        out = set() if self.estimate_bias else {"bias_prior_std", "bias_walk"}
+        return out if self.pixel_std_per_track is None else out | {"pixel_std"}
+
+    def check_points(self, n_points: int, where: str) -> None:
+        per = self.pixel_std_per_track
+        if per is not None and np.shape(per) != (n_points, 2):
+            fail(where, "pixel_std_per_track", f"needs one [x, y] pair per track, {n_points} x 2 for "
+                                               f"N = {n_points} points, got shape {np.shape(per)}")
+
+    def _pixel_std(self):
+        return self.pixel_std if self.pixel_std_per_track is None else self.pixel_std_per_track
 
     def design(self, rec) -> PixelEKF:
         ts = rec.ts
         period = (ts[-1] - ts[0]) / (ts.shape[-1] - 1)
-        return PixelEKF(pixel_std=self.pixel_std, gyro_std=self.gyro_std, sample_period=period,
+        return PixelEKF(pixel_std=self._pixel_std(), gyro_std=self.gyro_std, sample_period=period,
+                        start_offset=jnp.abs(jnp.asarray(self.start_offset, float)),
                         intrinsics_prior_std=self.intrinsics_prior_std, intrinsics_walk=self.intrinsics_walk,
                         bias_prior_std=jnp.full(3, self.bias_prior_std), bias_walk=jnp.full(3, self.bias_walk),
                         gate_probability=self.gate_probability, drop_after=self.drop_after,
-                        estimate_bias=self.estimate_bias, measures_omega_z=rec.has_omega_z)
+                        estimate_bias=self.estimate_bias, measures_omega_z=rec.has_omega_z,
+                        relinearise_at=float(self.relinearise_at))
 
     def tunable(self, rec):
         """log pixel_std; log gyro_std where it is nonzero; log intrinsics_walk where some
         entry is nonzero (a zero entry stays zero: the model has no walk there)."""
-        out = {"log_pixel_std": jnp.log(jnp.asarray(self.pixel_std, float))}
+        out = {"log_pixel_std": jnp.log(jnp.asarray(self._pixel_std(), float))}
         if not np.all(np.asarray(self.gyro_std) == 0):
             out["log_gyro_std"] = jnp.log(jnp.asarray(self.gyro_std, float))
         walk = np.asarray(self.intrinsics_walk, float)
@@ -467,7 +562,8 @@ class EKFOptions(EstimatorOptions):
         return out
 
     def with_tunable(self, params):
-        new = {"pixel_std": jnp.exp(params["log_pixel_std"])}
+        new = {"pixel_std" if self.pixel_std_per_track is None else "pixel_std_per_track":
+               jnp.exp(params["log_pixel_std"])}
         if "log_gyro_std" in params:
             new["gyro_std"] = jnp.exp(params["log_gyro_std"])
         if "log_intrinsics_walk" in params:
