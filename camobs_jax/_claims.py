@@ -283,8 +283,13 @@ def claims_markdown(claims: list[dict], names, finals: dict, bound: dict | None 
               "throws θ̂. The spike near 7.85 s is where both rates of eq 27 vanish at once (0.8t = 2π and "
               "1.6t = 4π at t = 7.854 s): W, linear in ω, is zero, so θ̂ cannot move while e keeps growing "
               "from the ramp, and the stored error is projected into θ̂ as the camera moves again.",
-              "- The EKF assumes constant intrinsics (no random walk by default): its pixel state does not "
-              "move with the intrinsics, so it does not follow the ramp of experiment 3."]
+              "- The EKF is told what each experiment's data are: in experiment 1, which coordinates carry "
+              f"the noise (σ = √0.1 px there, {NOISE_FREE_FLOOR:g} px on the noise-free ones, so they carry "
+              "most of the information); in experiment 3, that the intrinsics move (a random walk of "
+              f"{RAMP_WALK:g} px/√s each, its pixels moving with them). It has no ramp model: during the ramp "
+              "it lags, and the walk costs accuracy before and after it.",
+              "- The EKF's first second is relinearised: a second pass linearises the prediction up to 1 s "
+              "about the first pass's intrinsics at 1 s; the curves before 1 s are the first pass."]
     lines += ["", f"{held} of {len(claims)} claim checks hold.", "",
               "Final estimates (fx, fy, u0, v0 at the last frame):", ""]
     for key, val in finals.items():
