@@ -271,16 +271,21 @@ def test_relinearised_second_pass(truth, guess):
     meas = cj.measure(truth, jax.random.PRNGKey(5), pixel_noise=cj.GaussianNoise(SIGMA))
     plain = cj.PixelEKF(pixel_std=SIGMA)
     two = cj.PixelEKF(pixel_std=SIGMA, relinearise_at=1.0)
-    a, b = _solve1(plain, meas, guess), _solve1(two, meas, guess)
+
+    def run(ekf, method="scan"):   # one RK4 step per frame, as kind = "ekf" runs it (fewer compiles)
+        return cj.solve_observer(ekf, meas, guess, method=method, substeps=1, interpolation="quadratic",
+                                 save_state=method == "scan")
+
+    a, b = run(plain), run(two)
     i = 30                                              # t = 1 s
     np.testing.assert_array_equal(np.asarray(b.state[:i]), np.asarray(a.state[:i]))
     np.testing.assert_array_equal(np.asarray(b.std[:i]), np.asarray(a.std[:i]))
-    ref = _solve1(plain.with_reference(a.intrinsics[i], meas.ts[i]), meas, guess)
+    ref = run(plain.with_reference(a.intrinsics[i], meas.ts[i]))
     assert _rel(b.state[i:], ref.state[i:]) < 1e-12 and _rel(b.std[i:], ref.std[i:]) < 1e-12
     shift = np.abs(np.asarray(b.intrinsics[-1] - a.intrinsics[-1])) / np.asarray(b.std[-1])
     assert np.all(shift < 1.0) and np.max(shift) > 1e-3, shift     # a real change, within the noise
     assert int(b.num_steps) == 2 * int(a.num_steps) and bool(b.successful)
-    c = cj.solve_observer(two, meas, guess, method="diffrax", interpolation="quadratic")
+    c = run(two, "diffrax")
     assert _rel(c.state, b.state) < 1e-12 and _rel(c.std, b.std) < 1e-12 and int(c.num_steps) == int(b.num_steps)
     # linearised about the estimate itself, the prediction is the plain one, bit for bit
     st = jax.tree_util.tree_map(lambda x: x[10], a.estimator_state)
