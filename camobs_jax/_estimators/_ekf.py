@@ -187,6 +187,9 @@ class PixelEKF(AbstractEstimator):
       d² = νᵀ S⁻¹ ν <= χ²₂(p) = -2 ln(1 - p); 0 = no gate.
     - ``drop_after``: a track that fails this many tested frames in a row is dropped
       for good; 0 = never drop (failed frames are still skipped).
+    - ``relinearise_at`` t_r (s, static): run twice, the second pass linearised up to
+      t_r about the first pass's intrinsics at t_r (module docstring); 0 = one pass,
+      the plain EKF (the default here; ``[observer] kind = "ekf"`` uses 1 s).
 
     Every option is an array (vmappable, differentiable); values are checked when
     concrete (at construction and in ``check``), never under tracing.
