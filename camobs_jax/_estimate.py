@@ -282,9 +282,14 @@ def _noise_options(opts, part, *, pixel_std, gyro_std, bias, given: bool):
         if value is not None and not (np.isfinite(value) and (value > 0 if lo_open else value >= 0)):
             raise CamobsInputError(f"{flag} must be a finite number {'>' if lo_open else '>='} 0, got {value}")
     changes, sources = {}, {}
+    per_track = getattr(opts, "pixel_std_per_track", None) is not None
     if "pixel_std" in keys:
         if pixel_std is not None:
             changes["pixel_std"], sources["pixel_std_source"] = float(pixel_std), "given"
+            if per_track:   # the flag replaces the config's σ per track (else it would be ignored)
+                changes["pixel_std_per_track"] = None
+        elif per_track:
+            sources["pixel_std_source"] = "config: pixel_std_per_track"
         elif not given:
             noise = track_noise(part)
             if not np.isfinite(noise) or noise <= 0:

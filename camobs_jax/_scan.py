@@ -160,7 +160,8 @@ def scan_states(
     ``save`` maps each state to what is kept per frame (default: the whole state).
     It is applied inside the scan, so a large state (a covariance) need not be
     stored for every frame. The step times are those of ``_solve.step_grid``
-    (``ta + (tb - ta)·j/substeps``)."""
+    (``ta + (tb - ta)·j/substeps``). This is one pass: a two-pass estimator's second
+    pass (``relinearise_time`` > 0) is run by ``solve_observer``, not here."""
     if substeps < 1:
         raise ValueError(f"substeps must be >= 1, got {substeps}")
     check_interpolation(interpolation)

@@ -131,9 +131,11 @@ def _passes(estimator, ts, run):
     """``run(estimator) -> (saved, result, num_steps)``, once, or for a two-pass
     estimator (``relinearise_time`` t_r > 0) twice: the second pass linearised about the
     first's intrinsics at the frame nearest t_r, frame i. Frames before i keep the first
-    pass's values (each estimate then uses only the data up to its own time); the
-    first failure and the steps of both passes are reported. The passes are a
-    ``lax.scan`` of length 2, so the solve is traced and compiled once."""
+    pass's values (each estimate then uses only the data up to its own time), the
+    others the second pass's, ``dropped`` included; the first failure and the steps of
+    both passes are reported. The passes are a ``lax.scan`` of length 2, so the solve
+    is traced and compiled once (with ``save_state`` both passes' states are kept
+    until the splice: twice the memory). Only estimators with an update relinearise."""
     t_r = estimator.relinearise_time()
     if not t_r:
         return run(estimator)
@@ -144,7 +146,7 @@ def _passes(estimator, ts, run):
         k = split_state(out[0][0][i])[2]
         return (k, ts[i]), out
 
-    start = (jnp.full(4, jnp.nan, ts.dtype), jnp.asarray(-jnp.inf, ts.dtype))
+    start = (jnp.zeros(4, ts.dtype), jnp.asarray(-jnp.inf, ts.dtype))   # -inf: no reference
     _, (saved, result, num_steps) = jax.lax.scan(one, start, None, length=2)
     first = jnp.arange(ts.shape[0]) < i
     saved = jax.tree_util.tree_map(
@@ -219,7 +221,7 @@ def _solve_scan(estimator, meas, intrinsics0, pixels0, substeps, interpolation, 
                             save=_saver(est, save_state))
         return saved, RESULTS.successful, jnp.asarray((meas.ts.shape[0] - 1) * substeps)
 
-    saved, result, num_steps = _passes(estimator, meas.ts, run)
+    saved, result, num_steps = _passes(estimator, meas.ts, run) if estimator.has_update else run(estimator)
     return _solution(estimator, meas, *saved, result, num_steps)
 
 

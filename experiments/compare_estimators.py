@@ -145,6 +145,8 @@ def config(cond: str, est: str):
              "batch": {"kind": "filtered-ls"},  # unused: batch reads only the measurements
              "ekf": {"kind": "ekf", "pixel_std": CONDITIONS[cond][0], "gyro_std": CONDITIONS[cond][1],
                      "interpolation": "quadratic", "substeps": 1, **ekf_model_keys(doc)}}[est]
+    if "pixel_std_per_track" in table:   # it replaces pixel_std: one of the two
+        table.pop("pixel_std")
     cfg = parse_config(dict(doc, observer=dict(table, initial=init)))
     # Numbers as arrays (as run_config does): one compile per structure.
     return jax.tree_util.tree_map(
@@ -517,6 +519,7 @@ def plot(results, cond, path):
             if "batch" in rec["estimators"]:
                 b = rec["estimators"]["batch"]["rmse_at_end"][col]
                 ax.plot([t[-1]], [b], "o", color=COLORS["batch"], ms=7, label=LABELS["batch"], zorder=5)
+            title = f"{name}, {'paper scene' if kind == 'paper' else 'random scenes'}"
             if cur["crlb"] is not None:
                 bt = np.asarray(cur["bound_t"])
                 full, diff = np.asarray(cur["crlb"])[:, col], np.asarray(cur["crlb_differences"])[:, col]
@@ -526,17 +529,15 @@ def plot(results, cond, path):
                 if np.any(np.isfinite(diff[1:])):  # inf at the first frames of some random scenes
                     ax.plot(bt[1:], np.where(np.isfinite(diff[1:]), diff[1:], np.nan), color="0.3", lw=2.5, ls=":",
                             label="differenced bound (y = pᵢ − p₁ only)" + sfx)
-                else:
-                    ax.text(0.03, 0.04, "differenced bound: ∞ (not identifiable from y)", transform=ax.transAxes,
-                            ha="left", va="bottom", fontsize=8, color="0.2",
-                            bbox=dict(facecolor="white", edgecolor="none", alpha=0.8))
+                else:   # in the title: a text box inside the axes hid the EKF's curve
+                    title += "\n(differenced bound ∞: not identifiable from y)"
             if cond == "exp3":
                 ax.axvspan(6, 10, color="0.9", zorder=0)
             ax.set_yscale("log")
             lo, hi = ax.get_ylim()
             ax.set_ylim(lo, min(hi, YMAX))
             ax.grid(True, which="major", alpha=0.3)
-            ax.set_title(f"{name}, {'paper scene' if kind == 'paper' else 'random scenes'}", fontsize=11)
+            ax.set_title(title, fontsize=11)
             ax.set_xlabel("time t (s)")
             if col == 0:
                 ax.set_ylabel(f"RMSE (px), {rec['estimators']['ekf']['n_runs']} runs")

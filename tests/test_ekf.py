@@ -296,6 +296,55 @@ def test_relinearised_second_pass(truth, guess):
     np.testing.assert_array_equal(np.asarray(d1.cov), np.asarray(d0.cov))
 
 
+def test_relinearised_prediction_against_numpy(truth, guess):
+    """Before ``reference_until`` the prediction is the first-order expansion about
+    k_r ≠ k̂: ṗ = f(p, k_r) + ∂f/∂k(p, k_r)(k̂ - k_r), with F and G at (p, k_r); after
+    it, the plain prediction at k̂."""
+    meas = cj.measure(truth)
+    ekf = cj.PixelEKF(pixel_std=0.3)
+    y = ekf.init(meas.pixels[0], meas.mask[0], guess)
+    y = eqx.tree_at(lambda s: s.cov, y, jnp.eye(12))                  # Ṗ = F + Fᵀ (no noise)
+    k_r = np.array([690.0, 720.0, 385.0, 296.0])
+    w = np.array([0.05, -0.08, 0.0])
+    at = ekf.with_reference(k_r, 1.0)
+    for t, k_lin in ((0.5, k_r), (1.5, np.asarray(guess))):
+        d = at.vector_field(jnp.asarray(t), y, meas.pixels[0], jnp.asarray(w[:2]), meas.mask[0])
+        F, rates = np.zeros((12, 12)), []
+        for i in range(4):
+            r, jp, jk, _ = _np_rates(np.asarray(meas.pixels[0, i]), k_lin, w)
+            rates.append(r + jk @ (np.asarray(guess) - k_lin))
+            F[2 * i : 2 * i + 2, 2 * i : 2 * i + 2], F[2 * i : 2 * i + 2, 8:] = jp, jk
+        np.testing.assert_allclose(d.mean[:8], np.ravel(rates), rtol=1e-12)
+        np.testing.assert_allclose(d.cov, F + F.T, rtol=1e-10, atol=1e-12 * np.max(np.abs(F)))
+
+
+def test_per_track_noise_and_experiment_keys_reach_the_filter():
+    """``pixel_std_per_track`` and ``start_offset`` reach ``PixelEKF``; the per-track σ
+    replaces ``pixel_std`` (not both), is tunable and written back under its own key;
+    the figures tell the EKF experiment 1's noise pattern and experiment 3's walk."""
+    from camobs_jax._claims import NOISE_FREE_FLOOR, RAMP_WALK, ekf_model_keys, experiment_doc
+    from camobs_jax._run import run_config
+
+    per = [[0.3, 0.01], [0.01, 0.3], [0.3, 0.01], [0.01, 0.3]]
+    cfg = _config({"kind": "ekf", "pixel_std_per_track": per, "start_offset": 2.0})
+    assert "pixel_std" in cfg.observer.inactive()
+    meas = run_config(cfg).measurements
+    ekf = cfg.observer.design(meas)
+    np.testing.assert_array_equal(np.asarray(ekf.pixel_std), per)
+    assert float(ekf.start_offset) == 2.0 and ekf.relinearise_at == 1.0
+    params = cfg.observer.tunable(meas)
+    assert params["log_pixel_std"].shape == (4, 2)
+    back = cfg.observer.with_tunable({**params, "log_pixel_std": params["log_pixel_std"] + 1.0})
+    np.testing.assert_allclose(np.asarray(back.pixel_std_per_track), np.e * np.asarray(per), rtol=1e-14)
+    with pytest.raises(cj.CamobsInputError, match=r"\[observer\] pixel_std_per_track: replaces pixel_std"):
+        _config({"kind": "ekf", "pixel_std": 0.3, "pixel_std_per_track": per})
+    keys1 = ekf_model_keys(experiment_doc(1))
+    np.testing.assert_allclose(keys1["pixel_std_per_track"], [[np.sqrt(0.1), NOISE_FREE_FLOOR],
+                                                              [NOISE_FREE_FLOOR, np.sqrt(0.1)]] * 2)
+    assert "intrinsics_walk" not in keys1 and ekf_model_keys(experiment_doc(2)) == {}
+    assert ekf_model_keys(experiment_doc(3)) == {"intrinsics_walk": [RAMP_WALK] * 4}
+
+
 # ---------------------------------------------------------------------------------
 # Convergence, fixed point, interpolation bias
 
@@ -471,7 +520,7 @@ def test_bad_options_fail_clearly(truth, guess):
             cj.PixelEKF(**kw)
     meas = cj.measure(truth)
     for kw, match in [(dict(pixel_std=jnp.array([0.3, 0.3])), "pixel_std must be a number"),
-                      (dict(pixel_std=jnp.full((3, 2), 0.3)), r"one \(x, y\) pair per track \(4 x 2\)"),
+                      (dict(pixel_std=jnp.full((3, 2), 0.3)), r"one \(x, y\) pair per track \(4 x 2; \[observer\] pixel_std_per_track\)"),
                       (dict(pixel_std=0.3, intrinsics_prior_std=(200.0, 200.0, 50.0)), "intrinsics_prior_std must be 4"),
                       (dict(pixel_std=0.3, bias_walk=(0.0, 0.0)), "bias_walk must be 3")]:
         with pytest.raises(cj.CamobsInputError, match=match):

@@ -54,9 +54,9 @@ class AbstractEstimator(eqx.Module):
     - ``paper_state(state)``: the estimate as the paper's state X̂ = (ŷ, θ̂) of eq 13.
     - ``dropped_tracks(state)``: which tracks a gate has dropped for good (None for
       an estimator without one).
-    - ``relinearise_time()`` and ``with_reference(k, t)``: an estimator that runs
-      twice, the second time linearised about the first pass's intrinsics at t_r
-      (0: one pass, the default).
+    - ``relinearise_time()`` and ``with_reference(k, t)``: an estimator with an update
+      that runs twice, the second time linearised about the first pass's intrinsics
+      at t_r (0: one pass, the default).
     """
 
     has_update: ClassVar[bool] = False

@@ -19,7 +19,8 @@ State x = (p_1, …, p_N, fx, fy, u0, v0[, b]) with p_i the current pixel of tra
   covariance follows :math:`\dot P = F P + P F^T + G Q_\omega G^T + Q_{rw}`,
   F = ∂f/∂x and G = ∂f/∂ω by ``jax.jacfwd``, symmetrised.
 - **Update** (discrete, ``update``, at each frame t_1..t_{T-1}): z = the observed
-  pixels, H = [I 0] on the rows of observed, active tracks, R = σ_p² I, Joseph form
+  pixels, H = [I 0] on the rows of observed, active tracks, R = diag(σ_p²) (one σ_p,
+  or one per track and axis), Joseph form
   :math:`P^+ = (I - KH) P (I - KH)^T + K R K^T`, symmetrised, applied one
   coordinate at a time (R is diagonal, so this is the batch update, with no matrix
   inverse). Missing tracks skip their rows (zero gain).
@@ -69,13 +70,19 @@ then is summarised with the wrong Jacobians and never revisited. On the paper sc
 (200 runs, σ = 0.316 px) this cost 13 % over batch ML on the same data at 2 s in
 fx, and the same with the run started at the true intrinsics (so it is not the
 guess). The drivers therefore run the filter twice (``_solve.solve_observer``): the
-second pass linearises the prediction of every interval up to frame t_r about the
-first pass's intrinsics at t_r, k_r, i.e. it propagates the mean by
-f(p̂, k_r) + ∂f/∂k|_{k_r} (k̂ - k_r) and takes F, G at (p̂, k_r); after t_r it is
-the plain EKF. This is one Gauss-Newton step of the first second in the iterated
-extended Kalman smoother (Bell 1994): a second step changed nothing measurable.
-The estimates before t_r are the first pass's, so every reported value uses only
-data up to its own time.
+second pass linearises the prediction at every time t < t_r (t_r: the frame nearest
+``relinearise_at``; the last RK4 stage of the interval ending there, at t_r itself,
+is already the plain one) about the first pass's intrinsics at t_r, k_r: it
+propagates the mean by f(p̂, k_r) + ∂f/∂k|_{k_r} (k̂ - k_r) and takes F, G at
+(p̂, k_r), with p̂ the second pass's own estimate; from t_r on it is the plain EKF.
+In the spirit of one Gauss-Newton step of the iterated extended Kalman smoother
+(Bell 1994), for the intrinsics only (the pixels are well known from the start):
+a second step changed nothing measurable. With ``intrinsics_walk`` > 0 the
+intrinsics are not constant, and k_r is then only an approximate smoothed value
+for earlier times. The estimates before t_r are the first pass's, so every
+reported value uses only data up to its own time; from t_r on every output
+(including ``dropped``, whose gate decisions the second pass makes afresh) is the
+second pass's.
 
 Random walks: ``intrinsics_walk`` (px/√s; e.g. for the eq 29 ramp of 6 px/s) and
 ``bias_walk`` (rad/s/√s). The bias walk adds diag(walk²) to Ṗ on its rows. The
@@ -219,7 +226,8 @@ class PixelEKF(AbstractEstimator):
     relinearise_at: float = eqx.field(static=True, default=0.0)
     # Set by the drivers for the second pass: the intrinsics that the prediction is
     # linearised about, up to time ``reference_until`` (-inf: never).
-    reference_intrinsics: Float[Array, "4"] = eqx.field(converter=_f64, default=(np.nan,) * 4)
+    # (A finite placeholder, not NaN: JAX_DEBUG_NANS must stay usable; -inf switches it off.)
+    reference_intrinsics: Float[Array, "4"] = eqx.field(converter=_f64, default=(0.0,) * 4)
     reference_until: Float[Array, ""] = eqx.field(converter=_f64, default=-np.inf)
 
     has_update: ClassVar[bool] = True
@@ -271,7 +279,8 @@ class PixelEKF(AbstractEstimator):
                       intrinsics_walk=(4,), bias_prior_std=(3,), bias_walk=(3,), gate_probability=())
         if np.shape(self.pixel_std) not in ((), (n_points, 2)):
             raise CamobsInputError(f"PixelEKF pixel_std must be a number or one (x, y) pair per track "
-                                   f"({n_points} x 2), got shape {np.shape(self.pixel_std)}")
+                                   f"({n_points} x 2; [observer] pixel_std_per_track), got shape "
+                                   f"{np.shape(self.pixel_std)}")
         for name, v in self._leaves().items():
             if name != "pixel_std" and np.shape(v) != shapes[name]:
                 what = "a number" if shapes[name] == () else f"{shapes[name][0]} values"
@@ -527,6 +536,11 @@ class EKFOptions(EstimatorOptions):
     relinearise_at: float = option(DEFAULT_RELINEARISE_AT, lo=0, traced=False, unit="s",
                                    doc="run twice; the second pass linearises the prediction up to this time about "
                                        "the first pass's intrinsics then (0: one pass)")
+
+    @classmethod
+    def check_table(cls, table, where):
+        if "pixel_std" in table and "pixel_std_per_track" in table:
+            fail(where, "pixel_std_per_track", "replaces pixel_std: give one of them, not both")
 
     def inactive(self):
         out = set() if self.estimate_bias else {"bias_prior_std", "bias_walk"}
