@@ -136,7 +136,7 @@ def _passes(estimator, ts, run):
     both passes are reported. The passes are a ``lax.scan`` of length 2, so the solve
     is traced and compiled once (with ``save_state`` both passes' states are kept
     until the splice: twice the memory). Only estimators with an update relinearise."""
-    t_r = estimator.relinearise_time()
+    t_r = estimator.relinearise_time() if estimator.has_update else 0.0
     if not t_r:
         return run(estimator)
     i = jnp.argmin(jnp.abs(ts - (ts[0] + t_r)))
@@ -221,7 +221,7 @@ def _solve_scan(estimator, meas, intrinsics0, pixels0, substeps, interpolation, 
                             save=_saver(est, save_state))
         return saved, RESULTS.successful, jnp.asarray((meas.ts.shape[0] - 1) * substeps)
 
-    saved, result, num_steps = _passes(estimator, meas.ts, run) if estimator.has_update else run(estimator)
+    saved, result, num_steps = _passes(estimator, meas.ts, run)
     return _solution(estimator, meas, *saved, result, num_steps)
 
 
