@@ -48,7 +48,16 @@ import numpy as np
 from jaxtyping import Array, ArrayLike, Bool, Float, Int
 
 from ._errors import CamobsInputError
-from ._gyro import GyroReprojectionModel, cct, eliminate, gyro_stream, stream_from_tracks
+from ._gyro import (
+    GyroReprojectionModel,
+    arrow_solve,
+    cct,
+    eliminate,
+    gyro_stream,
+    place_blocks,
+    stream_from_tracks,
+)
+from ._imu import cayley, rotate_gyro
 from ._recording import Recording, is_traced
 from ._results import RESULTS, judge, raise_if_failed
 from ._results import result_name as result_name
@@ -211,7 +220,10 @@ class ReprojectionModel(eqx.Module):
     """The measurement model shared by the batch fit and the CRLB.
 
     Parameters are one flat vector ``x = [fx, fy, u0, v0, a_1, b_1, ..., a_N, b_N,
-    bias...]`` with ``n_bias`` gyro-bias components (0, 2 = (bx, by) or 3)."""
+    bias..., φ...]`` with ``n_bias`` gyro-bias components (0, 2 = (bx, by) or 3) and
+    ``n_rot`` (0 or 3) components of a small IMU rotation: the body rate is
+    C(φ) (ω - b), C the Cayley rotation of :mod:`camobs_jax._imu` (the gyro's
+    frame refined about the one its readings were put in)."""
 
     ts: Float[Array, " T"]
     omega: Float[Array, "T 3"]
@@ -221,48 +233,64 @@ class ReprojectionModel(eqx.Module):
     rates: Float[Array, "3 R I"]   # ω at the RK4 stage points, by axis (see _rates_soa)
     rotations0: Float[Array, "T 3 3"]
     n_bias: int = eqx.field(static=True)
+    n_rot: int = eqx.field(static=True, default=0)
 
     @classmethod
-    def from_tracks(cls, tracks: Recording, n_bias: int = 0, substeps: int = DEFAULT_SUBSTEPS):
+    def from_tracks(cls, tracks: Recording, n_bias: int = 0, substeps: int = DEFAULT_SUBSTEPS, n_rot: int = 0):
         if tracks.ts.shape[0] < 2:
             raise CamobsInputError(f"need at least 2 gyro samples, got {tracks.ts.shape[0]}")
         rates = jnp.stack(_rates_soa(tracks.ts, tracks.omega, substeps))
         rot = _rotations_soa(rates, tracks.ts)
         return cls(tracks.ts, tracks.omega, tracks.pixels, tracks.mask, reference_frames(tracks.mask),
-                   rates, rot, n_bias)
+                   rates, rot, n_bias, n_rot)
 
     @property
     def n_points(self) -> int:
         return self.pixels.shape[1]
 
     @property
-    def n_params(self) -> int:
-        return 4 + 2 * self.n_points + self.n_bias
+    def n_gyro(self) -> int:
+        """Parameters of the gyro model after the bearings: bias and IMU rotation."""
+        return self.n_bias + self.n_rot
 
-    def pack(self, k, bearings, bias=None) -> Float[Array, " P"]:
+    @property
+    def n_params(self) -> int:
+        return 4 + 2 * self.n_points + self.n_gyro
+
+    def pack(self, k, bearings, bias=None, phi=None) -> Float[Array, " P"]:
         parts = [jnp.asarray(k, float), jnp.asarray(bearings, float).reshape(-1)]
         if self.n_bias:
             parts.append(jnp.zeros(self.n_bias) if bias is None else jnp.asarray(bias, float)[: self.n_bias])
+        if self.n_rot:
+            parts.append(jnp.zeros(3) if phi is None else jnp.asarray(phi, float))
         return jnp.concatenate(parts)
 
     def unpack(self, x: Float[ArrayLike, " P"]):
         """``(k (4,), bearings (N, 2), bias (3,))`` (bias components not estimated are 0)."""
         n = self.n_points
         k, bearings = x[:4], x[4 : 4 + 2 * n].reshape(n, 2)
-        bias = jnp.zeros(3, x.dtype).at[: self.n_bias].set(x[4 + 2 * n :])
+        bias = jnp.zeros(3, x.dtype).at[: self.n_bias].set(x[4 + 2 * n : 4 + 2 * n + self.n_bias])
         return k, bearings, bias
 
-    def rotations(self, bias: Float[ArrayLike, "3"]) -> Float[Array, "T 3 3"]:
-        if self.n_bias == 0:
+    def imu_phi(self, x: Float[ArrayLike, " P"]) -> Float[Array, "3"]:
+        """The IMU rotation's parameters φ (0 when not estimated)."""
+        first = 4 + 2 * self.n_points + self.n_bias
+        return x[first : first + 3] if self.n_rot else jnp.zeros(3, x.dtype)
+
+    def rotations(self, bias: Float[ArrayLike, "3"], phi=None) -> Float[Array, "T 3 3"]:
+        if self.n_gyro == 0:
             return self.rotations0
         # The gyro reads ω + b, so the body rate is the reading minus the bias (the
         # interpolant of a constant is the constant, so b comes off the rates).
-        return _rotations_soa(self.rates - bias[:, None, None], self.ts)
+        rates = self.rates - bias[:, None, None]
+        if self.n_rot:
+            rates = jnp.einsum("ab,bri->ari", cayley(phi), rates)
+        return _rotations_soa(rates, self.ts)
 
     def predict(self, x: Float[ArrayLike, " P"]) -> Float[Array, "T N 2"]:
         """Pixels of every track at every frame (observed or not), eq 6."""
         k, bearings, bias = self.unpack(x)
-        rot = self.rotations(bias)
+        rot = self.rotations(bias, self.imu_phi(x))
         m0 = jnp.concatenate([bearings, jnp.ones_like(bearings[:, :1])], axis=1)
         # Direction at the reference frame back to frame 0, then forward to every frame.
         d0 = jnp.einsum("nji,nj->ni", rot[self.ref], m0)
@@ -346,7 +374,10 @@ class BatchResult(eqx.Module):
     0 where missing or the track is rejected); ``rejected_tracks`` (N,) the tracks the
     outlier test rejected (masked out of the final fit; none under the linear loss);
     ``track_residual`` (N,) each track's median normalised residual |e|/σ̂, the
-    statistic of that test.
+    statistic of that test; ``imu_rotation`` (3, 3) R_ci, with ω_camera = R_ci
+    ω_imu (the ``imu_rotation`` given, refined when ``estimate_imu_rotation``), and
+    ``imu_rotation_std`` (3,) the std (rad) of its refinement about each camera axis
+    (NaN when not estimated). ``gyro_bias`` is in the gyro's own axes.
 
     Parameters the data do not inform (the bearings of a rejected or never observed
     track) have NaN rows and columns in ``full_covariance``, on every solver path.
@@ -374,6 +405,8 @@ class BatchResult(eqx.Module):
     weights: Float[Array, "T N"] | None = None
     rejected_tracks: Bool[Array, " N"] | None = None
     track_residual: Float[Array, " N"] | None = None
+    imu_rotation: Float[Array, "3 3"] | None = None
+    imu_rotation_std: Float[Array, "3"] | None = None
 
     @property
     def successful(self) -> Bool[Array, "*batch"]:
@@ -392,14 +425,20 @@ def gauss_newton_covariance(jac: Float[ArrayLike, "M P"], sigma2) -> Float[Array
 
 
 @eqx.filter_jit
-def _build_model(tracks: Recording, n_bias: int, substeps: int) -> ReprojectionModel:
+def _build_model(tracks: Recording, n_bias: int, substeps: int, n_rot: int = 0) -> ReprojectionModel:
     # Jitted: op by op, the rate interpolation and rotation chain cost ~0.15 s a call.
-    return ReprojectionModel.from_tracks(tracks, n_bias, substeps)
+    return ReprojectionModel.from_tracks(tracks, n_bias, substeps, n_rot)
 
 
 def _bias_std(cov, first: int, n_bias: int):
     d = jnp.sqrt(jnp.diag(cov))
     return jnp.zeros(3, cov.dtype).at[:n_bias].set(d[first : first + n_bias])
+
+
+def _rot_std(cov, first: int, n_rot: int):
+    """The std of the IMU rotation's φ (rad; NaN where not estimated)."""
+    d = jnp.sqrt(jnp.diag(cov))
+    return jnp.full(3, jnp.nan, cov.dtype) if n_rot == 0 else d[first : first + 3]
 
 
 # ---------------------------------------------------------------------------------
@@ -515,8 +554,10 @@ def _robust_state(e, mask, rejected, loss: str, c: float, reject: float, pixel_s
     return _Robust(w, new_rejected, s, stat, r)
 
 
-def _irls(x, fit, resid, refit, mask, loss: str, c: float, rounds: int, reject: float, pixel_std, n_fixed: int):
-    """Plain ML from ``x``, then (robust losses) ``rounds`` rounds of: weights, scale
+def _irls(x, fit, resid, refit, mask, loss: str, c: float, rounds: int, reject: float, pixel_std, n_fixed: int,
+          rejected0=None):
+    """Plain ML from ``x`` (over the tracks not in ``rejected0``, the consensus
+    start's outliers, when given), then (robust losses) ``rounds`` rounds of: weights, scale
     and outlier test from the residuals, a weighted fit warm-started at the last
     one, and the bearings of rejected tracks refitted alone (so that the test of the
     next round sees them at their own best fit, and a track can come back).
@@ -527,8 +568,8 @@ def _irls(x, fit, resid, refit, mask, loss: str, c: float, rounds: int, reject: 
     bearings itself (:func:`_frame_lm`). Returns ``(x, robust state at x with the rejected
     set the last fit used, steps, the last fit's code)``."""
     n = mask.shape[1]
-    none = jnp.zeros(n, bool)
-    x, steps, conv = fit(x, mask.astype(x.dtype), none, jnp.asarray(loss == "linear"))
+    none = jnp.zeros(n, bool) if rejected0 is None else rejected0
+    x, steps, conv = fit(x, (mask & ~none[None, :]).astype(x.dtype), none, jnp.asarray(loss == "linear"))
     if loss == "linear":
         return x, _robust_state(resid(x), mask, none, loss, c, reject, pixel_std, n_fixed), steps, conv
 
@@ -565,25 +606,6 @@ def _refit_bearings(x, rejected, parts, n: int, iterations: int = 2):
         return x.at[4 : 4 + 2 * n].add(d.reshape(-1)), None
 
     return jax.lax.scan(one, x, None, length=iterations)[0]
-
-
-def _place_blocks(blocks, gl, n: int, n_bias: int):
-    """The P×P matrix (and P-vector) from per-track L×L blocks (N, L, L) over
-    [fx, fy, u0, v0, a_n, b_n, bias...] (and (N, L)): the bearings of different tracks
-    never meet, so their part is block diagonal. Built densely (no scatter)."""
-    kk, kb, kz = blocks[:, :4, :4].sum(0), blocks[:, :4, 4:6], blocks[:, :4, 6:].sum(0)
-    bb, bz, zz = blocks[:, 4:6, 4:6], blocks[:, 4:6, 6:], blocks[:, 6:, 6:].sum(0)
-    hkb = jnp.transpose(kb, (1, 0, 2)).reshape(4, 2 * n)
-    eye = jnp.eye(n, dtype=blocks.dtype)
-    hbb = (bb[:, :, None, :] * eye[:, None, :, None]).reshape(2 * n, 2 * n)
-    hbz = bz.reshape(2 * n, n_bias)
-    h = jnp.concatenate([jnp.concatenate([kk, hkb, kz], axis=1),
-                         jnp.concatenate([hkb.T, hbb, hbz], axis=1),
-                         jnp.concatenate([kz.T, hbz.T, zz], axis=1)], axis=0)
-    if gl is None:
-        return h
-    g = jnp.concatenate([gl[:, :4].sum(0), gl[:, 4:6].reshape(-1), gl[:, 6:].sum(0)])
-    return h, g
 
 
 def _with_unit_diagonal(h):
@@ -628,6 +650,78 @@ def _robust_covariance(loc_or_jac, e, rob: _Robust, loss: str, c: float, n_param
 
 
 # ---------------------------------------------------------------------------------
+# The robust start: a consensus over random subsets of tracks
+
+# Subsets drawn (plus the fit of every track), and tracks in each. With a third of
+# the tracks on a moving object, 5 tracks are all static with probability
+# 0.67^5 = 0.13, and 128 draws miss every such subset with probability 2e-8 (at half
+# the tracks, 0.017). Below CONSENSUS_MIN_TRACKS there is nothing to vote with.
+CONSENSUS_SUBSETS, CONSENSUS_SIZE, CONSENSUS_MIN_TRACKS = 128, 5, 10
+CONSENSUS_STEPS = 30
+
+
+def _subset_model(rotations, pixels, mask, ref, ts) -> ReprojectionModel:
+    """A frame-rate model of some tracks with the rotations given (no gyro parameters)."""
+    return ReprojectionModel(ts, jnp.zeros((ts.shape[0], 3), ts.dtype), pixels, mask, ref,
+                             jnp.zeros((3, 1, 1), ts.dtype), rotations, 0)
+
+
+def consensus_start(rotations: Float[Array, "T 3 3"], model, image_size, k_all: Float[Array, "4"]):
+    """A start for the robust fit that does not trust every track (least median of
+    squares over tracks). Each of ``CONSENSUS_SUBSETS`` random subsets of
+    ``CONSENSUS_SIZE`` tracks (drawn in proportion to their observations, with a
+    fixed key: the start is reproducible) is fitted from its own closed-form start
+    (``CONSENSUS_STEPS`` Levenberg-Marquardt steps, the gyro as given at the start's
+    rotations); its intrinsics are scored on every track, each track's bearing
+    refitted, by the median over tracks of each track's median residual norm; the
+    fit of all tracks from ``k_all`` is a candidate too. Returns the best
+    intrinsics and the tracks whose median residual exceeds ``REJECT_MEDIAN`` times
+    the best score's scale (the robust rounds start without them, and can take them
+    back). With fewer than ``CONSENSUS_MIN_TRACKS`` tracks: ``k_all`` and none."""
+    n = model.pixels.shape[1]
+    if n < CONSENSUS_MIN_TRACKS:
+        return k_all, jnp.zeros(n, bool)
+    ts, pixels, mask, ref = model.ts, model.pixels, model.mask, model.ref
+    full = _subset_model(rotations, pixels, mask, ref, ts)
+    unit = mask.astype(pixels.dtype)
+
+    def parts(xx):
+        e, loc = frame_parts(full, xx)
+        jb = loc[..., 4:6]
+        return jnp.einsum("tnci,tncj->nij", jb, jb), jnp.einsum("tnci,tnc->ni", jb, e)
+
+    def score(k):
+        x = full.pack(k, initial_bearings(k, full))
+        x = _refit_bearings(x, jnp.ones(n, bool), parts, n, iterations=3)
+        e = full.residuals(x).reshape(pixels.shape)
+        per_track = masked_median(jnp.sqrt(jnp.sum(e**2, axis=-1)).T, mask.T, axis=1)
+        per_track = jnp.where(jnp.isfinite(per_track), per_track, jnp.inf)
+        total = masked_median(per_track[None, :], jnp.any(mask, axis=0)[None, :])
+        return jnp.where(jnp.isfinite(total) & jnp.all(jnp.isfinite(k)) & (k[0] > 0) & (k[1] > 0), total,
+                         jnp.inf), per_track
+
+    def subset_fit(ids):
+        sub = _subset_model(rotations, pixels[:, ids], mask[:, ids], ref[ids], ts)
+        k0 = rotation_guess(sub, image_size)
+        x0 = sub.pack(k0, initial_bearings(k0, sub))
+        x, _, _ = _frame_lm(sub, x0, sub.mask.astype(x0.dtype), CONSENSUS_STEPS, 1e-6, 1e-9)
+        return x[:4]
+
+    x0 = full.pack(k_all, initial_bearings(k_all, full))
+    k_full = _frame_lm(full, x0, unit, CONSENSUS_STEPS, 1e-6, 1e-9)[0][:4]
+    obs = jnp.sum(mask, axis=0).astype(pixels.dtype)
+    keys = jax.random.split(jax.random.PRNGKey(0), CONSENSUS_SUBSETS)
+    ids = jax.vmap(lambda kk: jax.random.choice(kk, n, (CONSENSUS_SIZE,), replace=False, p=obs / jnp.sum(obs)))(keys)
+    ks = jnp.concatenate([k_full[None], jax.vmap(subset_fit)(ids)])
+    totals, per_track = jax.vmap(score)(ks)
+    best = jnp.argmin(totals)
+    scale = totals[best] / RAYLEIGH_MEDIAN
+    rejected = per_track[best] > REJECT_MEDIAN * jnp.maximum(scale, 1e-12)
+    # Keep at least half the tracks in: the rounds decide about the rest.
+    return ks[best], rejected & (jnp.sum(rejected) <= n // 2)
+
+
+# ---------------------------------------------------------------------------------
 # The frame-rate fit: Levenberg-Marquardt on structured normal equations
 
 
@@ -638,7 +732,7 @@ def frame_parts(model: ReprojectionModel, x: Float[ArrayLike, " P"]):
     re-integration), through the rotation chain for the bias columns only."""
     k, ab, bias = model.unpack(x)
     n = model.n_points
-    rot = model.rotations(bias)
+    rot = model.rotations(bias, model.imu_phi(x))
     g0 = rot[model.ref]
     d = jnp.einsum("nji,nj->ni", g0, jnp.concatenate([ab, jnp.ones_like(ab[:, :1])], axis=1))
     m = jnp.einsum("tij,nj->tni", rot, d)
@@ -653,7 +747,7 @@ def frame_parts(model: ReprojectionModel, x: Float[ArrayLike, " P"]):
     one, zero = jnp.ones_like(xn), jnp.zeros_like(xn)
     loc = jnp.stack([jnp.concatenate([jnp.stack([xn, zero, one, zero], axis=-1), du], axis=-1),
                      jnp.concatenate([jnp.stack([zero, yn, zero, one], axis=-1), dv], axis=-1)], axis=2)
-    if model.n_bias:
+    if model.n_gyro:
         first = 4 + 2 * n
         jb = jax.jacfwd(lambda b: model.predict(jnp.concatenate([x[:first], b])))(x[first:])
         loc = jnp.concatenate([loc, jb], axis=-1)
@@ -719,7 +813,7 @@ def _frame_kernel(model: ReprojectionModel):
     out once (frames minor) when there is no gyro bias; the general local
     Jacobian (:func:`frame_parts`) with one."""
     n = model.n_points
-    if model.n_bias == 0:
+    if model.n_gyro == 0:
         rt = jnp.moveaxis(model.rotations0, 0, -1)
         g0 = model.rotations0[model.ref]
         # rel[c, i] = (Q_t Q_refᵀ)_ic, once per fit.
@@ -756,7 +850,7 @@ class _FrameLMState(eqx.Module):
 # How a Levenberg-Marquardt run ended (an int code, carried through scans/vmaps):
 LM_CONVERGED, LM_MAX_STEPS, LM_DIVERGED = 0, 1, 2
 # The IRLS rounds did not settle: the outlier test at the final fit rejects other
-# tracks than the set that fit used (RESULTS.not_converged).
+# tracks than the set that fit used (RESULTS.outliers_unsettled).
 LM_UNSETTLED = 3
 
 
@@ -769,11 +863,11 @@ def _lm_code(converged, failed):
 def _lm_result(code) -> RESULTS:
     """The solver part of the result: successful only for a converged run;
     ``nonlinear_divergence`` when λ overflowed or a step was not finite,
-    ``nonlinear_max_steps_reached`` when it ran out of steps, ``not_converged`` when
-    the IRLS rounds did not settle (``LM_UNSETTLED``)."""
+    ``nonlinear_max_steps_reached`` when it ran out of steps, ``outliers_unsettled``
+    when the IRLS rounds did not settle (``LM_UNSETTLED``)."""
     return RESULTS.where(code == LM_CONVERGED, RESULTS.successful,
                          RESULTS.where(code == LM_DIVERGED, RESULTS.nonlinear_divergence,
-                                       RESULTS.where(code == LM_UNSETTLED, RESULTS.not_converged,
+                                       RESULTS.where(code == LM_UNSETTLED, RESULTS.outliers_unsettled,
                                                      RESULTS.nonlinear_max_steps_reached)))
 
 
@@ -798,7 +892,7 @@ def _frame_lm(model: ReprojectionModel, x, wt, max_steps: int, rtol, atol: float
     fitted alongside, each on its own (unit weights, decoupled from the intrinsics
     and bias, outside the cost), so that the next outlier test sees them at their
     own best fit; the step on them does not count towards the predicted decrease."""
-    nb, n = model.n_bias, model.n_points
+    nb, n = model.n_gyro, model.n_points
     floor = 0.5 * 1e-18 * jnp.sum(wt)
     kernel = _frame_kernel(model)
     rejected = jnp.zeros(n, bool) if rejected is None else rejected
@@ -812,13 +906,13 @@ def _frame_lm(model: ReprojectionModel, x, wt, max_steps: int, rtol, atol: float
     def lin(xx):
         _, blocks, gl, e = kernel(xx, w_nt)
         cost = 0.5 * jnp.sum(wt[..., None] * e**2)
-        return cost, *_place_blocks(jnp.where(keep_h, blocks, 0.0), jnp.where(keep_g, gl, 0.0), n, nb)
+        return cost, jnp.where(keep_h, blocks, 0.0), jnp.where(keep_g, gl, 0.0)
 
     def step(st: _FrameLMState):
-        dg = jnp.diag(st.hess)
-        a = _with_unit_diagonal(st.hess) + st.lam * jnp.diag(dg + 1e-30 * jnp.max(dg))
-        dx = _jacobi_solve(a, st.grad)
-        predicted = jnp.where(live, dx, 0.0) @ st.grad
+        # ``hess``, ``grad``: the per-track blocks of the normal equations (arrow_solve).
+        dx = arrow_solve(st.hess, st.grad, st.lam, nb)
+        grad = jnp.concatenate([st.grad[:, :4].sum(0), st.grad[:, 4:6].reshape(-1), st.grad[:, 6:].sum(0)])
+        predicted = jnp.where(live, dx, 0.0) @ grad
         xn = st.x + dx
         cn, hn, gn = lin(xn)
         ok = jnp.isfinite(cn) & (cn <= st.cost)
@@ -843,8 +937,11 @@ def _frame_lm(model: ReprojectionModel, x, wt, max_steps: int, rtol, atol: float
 def _fit(model: ReprojectionModel, k0, image_size, max_steps: int, rtol: float, atol: float, pixel_std=None,
          loss: str = "linear", c: float = 1.0, rounds: int = DEFAULT_ROBUST_ROUNDS, reject: float = REJECT_MEDIAN):
     k_start = rotation_guess(model, image_size) if k0 is None else k0
+    nb = model.n_gyro
+    rejected0 = None
+    if loss != "linear":
+        k_start, rejected0 = consensus_start(model.rotations0, model, image_size, k_start)
     x0 = model.pack(k_start, initial_bearings(k_start, model))
-    nb = model.n_bias
 
     kernel = _frame_kernel(model)
     unit = model.mask.T.astype(x0.dtype)
@@ -853,7 +950,7 @@ def _fit(model: ReprojectionModel, k0, image_size, max_steps: int, rtol: float, 
         x0, lambda xx, wt, rej, final: _frame_lm(model, xx, wt, max_steps, jnp.where(final, rtol, ROUND_RTOL), atol,
                                                  rejected=rej),
         lambda xx: kernel(xx, unit)[3], None,
-        model.mask, loss, c, rounds, reject, pixel_std, 4 + nb)
+        model.mask, loss, c, rounds, reject, pixel_std, 4 + nb, rejected0)
     return _frame_result(model, x, k_start, rob, loss, c, pixel_std, steps, _lm_result(conv))
 
 
@@ -861,11 +958,11 @@ def _frame_result(model: ReprojectionModel, x, k_start, rob, loss: str, c: float
     """The frame-rate fit's :class:`BatchResult` at ``x`` (either solver): σ̂ and the
     covariance (Gauss-Newton for the linear loss, the sandwich over the inliers for a
     robust one), ``code`` the solver's result before :func:`judge`."""
-    n, nb = model.n_points, model.n_bias
+    n, nb = model.n_points, model.n_gyro
     kernel = _frame_kernel(model)
 
     def normal_matrix(w):
-        return _place_blocks(kernel(x, w.T)[1], None, n, nb)
+        return place_blocks(kernel(x, w.T)[1], None, n, nb)
 
     e = kernel(x, model.mask.T.astype(x.dtype))[3]
     inlier = model.mask & ~rob.rejected[None, :]
@@ -880,6 +977,7 @@ def _frame_result(model: ReprojectionModel, x, k_start, rob, loss: str, c: float
         n_params = 4 + nb + 2 * jnp.sum(jnp.any(inlier, axis=0))
         cov = _robust_covariance(None, e, rob, loss, c, n_params, lambda _, w: normal_matrix(w))
     k, bearings, bias = model.unpack(x)
+    phi = model.imu_phi(x)
     zero = jnp.zeros((), x.dtype)
     std = jnp.sqrt(jnp.diag(cov)[:4])
     return BatchResult(
@@ -887,8 +985,9 @@ def _frame_result(model: ReprojectionModel, x, k_start, rob, loss: str, c: float
         gyro_bias=bias, full_covariance=cov, residuals=e,
         residual_rms=jnp.sqrt(ssr / jnp.maximum(m, 1)), noise_std=jnp.sqrt(sigma2),
         num_steps=steps, result=judge(code, k, std), initial_intrinsics=k_start,
-        gyro_bias_std=_bias_std(cov, 4 + 2 * n, nb), time_offset=zero,
-        time_offset_std=zero, gyro_std=zero, gyro_rates=model.omega - bias[None, :],
+        gyro_bias_std=_bias_std(cov, 4 + 2 * n, model.n_bias), time_offset=zero,
+        time_offset_std=zero, gyro_std=zero, gyro_rates=(model.omega - bias[None, :]) @ cayley(phi).T,
+        imu_rotation=cayley(phi), imu_rotation_std=_rot_std(cov, 4 + 2 * n + model.n_bias, model.n_rot),
         weights=rob.weights, rejected_tracks=rob.rejected, track_residual=rob.track_stat,
     )
 
@@ -979,7 +1078,7 @@ def _lm(model, x, u, w, wg, noisy: bool, max_steps: int, tol=1e-12, lam0: float 
 
     def step(st: _LMState):
         if noisy:
-            lin = model.linearize(st.x, st.u)
+            lin = model.linearize(st.x, st.u, structured=True)
             if obs_w is not None:
                 q = jnp.sqrt(obs_w)[..., None]
                 lin = lin._replace(e=lin.e * q, jac=lin.jac * q[..., None], a=lin.a * q[..., None])
@@ -994,17 +1093,17 @@ def _lm(model, x, u, w, wg, noisy: bool, max_steps: int, tol=1e-12, lam0: float 
             predicted = dx @ el.grad + du.reshape(-1) @ el.grad_u
             keep = (sch, el.y[:, :p], el.chol)
         else:
-            jac = model.jacobian(st.x, st.u).reshape(-1, p)
-            if sw is not None:
-                jac = jac * sw[:, None]
-            e = weighted(model.residuals(st.x, st.u))
-            hess = w * jac.T @ jac
-            g = w * jac.T @ e
-            dg = jnp.diag(hess)
-            dx = _jacobi_solve(_with_unit_diagonal(hess) + st.lam * jnp.diag(dg + 1e-30 * jnp.max(dg)), g)
+            loc = model.local_jacobian(st.x, st.u)
+            e = model.residuals(st.x, st.u).reshape(model.pixels.shape)
+            if obs_w is not None:
+                q = jnp.sqrt(obs_w)[..., None]
+                loc, e = loc * q[..., None], e * q
+            blocks, gl = w * jnp.einsum("tnci,tncj->nij", loc, loc), w * jnp.einsum("tnci,tnc->ni", loc, e)
+            dx = arrow_solve(blocks, gl, st.lam, model.n_rest)
+            g = jnp.concatenate([gl[:, :4].sum(0), gl[:, 4:6].reshape(-1), gl[:, 6:].sum(0)])
             du = jnp.zeros_like(st.u)
             predicted = dx @ g
-            keep = (hess, st.y_theta, st.chol)
+            keep = (st.schur, st.y_theta, st.chol)
         xn, un = st.x + dx, st.u + du
         cn = cost_of(xn, un)
         ok = jnp.isfinite(cn) & (cn <= st.cost)
@@ -1044,6 +1143,9 @@ def _fit_general(model, k0, image_size, max_steps: int, pixel_std, gyro_std, noi
                  estimate_gyro_std: bool, outer_steps: int, loss: str = "linear", c: float = 1.0,
                  rounds: int = DEFAULT_ROBUST_ROUNDS, reject: float = REJECT_MEDIAN):
     k_start = rotation_guess(model, image_size) if k0 is None else k0
+    rejected0 = None
+    if loss != "linear":
+        k_start, rejected0 = consensus_start(model.rotations0, model, image_size, k_start)
     x = model.pack(k_start, initial_bearings(k_start, model))
     m_obs = model.n_observations
     u = model.measured_u()
@@ -1058,15 +1160,14 @@ def _fit_general(model, k0, image_size, max_steps: int, pixel_std, gyro_std, noi
         return st.x, st.steps, _lm_code(st.converged, st.failed)
 
     def bearing_parts(xx):
-        jac = model.jacobian(xx)[..., 4 : 4 + 2 * n].reshape(shape[:2] + (2, n, 2))
-        jb = jnp.moveaxis(jnp.diagonal(jac, axis1=1, axis2=3), -1, 1)   # (T, N, 2, 2): track n's own columns
+        jb = model.local_jacobian(xx)[..., 4:6]   # (T, N, 2, 2): track n's own columns
         e = model.residuals(xx).reshape(shape)
         return jnp.einsum("tnci,tncj->nij", jb, jb), jnp.einsum("tnci,tnc->ni", jb, e)
 
     x, rob, steps, conv = _irls(
         x, fit, lambda xx: model.residuals(xx).reshape(shape),
         lambda xx, rej: _refit_bearings(xx, rej, bearing_parts, n),
-        model.mask, loss, c, rounds, reject, pixel_std, model.n_params - 2 * n)
+        model.mask, loss, c, rounds, reject, pixel_std, model.n_params - 2 * n, rejected0)
     inlier = (model.mask & ~rob.rejected[None, :]) if robust else model.mask
     n_params = model.n_params - 2 * jnp.sum(~jnp.any(inlier, axis=0))
     m_in = 2 * jnp.sum(inlier)
@@ -1077,13 +1178,15 @@ def _fit_general(model, k0, image_size, max_steps: int, pixel_std, gyro_std, noi
         sigma2 = (jnp.sum(r**2) / jnp.maximum(m_obs - model.n_params, 1) if pixel_std is None
                   else jnp.asarray(pixel_std, float) ** 2)
     if not noisy:
-        jac = model.jacobian(x)
+        loc = model.local_jacobian(x)
+
+        def normal(j, w):
+            return place_blocks(jnp.einsum("tnci,tn,tncj->nij", j, w, j), None, n, model.n_rest)
+
         if robust:
-            cov = _robust_covariance(jac, r.reshape(shape), rob, loss, c, n_params,
-                                     lambda j, w: jnp.einsum("tnci,tn,tncj->ij", j, w, j))
+            cov = _robust_covariance(loc, r.reshape(shape), rob, loss, c, n_params, normal)
         else:
-            jf = jac.reshape(-1, x.shape[0])
-            cov = sigma2 * _info_inverse(jf.T @ jf)
+            cov = sigma2 * _info_inverse(normal(loc, model.mask.astype(loc.dtype)))
         sg2 = jnp.zeros((), x.dtype)
     else:
         sg2 = jnp.asarray(gyro_std, float) ** 2
@@ -1122,6 +1225,7 @@ def _fit_general(model, k0, image_size, max_steps: int, pixel_std, gyro_std, noi
             rob = rob._replace(weights=w, rejected=held)
     ssr = jnp.sum(jnp.where(inlier[..., None], r.reshape(shape), 0.0) ** 2)
     k, ab, bias, offset = model.unpack(x)
+    phi = model.imu_phi(x)
     std = jnp.sqrt(jnp.diag(cov)[:4])
     result = judge(_lm_result(conv), k, std)
     zero = jnp.zeros((), x.dtype)
@@ -1132,15 +1236,17 @@ def _fit_general(model, k0, image_size, max_steps: int, pixel_std, gyro_std, noi
         noise_std=jnp.sqrt(sigma2), num_steps=steps, result=result, initial_intrinsics=k_start,
         gyro_bias_std=_bias_std(cov, 4 + 2 * n, model.n_bias), time_offset=offset,
         time_offset_std=jnp.sqrt(cov[-1, -1]) if model.estimate_offset else zero, gyro_std=jnp.sqrt(sg2),
-        gyro_rates=model.body_rates(u, bias), weights=rob.weights, rejected_tracks=rob.rejected,
-        track_residual=rob.track_stat,
+        gyro_rates=model.body_rates(u, bias, phi), weights=rob.weights, rejected_tracks=rob.rejected,
+        track_residual=rob.track_stat, imu_rotation=cayley(phi),
+        imu_rotation_std=_rot_std(cov, 4 + 2 * n + model.n_bias, model.n_rot),
     )
 
 
 @eqx.filter_jit
-def _build_general(tracks: Recording, stream, n_bias: int, estimate_offset: bool, substeps, offset0):
+def _build_general(tracks: Recording, stream, n_bias: int, estimate_offset: bool, substeps, offset0, n_rot=0):
     return GyroReprojectionModel.build(tracks.ts, tracks.pixels, tracks.mask, stream, n_bias=n_bias,
-                                       estimate_offset=estimate_offset, substeps=substeps, offset0=offset0)
+                                       estimate_offset=estimate_offset, substeps=substeps, offset0=offset0,
+                                       n_rot=n_rot)
 
 
 def _check_number(name, value, *, allow_zero: bool = False):
@@ -1176,6 +1282,8 @@ def calibrate_batch(
     robust_rounds: int = DEFAULT_ROBUST_ROUNDS,
     reject_threshold: float = REJECT_MEDIAN,
     solver: str = "structured",
+    imu_rotation: Float[ArrayLike, "3 3"] | None = None,
+    estimate_imu_rotation: bool = False,
     throw: bool = True,
 ) -> BatchResult:
     r"""Maximum-likelihood intrinsics from tracks and gyro by Levenberg-Marquardt on
@@ -1225,6 +1333,17 @@ def calibrate_batch(
       ``gyro_std`` it is the weighted fit's Schur complement at the final weights.
       ``noise_std`` is then σ̂. All shapes stay fixed (rejection is a mask), so it
       jits and vmaps as the linear loss does.
+
+    - ``imu_rotation`` R_ci (3, 3), ω_camera = R_ci ω_imu: the gyro's readings (the
+      tracks' ``omega`` and a raw stream) are in the IMU's axes, which R_ci turns
+      into the camera's (default: the identity, the readings are in the camera
+      frame). ``estimate_imu_rotation`` (a 3-axis gyro only) refines it: the body
+      rate is C(φ) R_ci (ω̃ - b) with a small rotation φ (Cayley) estimated with the
+      rest; ``imu_rotation`` is then the refined C(φ) R_ci and ``imu_rotation_std``
+      the std of φ about each camera axis (rad). The bias is in the IMU's axes. A
+      rotation about an axis the motion never turns about is not identified (its
+      std is large): see :mod:`camobs_jax._imu` for the discrete search of
+      ``estimate --imu-rotation auto``.
 
     Solvers: without these options (``gyro_std``, ``estimate_time_offset``,
     ``initial_time_offset``, ``gyro_t``), a Levenberg-Marquardt on the frame-rate
@@ -1279,28 +1398,62 @@ def calibrate_batch(
     _check_number("reject_threshold", reject_threshold)
     if not isinstance(solver, str) or solver not in SOLVERS:
         raise CamobsInputError(f"solver must be one of {', '.join(SOLVERS)}, got {solver!r}")
+    if estimate_imu_rotation and not tracks.has_omega_z:
+        raise CamobsInputError("estimate_imu_rotation needs a 3-axis gyro (omega_z measured): a pan-tilt gyro's "
+                               "frame can only be searched among the turns of its x-y plane")
+    r0 = None if imu_rotation is None else jnp.asarray(imu_rotation, float)
+    if r0 is not None:
+        if not is_traced(r0):
+            rn = np.asarray(r0)
+            if rn.shape != (3, 3) or not np.allclose(rn @ rn.T, np.eye(3), atol=1e-6) or np.linalg.det(rn) < 0:
+                raise CamobsInputError("imu_rotation must be a 3x3 rotation matrix (orthonormal, det +1)")
+        tracks = rotate_gyro(tracks, r0)
+        if gyro is not None:
+            g = jnp.asarray(gyro, float)
+            gyro = (jnp.pad(g, ((0, 0), (0, 3 - g.shape[1]))) @ r0.T)[:, : g.shape[1]]
+    n_rot = 3 if estimate_imu_rotation else 0
     c = float(LOSS_C.get(loss, 1.0) if loss_c is None else loss_c)
     robust = dict(loss=loss, c=c, rounds=robust_rounds, reject=float(reject_threshold))
     noisy = estimate_gyro_std or not (gyro_std is None or (not is_traced(gyro_std) and float(gyro_std) == 0.0))
     offset_given = is_traced(initial_time_offset) or float(initial_time_offset) != 0.0
     frame_rate = not (noisy or estimate_time_offset or gyro_t is not None or offset_given)
-    if solver == "optimistix" and (loss != "linear" or not frame_rate):
+    if solver == "optimistix" and (loss != "linear" or not frame_rate or n_rot):
         raise CamobsInputError(
             'solver="optimistix" (the reference solver) takes the frame-rate model with loss="linear" only: '
             "no robust loss, gyro_std, estimate_time_offset, initial_time_offset or raw gyro stream "
             f"(got loss={loss!r}{'' if frame_rate else ' and a gyro-stream option'})")
-    if frame_rate:
+    # The frame-rate model's gyro columns (bias, rotation) run through its rotation
+    # chain by forward mode, which XLA's CPU backend runs ~30x slower inside the LM's
+    # loop than outside it (jaxlib 0.10.2): those fits take the gyro-stream model, the
+    # same likelihood on the same samples (tests/test_batch_gyro.py), 20x faster.
+    if frame_rate and (solver == "optimistix" or not (estimate_gyro_bias or n_rot)):
         n_bias = (3 if tracks.has_omega_z else 2) if estimate_gyro_bias else 0
-        model = _build_model(tracks, n_bias, DEFAULT_SUBSTEPS if substeps is None else substeps)
+        model = _build_model(tracks, n_bias, DEFAULT_SUBSTEPS if substeps is None else substeps, n_rot)
         if solver == "optimistix":
             return _thrown(_fit_optimistix(model, k0, tracks.image_size, max_steps, rtol, atol, pixel_std), throw)
-        return _thrown(_fit(model, k0, tracks.image_size, max_steps, rtol, atol, pixel_std, **robust), throw)
+        res = _fit(model, k0, tracks.image_size, max_steps, rtol, atol, pixel_std, **robust)
+        return _thrown(_in_imu_frame(res, r0, n_bias), throw)
     stream = stream_from_tracks(tracks) if gyro_t is None else gyro_stream(gyro_t, gyro, tracks.ts)
     n_bias = stream.n_axes if estimate_gyro_bias else 0
-    model = _build_general(tracks, stream, n_bias, estimate_time_offset, substeps, initial_time_offset)
+    model = _build_general(tracks, stream, n_bias, estimate_time_offset, substeps, initial_time_offset, n_rot)
     sg0 = 1e-3 if estimate_gyro_std else (gyro_std if noisy else 0.0)
-    return _thrown(_fit_general(model, k0, tracks.image_size, max_steps, pixel_std, sg0, noisy,
-                                estimate_gyro_std, variance_steps, **robust), throw)
+    res = _fit_general(model, k0, tracks.image_size, max_steps, pixel_std, sg0, noisy,
+                       estimate_gyro_std, variance_steps, **robust)
+    return _thrown(_in_imu_frame(res, r0, n_bias), throw)
+
+
+def _in_imu_frame(res: BatchResult, r0, n_bias: int) -> BatchResult:
+    """The fit ran on readings turned by R0 (``imu_rotation``): R_ci = C(φ) R0, and
+    the bias (estimated in R0's frame) back in the gyro's own axes, with its std."""
+    if r0 is None:
+        return res
+    n = res.bearings.shape[0]
+    first = 4 + 2 * n
+    cov_b = jnp.zeros((3, 3), r0.dtype).at[:n_bias, :n_bias].set(
+        res.full_covariance[first : first + n_bias, first : first + n_bias])
+    std_b = jnp.sqrt(jnp.maximum(jnp.diag(r0.T @ cov_b @ r0), 0.0))
+    return eqx.tree_at(lambda r: (r.imu_rotation, r.gyro_bias, r.gyro_bias_std), res,
+                       (res.imu_rotation @ r0, r0.T @ res.gyro_bias, std_b))
 
 
 def _thrown(res: BatchResult, throw: bool) -> BatchResult:

@@ -19,6 +19,7 @@ import numpy as np
 from . import _paper
 from ._errors import CamobsInputError
 from ._estimators import DEFAULT_KIND, KINDS, EstimatorOptions, Intrinsics
+from ._limits import check_budget, simulate_bytes
 from ._options import Options, Variants, as_doc, fail, option, parse_options, table, variants
 
 # --- [camera] ---
@@ -249,6 +250,10 @@ class RunConfig(Options):
 
     def check(self, where):
         self.observer.check_points(self.n_points, "observer")
+        m = self.motion
+        check_budget(f"[motion] duration = {m.duration:g} s at fps = {m.fps:g} ({m.n_frames} frames) with "
+                     f"{self.n_points} points", simulate_bytes(m.n_frames, self.n_points),
+                     "shorten [motion] duration, lower [motion] fps or use fewer [scene] points")
 
     def to_doc(self) -> dict:
         return as_doc(self)

@@ -43,6 +43,7 @@ class Estimate:
     std: np.ndarray | None
     status: str
     details: dict
+    explanation: str = ""
 
     @property
     def result(self):
@@ -53,9 +54,12 @@ class Estimate:
 
     @property
     def message(self) -> str:
+        """The status's meaning, then what this estimate's checks found (for a
+        ``model_mismatch``, the likely causes in the order of the evidence)."""
         from ._results import RESULTS
 
-        return RESULTS[self.result]
+        text = RESULTS[self.result]
+        return f"{text}. {self.explanation}" if self.explanation else text
 
     @property
     def successful(self) -> bool:
@@ -73,42 +77,18 @@ def plausibility(k, image_size) -> str:
     return "successful" if ok else "implausible"
 
 
-# An estimate "explains" the tracks when predicting every track from its first
-# observation with it (and the gyro) leaves a residual within these bounds.
-EXPLAIN_FACTOR, EXPLAIN_FLOOR = 10.0, 2.0   # × the tracks' own noise level; px
-
-
 def track_noise(rec: Recording) -> float:
     """The tracks' noise level in px, from their second differences (a white error of
     std σ gives second differences of std σ√6; the motion itself adds ~0.1 px at 30 fps):
-    a robust (median-absolute-deviation) estimate over every observed triple."""
+    a robust (median-absolute-deviation) estimate over every observed triple. The
+    EKF's pixel noise when none is given (the adequacy check uses the residuals'
+    second differences instead, which the motion does not reach)."""
     px, m = np.asarray(rec.pixels), np.asarray(rec.mask)
     ok = m[2:] & m[1:-1] & m[:-2]
     d2 = (px[2:] - 2 * px[1:-1] + px[:-2])[ok]
     if d2.size == 0:
         return float("nan")
     return float(1.4826 * np.median(np.abs(d2 - np.median(d2, axis=0))) / np.sqrt(6.0))
-
-
-def explanation_rms(rec: Recording, k) -> float:
-    """RMS (px) of the observed pixels minus those predicted from each track's first
-    observation by intrinsics ``k`` and the gyro (eq 6 under the integrated rotation)."""
-    from ._batch import ReprojectionModel, initial_bearings
-
-    model = ReprojectionModel.from_tracks(rec)
-    k = jnp.asarray(k, float)
-    r = np.asarray(model.residuals(model.pack(k, initial_bearings(k, model))))
-    return float(np.sqrt(np.sum(r**2) / max(int(model.n_observations), 1)))
-
-
-def consistency(rec: Recording, k) -> tuple[str, float, float]:
-    """``implausible`` when ``k`` does not explain the tracks: the residual of
-    :func:`explanation_rms` exceeds ``EXPLAIN_FACTOR`` × the tracks' noise and
-    ``EXPLAIN_FLOOR`` px. An estimate can be plausible for the image (an f of 4295 px
-    is a telephoto lens) and still be wrong by 500 %: the data say so."""
-    rms, noise = explanation_rms(rec, k), track_noise(rec)
-    bad = not np.isfinite(rms) or rms > max(EXPLAIN_FACTOR * (noise if np.isfinite(noise) else 0.0), EXPLAIN_FLOOR)
-    return ("implausible" if bad else "successful"), rms, noise
 
 
 def _worst(*names: str) -> str:
@@ -173,44 +153,6 @@ def _fields(k, std=None) -> dict:
 DEFAULT_BATCH_LOSS = "huber"
 
 
-def _batch(rec, *, bias, initial, gyro_std=None, time_offset=False, loss=DEFAULT_BATCH_LOSS):
-    options = {}
-    if gyro_std is not None:
-        options["gyro_std"] = float(gyro_std)
-    raw = time_offset and rec.gyro_t is not None
-    n_axes = 3 if rec.has_omega_z else 2
-    if time_offset:
-        options["estimate_time_offset"] = True
-    if raw:   # the offset is resolved finer from the gyro at its own rate
-        options.update(gyro_t=rec.gyro_t, gyro=rec.gyro[:, :n_axes])
-    if options:
-        from ._batch import calibrate_batch
-
-        res = calibrate_batch(rec, estimate_gyro_bias=bias, initial_intrinsics=initial, throw=False, loss=loss,
-                              **options)
-        status = _name(res.result)
-    else:
-        res, status = _exported_batch(rec, bias=bias, initial=initial, loss=loss)
-    k = np.asarray(res.intrinsics)
-    # An implausible estimate says more (units, axes) than the solver's code for it.
-    result = _worst(plausibility(k, rec.image_size), status)
-    details = {"iterations": int(res.num_steps), "residual_rms": float(res.residual_rms),
-               "residual_units": "px (reprojection)", "noise_std": float(res.noise_std),
-               "covariance": np.asarray(res.covariance).tolist(),
-               "initial": np.asarray(res.initial_intrinsics).tolist(), **_robust_details(rec, res, loss)}
-    if gyro_std is not None:
-        details["gyro_std"] = float(gyro_std)
-    if time_offset:
-        details["time_offset"] = float(res.time_offset)
-        details["time_offset_std"] = float(res.time_offset_std)
-        details["gyro_stream"] = (f"raw ({int(rec.gyro_t.shape[0])} samples)" if raw
-                                  else "frame-rate (the tracks' omega)")
-    if bias:
-        details["gyro_bias"] = np.asarray(res.gyro_bias)[:n_axes].tolist()
-        details["gyro_bias_std"] = np.asarray(res.gyro_bias_std)[:n_axes].tolist()
-    return Estimate("batch", k, np.asarray(res.std), result, details)
-
-
 def _robust_details(rec, res, loss) -> dict:
     """The loss, the rejected tracks (1-based file columns, as ``tracks_used``), each
     track's mean final weight over its observed frames (0 when rejected) and its
@@ -252,19 +194,6 @@ def _exported_batch(rec, *, bias, initial, loss=DEFAULT_BATCH_LOSS):
                         dict(image_size=size, has_omega_z=has_z, bias=bias, has_initial=has_initial, loss=loss))
     status = NAMES[int(out.pop("result"))]
     return types.SimpleNamespace(**out), status
-
-
-def _linear(rec, *, bandwidth):
-    from ._linear import DEFAULT_BANDWIDTH, calibrate_linear
-
-    bandwidth = DEFAULT_BANDWIDTH if bandwidth is None else bandwidth
-    res = calibrate_linear(rec, bandwidth=bandwidth, throw=False)
-    k = np.asarray(res.intrinsics)
-    result = _worst(plausibility(k, rec.image_size), _name(res.result))
-    details = {"iterations": 0, "residual_rms": float(res.residual_rms),
-               "residual_units": "px/s (filtered regression)",
-               "principal_point_alt": np.asarray(res.principal_point_alt).tolist(), "bandwidth": float(bandwidth)}
-    return Estimate("linear", k, None, result, details)
 
 
 def _noise_options(opts, part, *, pixel_std, gyro_std, bias, given: bool):
@@ -314,6 +243,118 @@ def _history(sol, has_std: bool) -> dict:
     return out
 
 
+# A parameter whose std exceeds this fraction of its value is not identified by the
+# recording (fx 310 ± 3594 is no calibration); for the principal point the fraction
+# is of its value too (u0 390 ± 20 px).
+IDENTIFIED_FRACTION = 0.05
+# Nuisance parameters count as identified below these stds (they do not feed the status).
+NUISANCE_STD = {"gyro_bias": 0.01, "time_offset": 0.01, "imu_rotation": 0.05}   # rad/s, s, rad
+
+
+@dataclasses.dataclass
+class _Fitted:
+    """What the adequacy check needs from a method: the recording as fitted (gyro
+    in the camera frame), the residuals (T, N, 2), the parameters fitted to them,
+    the tracks left out by the method (rejected, gated), whether the fit was robust,
+    the camera-frame gyro bias it used (for the diagnosis), what it modelled, and the
+    pixel noise it assumed (None: estimate it)."""
+
+    rec: Recording
+    residuals: np.ndarray
+    n_params: int
+    rejected: np.ndarray | None = None
+    robust: bool = False
+    bias: np.ndarray | None = None
+    modelled: frozenset = frozenset()
+    pixel_std: float | None = None
+
+
+def _batch(rec, *, bias, initial, gyro_std=None, time_offset=False, loss=DEFAULT_BATCH_LOSS, imu=None,
+           refine_imu=False, pixel_std=None):
+    from ._imu import describe
+
+    options = {}
+    if gyro_std is not None:
+        options["gyro_std"] = gyro_std if isinstance(gyro_std, str) else float(gyro_std)
+    raw = time_offset and rec.gyro_t is not None
+    n_axes = 3 if rec.has_omega_z else 2
+    if time_offset:
+        options["estimate_time_offset"] = True
+    if raw:   # the offset is resolved finer from the gyro at its own rate
+        options.update(gyro_t=rec.gyro_t, gyro=rec.gyro[:, :n_axes])
+    if imu is not None:
+        options["imu_rotation"] = imu
+    if refine_imu:
+        options["estimate_imu_rotation"] = True
+    if pixel_std is not None:
+        options["pixel_std"] = float(pixel_std)
+    if options or bias:
+        from ._batch import calibrate_batch
+
+        res = calibrate_batch(rec, estimate_gyro_bias=bias, initial_intrinsics=initial, throw=False, loss=loss,
+                              **options)
+        status = _name(res.result)
+    else:
+        res, status = _exported_batch(rec, bias=bias, initial=initial, loss=loss)
+    k = np.asarray(res.intrinsics)
+    details = {"iterations": int(res.num_steps), "residual_rms": float(res.residual_rms),
+               "residual_units": "px (reprojection)", "noise_std": float(res.noise_std),
+               "covariance": np.asarray(res.covariance).tolist(),
+               "initial": np.asarray(res.initial_intrinsics).tolist(), **_robust_details(rec, res, loss)}
+    if gyro_std is not None:
+        details["gyro_std"] = float(res.gyro_std)
+    if time_offset:
+        details["time_offset"] = float(res.time_offset)
+        details["time_offset_std"] = float(res.time_offset_std)
+        details["gyro_stream"] = (f"raw ({int(rec.gyro_t.shape[0])} samples)" if raw
+                                  else "frame-rate (the tracks' omega)")
+    if bias:
+        details["gyro_bias"] = np.asarray(res.gyro_bias)[:n_axes].tolist()
+        details["gyro_bias_std"] = np.asarray(res.gyro_bias_std)[:n_axes].tolist()
+    r_ci = np.eye(3) if res.imu_rotation is None else np.asarray(res.imu_rotation)
+    if imu is not None or refine_imu:
+        details["imu_rotation"] = r_ci.tolist()
+        details["imu_rotation_description"] = describe(r_ci)
+    if refine_imu:
+        details["imu_rotation_std"] = np.asarray(res.imu_rotation_std).tolist()
+    n = rec.n_points
+    n_params = 4 + 2 * n + (n_axes if bias else 0) + (3 if refine_imu else 0) + int(bool(time_offset))
+    from ._imu import rotate_gyro
+
+    fitted_rec = rec if np.allclose(r_ci, np.eye(3)) else rotate_gyro(rec, r_ci)
+    cam_bias = None if not bias else r_ci @ np.asarray(res.gyro_bias)
+    modelled = {"bias"} if bias else set()
+    if time_offset:
+        modelled.add("time_offset")
+    fitted = _Fitted(fitted_rec, np.asarray(res.residuals), n_params, np.asarray(res.rejected_tracks),
+                     loss != "linear", cam_bias, frozenset(modelled), pixel_std)
+    return Estimate("batch", k, np.asarray(res.std), status, details), fitted
+
+
+def _bearing_fit(rec, k, bias=None) -> _Fitted:
+    """The residuals of intrinsics ``k`` (and a camera-frame gyro ``bias``) on the
+    tracks, every bearing refitted: how the adequacy check judges a method that fits
+    no bearings of its own (linear, online)."""
+    from ._diagnose import residuals_at
+
+    e = residuals_at(rec, k, bias)
+    modelled = frozenset({"bias"}) if bias is not None else frozenset()
+    return _Fitted(rec, e, 4 + 2 * rec.n_points, None, False, None if bias is None else np.asarray(bias), modelled)
+
+
+def _linear(rec, *, bandwidth):
+    from ._linear import DEFAULT_BANDWIDTH, calibrate_linear
+
+    bandwidth = DEFAULT_BANDWIDTH if bandwidth is None else bandwidth
+    res = calibrate_linear(rec, bandwidth=bandwidth, throw=False)
+    k = np.asarray(res.intrinsics)
+    details = {"iterations": 0, "residual_rms": float(res.residual_rms),
+               "residual_units": "px/s (filtered regression)",
+               "principal_point_alt": np.asarray(res.principal_point_alt).tolist(), "bandwidth": float(bandwidth)}
+    fitted = _bearing_fit(rec, k) if np.all(np.isfinite(k)) and k[0] > 0 and k[1] > 0 else None
+    return Estimate("linear", k, None, _name(res.result), details), fitted
+
+
 def _online(rec, method, *, initial, options, pixel_std=None, gyro_std=None, bias=False):
     from ._solve import solve_observer
 
@@ -339,19 +380,11 @@ def _online(rec, method, *, initial, options, pixel_std=None, gyro_std=None, bia
     k = ks[-1]
     std = np.asarray(sol.std[-1])
     has_std = bool(np.all(np.isfinite(std)))
-    # Tracks dropped by the estimator's gate are judged as outliers: left out of the
-    # consistency check and of the output-error RMS (rows relative to a dropped point 1 too).
+    # Tracks dropped by the estimator's gate are outliers by its own test: not
+    # judged by the adequacy check, and left out of the output-error RMS (rows
+    # relative to a dropped point 1 too).
     dropped = None if sol.dropped is None else np.asarray(sol.dropped)
-    kept = np.arange(part.n_points) if dropped is None else np.nonzero(~dropped[-1])[0]
-    result = _worst(plausibility(k, rec.image_size), _name(sol.result),
-                    settling(sol.ts, ks, guess, std if has_std else None))
-    if result != "successful":
-        explained = (result, np.nan, np.nan)
-    elif kept.size == 0:
-        explained = ("implausible", np.nan, np.nan)   # every track dropped
-    else:
-        explained = consistency(part.select(slice(None), kept), k)
-    result = _worst(result, explained[0])
+    status = _worst(_name(sol.result), settling(sol.ts, ks, guess, std if has_std else None))
     err = np.asarray(sol.output_error)
     if dropped is not None:
         err = np.where(np.repeat(dropped[:, 1:] | dropped[:, :1], 2, axis=1), np.nan, err)
@@ -359,7 +392,6 @@ def _online(rec, method, *, initial, options, pixel_std=None, gyro_std=None, bia
     details = {"kind": kind, "iterations": int(sol.num_steps), "residual_rms": rms,
                "residual_units": "px (output error y - ŷ)", "initial": guess.tolist(),
                "initial_source": source, "start_time": float(part.ts[0]),
-               "explanation_rms": explained[1], "track_noise": explained[2],
                "tracks_used": [int(rec.track_ids[i]) + 1 for i in sel], **noise_sources}
     if dropped is not None:   # the gate's verdict: track ids (as tracks_used) and when each was dropped
         gone = np.nonzero(dropped[-1])[0]
@@ -368,43 +400,175 @@ def _online(rec, method, *, initial, options, pixel_std=None, gyro_std=None, bia
     for key in ("pixel_std", "gyro_std", "gate_probability", "gate_px"):
         if getattr(opts, key, None) is not None:
             details[key] = float(getattr(opts, key))
+    cam_bias = None
     if bias:
         n_b = 3 if rec.has_omega_z else 2
         last = jax.tree_util.tree_map(lambda a: a[-1], sol.estimator_state)
-        details["gyro_bias"] = np.asarray(est.bias(last))[:n_b].tolist()
+        cam_bias = np.zeros(3)
+        cam_bias[:n_b] = np.asarray(est.bias(last))[:n_b]
+        details["gyro_bias"] = cam_bias[:n_b].tolist()
         cov = np.asarray(last.cov)
         n = part.n_points
         details["gyro_bias_std"] = np.sqrt(np.diag(cov)[2 * n + 4 : 2 * n + 4 + n_b]).tolist()
     details["history"] = _history(sol, has_std)
-    return Estimate(method, k, std if has_std else None, result, details)
+    fitted = None
+    if np.all(np.isfinite(k)) and k[0] > 0 and k[1] > 0:
+        fitted = _bearing_fit(part, k, cam_bias)
+        if dropped is not None:
+            fitted = dataclasses.replace(fitted, rejected=dropped[-1], robust=True)
+    return Estimate(method, k, std if has_std else None, status, details), fitted
 
 
-def estimate(rec: Recording, method: str = "batch", *, initial=None, bias: bool = False,
+def identification(k, std, image_size, details=None) -> dict:
+    """Each estimate with its std and whether the recording identifies it: an
+    intrinsic when its std is at most ``IDENTIFIED_FRACTION`` of its value; the gyro
+    bias, clock offset and IMU rotation (nuisance, reported only) below
+    ``NUISANCE_STD``. JSON-ready: ``{name: {"value", "std", "identified"}}``."""
+    out = {}
+    k = np.asarray(k, float)
+    for i, name in enumerate(INTRINSIC_NAMES):
+        s = None if std is None else float(std[i])
+        ok = s is not None and np.isfinite(s) and s <= IDENTIFIED_FRACTION * abs(k[i])
+        out[name] = {"value": float(k[i]), "std": s, "identified": bool(ok)}
+    details = details or {}
+    if "gyro_bias" in details:
+        for i, (v, s) in enumerate(zip(details["gyro_bias"], details["gyro_bias_std"])):
+            out[f"gyro_bias_{'xyz'[i]}"] = {"value": v, "std": s,
+                                           "identified": bool(np.isfinite(s) and s <= NUISANCE_STD["gyro_bias"])}
+    if "time_offset_std" in details:
+        s = details["time_offset_std"]
+        out["time_offset"] = {"value": details["time_offset"], "std": s,
+                              "identified": bool(np.isfinite(s) and s <= NUISANCE_STD["time_offset"])}
+    if "imu_rotation_std" in details:
+        for i, s in enumerate(details["imu_rotation_std"]):
+            out[f"imu_rotation_{'xyz'[i]}"] = {"value": 0.0, "std": s, "identified": bool(
+                s is not None and np.isfinite(s) and s <= NUISANCE_STD["imu_rotation"])}
+    return out
+
+
+def _judge(est: Estimate, fitted: _Fitted | None, image_size, *, fps=None, imu=None) -> Estimate:
+    """The one verdict for every method: finite, then explains the tracks (the
+    adequacy check, with the diagnosis of a mismatch), then the method's own code,
+    then plausible for the image, then identified."""
+    from ._adequacy import adequacy
+
+    k = est.intrinsics
+    finite = "successful" if np.all(np.isfinite(k)) else "non_finite"
+    ad = None
+    notes = [est.explanation] if est.explanation else []
+    if fitted is not None and finite == "successful":
+        ad = adequacy(fitted.residuals, fitted.rec.mask, n_params=fitted.n_params, pixel_std=fitted.pixel_std,
+                      rejected=fitted.rejected, robust=fitted.robust)
+        est.details["adequacy"] = ad.to_dict(np.asarray(fitted.rec.track_ids) + 1)
+        if not ad.successful:
+            from ._diagnose import diagnose
+
+            causes = diagnose(fitted.rec, k, adequacy=ad, e=fitted.residuals, bias=fitted.bias,
+                              modelled=fitted.modelled, fps=fps, imu_rotation=imu)
+            est.details["likely_causes"] = [dataclasses.asdict(c) for c in causes]
+            notes.append(ad.summary() + ". " + "; ".join(ad.reasons) + ". Likely causes, most evident first: "
+                         + " | ".join(c.line() for c in causes))
+    table = identification(k, est.std, image_size, est.details)
+    est.details["identification"] = table
+    missing = [n for n in INTRINSIC_NAMES if not table[n]["identified"]]
+    ident = "successful"
+    if est.std is not None and missing:
+        ident = "not_identified"
+        notes.append("not identified: " + ", ".join(
+            f"{n} = {table[n]['value']:.4g} ± {table[n]['std']:.3g}" for n in missing)
+            + f" (std above {100 * IDENTIFIED_FRACTION:g} % of the value); record more motion about the axes "
+              "that carry them (pan for fx, tilt for fy)")
+    status = _worst(finite, "successful" if ad is None else ad.status, est.status,
+                    plausibility(k, image_size), ident)
+    return dataclasses.replace(est, status=status, explanation=" ".join(n for n in notes if n))
+
+
+def _resolve_imu(rec: Recording, imu_rotation, method: str):
+    """The recording with its gyro turned into the camera frame, the rotation R_ci
+    (None for the identity), whether the batch fit refines it, and what the search
+    found (``imu_rotation="auto"``): ``(rec, r, refine, details, note, status)``."""
+    from ._diagnose import search_axes
+    from ._imu import describe, describe_columns, parse_imu_rotation, rotate_gyro
+
+    value = parse_imu_rotation("identity" if imu_rotation is None else imu_rotation)
+    if not isinstance(value, str):
+        if np.allclose(value, np.eye(3)):
+            return rec, None, False, {}, "", "successful"
+        return rotate_gyro(rec, value), value, False, {"imu_rotation_source": "given"}, "", "successful"
+    search = search_axes(rec)
+    r = search.best
+    details = {"imu_rotation_source": "auto", "imu_rotation_search": search.to_dict()}
+    note, status = "", "successful"
+    if search.improper_better:
+        i = int(np.nonzero(~search.proper)[0][0])
+        status = "model_mismatch"
+        note = (f"the file's gyro axes look left-handed: {describe_columns(search.rotations[i])} explains the tracks "
+                f"(residual {search.scales[i]:.3g} px) far better than any proper rotation ({search.best_scale:.3g} "
+                "px); a real IMU is right-handed, so fix the file's columns.")
+    if len(search.ties) > 1:
+        ks = search.intrinsics[list(search.ties)]
+        spread = np.max(np.abs(ks[:, :2] / ks[0, :2] - 1.0))
+        names = "; ".join(describe(search.rotations[i]) for i in search.ties)
+        details["imu_rotation_ties"] = [search.rotations[i].tolist() for i in search.ties]
+        if spread > 0.02:
+            status = _worst(status, "not_identified")
+            note += (f" {len(search.ties)} IMU mountings explain the tracks equally ({names}) and give focal lengths "
+                     f"{100 * spread:.0f} % apart: record a motion that turns about every axis, or give "
+                     "--imu-rotation.")
+        else:
+            note += (f" {len(search.ties)} IMU mountings explain the tracks equally ({names}); they differ about axes "
+                     "the motion does not turn about, and the intrinsics do not depend on which.")
+    refine = method == "batch" and rec.has_omega_z
+    return rotate_gyro(rec, r) if not np.allclose(r, np.eye(3)) else rec, r, refine, details, note.strip(), status
+
+
+def estimate(rec: Recording, method: str = "batch", *, initial=None, bias: bool | None = None,
              bandwidth: float | None = None, options=None, pixel_std: float | None = None,
-             gyro_std: float | None = None, time_offset: bool = False, loss: str | None = None) -> Estimate:
-    """Estimate [fx, fy, u0, v0] from a validated recording.
+             gyro_std: float | str | None = None, time_offset: bool | None = None, loss: str | None = None,
+             imu_rotation="identity", fps: float | None = None) -> Estimate:
+    """Estimate [fx, fy, u0, v0] from a validated recording, and judge it.
 
-    ``method``: ``batch`` (maximum likelihood, ``calibrate_batch``; ``bias`` adds a
-    constant gyro bias; ``gyro_std`` models white gyro noise of that std in rad/s per
-    sample; ``time_offset`` estimates a camera-gyro time offset, from the raw gyro
+    ``method``: ``batch`` (maximum likelihood, ``calibrate_batch``; ``bias`` a
+    constant gyro bias; ``gyro_std`` white gyro noise of that std in rad/s per sample,
+    or ``"estimate"``; ``time_offset`` a camera-gyro time offset, from the raw gyro
     stream when the recording has one; ``loss`` ``huber`` (default), ``cauchy`` or
-    ``linear`` (plain ML): see ``calibrate_batch``), ``linear`` (``calibrate_linear``; ``bandwidth`` its filter
-    corner), ``observer`` (the recommended online estimator) or any ``[observer]``
-    kind (``options`` its options; defaults otherwise). An online estimator with a
-    noise model (``ekf``) takes ``pixel_std`` (px; default: estimated from the tracks'
-    second differences, see :func:`track_noise`), ``gyro_std`` (rad/s per sample;
-    default 0) and ``bias`` (a gyro bias in its state). ``initial`` is a start
-    [fx, fy, u0, v0] (batch, online). Options that do not apply to the method are
-    errors, not silently ignored."""
+    ``linear`` (plain ML): see ``calibrate_batch``), ``linear`` (``calibrate_linear``;
+    ``bandwidth`` its filter corner), ``observer`` (the recommended online estimator)
+    or any ``[observer]`` kind (``options`` its options; defaults otherwise). An online
+    estimator with a noise model (``ekf``) takes ``pixel_std`` (px; default: estimated
+    from the tracks' second differences, see :func:`track_noise`), ``gyro_std`` and
+    ``bias``. ``initial`` is a start [fx, fy, u0, v0] (batch, online).
+
+    Real data get real defaults: ``bias`` and ``time_offset`` None mean "on when the
+    recording carries a raw gyro stream" (``gyro_t``), for the methods that model them.
+
+    ``imu_rotation``: the gyro's frame, ω_camera = R_ci ω_imu (:mod:`camobs_jax._imu`):
+    ``"identity"`` (default: the readings are in the camera frame), an axis string
+    (``"zxY"``), a 3×3 rotation, or ``"auto"``: the 24 proper signed permutations (8
+    x-y turns for a pan-tilt gyro) are scored by the data, the best is used and, in
+    the batch fit of a 3-axis gyro, refined by a small rotation with its std.
+
+    The status (:func:`_judge`): ``successful`` only when the estimate is finite,
+    explains the tracks (:mod:`camobs_jax._adequacy`: else ``model_mismatch``, with
+    the likely causes of :mod:`camobs_jax._diagnose` in ``message``), the method's
+    own code is successful, it is plausible for the image, and every intrinsic is
+    identified (``IDENTIFIED_FRACTION``). Options that do not apply to the method are
+    errors, not silently ignored. ``fps`` (the frame rate the tracks were made at, when
+    known) sharpens the diagnosis of a wrong frame rate."""
     if method not in METHODS:
         raise CamobsInputError(f"unknown method {method!r}; choose one of {', '.join(METHODS)}")
-    if pixel_std is not None and method in ("batch", "linear"):
-        raise CamobsInputError("--pixel-std sets an online filter's noise model (--method ekf); the batch fit "
-                               "estimates the pixel noise from its residuals")
+    if pixel_std is not None and method == "linear":
+        raise CamobsInputError("--pixel-std sets the noise of --method batch or an online filter's (ekf)")
     if gyro_std is not None and method == "linear":
         raise CamobsInputError("--gyro-std (gyro noise) is modelled by --method batch or ekf, not linear")
-    if gyro_std is not None and method == "batch" and not (np.isfinite(gyro_std) and gyro_std >= 0):
+    if isinstance(gyro_std, str) and (gyro_std != "estimate" or method != "batch"):
+        raise CamobsInputError(f"--gyro-std takes a number >= 0 (rad/s), or 'estimate' with --method batch; "
+                               f"got {gyro_std!r}")
+    if gyro_std is not None and not isinstance(gyro_std, str) and method == "batch" \
+            and not (np.isfinite(gyro_std) and gyro_std >= 0):
         raise CamobsInputError(f"--gyro-std must be a finite number >= 0, got {gyro_std}")
+    if pixel_std is not None and method == "batch" and not (np.isfinite(pixel_std) and pixel_std > 0):
+        raise CamobsInputError(f"--pixel-std must be a finite number > 0, got {pixel_std}")
     if loss is not None and method != "batch":
         raise CamobsInputError(f"--loss (a robust loss) applies to --method batch only, not {method}")
     if loss is not None and loss not in ("linear", "huber", "cauchy"):
@@ -417,6 +581,8 @@ def estimate(rec: Recording, method: str = "batch", *, initial=None, bias: bool 
         raise CamobsInputError("--bandwidth is only available with --method linear")
     if bandwidth is not None and not (np.isfinite(bandwidth) and bandwidth > 0):
         raise CamobsInputError(f"--bandwidth must be a finite number > 0 rad/s, got {bandwidth}")
+    if fps is not None and not (np.isfinite(fps) and fps > 0):
+        raise CamobsInputError(f"fps must be a finite number > 0, got {fps}")
     if initial is not None:
         initial = np.asarray(initial, float)
         if initial.shape != (4,) or not np.all(np.isfinite(initial)) or np.any(initial[:2] <= 0):
@@ -424,10 +590,33 @@ def estimate(rec: Recording, method: str = "batch", *, initial=None, bias: bool 
                                    f"got {initial.tolist()}")
         if method == "linear":
             raise CamobsInputError("--initial has no effect with --method linear (it is closed form)")
+    raw = rec.gyro_t is not None
+    kind = RECOMMENDED_KIND if method == "observer" else method
     if method == "batch":
-        return _batch(rec, bias=bias, initial=initial, gyro_std=gyro_std, time_offset=time_offset,
-                      loss=DEFAULT_BATCH_LOSS if loss is None else loss)
-    if method == "linear":
-        return _linear(rec, bandwidth=bandwidth)
-    return _online(rec, method, initial=initial, options=options, pixel_std=pixel_std, gyro_std=gyro_std,
-                   bias=bias)
+        has_bias = True
+    elif method == "linear":
+        has_bias = False
+    else:
+        has_bias = "estimate_bias" in {f.name for f in dataclasses.fields(KINDS[kind])}
+    if bias is None:
+        bias = raw and has_bias
+    if time_offset is None:
+        time_offset = raw and method == "batch"
+    cam_rec, r, refine, imu_details, note, imu_status = _resolve_imu(rec, imu_rotation, method)
+    if method == "batch":
+        # The readings in their own axes: the fit turns them by r (and refines it).
+        est, fitted = _batch(rec, bias=bias, initial=initial, gyro_std=gyro_std, time_offset=time_offset,
+                             loss=DEFAULT_BATCH_LOSS if loss is None else loss, imu=r, refine_imu=refine,
+                             pixel_std=pixel_std)
+    elif method == "linear":
+        est, fitted = _linear(cam_rec, bandwidth=bandwidth)
+    else:
+        est, fitted = _online(cam_rec, method, initial=initial, options=options, pixel_std=pixel_std,
+                              gyro_std=gyro_std, bias=bias)
+        if r is not None:
+            est.details["imu_rotation"] = np.asarray(r).tolist()
+    est.details.update(imu_details)
+    est.details["defaults"] = {"bias": bool(bias), "time_offset": bool(time_offset),
+                               "reason": "raw gyro stream" if raw else "no raw gyro stream"}
+    est = dataclasses.replace(est, status=_worst(imu_status, est.status), explanation=note)
+    return _judge(est, fitted, rec.image_size, fps=fps, imu=r)

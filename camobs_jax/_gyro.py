@@ -66,6 +66,7 @@ import numpy as np
 from jaxtyping import Array, Bool, Float, Int
 
 from ._errors import CamobsInputError
+from ._imu import cayley
 from ._interp import lagrange_weights
 from ._kinematics import rotation_from_quaternion
 from ._recording import Recording, is_traced
@@ -254,12 +255,15 @@ class Linearization(NamedTuple):
     m: Float[Array, "I 3 WC"]
     col: Int[Array, "I WC"]
     rotations: Float[Array, "T 3 3"]
+    n_rest: int = -1   # >= 0: ``jac`` is the per-track local Jacobian with this many trailing columns
 
 
 class GyroReprojectionModel(eqx.Module):
     """The measurement model of the module docstring. Parameters
-    ``x = [fx, fy, u0, v0, a_1, b_1, ..., a_N, b_N, bias (n_bias), δ (if
-    estimate_offset)]``; the noise-free gyro readings ``u`` (G, c) are separate."""
+    ``x = [fx, fy, u0, v0, a_1, b_1, ..., a_N, b_N, bias (n_bias), φ (n_rot), δ (if
+    estimate_offset)]``; the noise-free gyro readings ``u`` (G, c) are separate. With
+    ``n_rot`` = 3 (a 3-axis gyro only) the body rates are C(φ) (u - b), C the Cayley
+    rotation of :mod:`camobs_jax._imu`: the gyro's frame refined."""
 
     ts: Float[Array, " T"]
     pixels: Float[Array, "T N 2"]
@@ -274,10 +278,11 @@ class GyroReprojectionModel(eqx.Module):
     substeps: int = eqx.field(static=True)
     window: int = eqx.field(static=True)
     band: int = eqx.field(static=True)
+    n_rot: int = eqx.field(static=True, default=0)
 
     @classmethod
     def build(cls, ts, pixels, mask, gyro: GyroStream, *, n_bias: int = 0, estimate_offset: bool = False,
-              substeps: int | None = None, offset0=0.0, bias0=None):
+              substeps: int | None = None, offset0=0.0, bias0=None, n_rot: int = 0):
         """Chart rotations (and ``rotations0``) at u = the gyro readings, bias
         ``bias0`` (default 0) and offset ``offset0``."""
         n_t, n_s = ts.shape[-1], gyro.t.shape[-1]
@@ -287,7 +292,7 @@ class GyroReprojectionModel(eqx.Module):
         ref = jnp.argmax(mask, axis=0)
         offset0 = jnp.asarray(offset0, float)
         self = cls(ts, pixels, mask, ref, gyro, jnp.zeros((pixels.shape[-2], 3, 3)), jnp.zeros((n_t, 3, 3)),
-                   offset0, n_bias, estimate_offset, s, window, band)
+                   offset0, n_bias, estimate_offset, s, window, band, n_rot)
         bias = jnp.zeros(3) if bias0 is None else jnp.zeros(3).at[:3].set(jnp.asarray(bias0, float)[:3])
         rot = self.rotations(self.measured_u(), bias, offset0)
         return eqx.tree_at(lambda mm: (mm.chart, mm.rotations0), self, (rot[ref], rot))
@@ -303,7 +308,7 @@ class GyroReprojectionModel(eqx.Module):
 
     @property
     def n_params(self) -> int:
-        return 4 + 2 * self.n_points + self.n_bias + int(self.estimate_offset)
+        return 4 + 2 * self.n_points + self.n_bias + self.n_rot + int(self.estimate_offset)
 
     @property
     def n_nuisance(self) -> int:
@@ -313,10 +318,12 @@ class GyroReprojectionModel(eqx.Module):
     def n_observations(self) -> Int[Array, ""]:
         return 2 * jnp.sum(self.mask)
 
-    def pack(self, k, bearings, bias=None, offset=None) -> Float[Array, " P"]:
+    def pack(self, k, bearings, bias=None, offset=None, phi=None) -> Float[Array, " P"]:
         parts = [jnp.asarray(k, float), jnp.asarray(bearings, float).reshape(-1)]
         if self.n_bias:
             parts.append(jnp.zeros(self.n_bias) if bias is None else jnp.asarray(bias, float)[: self.n_bias])
+        if self.n_rot:
+            parts.append(jnp.zeros(3) if phi is None else jnp.asarray(phi, float))
         if self.estimate_offset:
             parts.append(jnp.reshape(self.offset0 if offset is None else jnp.asarray(offset, float), (1,)))
         return jnp.concatenate(parts)
@@ -329,15 +336,23 @@ class GyroReprojectionModel(eqx.Module):
         offset = x[-1] if self.estimate_offset else self.offset0
         return k, ab, bias, offset
 
+    def imu_phi(self, x) -> Float[Array, "3"]:
+        """The IMU rotation's parameters φ (0 when not estimated)."""
+        first = 4 + 2 * self.n_points + self.n_bias
+        return x[first : first + 3] if self.n_rot else jnp.zeros(3, x.dtype)
+
     def measured_u(self) -> Float[Array, "G c"]:
         return self.gyro.omega[:, : self.n_axes]
 
     # -- the model -----------------------------------------------------------------
-    def body_rates(self, u, bias) -> Float[Array, "G 3"]:
-        """ω at the samples: u - b on the measured axes, the stream's ωz otherwise."""
+    def body_rates(self, u, bias, phi=None) -> Float[Array, "G 3"]:
+        """ω at the samples: u - b on the measured axes, the stream's ωz otherwise,
+        turned by C(φ) when the IMU rotation is estimated."""
         rates = u - bias[None, : self.n_axes]
         if self.n_axes == 2:
             rates = jnp.concatenate([rates, self.gyro.omega[:, 2:]], axis=-1)
+        if self.n_rot and phi is not None:
+            rates = rates @ cayley(phi).T
         return rates
 
     def stage(self, offset):
@@ -350,8 +365,8 @@ class GyroReprojectionModel(eqx.Module):
         h = (self.ts[1:] - self.ts[:-1]) / self.substeps
         return jax.vmap(interval_increment)(stage, h), stage, h, w0, wts
 
-    def rotations(self, u, bias, offset) -> Float[Array, "T 3 3"]:
-        phis = self.increments(self.body_rates(u, bias), offset)[0]
+    def rotations(self, u, bias, offset, phi=None) -> Float[Array, "T 3 3"]:
+        phis = self.increments(self.body_rates(u, bias, phi), offset)[0]
         return chain(phis)
 
     def directions(self, ab) -> Float[Array, "N 3"]:
@@ -361,7 +376,7 @@ class GyroReprojectionModel(eqx.Module):
     def predict(self, x, u=None) -> Float[Array, "T N 2"]:
         k, ab, bias, offset = self.unpack(x)
         u = self.measured_u() if u is None else u
-        rot = self.rotations(u, bias, offset)
+        rot = self.rotations(u, bias, offset, self.imu_phi(x))
         return _project(k, rot, self.directions(ab))
 
     def _split(self, x):
@@ -378,7 +393,7 @@ class GyroReprojectionModel(eqx.Module):
         u = self.measured_u() if u is None else u
         geom, rest = self._split(x)
         k, ab, bias, offset = self.unpack(x)
-        rot = self.rotations(u, bias, offset) if rotations is None else rotations
+        rot = self.rotations(u, bias, offset, self.imu_phi(x)) if rotations is None else rotations
         n = self.n_points
         jg = jax.jacfwd(lambda gg: _project(gg[:4], rot, self.directions(gg[4:].reshape(n, 2))))(geom)
         parts = [jg]
@@ -386,6 +401,39 @@ class GyroReprojectionModel(eqx.Module):
             parts.append(jax.jacfwd(lambda rr: self._predict_parts(jax.lax.stop_gradient(geom), rr, u))(rest))
         jac = jnp.concatenate(parts, axis=-1)
         return jnp.where(self.mask[..., None, None], jac, 0.0)
+
+    def local_jacobian(self, x, u=None, rotations=None) -> Float[Array, "T N 2 L"]:
+        """∂p/∂x in the structure of the problem, 0 where missing: for each
+        observation the columns [fx, fy, u0, v0, a_n, b_n, rest...] of its own track n
+        (L = 6 + the bias, IMU-rotation and offset parameters). Each bearing meets
+        only its own track, so this is :meth:`jacobian` without its zeros: the normal
+        equations cost O(T·N·L²) instead of O(T·N·P²) (:func:`place_blocks`). The
+        intrinsics and bearing columns are analytic (the rotations held), the rest
+        through the rotation chain."""
+        u = self.measured_u() if u is None else u
+        geom, rest = self._split(x)
+        k, ab, bias, offset = self.unpack(x)
+        rot = self.rotations(u, bias, offset, self.imu_phi(x)) if rotations is None else rotations
+        d = self.directions(ab)
+        m = jnp.einsum("tij,nj->tni", rot, d)
+        iz = 1.0 / m[..., 2]
+        xn, yn = m[..., 0] * iz, m[..., 1] * iz
+        # ∂d/∂(a, b) = chartᵀ e_(0, 1); ∂m = Q_t ∂d.
+        gt = jnp.einsum("tij,nkj->tnik", rot, self.chart[:, :2, :])   # (T, N, 3, 2)
+        du = k[0] * iz[..., None] * (gt[..., 0, :] - xn[..., None] * gt[..., 2, :])
+        dv = k[1] * iz[..., None] * (gt[..., 1, :] - yn[..., None] * gt[..., 2, :])
+        one, zero = jnp.ones_like(xn), jnp.zeros_like(xn)
+        loc = jnp.stack([jnp.concatenate([jnp.stack([xn, zero, one, zero], axis=-1), du], axis=-1),
+                         jnp.concatenate([jnp.stack([zero, yn, zero, one], axis=-1), dv], axis=-1)], axis=2)
+        if rest.shape[0]:
+            jr = jax.jacfwd(lambda rr: self._predict_parts(jax.lax.stop_gradient(geom), rr, u))(rest)
+            loc = jnp.concatenate([loc, jr], axis=-1)
+        return jnp.where(self.mask[..., None, None], loc, 0.0)
+
+    @property
+    def n_rest(self) -> int:
+        """Parameters after the bearings: bias, IMU rotation, offset."""
+        return self.n_bias + self.n_rot + int(self.estimate_offset)
 
     def residuals(self, x, u=None) -> Float[Array, " R"]:
         r = jnp.where(self.mask[..., None], self.pixels - self.predict(x, u), 0.0)
@@ -395,23 +443,26 @@ class GyroReprojectionModel(eqx.Module):
         """Normalised coordinates of each track at its reference frame under the
         rotations at (x, u) (the convention of :class:`ReprojectionModel`)."""
         k, ab, bias, offset = self.unpack(x)
-        rot = self.rotations(self.measured_u() if u is None else u, bias, offset)
+        rot = self.rotations(self.measured_u() if u is None else u, bias, offset, self.imu_phi(x))
         m = jnp.einsum("nij,nj->ni", rot[self.ref], self.directions(ab))
         return m[:, :2] / m[:, 2:]
 
     # -- the structured linearisation ----------------------------------------------
-    def linearize(self, x, u=None) -> Linearization:
+    def linearize(self, x, u=None, structured: bool = False) -> Linearization:
+        """The pieces of the module docstring at (x, u); ``jac`` the dense ∂p/∂θ, or
+        with ``structured`` the per-track :meth:`local_jacobian` (``n_rest`` set)."""
         u = self.measured_u() if u is None else u
         k, ab, bias, offset = self.unpack(x)
         c = self.n_axes
-        rates = self.body_rates(u, bias)
+        phi = self.imu_phi(x)
+        rates = self.body_rates(u, bias, phi)
         phis, stage, h, w0, wts = self.increments(rates, offset)
         rot = chain(phis)
         d = self.directions(ab)
         pred = _project(k, rot, d)
         mask = self.mask[..., None]
         e = jnp.where(mask, self.pixels - pred, 0.0)
-        jac = self.jacobian(x, u, rot)
+        jac = self.local_jacobian(x, u, rot) if structured else self.jacobian(x, u, rot)
 
         def proj_psi(psi, qk, dn):
             m = qk @ (dn + jnp.cross(psi, dn))
@@ -428,12 +479,15 @@ class GyroReprojectionModel(eqx.Module):
             return 2.0 * jnp.moveaxis(prod[1:], 0, -1)  # (2S+1, 3 rate axis, 3 ξ)
 
         xj = jax.vmap(xi_jac)(stage, h)  # (T-1, 2S+1, 3(rate axis), 3(ξ))
-        lmat = jnp.einsum("kjax,kjw->kxwa", xj, wts)[..., :c]  # (T-1, 3, W, c)
+        lmat = jnp.einsum("kjax,kjw->kxwa", xj, wts)  # (T-1, 3, W, 3): ∂ξ/∂(body rate)
+        if self.n_rot:   # ∂(body rate)/∂u = C(φ)
+            lmat = jnp.einsum("kxwa,ab->kxwb", lmat, cayley(phi))
+        lmat = lmat[..., :c]  # (T-1, 3, W, c)
         mmat = jnp.einsum("kxy,kxwa->kywa", rot[:-1], lmat)  # Q_iᵀ L_i
         mmat = mmat.reshape(mmat.shape[0], 3, self.window * c)
         col = ((w0[:, None] + jnp.arange(self.window)[None, :])[:, :, None] * c
                + jnp.arange(c)[None, None, :]).reshape(w0.shape[0], -1)
-        return Linearization(e, jac, a, mmat, col, rot)
+        return Linearization(e, jac, a, mmat, col, rot, self.n_rest if structured else -1)
 
 
 def _project(k, rot, d):
@@ -503,6 +557,69 @@ def _sym_sqrt(b):
     return jnp.einsum("...ij,...j,...kj->...ik", vec, jnp.sqrt(jnp.maximum(lam, 0.0)), vec)
 
 
+def place_blocks(blocks, gl, n: int, n_rest: int):
+    """The P×P matrix (and P-vector) from per-track L×L blocks (N, L, L) over
+    [fx, fy, u0, v0, a_n, b_n, rest...] (and (N, L)): the bearings of different tracks
+    never meet, so their part is block diagonal. Built densely (no scatter)."""
+    kk, kb, kz = blocks[:, :4, :4].sum(0), blocks[:, :4, 4:6], blocks[:, :4, 6:].sum(0)
+    bb, bz, zz = blocks[:, 4:6, 4:6], blocks[:, 4:6, 6:], blocks[:, 6:, 6:].sum(0)
+    hkb = jnp.transpose(kb, (1, 0, 2)).reshape(4, 2 * n)
+    eye = jnp.eye(n, dtype=blocks.dtype)
+    hbb = (bb[:, :, None, :] * eye[:, None, :, None]).reshape(2 * n, 2 * n)
+    hbz = bz.reshape(2 * n, n_rest)
+    h = jnp.concatenate([jnp.concatenate([kk, hkb, kz], axis=1),
+                         jnp.concatenate([hkb.T, hbb, hbz], axis=1),
+                         jnp.concatenate([kz.T, hbz.T, zz], axis=1)], axis=0)
+    if gl is None:
+        return h
+    g = jnp.concatenate([gl[:, :4].sum(0), gl[:, 4:6].reshape(-1), gl[:, 6:].sum(0)])
+    return h, g
+
+
+def arrow_solve(blocks, gl, lam, n_rest: int):
+    """The damped Gauss-Newton step (H + λ·diag(H)) dx = g for H, g =
+    :func:`place_blocks` (blocks, gl), without forming H: each bearing meets only its
+    own track (an arrowhead matrix), so the bearings are eliminated track by track
+    (2×2 inverses) and the global parameters (intrinsics and the rest) solved from
+    their Schur complement, Jacobi-scaled: O(N) instead of O(N³). Parameters with no
+    information (a zero diagonal: a rejected or never observed track's bearing) get a
+    unit diagonal, so their step is 0, as ``_with_unit_diagonal`` does for the dense
+    form. The damping adds λ·(diag + 1e-30·max diag), as the dense solves."""
+    size = blocks.shape[1]
+    gi = np.array([0, 1, 2, 3] + list(range(6, size)))
+    hgg = blocks[:, gi][:, :, gi].sum(0)
+    hgl = blocks[:, gi, 4:6]
+    hll = blocks[:, 4:6, 4:6]
+    gg, gb = gl[:, gi].sum(0), gl[:, 4:6]
+    dgg, dll = jnp.diagonal(hgg), jnp.diagonal(hll, axis1=1, axis2=2)
+    dmax = jnp.maximum(jnp.max(dgg), jnp.max(dll))
+    hgg = hgg + jnp.diag(jnp.where(dgg > 0, 0.0, 1.0) + lam * (dgg + 1e-30 * dmax))
+    hll = hll + (jnp.where(dll > 0, 0.0, 1.0) + lam * (dll + 1e-30 * dmax))[:, :, None] * jnp.eye(2, dtype=hll.dtype)[None]
+    det = hll[:, 0, 0] * hll[:, 1, 1] - hll[:, 0, 1] * hll[:, 1, 0]
+    inv = jnp.stack([jnp.stack([hll[:, 1, 1], -hll[:, 0, 1]], -1),
+                     jnp.stack([-hll[:, 1, 0], hll[:, 0, 0]], -1)], -2) / det[:, None, None]
+    w = jnp.einsum("ngi,nij->ngj", hgl, inv)                # H_gl H_ll⁻¹ per track
+    schur = hgg - jnp.einsum("ngj,nhj->gh", w, hgl)
+    rhs = gg - jnp.einsum("ngj,nj->g", w, gb)
+    d = jnp.sqrt(jnp.abs(jnp.diagonal(schur)))
+    d = jnp.where(d > 0, d, 1.0)
+    chol = jax.scipy.linalg.cho_factor(schur / (d[:, None] * d[None, :]))
+    dg = jax.scipy.linalg.cho_solve(chol, rhs / d) / d
+    db = jnp.einsum("nij,nj->ni", inv, gb - jnp.einsum("ngi,g->ni", hgl, dg))
+    return jnp.concatenate([dg[:4], db.reshape(-1), dg[4:]])
+
+
+def frame_coupling(a, loc, n_rest: int):
+    """Σ_n a_tnᵀ J_tn per frame (T, 3, P) from the local Jacobian (T, N, 2, L): the
+    intrinsics and rest columns summed over the tracks, each track's own bearing
+    columns in its place."""
+    t, n = loc.shape[0], loc.shape[1]
+    pk = jnp.einsum("tnci,tncj->tij", a, loc[..., :4])
+    pb = jnp.einsum("tnci,tncj->tinj", a, loc[..., 4:6]).reshape(t, 3, 2 * n)
+    pr = jnp.einsum("tnci,tncj->tij", a, loc[..., 6:])
+    return jnp.concatenate([pk, pb, pr], axis=-1)
+
+
 class Eliminated(NamedTuple):
     """The Gauss-Newton system reduced onto θ: ``schur`` S = H_θθ - H_θu H_uu⁻¹ H_uθ,
     ``rhs`` its right-hand side, ``y`` = H_uu⁻¹ [H_uθ, g_u] (to recover δu = y_g - Y_θ δθ),
@@ -529,10 +646,16 @@ def eliminate(lin: Linearization, gyro_resid, w, wg, *, frame_weight=None, cc=No
         fw = frame_weight[:, None, None]
         e, jac, a = e * fw, jac * fw[..., None], a * fw[..., None]
     n_u = gyro_resid.size
-    htt = w * jnp.einsum("tnci,tncj->ij", jac, jac)
-    gt = w * jnp.einsum("tnci,tnc->i", jac, e)
+    if lin.n_rest >= 0:
+        htt, gt = place_blocks(jnp.einsum("tnci,tncj->nij", jac, jac), jnp.einsum("tnci,tnc->ni", jac, e),
+                               e.shape[1], lin.n_rest)
+        htt, gt = w * htt, w * gt
+        phi = frame_coupling(a, jac, lin.n_rest)[1:]
+    else:
+        htt = w * jnp.einsum("tnci,tncj->ij", jac, jac)
+        gt = w * jnp.einsum("tnci,tnc->i", jac, e)
+        phi = jnp.einsum("tnci,tncj->tij", a, jac)[1:]
     bk = jnp.einsum("tnci,tncj->tij", a, a)[1:]
-    phi = jnp.einsum("tnci,tncj->tij", a, jac)[1:]
     ak = jnp.einsum("tnci,tnc->ti", a, e)[1:]
     rhs_u = w * apply_ct(lin, ak[..., None], n_u)[:, 0] + wg * gyro_resid.reshape(-1)
     hut = w * apply_ct(lin, phi, n_u)

@@ -30,6 +30,28 @@ MIN_TRACK_FRAMES = 2
 MIN_ROTATION_RANGE = 1e-3
 # Observed pixels may lie this far outside [0, W] x [0, H] (sub-pixel corners at the border).
 IMAGE_MARGIN = 2.0
+# Body rates above this |ω| (rad/s, ~2900 deg/s, 8 turns a second) are not a camera
+# turning: a gyro logged in deg/s or mdeg/s, raw counts, or a corrupted cell.
+MAX_OMEGA = 50.0
+
+
+def omega_limit_problem(omega, what: str = "omega", where=None) -> str | None:
+    """Why the rates ``omega`` (S, 2|3) rad/s are not physical, or None: the first
+    sample with |ω| > :data:`MAX_OMEGA`. ``where(k)`` names sample k (default "sample k")."""
+    w = np.asarray(omega, float)
+    if w.size == 0:
+        return None
+    norm = np.sqrt(np.sum(np.where(np.isfinite(w), w, 0.0) ** 2, axis=-1))
+    bad = np.nonzero(norm > MAX_OMEGA)[0]
+    if not len(bad):
+        return None
+    k = int(bad[0])
+    at = where(k) if where is not None else f"sample {k}"
+    count = f"{len(bad)} samples" if len(bad) > 1 else "the only sample"
+    return (f"{what}: |omega| = {norm[k]:.4g} rad/s at {at} ({count} above {MAX_OMEGA:g} rad/s, "
+            f"~{np.degrees(MAX_OMEGA):.0f} deg/s: faster than a camera turns); omega must be in rad/s: a gyro "
+            "logged in deg/s reads 57x too large (multiply by pi/180), mdeg/s or raw counts more; check the "
+            "unit, the scale and the columns")
 
 
 class Recording(eqx.Module):
@@ -172,7 +194,7 @@ def usable_tracks(observed) -> np.ndarray:
 
 def validate_arrays(t, omega, pixels, observed, image_size, *, min_frames: int = MIN_FRAMES) -> None:
     """Every host-side check of a recording, each failing with its own message:
-    shapes, time, frame count, gyro, excitation, pixels (finite where observed, inside
+    shapes, time, frame count, gyro (finite, |ω| <= :data:`MAX_OMEGA`), excitation, pixels (finite where observed, inside
     the image), and Assumption 1 (4 usable tracks seen together, not collinear, eq 12)."""
     t, omega, pixels, observed = (np.asarray(a) for a in (t, omega, pixels, observed))
     _check_shapes(t, omega, pixels, observed)
@@ -193,6 +215,9 @@ def validate_arrays(t, omega, pixels, observed, image_size, *, min_frames: int =
         raise CamobsInputError(
             f"omega is not finite at frame {k} (t = {t[k]:g} s); the gyro must cover every frame"
         )
+    problem = omega_limit_problem(omega, where=lambda k: f"frame {k} (t = {t[k]:g} s)")
+    if problem:
+        raise CamobsInputError(problem)
     check_excitation(t, omega)
     if np.any(np.isinf(pixels)):
         k, n = (int(v) for v in np.argwhere(np.isinf(pixels))[0][:2])
@@ -238,6 +263,9 @@ def validate_gyro_stream(gyro_t, gyro, t) -> None:
         raise CamobsInputError("gyro_t must be finite and strictly increasing (at least 2 samples)")
     if not np.all(np.isfinite(g)):
         raise CamobsInputError("gyro contains non-finite rates")
+    problem = omega_limit_problem(g, "the raw gyro stream", where=lambda k: f"sample {k} (t = {gt[k]:g} s)")
+    if problem:
+        raise CamobsInputError(problem)
 
 
 def validate_recording(rec: Recording, *, min_frames: int = MIN_FRAMES) -> None:

@@ -7,4 +7,5 @@ NAMES = (
     "nonlinear_max_steps_reached", "nonlinear_divergence", "nonfinite", "dt_min_reached", "event_occurred",
     "max_steps_rejected", "internal_error",
     "non_finite", "implausible", "not_converged", "invalid_input", "no_scene", "diverged",
+    "model_mismatch", "not_identified", "outliers_unsettled", "off_truth",
 )

@@ -17,18 +17,31 @@ from ._result_names import NAMES as NAMES
 class RESULTS(diffrax.RESULTS):  # pyright: ignore
     non_finite = "an estimate is not finite (NaN or inf)"
     implausible = (
-        "the estimate is implausible: a focal length outside (0.05, 20) image widths, a principal point outside "
-        "the image, or intrinsics that do not explain the tracks (predicting them from the gyro leaves a "
-        "residual far above their noise); check that omega is in rad/s, time in seconds and the axes are "
-        "x right, y down, z forward"
+        "the estimate is implausible for the image: a focal length outside (0.05, 20) image widths or a principal "
+        "point outside the image"
     )
-    not_converged = "the estimate did not settle: it never moved from its start, or it still moves at the end"
+    not_converged = (
+        "the online estimate did not settle: it never moved from its start, or it still moves at the end"
+    )
     invalid_input = "a check that can only run on traced values failed (e.g. a parameter gain that is not SPD)"
     no_scene = "no random scene satisfying Assumption 1 and staying in view was found"
     diverged = (
         "the estimate diverged: after the settle time an intrinsic was off by more than the divergence band "
         "(fx, fy outside [truth / (1 + d), truth·(1 + d)], u0, v0 more than d·|truth| off)"
     )
+    model_mismatch = (
+        "the fit does not explain the tracks: its residual is far above the tracks' own noise (the model, not the "
+        "solver, is wrong for this data)"
+    )
+    not_identified = (
+        "the recording does not identify the calibration: an intrinsic's std exceeds the documented fraction of "
+        "its value, or two gyro mountings explain the data equally and give different intrinsics"
+    )
+    outliers_unsettled = (
+        "the robust fit's outlier rounds did not settle: the outlier test at the final fit rejects other tracks "
+        "than the set the fit used (a track on the edge of the test); the estimate is that of the last set"
+    )
+    off_truth = "the estimate ended more than the tolerance away from the truth the simulation knows"
 
 
 def as_result(result) -> "RESULTS":

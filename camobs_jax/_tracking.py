@@ -18,7 +18,9 @@ Inputs
 - GYRO.csv: a header row naming at least the columns ``t,omega_x,omega_y,omega_z``
   (any order; other columns are ignored), then one row per sample: t in s, strictly
   increasing, on the same clock as the frames; ω in rad/s in the camera frame (x
-  right, y down, z forward; eq 4). Any rate; it must cover every frame time.
+  right, y down, z forward; eq 4), |ω| <= ``_recording.MAX_OMEGA`` (50 rad/s). Any
+  rate; it must cover every frame time. Cells are plain decimal numbers
+  (``_tracks.csv_number``: no ``_`` separators, no ``inf``).
 
 Output: the recorded-tracks NPZ of ``camobs-jax estimate`` (README, "Tracks file
 format", and ``camobs_jax._tracks``), with two more arrays:
@@ -38,7 +40,6 @@ from __future__ import annotations
 
 import csv
 import dataclasses
-import math
 import os
 import queue
 import re
@@ -48,7 +49,8 @@ import time
 import numpy as np
 
 from ._errors import CamobsInputError
-from ._recording import MIN_FRAMES, Recording, recording_from_arrays
+from ._recording import MIN_FRAMES, Recording, omega_limit_problem, recording_from_arrays
+from ._tracks import csv_number
 from ._video import INSTALL_HINT, LKTracker, _cv2
 
 GYRO_COLUMNS = ("t", "omega_x", "omega_y", "omega_z")
@@ -71,8 +73,10 @@ def read_gyro_csv(path) -> tuple[np.ndarray, np.ndarray]:
 
     Each problem is a :class:`CamobsInputError` naming the file and the row (the
     file's line number) or column: missing file, missing or repeated columns, a row
-    with the wrong number of cells, an empty or non-numeric cell, a non-finite
-    value, times that do not strictly increase, fewer than 2 samples."""
+    with the wrong number of cells, an empty or non-numeric cell (Python-only
+    spellings such as ``1_000`` included), a non-finite value, a rate above
+    ``MAX_OMEGA`` (50 rad/s: deg/s or another unit), times that do not strictly
+    increase, fewer than 2 samples."""
     path = os.fspath(path)
     if not os.path.isfile(path):
         raise CamobsInputError(f"gyro log not found: {path}")
@@ -112,12 +116,13 @@ def read_gyro_csv(path) -> tuple[np.ndarray, np.ndarray]:
                 if cell == "":
                     raise CamobsInputError(f"{path}: row {r}, column {name}: empty cell")
                 try:
-                    v = float(cell)
+                    v = csv_number(cell)
                 except ValueError as err:
-                    raise CamobsInputError(f"{path}: row {r}, column {name}: not a number: {cell!r}") from err
-                if not math.isfinite(v):
-                    raise CamobsInputError(f"{path}: row {r}, column {name}: not finite ({cell})")
+                    raise CamobsInputError(f"{path}: row {r}, column {name}: {err}") from None
                 out.append(v)
+            problem = omega_limit_problem([out[1:]], f"{path}: row {r}", where=lambda _: f"t = {out[0]:g} s")
+            if problem:
+                raise CamobsInputError(problem)
             values.append(out)
             lines.append(r)
     if len(values) < 2:

@@ -8,7 +8,15 @@ frame times, and a missing track position is NaN (an empty cell in CSV):
   stream ``gyro_t`` (G,) s and ``gyro`` (G, 3) rad/s at its own rate, on the
   camera's clock (written by ``camobs-jax track``; older files without it load).
 - CSV: a header row ``t, omega_x, omega_y[, omega_z], u1, v1, ..., uN, vN``, then one
-  row per frame; the image size is given by the caller (command line).
+  row per frame; the image size is given by the caller (command line). A cell is a
+  plain decimal number (``-1.5e-3``, ``.5``, ``5.``; surrounding spaces are ignored), or
+  empty / ``nan`` for missing; Python-only spellings (``1_000``, ``0_00745``) and
+  ``inf`` are errors naming the row, column and cell (:func:`csv_number`).
+
+Sizes are checked before anything is allocated: an NPZ's arrays by their ``.npy``
+headers (object arrays are refused, and nothing is decompressed first), a CSV by its
+header and line count, both against the memory the batch fit would need
+(``_limits.check_tracks_budget``).
 
 Without ``omega_z`` the camera is taken to be pan-tilt (eq 10: ωz = 0).
 
@@ -17,12 +25,41 @@ In memory a file becomes a validated :class:`~camobs_jax._recording.Recording`."
 from __future__ import annotations
 
 import csv
+import math
 import os
+import re
 
 import numpy as np
 
 from ._errors import CamobsInputError
+from ._limits import check_npz_members, check_tracks_budget, npz_headers, read_npz
 from ._recording import Recording, recording_from_arrays
+
+# A CSV number: decimal digits with an optional point and exponent, nothing else.
+_NUMBER = re.compile(r"[+-]?(?:[0-9]+\.?[0-9]*|\.[0-9]+)(?:[eE][+-]?[0-9]+)?")
+
+
+def csv_number(cell: str) -> float:
+    """A CSV cell (already stripped) as a finite float, or ``ValueError`` with the
+    reason. Only plain decimal spellings are numbers: Python's ``float`` also reads
+    ``1_000`` and ``0_00745`` (digit separators), ``inf``, ``infinity`` and non-ASCII
+    digits, which no CSV writer produces and which hide a corrupted cell. ``nan`` is
+    not finite here: callers that allow missing cells test for it first."""
+    if _NUMBER.fullmatch(cell):
+        v = float(cell)
+        if not math.isfinite(v):
+            raise ValueError(f"not finite ({cell}: out of the float range)")
+        return v
+    if cell.lower().lstrip("+-") in ("inf", "infinity", "nan"):
+        raise ValueError(f"not finite ({cell})")
+    try:
+        python = float(cell)
+    except ValueError:
+        raise ValueError(f"not a number: {cell!r}") from None
+    if "_" in cell:
+        raise ValueError(f"not a plain number: {cell!r} ('_' digit separators are Python syntax, not CSV; "
+                         f"Python's float would read {python:g}); write the number without them")
+    raise ValueError(f"not a plain decimal number: {cell!r} (Python's float would read {python:g})")
 
 
 def load_tracks(path, image_size=None) -> Recording:
@@ -54,19 +91,24 @@ def load_tracks(path, image_size=None) -> Recording:
 
 
 def _read_npz(path):
-    try:
-        data = np.load(path, allow_pickle=False)
-    except Exception as err:  # zipfile / pickle errors: name the file, not the library
-        raise CamobsInputError(f"{path}: not a readable NPZ file ({err})") from err
-    with data:
-        missing = [k for k in ("t", "omega", "pixels") if k not in data.files]
-        if missing:
-            raise CamobsInputError(f"{path}: missing array(s) {missing}; an NPZ tracks file needs t, omega, pixels")
-        arrays = {k: data[k] for k in ("t", "omega", "pixels")}
-        size = data["image_size"] if "image_size" in data.files else None
-        if ("gyro_t" in data.files) != ("gyro" in data.files):
-            raise CamobsInputError(f"{path}: a raw gyro stream needs both 'gyro_t' and 'gyro'")
-        gyro = {k: np.asarray(data[k], float) for k in ("gyro_t", "gyro") if k in data.files}
+    """The arrays of an NPZ tracks file. Every member's shape and dtype is read from
+    its header first: object (pickled) arrays are refused, and so are files whose
+    tracks would not fit the memory budget, before anything is decompressed."""
+    headers = npz_headers(path)
+    missing = [k for k in ("t", "omega", "pixels") if k not in headers]
+    if missing:
+        raise CamobsInputError(f"{path}: missing array(s) {missing}; an NPZ tracks file needs t, omega, pixels")
+    if ("gyro_t" in headers) != ("gyro" in headers):
+        raise CamobsInputError(f"{path}: a raw gyro stream needs both 'gyro_t' and 'gyro'")
+    names = [k for k in ("t", "omega", "pixels", "image_size", "gyro_t", "gyro") if k in headers]
+    check_npz_members(path, headers, names, what="its tracks")   # pickles first: they are never read
+    shape = headers["pixels"][0]
+    if len(shape) == 3:
+        check_tracks_budget(shape[0], shape[1], what=f"{path}: its tracks")
+    data = read_npz(path, names, headers=headers)
+    arrays = {k: data[k] for k in ("t", "omega", "pixels")}
+    size = data.get("image_size")
+    gyro = {k: np.asarray(data[k], float) for k in ("gyro_t", "gyro") if k in data}
     try:
         t, omega, pixels = (np.asarray(arrays[k], float) for k in ("t", "omega", "pixels"))
     except (TypeError, ValueError) as err:
@@ -74,9 +116,26 @@ def _read_npz(path):
     return t, omega, pixels, size, gyro
 
 
+def _count_lines(path) -> int:
+    n, last = 0, b"\n"
+    with open(path, "rb") as fh:
+        while chunk := fh.read(1 << 20):
+            n += chunk.count(b"\n")
+            last = chunk[-1:]
+    return n + (last != b"\n")
+
+
 def _read_csv(path):
+    n_lines = _count_lines(path)
     with open(path, newline="") as fh:
-        rows = [r for r in csv.reader(fh) if any(c.strip() for c in r)]
+        reader = csv.reader(fh)
+        first = next((r for r in reader if any(c.strip() for c in r)), None)
+        if first is not None:   # the size is known from the header and the line count: check it first
+            n_cols = len(first)
+            check_tracks_budget(max(n_lines - 1, 1), max((n_cols - 3) // 2, 1), what=f"{path}: its tracks")
+            rows = [first] + [r for r in reader if any(c.strip() for c in r)]
+        else:
+            rows = []
     if not rows:
         raise CamobsInputError(f"{path}: empty CSV file")
     header = [c.strip() for c in rows[0]]
@@ -102,9 +161,9 @@ def _read_csv(path):
             if cell == "" or cell.lower() == "nan":
                 continue
             try:
-                values[r - 2, c] = float(cell)
+                values[r - 2, c] = csv_number(cell)
             except ValueError as err:
-                raise CamobsInputError(f"{path}: CSV row {r}, column {header[c]}: not a number: {cell!r}") from err
+                raise CamobsInputError(f"{path}: CSV row {r}, column {header[c]}: {err}") from None
     t = values[:, 0]
     omega = values[:, 1 : 1 + n_omega]
     pixels = values[:, 1 + n_omega :].reshape(len(rows) - 1, -1, 2)

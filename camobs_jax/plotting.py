@@ -119,20 +119,19 @@ def plot_run_file(path, out_dir=None, *, fmt: str = "png") -> list:
     import os
 
     from ._errors import CamobsInputError
+    from ._limits import npz_headers, read_npz
 
-    try:
-        run = np.load(path, allow_pickle=False)
-    except Exception as err:  # zip/format errors: name the file
-        raise CamobsInputError(f"{path}: not a readable RUN.npz ({err})") from err
-    with run:
-        need = {"t", "intrinsics_hat", "intrinsics_true", "output_error"}
-        if not need <= set(run.files):
-            raise CamobsInputError(f"{path}: not a RUN.npz of camobs-jax simulate (missing {sorted(need - set(run.files))})")
-        ts, k_hat, k_true, err = (run[k] for k in ("t", "intrinsics_hat", "intrinsics_true", "output_error"))
-        alt = run["principal_point_alt_hat"] if "principal_point_alt_hat" in run.files else None
-        kind = json.loads(str(run["config"])).get("observer", {}).get("kind", "estimator") \
-            if "config" in run.files else "estimator"
-        status = str(run["result"]) if "result" in run.files else ""
+    headers = npz_headers(path)   # shapes and dtypes only: nothing is decompressed yet
+    need = {"t", "intrinsics_hat", "intrinsics_true", "output_error"}
+    if not need <= set(headers):
+        raise CamobsInputError(f"{path}: not a RUN.npz of camobs-jax simulate (missing {sorted(need - set(headers))})")
+    run = read_npz(path, ["t", "intrinsics_hat", "intrinsics_true", "output_error", "principal_point_alt_hat",
+                          "config", "result", "status"], headers=headers)   # pickles, oversized arrays refused first
+    ts, k_hat, k_true, err = (run[k] for k in ("t", "intrinsics_hat", "intrinsics_true", "output_error"))
+    alt = run.get("principal_point_alt_hat")
+    kind = json.loads(str(run["config"])).get("observer", {}).get("kind", "estimator") \
+        if "config" in run else "estimator"
+    status = str(run["status"]) if "status" in run else str(run["result"]) if "result" in run else ""   # vs truth
     out_dir = out_dir or os.path.dirname(os.path.abspath(path))
     os.makedirs(out_dir, exist_ok=True)
     stem = os.path.splitext(os.path.basename(path))[0]

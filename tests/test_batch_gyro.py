@@ -166,8 +166,14 @@ def test_estimate_cli_gyro_noise_time_offset_and_bias(tmp_path):
     s = np.array([res[f"{n}_std"] for n in ("fx", "fy", "u0", "v0")])
     assert np.all(np.abs(k - PAPER_K) < 4 * s)
 
-    # Without the flags the keys are absent; the offset is batch only; linear refuses gyro noise.
+    # A raw gyro stream turns the bias and the offset on by default (issue 16: real data,
+    # real defaults); --no-bias --no-time-offset turn them off, and then the keys are absent.
     assert main(["estimate", str(tmp_path / "t.npz"), "--method", "batch", "--out", str(out)]) in (0, 1)
+    res = json.loads(out.read_text())
+    assert {"time_offset", "gyro_bias"} <= set(res) and res["defaults"]["reason"] == "raw gyro stream"
+    assert abs(res["time_offset"] - delta) < 4 * res["time_offset_std"]
+    assert main(["estimate", str(tmp_path / "t.npz"), "--method", "batch", "--no-bias", "--no-time-offset",
+                 "--out", str(out)]) in (0, 1)
     assert not {"time_offset", "gyro_bias", "gyro_std"} & set(json.loads(out.read_text()))
     rec = recording_from_arrays(t, om, px, (780, 582))
     with pytest.raises(CamobsInputError, match="--time-offset .*batch only"):

@@ -95,8 +95,10 @@ def test_every_documented_option_parses():
 def test_ramp_config_runs(tmp_path):
     text = BASE.replace("height = 582", "height = 582\n\n[camera.ramp]\nstart = 6.0\nstop = 10.0\nrate = 6.0")
     out = tmp_path / "o.npz"
-    assert main(["simulate", _write(tmp_path, text), "--out", str(out)]) == 0
+    # The example gains do not follow the ramp: the estimator fails nothing, the run is off its truth.
+    assert main(["simulate", _write(tmp_path, text), "--out", str(out)]) == 1
     d = np.load(out)
+    assert str(d["result"]) == "successful" and str(d["status"]) == "off_truth"
     np.testing.assert_allclose(d["intrinsics_true"][-1], [734, 724, 414, 314])
     np.testing.assert_allclose(d["intrinsics_true"][0], [710, 700, 390, 290])
 

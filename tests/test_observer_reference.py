@@ -65,9 +65,11 @@ def test_simulate_matches_numpy_rk4_of_eqs_16_18(tmp_path):
         'k_param = [2e-8, 1e-3, 1e-3, 2e-8, 1e-3, 1e-3]')
     (tmp_path / "c.toml").write_text(text)
     out = tmp_path / "run.npz"
-    assert main(["simulate", str(tmp_path / "c.toml"), "--out", str(out)]) == 0
+    # Exit 1: the example gains end 30 % off the truth (simulate's status is off_truth);
+    # the estimator itself reports no failure.
+    assert main(["simulate", str(tmp_path / "c.toml"), "--out", str(out)]) == 1
     d = np.load(out)
-    assert str(d["result"]) == "successful"
+    assert str(d["result"]) == "successful" and str(d["status"]) == "off_truth"
     ts, pixels, omega = d["t"], d["pixels"], d["omega"][:, :2]
     assert d["state_hat"].shape == (301, 12) and d["intrinsics_hat"].shape == (301, 4)
     guess = np.array([500.0, 510.0, 400.0, 300.0])

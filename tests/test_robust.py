@@ -176,7 +176,8 @@ def test_structured_normal_equations_match_jacfwd(with_outliers, n_bias):
     """The LM's per-track normal equations (analytic Jacobian, frames-minor layout)
     are Σ w JᵀJ and Σ w Jᵀe of ``jax.jacfwd`` of the residual, with robust weights
     and missing observations."""
-    from camobs_jax._batch import ReprojectionModel, _frame_kernel, _place_blocks
+    from camobs_jax._batch import ReprojectionModel, _frame_kernel
+    from camobs_jax._gyro import place_blocks as _place_blocks
 
     rec = with_outliers.select(slice(0, 40), np.arange(len(POINTS)))
     mask = np.asarray(rec.mask).copy()
@@ -248,3 +249,27 @@ def test_irls_unsettled_is_not_converged_and_median_ignores_non_finite():
     assert int(code) == LM_UNSETTLED and bool(rob.rejected[0])
     _, rob, _, code = run(flip=False)
     assert int(code) == LM_CONVERGED and np.asarray(rob.rejected).tolist() == [True] + [False] * 4
+
+
+def test_arrow_solve_equals_the_dense_damped_solve(with_outliers):
+    """The bearings eliminated track by track give the dense damped step, uninformed
+    (rejected, unobserved) bearings included."""
+    from camobs_jax._batch import _jacobi_solve, _with_unit_diagonal
+    from camobs_jax._gyro import arrow_solve, place_blocks
+
+    rng = np.random.default_rng(3)
+    n, rest = 7, 3
+    size = 6 + rest
+    jac = rng.normal(size=(n, 40, size))
+    jac[2, :, 4:6] = 0.0            # a track with no information on its bearing
+    blocks = np.einsum("nti,ntj->nij", jac, jac)
+    blocks[2, :4] = blocks[2, 6:] = 0.0
+    blocks[2, :, :4] = blocks[2, :, 6:] = 0.0
+    gl = rng.normal(size=(n, size))
+    gl[2, 4:6] = 0.0
+    for lam in (0.0, 1e-3, 10.0):
+        h, g = place_blocks(jnp.asarray(blocks), jnp.asarray(gl), n, rest)
+        dg = jnp.diag(h)
+        dense = _jacobi_solve(_with_unit_diagonal(h) + lam * jnp.diag(dg + 1e-30 * jnp.max(dg)), g)
+        np.testing.assert_allclose(np.asarray(arrow_solve(jnp.asarray(blocks), jnp.asarray(gl), lam, rest)),
+                                   np.asarray(dense), rtol=1e-9, atol=1e-12)

@@ -1,15 +1,27 @@
 """``camobs-jax estimate TRACKS --method M --out RESULT.json``: intrinsics from recorded tracks.
 
 The JSON holds fx, fy, u0, v0, their standard deviations (fx_std, ...; null where
-the method gives none), method, status (a result name) and message, plus
+the method gives none), method, status (a result name) and message, the adequacy
+check (does the fit explain the tracks?), the identification table, plus
 method-specific details. Exit status 0 when the estimate is successful, 1 when it
-ran but is not to be trusted (the JSON is still written and says why), 2 on bad input."""
+ran but is not to be trusted (the JSON is still written and says why: for
+``model_mismatch`` the likely causes, most evident first), 2 on bad input."""
 
 from __future__ import annotations
 
+import argparse
 import os
 
-from ._io import check_output_file, write_json
+from ._io import check_not_input, check_output_file, write_json
+
+
+def _gyro_std(text: str):
+    if text == "estimate":
+        return text
+    try:
+        return float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number (rad/s) or 'estimate', got {text!r}") from None
 
 
 def register(subparsers) -> None:
@@ -23,22 +35,41 @@ def register(subparsers) -> None:
                         "recommended online estimator; or any [observer] kind")
     p.add_argument("--image-size", nargs=2, type=int, metavar=("W", "H"),
                    help="image size in px (required for CSV; overrides the NPZ's)")
-    p.add_argument("--bias", action="store_true", help="batch, ekf: also estimate a constant gyro bias")
-    p.add_argument("--time-offset", action="store_true",
-                   help="batch: also estimate a constant camera-gyro time offset (frames exposed at t + delta on "
-                        "the gyro clock), from the raw gyro stream when the tracks file has one")
+    p.add_argument("--bias", action=argparse.BooleanOptionalAction, default=None,
+                   help="batch, ekf: estimate a constant gyro bias (default: on when the tracks file carries a raw "
+                        "gyro stream, as `camobs-jax track` writes; --no-bias turns it off)")
+    p.add_argument("--time-offset", action=argparse.BooleanOptionalAction, default=None,
+                   help="batch: estimate a constant camera-gyro time offset (frames exposed at t + delta on the gyro "
+                        "clock), from the raw gyro stream when the tracks file has one (default: on with a raw "
+                        "stream; --no-time-offset turns it off)")
+    p.add_argument("--imu-rotation", default="identity", metavar="R",
+                   help="the gyro's axes: 'identity' (default: camera frame, x right, y down, z forward), 'auto' "
+                        "(search the 24 signed axis permutations by the data, then refine), an axis string as "
+                        "Gyroflow's IMU orientation ('zxY': camera x = imu z, ...; lower case negates) or nine "
+                        "numbers R_ci row by row (omega_camera = R_ci omega_imu)")
     p.add_argument("--loss", choices=("huber", "cauchy", "linear"), default=None,
                    help="batch: robust loss on each track's reprojection error, with outlier tracks rejected "
                         "(default huber); linear: plain maximum likelihood")
     p.add_argument("--pixel-std", type=float, default=None, metavar="S",
-                   help="ekf: pixel noise std in px (default: estimated from the tracks' second differences)")
-    p.add_argument("--gyro-std", type=float, default=None, metavar="G",
-                   help="batch, ekf: gyro noise std per sample in rad/s, modelled in the fit (default: exact gyro)")
+                   help="batch, ekf: pixel noise std in px (default: estimated; the batch fit's adequacy check then "
+                        "judges the residual against it)")
+    p.add_argument("--gyro-std", type=_gyro_std, default=None, metavar="G",
+                   help="batch, ekf: gyro noise std per sample in rad/s, modelled in the fit, or 'estimate' (batch) "
+                        "(default: exact gyro)")
     p.add_argument("--initial", nargs=4, type=float, metavar=("FX", "FY", "U0", "V0"),
                    help="initial intrinsics (default: closed form for batch, linear or generic for online)")
     p.add_argument("--bandwidth", type=float, default=None, help="linear: filter corner λ in rad/s (default 2)")
     p.add_argument("--out", required=True, help="result JSON path")
     p.set_defaults(func=run)
+
+
+def identification_table(res) -> str:
+    """The estimates with their std and whether the recording identifies them."""
+    rows = [f"  {'':<16} {'estimate':>12} {'std':>10}  identified"]
+    for name, row in res.details.get("identification", {}).items():
+        std = "-" if row["std"] is None else f"{row['std']:.4g}"
+        rows.append(f"  {name:<16} {row['value']:>12.6g} {std:>10}  {'yes' if row['identified'] else 'NO'}")
+    return "\n".join(rows)
 
 
 def run(args) -> int:
@@ -47,9 +78,11 @@ def run(args) -> int:
     from .._tracks import load_tracks
 
     check_output_file(args.out)
+    check_not_input(args.out, args.tracks)
     rec = load_tracks(args.tracks, image_size=args.image_size)
     res = estimate(rec, args.method, initial=args.initial, bias=args.bias, bandwidth=args.bandwidth,
-                   pixel_std=args.pixel_std, gyro_std=args.gyro_std, time_offset=args.time_offset, loss=args.loss)
+                   pixel_std=args.pixel_std, gyro_std=args.gyro_std, time_offset=args.time_offset, loss=args.loss,
+                   imu_rotation=args.imu_rotation)
     out = {"method": res.method}
     for i, name in enumerate(INTRINSIC_NAMES):
         out[name] = float(res.intrinsics[i])
@@ -61,6 +94,11 @@ def run(args) -> int:
     write_json(args.out, out)
     k = res.intrinsics
     print(f"{args.method}: fx={k[0]:.3f} fy={k[1]:.3f} u0={k[2]:.3f} v0={k[3]:.3f} status={res.status} -> {args.out}")
+    print(identification_table(res))
+    ad = res.details.get("adequacy")
+    if ad is not None:
+        print(f"  adequacy: residual {ad['ratio']:.3g}x the tracks' noise ({ad['noise_std']:.3g} px), "
+              f"threshold {ad['threshold']:.3g}x: {ad['status']}")
     if not res.successful:
         print(f"camobs-jax estimate: {res.status}: {res.message}")
     return 0 if res.successful else 1

@@ -36,7 +36,14 @@ def _parse_select(items) -> dict:
 
 def _main(args) -> int:
     from .._errors import CamobsInputError
+    from ._io import check_not_input, check_output_dir
 
+    if args.out is not None:
+        if os.path.isfile(args.source):   # a sweep folder may take its own figures; a RUN.npz is kept
+            stem = os.path.splitext(os.path.basename(args.source))[0]
+            check_not_input(args.out, args.source, writes=[f"{stem}_{k}.{args.format}"
+                                                           for k in ("intrinsics", "output_errors")])
+        check_output_dir(args.out)
     if os.path.isfile(args.source) and args.source.lower().endswith(".npz"):
         if args.select or args.metric:
             raise CamobsInputError("--select and --metric apply to sweep directories, not to a RUN.npz")

@@ -6,7 +6,11 @@ import os
 import pathlib
 import sys
 
-from ._io import check_output_dir
+from ._io import check_not_input, check_output_dir
+
+# What a sweep writes (or, with --overwrite, deletes) in --out besides chunks/ and spec.toml
+# (the copy of the spec, rewritten only with the same text).
+WRITES = ("sweep.json", "dataset.npz", "dataset.json", "summary.csv", "timings.json")
 
 
 def register(sub):
@@ -50,6 +54,7 @@ def _main(args) -> int:
         raise CamobsInputError("--coordinator, --num-processes and --process-id go together")
     if args.chunk_size is not None and args.chunk_size < 1:
         raise CamobsInputError(f"--chunk-size must be >= 1, got {args.chunk_size}")
+    check_not_input(args.out, args.spec, writes=WRITES)
     check_output_dir(args.out)
     from .. import sweeps
 

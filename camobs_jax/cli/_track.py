@@ -5,7 +5,7 @@ the recorded-tracks NPZ of ``camobs-jax estimate`` plus the raw gyro stream."""
 
 from __future__ import annotations
 
-from ._io import check_output_file
+from ._io import check_not_input, check_output_file
 
 
 def register(sub):
@@ -32,6 +32,7 @@ def register(sub):
 def _main(args) -> int:
     from .._errors import CamobsInputError
 
+    check_not_input(args.out, args.video, args.gyro)
     check_output_file(args.out)
     if not args.out.lower().endswith(".npz"):
         raise CamobsInputError(f"--out {args.out!r}: tracks are written as .npz")

@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import os
 
-from ._io import check_output_dir, write_json
+from ._io import check_not_input, check_output_dir, write_json
+
+WRITES = ("tuned.toml", "report.json", "tune.png")   # into --out
 
 
 def register(sub):
@@ -22,6 +24,7 @@ def register(sub):
 def _main(args) -> int:
     from .._tune import config_toml, load_tune_spec, report, save_tune_figure, tune
 
+    check_not_input(args.out, args.spec, writes=WRITES)
     check_output_dir(args.out)
     spec = load_tune_spec(args.spec)          # validate before any compute
     os.makedirs(args.out, exist_ok=True)

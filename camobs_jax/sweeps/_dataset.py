@@ -31,6 +31,7 @@ import numpy as np
 
 from .._camera import INTRINSIC_NAMES
 from .._errors import CamobsInputError
+from .._limits import read_npz
 
 DATASET_VERSION = 2
 _CHUNK_DIR = "chunks"
@@ -126,8 +127,7 @@ def done_chunks(out_dir, *, repair: bool = False) -> set[int]:
 
 
 def read_chunk(out_dir, chunk_id: int) -> dict:
-    with np.load(chunk_path(out_dir, chunk_id)) as z:
-        return {k: z[k] for k in z.files}
+    return read_npz(chunk_path(out_dir, chunk_id))   # headers checked first (no pickles, within the budget)
 
 
 # --- merging ---
@@ -227,8 +227,7 @@ def load_sweep(out_dir):
     if (out_dir / "dataset.npz").is_file() and (out_dir / "dataset.json").is_file():
         meta = read_json(out_dir / "dataset.json")
         if meta.get("version") == DATASET_VERSION:
-            with np.load(out_dir / "dataset.npz") as z:
-                data = {k: z[k] for k in z.files}
+            data = read_npz(out_dir / "dataset.npz")
             return to_xarray(data, meta["plan"])
     if (out_dir / "sweep.json").is_file():
         plan = read_json(out_dir / "sweep.json")

@@ -7,11 +7,14 @@ from __future__ import annotations
 import jax
 import numpy as np
 
+from .._limits import check_budget
 from .._metrics import METRIC_FIELDS
 from .._results import NAMES
 from ._spec import SweepSpec, jsonable
 
 PLAN_VERSION = 2
+# A chunk's entry in the plan: a Python list of 3 ints, and its JSON text (twice).
+PLAN_BYTES_PER_CHUNK = 256
 
 
 def make_plan(spec: SweepSpec, chunk_size: int) -> dict:
@@ -19,6 +22,9 @@ def make_plan(spec: SweepSpec, chunk_size: int) -> dict:
     r = spec.trajectories
     chunks = []
     groups = spec.groups()
+    n_chunks = sum(-(-len(pts) * r // chunk_size) for _, pts in groups)
+    check_budget(f"the sweep's plan ({n_chunks} chunks of {chunk_size} runs)", PLAN_BYTES_PER_CHUNK * n_chunks,
+                 "use a larger --chunk-size")
     for g, (_, pts) in enumerate(groups):
         n_items = len(pts) * r
         for start in range(0, n_items, chunk_size):

@@ -23,7 +23,8 @@ import numpy as np
 
 from .._config import RunConfig, parse_config, read_toml
 from .._errors import CamobsInputError
-from .._metrics import MetricSpec
+from .._limits import check_budget
+from .._metrics import METRIC_FIELDS, MetricSpec
 from .._options import check_value, value_paths
 
 _SWEEP_KEYS = {"trajectories", "seed", "mode", "samples", "axes", "chunk_size", "save_trajectories",
@@ -172,6 +173,46 @@ def _axis_values(name: str, raw, mode: str, rng, samples: int | None, integer: b
     return [float(x) for x in rng.uniform(lo, hi, size=samples)]
 
 
+# Bookkeeping bytes of a sweep on the host, beyond each chunk's compute (sized to device
+# memory by _plan.auto_chunk_size): per point, its axis values as Python objects and its
+# group entry; per item (point, trajectory), the merged dataset's metric fields (14
+# numbers) in the three copies the merge holds (chunk arrays, flat arrays, the dataset)
+# and the item indices of its chunk; with save_trajectories, both (T, 4) histories.
+SWEEP_BYTES_PER_POINT_AXIS = 200
+SWEEP_BYTES_PER_ITEM = 3 * (8 * sum(int(np.prod(s)) for s in METRIC_FIELDS.values()) + 16) + 16
+
+
+def sweep_bytes(n_points: int, trajectories: int, n_axes: int, saved_frames: int = 0) -> int:
+    """Host bytes a sweep of ``n_points`` points × ``trajectories`` needs besides its
+    chunks' compute (the plan, the merged dataset, the summary)."""
+    items = int(n_points) * int(trajectories)
+    per_item = SWEEP_BYTES_PER_ITEM + 3 * 2 * 4 * 8 * int(saved_frames)
+    return int(n_points) * SWEEP_BYTES_PER_POINT_AXIS * (int(n_axes) + 1) + items * per_item
+
+
+def check_sweep_size(n_points: int, trajectories: int, n_axes: int, saved_frames: int = 0) -> None:
+    """Refuse, before any point or chunk is built, a sweep whose dataset would exceed
+    the memory budget (``_limits.check_budget``)."""
+    what = (f"[sweep] {n_points} point(s) x trajectories = {trajectories} ({n_points * trajectories} runs"
+            + (f", each saving {saved_frames} frames" if saved_frames else "") + ")")
+    check_budget(what, sweep_bytes(n_points, trajectories, n_axes, saved_frames),
+                 "run fewer trajectories or points, or split the sweep into several specs")
+
+
+def _count_points(axes_raw: dict, mode: str, samples: int | None) -> int:
+    """The number of points the axes make (before their values are built); malformed
+    axes count as one value and are reported by _axis_values."""
+    if mode == "random":
+        return int(samples or 1)
+    n = 1
+    for raw in axes_raw.values():
+        if isinstance(raw, list):
+            n *= max(len(raw), 1)
+        elif isinstance(raw, dict) and isinstance(raw.get("num"), int) and not isinstance(raw.get("num"), bool):
+            n *= max(raw["num"], 1)
+    return n
+
+
 def _first(raw):
     if isinstance(raw, list):
         return raw[0] if raw else None
@@ -232,7 +273,9 @@ def parse_sweep(doc: dict) -> SweepSpec:
         _err("[sweep.axes] must be a table of \"dotted.key\" = [values]")
 
     base = {k: v for k, v in doc.items() if k not in ("sweep", "metrics")}
-    parse_config(base)   # the base config must be valid on its own
+    base_cfg = parse_config(base)   # the base config must be valid on its own
+    check_sweep_size(_count_points(axes_raw, mode, samples), trajectories, len(axes_raw),
+                     base_cfg.motion.n_frames if sw.get("save_trajectories", False) is True else 0)
     for name in axes_raw:
         if "." not in name or name.split(".")[0] in ("sweep", "metrics"):
             _err(f"sweep axis {name!r} must be a dotted key of the run config, such as 'scene.n_points'")
