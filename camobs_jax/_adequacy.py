@@ -19,7 +19,10 @@ should have, whitened:
   normal with variance 1.89/m (2/(m - P) with σ given): see :func:`log_f_variance`.
 - **Per track**, the same ratio over each track's observations (2 n_obs - 2 degrees
   of freedom: its bearing), against the χ² quantile at ``FALSE_ALARM``/N (Bonferroni).
-- **The threshold** is the larger of that quantile and ``MISMATCH_RATIO``: a misfit
+- **The threshold** is the larger of that quantile and ``MISMATCH_RATIO``, and the
+  misfit beyond the noise must also exceed ``MISFIT_FLOOR_PX`` (``TRACK_FLOOR_PX``
+  per track) in absolute terms: real trackers' errors are slow, not white (see the
+  constants), and noise-free data have round-off residuals. A misfit
   of half the noise's RMS on top of it is what counts as unexplained. The floor is
   there because real trackers' errors are not white (a KLT track's error moves
   slowly with the texture under it): it keeps the check from calling coloured
@@ -42,6 +45,17 @@ import numpy as np
 
 # The residual RMS may exceed the noise by this factor before the fit is a mismatch.
 MISMATCH_RATIO = 1.5
+# ... and by this much in absolute terms: the RMS misfit beyond the noise,
+# sqrt(rms² - σ̂²), must exceed it (px; per track, TRACK_FLOOR_PX). A tracker's error
+# is not white: on the rendered clips of the tests, pyramidal Lucas-Kanade's error is
+# 0.11 px RMS and close to a random walk over a track's life (its lag-1 variogram is
+# 0.013 px, its lag-40 one 0.12 px), so the second differences see a tenth of it, and
+# no estimate from the tracks alone can tell such slow tracking error from a slow
+# misfit. The floors leave room for that and for real footage; every misfit of the
+# issue's cases (wrong axes, units, rates, an unmodelled bias: 5-75 px) is far above.
+# Noise-free data (σ̂ at round-off) are not called a mismatch for a residual at round-off.
+MISFIT_FLOOR_PX = 0.25
+TRACK_FLOOR_PX = 0.5
 # The overall and per-track tests' false-alarm probability under white Gaussian noise.
 FALSE_ALARM = 1e-3
 # A robust fit whose outlier tracks hold more than this share of the observations
@@ -105,14 +119,15 @@ class Adequacy:
     left_out: tuple
     outlier_share: float
     reasons: tuple
+    excess: float = float("nan")
 
     @property
     def successful(self) -> bool:
         return self.status == "successful"
 
     def summary(self) -> str:
-        return (f"residual {self.ratio:.3g}x the tracks' noise ({self.noise_std:.3g} px, {self.noise_source}); "
-                f"threshold {self.threshold:.3g}x")
+        return (f"residual {self.ratio:.3g}x the tracks' noise ({self.noise_std:.3g} px, {self.noise_source}; "
+                f"{self.excess:.3g} px RMS beyond it); threshold {self.threshold:.3g}x and {MISFIT_FLOOR_PX:g} px")
 
     def to_dict(self, track_ids=None) -> dict:
         """JSON-ready, tracks named by ``track_ids`` (1-based file columns) when given."""
@@ -120,21 +135,35 @@ class Adequacy:
         return {"status": self.status, "ratio": self.ratio, "threshold": self.threshold,
                 "statistic": self.statistic, "dof": self.dof, "p_value": self.p_value,
                 "noise_std": self.noise_std, "noise_source": self.noise_source,
-                "false_alarm": FALSE_ALARM, "mismatch_ratio": MISMATCH_RATIO,
+                "false_alarm": FALSE_ALARM, "mismatch_ratio": MISMATCH_RATIO, "misfit_floor_px": MISFIT_FLOOR_PX,
+                "excess_px": self.excess,
                 "poorly_explained_tracks": [int(ids[i]) for i in self.poor],
                 "tracks_left_out": [int(ids[i]) for i in self.left_out],
                 "outlier_share": self.outlier_share, "reasons": list(self.reasons),
                 "track_ratio": [None if not np.isfinite(v) else float(v) for v in self.track_ratio]}
 
 
+def gyro_walk_variance(ts, mask, focal: float, gyro_std: float, gyro_dt: float):
+    """(N,) px²: the residual variance that white gyro noise (``gyro_std`` rad/s per
+    sample, samples ``gyro_dt`` s apart) leaves on each track when the fit takes the
+    gyro as exact: the integrated angle is a random walk of variance σ_g² dt τ, and
+    with the track's bearing fitted (its mean removed) the residual keeps about
+    L/6 of it over a track observed for L s, times f² (per coordinate)."""
+    ts, mask = np.asarray(ts, float), np.asarray(mask, bool)
+    span = np.array([np.ptp(ts[mask[:, n]]) if mask[:, n].any() else 0.0 for n in range(mask.shape[1])])
+    return (focal * gyro_std) ** 2 * gyro_dt * span / 6.0
+
+
 def adequacy(e, mask, *, n_params: int, pixel_std: float | None = None, rejected=None,
-             robust: bool = False) -> Adequacy:
+             robust: bool = False, extra_variance=None) -> Adequacy:
     """Judge residuals ``e`` (T, N, 2) (observed - predicted, any value where not
     observed) of a fit with ``n_params`` parameters over the ``mask`` (T, N)
     observations, against ``pixel_std`` (given) or the noise of
     :func:`noise_from_residuals`. ``rejected`` (N,) the tracks a robust fit rejected
     (not judged); ``robust`` whether poorly explained tracks may be left out (see the
-    module docstring). Host-side (NumPy)."""
+    module docstring); ``extra_variance`` (N,) px² of misfit each track may carry
+    beyond the pixel noise because of noise the fit assumed but whose effect is not
+    in its residuals (:func:`gyro_walk_variance`). Host-side (NumPy)."""
     e, mask = np.asarray(e, float), np.asarray(mask, bool)
     n = mask.shape[1]
     rejected = np.zeros(n, bool) if rejected is None else np.asarray(rejected, bool)
@@ -147,12 +176,16 @@ def adequacy(e, mask, *, n_params: int, pixel_std: float | None = None, rejected
         sigma, n_d, source = float(pixel_std), None, "given"
     sq = np.where(mask[..., None], e, 0.0) ** 2
     ssr_track = sq.sum(axis=(0, 2))
+    if extra_variance is not None:   # remove the allowed misfit's expected share
+        ssr_track = np.maximum(ssr_track - np.asarray(extra_variance, float) * 2.0 * n_obs, 0.0)
     with np.errstate(divide="ignore", invalid="ignore"):
         dof_track = np.maximum(2.0 * n_obs - 2.0, 1.0)
         track_ratio = np.where(judged, np.sqrt(ssr_track / (sigma**2 * dof_track)), np.nan)
     alpha = FALSE_ALARM / max(int(judged.sum()), 1)
     track_thr = np.array([max(MISMATCH_RATIO, math.sqrt(chi2_quantile(1.0 - alpha, d) / d)) for d in dof_track])
-    poor = judged & ~(track_ratio <= track_thr)
+    with np.errstate(invalid="ignore"):
+        track_excess = np.sqrt(np.maximum(ssr_track / dof_track - sigma**2, 0.0))
+    poor = judged & ~(track_ratio <= track_thr) & ~(track_excess <= TRACK_FLOOR_PX)
     left_out = rejected | (poor if robust else np.zeros(n, bool))
     inside = judged & ~left_out
     m = 2.0 * float(n_obs[inside].sum())
@@ -168,18 +201,20 @@ def adequacy(e, mask, *, n_params: int, pixel_std: float | None = None, rejected
     threshold = max(MISMATCH_RATIO, math.exp(0.5 * z * sd)) if np.isfinite(sd) else MISMATCH_RATIO
     ratio = math.sqrt(f) if np.isfinite(f) and f >= 0 else float("nan")
     share = float(n_obs[left_out].sum() / max(n_obs.sum(), 1))
+    excess = sigma * math.sqrt(max(ratio**2 - 1.0, 0.0)) if np.isfinite(ratio) else float("inf")
     if not inside.any() and judged.any():   # every track left out: report the ratio over all of them
         m_all = 2.0 * float(n_obs[judged].sum())
         ratio = math.sqrt(float(ssr_track[judged].sum() / sigma**2) / max(m_all - n_params, 1.0))
     reasons = []
     if not np.isfinite(sigma) or sigma <= 0:
         reasons.append("the noise cannot be estimated (no track has three consecutive observations)")
-    elif inside.any() and not ratio <= threshold:
-        reasons.append(f"the residual is {ratio:.3g}x the tracks' noise (threshold {threshold:.3g}x)")
+    elif inside.any() and not ratio <= threshold and not excess <= MISFIT_FLOOR_PX:
+        reasons.append(f"the residual is {ratio:.3g}x the tracks' noise (threshold {threshold:.3g}x), "
+                       f"{excess:.3g} px RMS beyond it")
     if np.any(poor) and not robust:
         reasons.append(f"{int(poor.sum())} track(s) are not explained (residual above their threshold)")
     if robust and share > MAX_OUTLIER_SHARE:
         reasons.append(f"the tracks left out as outliers hold {100 * share:.0f} % of the observations")
     return Adequacy("model_mismatch" if reasons else "successful", ratio, threshold, stat, dof, p_value, sigma,
                     source, track_ratio, track_thr, tuple(int(i) for i in np.nonzero(poor)[0]),
-                    tuple(int(i) for i in np.nonzero(left_out)[0]), share, tuple(reasons))
+                    tuple(int(i) for i in np.nonzero(left_out)[0]), share, tuple(reasons), excess)

@@ -41,6 +41,7 @@ from ._batch import (
     masked_median,
     rotation_guess,
 )
+from ._gyro import arrow_solve
 from ._imu import describe, describe_columns, signed_permutations
 from ._recording import Recording
 
@@ -189,51 +190,76 @@ class Cause:
         return f"{self.name} ({ev}): {self.detail}; {self.fix}"
 
 
-def _score_test(model: ReprojectionModel, x, e, extra) -> float:
-    """Share of Σe² that one Gauss-Newton step over the fit's parameters and the
-    ``extra`` columns (T, N, 2, E) would remove: gᵀH⁻¹g / Σe² (Jacobi-scaled)."""
-    jac = -jax.jacfwd(model.residuals)(x).reshape(e.shape + (-1,))
-    j = jnp.concatenate([jac, extra], axis=-1)
-    j = jnp.where(model.mask[..., None, None], j, 0.0).reshape(-1, j.shape[-1])
-    r = jnp.where(model.mask[..., None], e, 0.0).reshape(-1)
-    d = jnp.sqrt(jnp.sum(j**2, axis=0))
-    keep = d > 0
-    js = j / jnp.where(keep, d, 1.0)[None, :]
-    h = js.T @ js + jnp.diag(jnp.where(keep, 1e-10, 1.0))
-    g = js.T @ r
-    gain = float(g @ jnp.linalg.solve(h, g))
-    base_h = h[: jac.shape[-1], : jac.shape[-1]]
-    base = float(g[: jac.shape[-1]] @ jnp.linalg.solve(base_h, g[: jac.shape[-1]]))
-    total = float(r @ r)
-    return max(gain - base, 0.0) / total if total > 0 else 0.0
+@eqx.filter_jit
+def _gain(loc, e, mask, n_rest: int):
+    """gᵀH⁻¹g of one Gauss-Newton step on the per-track local Jacobian ``loc``
+    (T, N, 2, 6 + n_rest) and residuals ``e``: the decrease of Σe² it predicts."""
+    loc = jnp.where(mask[..., None, None], loc, 0.0)
+    e = jnp.where(mask[..., None], e, 0.0)
+    d = jnp.sqrt(jnp.sum(loc**2, axis=(0, 1, 2)))
+    loc = loc / jnp.where(d > 0, d, 1.0)[None, None, None, :]
+    blocks, gl = jnp.einsum("tnci,tncj->nij", loc, loc), jnp.einsum("tnci,tnc->ni", loc, e)
+    dx = arrow_solve(blocks, gl, 1e-10, n_rest)
+    g = jnp.concatenate([gl[:, :4].sum(0), gl[:, 4:6].reshape(-1), gl[:, 6:].sum(0)])
+    return dx @ g
 
 
-def small_corrections(rec: Recording, k, bias=None, *, modelled=frozenset()) -> list[Cause]:
+def _score_test(loc, e, mask, extra) -> float:
+    """Share of Σe² that one Gauss-Newton step over the fit's parameters (the local
+    Jacobian ``loc``, T × N × 2 × (6 + R)) and the ``extra`` columns (T, N, 2, E)
+    would remove beyond what the fit's own parameters would: a score test."""
+    r = loc.shape[-1] - 6
+    base = float(_gain(loc, e, mask, r))
+    more = float(_gain(jnp.concatenate([loc, extra], axis=-1), e, mask, r + extra.shape[-1]))
+    total = float(jnp.sum(jnp.where(mask[..., None], e, 0.0) ** 2))
+    return max(more - base, 0.0) / total if total > 0 else 0.0
+
+
+@eqx.filter_jit
+def _pieces(model, x):
+    return model.predict(x), frame_parts(model, x)[1]
+
+
+@eqx.filter_jit
+def _bias_columns(model, x, first: int):
+    return jax.jacfwd(lambda b: model.predict(jnp.concatenate([x[:first], b])))(x[first:])
+
+
+def small_corrections(rec: Recording, k, bias=None, *, modelled=frozenset(), left_out=()) -> list[Cause]:
     """The score-test evidence of :func:`_score_test` for a bias, a clock offset, a
     rolling-shutter readout and radial distortion (those not in ``modelled``), at
-    intrinsics ``k`` with the bearings refitted, on the frame-rate model."""
+    intrinsics ``k`` with the bearings refitted, on the frame-rate model, over the
+    tracks not ``left_out`` (the fit's outliers)."""
     model, x, e = _bearings_fit(rec, k, bias)
     k = jnp.asarray(k, float)
-    pred = model.predict(x)
+    pred, loc = _pieces(model, x)
+    mask = model.mask.at[:, jnp.asarray(list(left_out), int)].set(False) if len(left_out) else model.mask
     ts = model.ts
     vel = jnp.gradient(pred, ts, axis=0)   # px/s
     w, h = rec.image_size
     causes = []
+    r = loc.shape[-1] - 6
+    total = float(jnp.sum(jnp.where(mask[..., None], e, 0.0) ** 2))
+    own = float(_gain(loc, e, mask, r)) / total if total > 0 else 0.0
+    if own > 0.01:
+        causes.append(Cause("the estimate itself", own, "a Gauss-Newton step on the intrinsics (and bearings) "
+                            "alone would remove this share: the estimate is not where the data put it",
+                            "compare --method batch (the maximum-likelihood fit of the same tracks)"))
     if "bias" not in modelled:
         zb = ReprojectionModel.from_tracks(rec, 3 if rec.has_omega_z else 2)
         first = 4 + 2 * model.n_points
         xb = jnp.concatenate([x[:first], jnp.zeros(zb.n_bias)])
-        jb = jax.jacfwd(lambda b: zb.predict(jnp.concatenate([x[:first], b])))(xb[first:])
-        share = _score_test(model, x, e, jb)
+        jb = _bias_columns(zb, xb, first)
+        share = _score_test(loc, e, mask, jb)
         causes.append(Cause("gyro bias", share, "a constant gyro bias moves the tracks steadily",
                             "fit it (estimate --bias; the default for recordings with a raw gyro stream)"))
     if "time_offset" not in modelled:
-        share = _score_test(model, x, e, vel[..., None])
+        share = _score_test(loc, e, mask, vel[..., None])
         causes.append(Cause("camera-gyro clock offset", share, "the tracks lead or lag the gyro",
                             "fit it (estimate --time-offset; the default with a raw gyro stream)"))
     if "rolling_shutter" not in modelled:
         row = (pred[..., 1] / h)[..., None]
-        share = _score_test(model, x, e, (row * vel)[..., None])
+        share = _score_test(loc, e, mask, (row * vel)[..., None])
         causes.append(Cause("rolling shutter", share, "rows are exposed at different times",
                             "a rolling-shutter model (readout time) is not in this fit"))
     if "distortion" not in modelled:
@@ -242,7 +268,7 @@ def small_corrections(rec: Recording, k, bias=None, *, modelled=frozenset()) -> 
         r2 = xn**2 + yn**2
         c = pred - k[None, None, 2:4]
         col = jnp.stack([c * r2[..., None], c * (r2**2)[..., None]], axis=-1)
-        share = _score_test(model, x, e, col)
+        share = _score_test(loc, e, mask, col)
         causes.append(Cause("lens distortion", share, "the misfit grows with the distance from the centre",
                             "a lens model with distortion is not in this fit (the pinhole of eq 5-7 is)"))
     return causes
@@ -294,7 +320,7 @@ def diagnose(rec: Recording, k, *, adequacy, e, bias=None, modelled=frozenset(),
             causes.append(Cause("units or frame rate", 1.0 - (scales[i] / given_scale) ** 2,
                                 f"reading {cands[i][0]} explains the tracks (residual {scales[i]:.3g} px against "
                                 f"{given_scale:.3g} px)", cands[i][1]))
-    causes.extend(small_corrections(rec, k, bias, modelled=modelled))
+    causes.extend(small_corrections(rec, k, bias, modelled=modelled, left_out=adequacy.left_out))
     tracks = _track_concentration(e, rec.mask, adequacy)
     if tracks is not None:
         causes.append(tracks)

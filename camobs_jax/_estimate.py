@@ -267,6 +267,7 @@ class _Fitted:
     bias: np.ndarray | None = None
     modelled: frozenset = frozenset()
     pixel_std: float | None = None
+    gyro_std: float | None = None   # assumed by the method, not in its residuals (an online filter's)
 
 
 def _batch(rec, *, bias, initial, gyro_std=None, time_offset=False, loss=DEFAULT_BATCH_LOSS, imu=None,
@@ -414,6 +415,9 @@ def _online(rec, method, *, initial, options, pixel_std=None, gyro_std=None, bia
     fitted = None
     if np.all(np.isfinite(k)) and k[0] > 0 and k[1] > 0:
         fitted = _bearing_fit(part, k, cam_bias)
+        g_std = getattr(opts, "gyro_std", None)
+        if g_std:   # the filter modelled gyro noise: its random walk is allowed in the residual
+            fitted = dataclasses.replace(fitted, gyro_std=float(g_std))
         if dropped is not None:
             fitted = dataclasses.replace(fitted, rejected=dropped[-1], robust=True)
     return Estimate(method, k, std if has_std else None, status, details), fitted
@@ -447,9 +451,10 @@ def identification(k, std, image_size, details=None) -> dict:
 
 
 def _judge(est: Estimate, fitted: _Fitted | None, image_size, *, fps=None, imu=None) -> Estimate:
-    """The one verdict for every method: finite, then explains the tracks (the
-    adequacy check, with the diagnosis of a mismatch), then the method's own code,
-    then plausible for the image, then identified."""
+    """The one verdict for every method: finite, then the method's own code, then
+    explains the tracks (the adequacy check, with the diagnosis of a mismatch, whose
+    causes are reported whatever the status), then plausible for the image, then
+    identified."""
     from ._adequacy import adequacy
 
     k = est.intrinsics
@@ -457,8 +462,15 @@ def _judge(est: Estimate, fitted: _Fitted | None, image_size, *, fps=None, imu=N
     ad = None
     notes = [est.explanation] if est.explanation else []
     if fitted is not None and finite == "successful":
+        extra = None
+        if fitted.gyro_std:
+            from ._adequacy import gyro_walk_variance
+
+            rec_f = fitted.rec
+            dt = float(np.median(np.diff(np.asarray(rec_f.ts))))   # its gyro: the frame-rate samples
+            extra = gyro_walk_variance(rec_f.ts, rec_f.mask, float(np.max(k[:2])), fitted.gyro_std, dt)
         ad = adequacy(fitted.residuals, fitted.rec.mask, n_params=fitted.n_params, pixel_std=fitted.pixel_std,
-                      rejected=fitted.rejected, robust=fitted.robust)
+                      rejected=fitted.rejected, robust=fitted.robust, extra_variance=extra)
         est.details["adequacy"] = ad.to_dict(np.asarray(fitted.rec.track_ids) + 1)
         if not ad.successful:
             from ._diagnose import diagnose
@@ -478,7 +490,7 @@ def _judge(est: Estimate, fitted: _Fitted | None, image_size, *, fps=None, imu=N
             f"{n} = {table[n]['value']:.4g} ± {table[n]['std']:.3g}" for n in missing)
             + f" (std above {100 * IDENTIFIED_FRACTION:g} % of the value); record more motion about the axes "
               "that carry them (pan for fx, tilt for fy)")
-    status = _worst(finite, "successful" if ad is None else ad.status, est.status,
+    status = _worst(finite, est.status, "successful" if ad is None else ad.status,
                     plausibility(k, image_size), ident)
     return dataclasses.replace(est, status=status, explanation=" ".join(n for n in notes if n))
 
@@ -487,7 +499,6 @@ def _resolve_imu(rec: Recording, imu_rotation, method: str):
     """The recording with its gyro turned into the camera frame, the rotation R_ci
     (None for the identity), whether the batch fit refines it, and what the search
     found (``imu_rotation="auto"``): ``(rec, r, refine, details, note, status)``."""
-    from ._diagnose import search_axes
     from ._imu import describe, describe_columns, parse_imu_rotation, rotate_gyro
 
     value = parse_imu_rotation("identity" if imu_rotation is None else imu_rotation)
@@ -495,6 +506,8 @@ def _resolve_imu(rec: Recording, imu_rotation, method: str):
         if np.allclose(value, np.eye(3)):
             return rec, None, False, {}, "", "successful"
         return rotate_gyro(rec, value), value, False, {"imu_rotation_source": "given"}, "", "successful"
+    from ._diagnose import search_axes
+
     search = search_axes(rec)
     r = search.best
     details = {"imu_rotation_source": "auto", "imu_rotation_search": search.to_dict()}

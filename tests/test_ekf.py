@@ -624,7 +624,9 @@ def test_estimate_ekf_writes_history_and_estimates_the_noise(tmp_path):
         cj.estimate(rec, "fang2011", pixel_std=0.3)
     with pytest.raises(cj.CamobsInputError, match="--pixel-std must be a finite number > 0"):
         cj.estimate(rec, "ekf", pixel_std=-1.0)
-    with pytest.raises(cj.CamobsInputError, match="online filter's noise model"):
-        cj.estimate(rec, "batch", pixel_std=0.3)
+    with pytest.raises(cj.CamobsInputError, match="--pixel-std sets the noise of --method batch or an online"):
+        cj.estimate(rec, "linear", pixel_std=0.3)
+    with pytest.raises(cj.CamobsInputError, match="--pixel-std must be a finite number > 0"):
+        cj.estimate(rec, "batch", pixel_std=0.0)
     with pytest.raises(cj.CamobsInputError, match="--gyro-std .*not linear"):
         cj.estimate(rec, "linear", gyro_std=0.01)   # the batch fit models gyro noise (test_batch_gyro)

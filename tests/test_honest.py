@@ -34,10 +34,11 @@ def _estimate(argv, tmp_path):
     return rc, json.loads(out.read_text()) if out.exists() else None
 
 
-def test_gyro_in_degrees_is_implausible_with_a_units_hint(paper_file, tmp_path):
+def test_gyro_in_degrees_is_a_mismatch_that_names_the_unit(paper_file, tmp_path):
     rc, res = _estimate([str(paper_file / "deg.npz"), "--method", "batch"], tmp_path)
-    assert rc == 1 and res["status"] == "implausible"
-    assert "rad/s" in res["message"] and res["fx"] < 0.05 * 780      # 57x too small
+    assert rc == 1 and res["status"] == "model_mismatch"
+    assert res["likely_causes"][0]["name"] == "units or frame rate"
+    assert "gyro in deg/s" in res["likely_causes"][0]["detail"] and "rad/s" in res["message"]
     rc, res = _estimate([str(paper_file / "rad.npz"), "--method", "batch"], tmp_path)
     assert rc == 0 and res["status"] == "successful"
     np.testing.assert_allclose([res["fx"], res["fy"]], PAPER_K[:2], rtol=0.01)
@@ -133,15 +134,18 @@ def test_version_everywhere(tmp_path, capsys):
 
 def test_wrong_but_plausible_intrinsics_do_not_explain_the_tracks(paper_file):
     """fy = 402 or 4295 px (truth 700) are plausible lenses for a 780 px image; the
-    tracks show they are wrong."""
-    from camobs_jax._estimate import consistency
+    tracks show they are wrong (the adequacy check of every method, on the residuals
+    of the intrinsics with each track's bearing refitted)."""
+    from camobs_jax._adequacy import adequacy
+    from camobs_jax._diagnose import residuals_at
 
     rec = cj.load_tracks(paper_file / "rad.npz")
-    status, rms, noise = consistency(rec, PAPER_K)
-    assert status == "successful" and 0.1 < noise < 0.4 and rms < 1.0
+    good = adequacy(residuals_at(rec, PAPER_K), rec.mask, n_params=4 + 2 * rec.n_points)
+    assert good.successful and 0.15 < good.noise_std < 0.25 and good.ratio < 1.2
     for fy in (402.0, 4295.0):
-        status, rms, _ = consistency(rec, [PAPER_K[0], fy, PAPER_K[2], PAPER_K[3]])
-        assert status == "implausible" and rms > 10.0
+        bad = adequacy(residuals_at(rec, [PAPER_K[0], fy, PAPER_K[2], PAPER_K[3]]), rec.mask,
+                       n_params=4 + 2 * rec.n_points)
+        assert bad.status == "model_mismatch" and bad.ratio > 10.0
 
 
 def test_no_successful_status_for_a_diverged_online_estimate():

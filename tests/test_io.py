@@ -234,7 +234,13 @@ def test_estimate_observer_survives_loss_of_point_1(tmp_path, method):
     rc = run_estimate([str(tmp_path / "long.csv"), "--method", method, "--image-size", "780", "582",
                        "--initial", "500", "510", "400", "300", "--out", str(out)])
     res = _read(out)
-    assert rc == 0 and res["status"] == "successful"
+    if method == "fang2011":
+        # Noise-free tracks, and the paper's observer still 0.5-0.8 % off at 8 s: its
+        # estimate does not explain them, and the diagnosis says the estimate is the cause.
+        assert rc == 1 and res["status"] == "model_mismatch"
+        assert res["likely_causes"][0]["name"] == "the estimate itself"
+    else:
+        assert rc == 0 and res["status"] == "successful"
     # track 3 starts late: the paper's observer leaves it out, the EKF (what
     # "observer" means) lets it join when it appears
     assert res["tracks_used"] == ([1, 2, 4, 5] if method == "fang2011" else [1, 2, 3, 4, 5])
@@ -335,9 +341,12 @@ def test_estimate_hd_camera_far_intrinsics_dropouts_gyro_noise(hd_file, tmp_path
     assert 0.25 < res["noise_std"] < 0.4
 
     out = tmp_path / "linear.json"
-    assert run_estimate([str(hd_file / "hd.npz"), "--method", "linear", "--out", str(out)]) == 0
+    # The closed form is biased by the noise (0.6 % on fx, 1.7 % on fy here): its
+    # intrinsics do not explain the tracks, and the adequacy check says so.
+    assert run_estimate([str(hd_file / "hd.npz"), "--method", "linear", "--out", str(out)]) == 1
     lin = _read(out)
-    assert lin["status"] == "successful" and lin["image_size"] == [1280, 720]
+    assert lin["status"] == "model_mismatch" and lin["image_size"] == [1280, 720]
+    assert lin["likely_causes"][0]["name"] == "the estimate itself"
     # Closed form, biased by the noise (W is built from noisy pixels): a few %.
     np.testing.assert_allclose([lin[n] for n in ("fx", "fy")], HD_K[:2], rtol=0.05)
     np.testing.assert_allclose([lin[n] for n in ("u0", "v0")], HD_K[2:], atol=10.0)

@@ -152,8 +152,11 @@ def test_cli_default_is_robust_and_writes_rejections(with_outliers, tmp_path, ca
     save_tracks(path, with_outliers)
     out, out_lin = tmp_path / "robust.json", tmp_path / "linear.json"
     assert cli.main(["estimate", str(path), "--method", "batch", "--out", str(out)]) == 0, capsys.readouterr()
-    assert cli.main(["estimate", str(path), "--method", "batch", "--loss", "linear", "--out", str(out_lin)]) == 0
+    # Plain ML takes every track as an inlier: the outlier tracks are not explained.
+    assert cli.main(["estimate", str(path), "--method", "batch", "--loss", "linear", "--out", str(out_lin)]) == 1
     rob, lin = json.loads(out.read_text()), json.loads(out_lin.read_text())
+    assert lin["status"] == "model_mismatch" and rob["status"] == "successful"
+    assert set(lin["adequacy"]["poorly_explained_tracks"]) >= {n + 1 for n in OUTLIERS}
     assert rob["loss"] == "huber" and lin["loss"] == "linear"
     # 1-based file columns, as ``tracks_used`` of the online methods.
     assert rob["rejected_tracks"] == [n + 1 for n in OUTLIERS] and lin["rejected_tracks"] == []

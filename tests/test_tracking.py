@@ -310,12 +310,16 @@ def test_offset_and_bias_recovered_from_a_tracked_clip(tmp_path_factory, tmp_pat
     assert main(["track", demo.video_path, "--gyro", demo.gyro_path, "--out", tracks, "--no-progress",
                  "--max-output-tracks", "24"]) == 0
     out = {}
-    for name, extra in (("full", ["--bias", "--time-offset"]), ("none", [])):
+    for name, extra in (("full", ["--bias", "--time-offset"]), ("default", []), ("none", ["--no-bias", "--no-time-offset"])):
         path = tmp_path / f"{name}.json"
         main(["estimate", tracks, "--method", "batch", "--out", str(path), *extra])
         out[name] = json.loads(path.read_text())
     full, none = out["full"], out["none"]
     assert full["status"] == "successful"
+    # A raw gyro stream turns both on by default (issue 16).
+    assert out["default"]["status"] == "successful" and out["default"]["fx"] == full["fx"]
+    # Without them the fit does not explain the tracks, and says why (bias first).
+    assert none["status"] == "model_mismatch" and none["likely_causes"][0]["name"] == "gyro bias"
     assert abs(full["time_offset"] - demo.clock_offset) < 2e-3 and full["time_offset_std"] < 2e-3
     assert np.abs(np.asarray(full["gyro_bias"]) - demo.gyro_bias).max() < 1e-3
     k = np.array([full[n] for n in cj.INTRINSIC_NAMES])
