@@ -658,6 +658,7 @@ def _robust_covariance(loc_or_jac, e, rob: _Robust, loss: str, c: float, n_param
 # the tracks, 0.017). Below CONSENSUS_MIN_TRACKS there is nothing to vote with.
 CONSENSUS_SUBSETS, CONSENSUS_SIZE, CONSENSUS_MIN_TRACKS = 128, 5, 10
 CONSENSUS_STEPS = 30
+CONSENSUS_BATCH = 8
 
 
 def _subset_model(rotations, pixels, mask, ref, ts) -> ReprojectionModel:
@@ -712,8 +713,10 @@ def consensus_start(rotations: Float[Array, "T 3 3"], model, image_size, k_all: 
     obs = jnp.sum(mask, axis=0).astype(pixels.dtype)
     keys = jax.random.split(jax.random.PRNGKey(0), CONSENSUS_SUBSETS)
     ids = jax.vmap(lambda kk: jax.random.choice(kk, n, (CONSENSUS_SIZE,), replace=False, p=obs / jnp.sum(obs)))(keys)
-    ks = jnp.concatenate([k_full[None], jax.vmap(subset_fit)(ids)])
-    totals, per_track = jax.vmap(score)(ks)
+    # In batches of CONSENSUS_BATCH: vmapped whole, the scoring holds a (T, N, 2, 6)
+    # local Jacobian per candidate (1.5 GB at 400 tracks x 301 frames).
+    ks = jnp.concatenate([k_full[None], jax.lax.map(subset_fit, ids, batch_size=CONSENSUS_BATCH)])
+    totals, per_track = jax.lax.map(score, ks, batch_size=CONSENSUS_BATCH)
     best = jnp.argmin(totals)
     scale = totals[best] / RAYLEIGH_MEDIAN
     rejected = per_track[best] > REJECT_MEDIAN * jnp.maximum(scale, 1e-12)

@@ -42,8 +42,8 @@ def signed_permutations(proper: bool | None = None) -> np.ndarray:
 
 def is_signed_permutation(r: ArrayLike) -> bool:
     r = np.asarray(r, float)
-    return r.shape == (3, 3) and np.all(np.isin(np.round(r, 12), (-1.0, 0.0, 1.0))) and \
-        np.allclose(np.abs(r).sum(0), 1) and np.allclose(np.abs(r).sum(1), 1)
+    return bool(r.shape == (3, 3) and np.all(np.isin(np.round(r, 12), (-1.0, 0.0, 1.0)))
+                and np.allclose(np.abs(r).sum(0), 1) and np.allclose(np.abs(r).sum(1), 1))
 
 
 def axis_string(r: ArrayLike) -> str:

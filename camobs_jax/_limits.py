@@ -104,12 +104,12 @@ def _suggest(nbytes: int | float) -> str:
 # OpenBLAS at 15.6 GB (issue 16). The model below gives 0.30, 0.99, 2.05, 0.49 and 20 GB.
 BATCH_DENSE_MATRICES = 6
 BATCH_BYTES_PER_OBSERVATION = 384
-# Gyro-stream model (time offset or gyro noise): the dense (T, N, 2, P) Jacobian of the
-# pixels on the geometric unknowns and its temporaries. Measured: T = 301, N = 400 with
-# --time-offset peaked at 6.97 GB (model 6.2 GB + the above); T = 301, N = 2000 and
-# T = 3001, N = 400 with --gyro-std --time-offset tried single allocations of 155 GB and
-# 63.8 GB (model 154 and 61.8 GB).
-GYRO_JACOBIAN_BYTES = 64          # per (frame, track, unknown)
+# Gyro-stream model (time offset or gyro noise): per-track local Jacobians (T, N, 2, L),
+# L <= 13, their temporaries through the rotation chain, and the robust start's
+# candidates (in batches of 8). Measured since the normal equations became per-track
+# (the dense (T, N, 2, P) Jacobian took 6.97 GB here): T = 301, N = 400 with the Huber
+# loss, a bias and a time offset peaked at +1.22 GB.
+GYRO_BYTES_PER_OBSERVATION = 12_000   # per (frame, track)
 GYRO_SQUARE_MATRICES = 8          # 3(T-1)-square float64 matrices (Woodbury core, its factor)
 
 
@@ -123,7 +123,7 @@ def estimate_batch_bytes(n_frames: int, n_tracks: int, n_gyro: int = 0, *, gyro_
     p = 4 + 2 * n + 4
     total = BATCH_DENSE_MATRICES * 8 * p * p + BATCH_BYTES_PER_OBSERVATION * t * n
     if gyro_model:
-        total += GYRO_JACOBIAN_BYTES * t * n * p + GYRO_SQUARE_MATRICES * 8 * (3 * t) ** 2
+        total += GYRO_BYTES_PER_OBSERVATION * t * n + GYRO_SQUARE_MATRICES * 8 * (3 * t) ** 2
         total += 8 * 32 * max(int(n_gyro), t)           # stream, its windows and weights
     return int(total)
 

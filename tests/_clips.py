@@ -20,9 +20,20 @@ it in-process with ``camobs-jax track VIDEO --gyro GYRO.csv --out TRACKS.npz``
   ``--bias`` gets badly wrong and ``--bias --gyro-std 0.002 --time-offset`` gets
   right.
 
-Measured on the 2-core CPU (render + track, in-process, JAX already imported):
-see ``experiments/trust_clips.py``, which builds every clip and prints the
-timings.
+Wall time on the 2-core CPU (render + track, in-process, 2026-12-19; the first clip
+of a process also pays for compiling the camera motion): 1280×720, 8 s: 23-29 s;
+960×540 (``SMALL_SIZE``), 8 s: 9-10 s; the bias-and-offset clip: 5 s. The batch fits
+on these tracks cost far more (3-17 min each on the moving-object clips with ~160
+tracks). ``experiments/trust_clips.py`` builds every clip and runs ``estimate`` on
+it.
+
+Status of the library on them (2026-12-19, before issue 16's robust start), batch
+``--bias [--gyro-std 0.002] --time-offset``: on ``crossing`` (both sizes) the robust
+fit already succeeds and rejects every object track; on ``diagonal`` (both sizes)
+it ends in ``nonlinear_divergence`` / ``non_finite`` near fy ≈ 0.12 × the truth, the
+failure the issue reports. ``track_options=["--max-output-tracks", "90"]`` keeps the
+≥ 35 % (40-42 % at 960×540) and makes the fits quick (6-45 s), but then the current
+fit succeeds on both scenes: the 90 longest tracks do not reproduce the failure.
 """
 
 from __future__ import annotations
@@ -30,7 +41,7 @@ from __future__ import annotations
 import dataclasses
 import os
 import time
-from typing import NamedTuple
+from typing import NamedTuple, Sequence
 
 import jax.numpy as jnp
 import numpy as np
@@ -211,7 +222,8 @@ def clip_stats(truth: _video.DemoTruth, tracks: str, render_s: float = float("na
 
 def moving_object_clip(folder, *, scene: str | MovingObjectScene = "crossing", seed: int = 0,
                        image_size: tuple[int, int] = REFERENCE_SIZE, fps: float = 30.0, duration: float = 8.0,
-                       object_overrides: dict | None = None, max_tracks: int = 60) -> Clip:
+                       object_overrides: dict | None = None, max_tracks: int = 60,
+                       track_options: Sequence[str] = ()) -> Clip:
     """Render and track a moving-object clip into ``folder`` (created).
 
     ``scene``: a name of :data:`MOVING_OBJECT_SCENES` or a
@@ -222,8 +234,10 @@ def moving_object_clip(folder, *, scene: str | MovingObjectScene = "crossing", s
     and the gyro noise. Gyro: ``GYRO_RATE`` Hz, noise ``GYRO_NOISE`` rad/s, the
     scene's bias, ``CLOCK_OFFSET`` s. Tracking: the CLI's defaults except
     ``--max-tracks max_tracks`` and ``--min-distance`` scaled with the image (20 px
-    at 1280×720). Check ``stats.object_observation_fraction`` yourself after an
-    override: the ≥ 35 % holds for the scenes as given."""
+    at 1280×720), then any ``track_options`` (e.g. ``["--max-output-tracks", "80"]``:
+    the batch fit's cost grows with the square of the number of tracks). Check
+    ``stats.object_observation_fraction`` yourself after an override or with
+    ``track_options``: the ≥ 35 % holds for the scenes as given."""
     sc = MOVING_OBJECT_SCENES[scene] if isinstance(scene, str) else scene
     k, obj, min_distance = sc.scaled(image_size)
     if object_overrides:
@@ -236,7 +250,8 @@ def moving_object_clip(folder, *, scene: str | MovingObjectScene = "crossing", s
                                gyro_rate=GYRO_RATE, gyro_noise_std=GYRO_NOISE, gyro_bias=sc.gyro_bias,
                                clock_offset=CLOCK_OFFSET, seed=seed)
     t1 = time.perf_counter()
-    tracks = _track(truth, folder, ["--max-tracks", str(max_tracks), "--min-distance", f"{min_distance:g}"])
+    tracks = _track(truth, folder, ["--max-tracks", str(max_tracks), "--min-distance", f"{min_distance:g}",
+                                    *track_options])
     t2 = time.perf_counter()
     return Clip(truth, tracks, clip_stats(truth, tracks, t1 - t0, t2 - t1))
 
@@ -268,12 +283,12 @@ def bias_offset_clip(folder, *, seed: int = 0, duration: float = 4.0, fps: float
     grey level and **no moving object** (``moving_object=False``); gyro at
     ``GYRO_RATE`` Hz with bias ``BIAS`` (0.01 rad/s per axis), white noise
     ``GYRO_NOISE`` rad/s and a ``CLOCK_OFFSET`` (15 ms) clock offset; ``seed`` draws
-    both noises. Tracked with the CLI's defaults (about 50 tracks).
+    both noises. Tracked with the CLI's defaults (about 100 tracks).
 
     What the batch fit made of it (seeds 0-2, the library of 2026-12-19): without
-    ``--bias``, u0 off by about -40 px, v0 by +38 px, fx by -1.8 %, residual ~4.9 px,
+    ``--bias``, u0 off by about -40 px, v0 by +38 px, fx by -1.8 %, residual ~5 px,
     reported ``successful``; with ``--bias --gyro-std 0.002 --time-offset`` every
-    intrinsic within 0.1 %, residual ~0.11 px."""
+    intrinsic within 0.1 %, residual ~0.11-0.12 px."""
     folder = os.fspath(folder)
     os.makedirs(folder, exist_ok=True)
     t0 = time.perf_counter()
