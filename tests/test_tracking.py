@@ -316,8 +316,10 @@ def test_offset_and_bias_recovered_from_a_tracked_clip(tmp_path_factory, tmp_pat
         out[name] = json.loads(path.read_text())
     full, none = out["full"], out["none"]
     assert full["status"] == "successful"
-    # A raw gyro stream turns both on by default (issue 16).
+    # A raw gyro stream turns both on by default (issue 16): within 0.2 %, successful.
     assert out["default"]["status"] == "successful" and out["default"]["fx"] == full["fx"]
+    k_default = np.array([out["default"][n] for n in cj.INTRINSIC_NAMES])
+    assert np.all(np.abs(k_default[:2] - K_TRUE[:2]) / K_TRUE[:2] < 0.002)
     # Without them the fit does not explain the tracks, and says why (bias first).
     assert none["status"] == "model_mismatch" and none["likely_causes"][0]["name"] == "gyro bias"
     assert abs(full["time_offset"] - demo.clock_offset) < 2e-3 and full["time_offset_std"] < 2e-3
