@@ -325,6 +325,10 @@ def diagnose(rec: Recording, k, *, adequacy, e, bias=None, modelled=frozenset(),
     if tracks is not None:
         causes.append(tracks)
     causes.sort(key=lambda c: -(c.evidence or 0.0))
+    if "gyro_noise" not in modelled:
+        causes.append(Cause("gyro noise", None, "white gyro noise integrates into a random walk that a fit taking "
+                            "the gyro as exact cannot follow", "model it: --gyro-std G, or --gyro-std estimate "
+                            "(batch)"))
     causes.append(Cause("translation", None, "a camera that moves, not only turns, has parallax the rotation "
                         "model cannot explain", "keep the camera's centre fixed (a pan-tilt head, a tripod)"))
     return causes

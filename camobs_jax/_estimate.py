@@ -162,7 +162,11 @@ def _robust_details(rec, res, loss) -> dict:
     n_obs = mask.sum(axis=0)
     mean_w = np.where(n_obs > 0, (w * mask).sum(axis=0) / np.maximum(n_obs, 1), 0.0)
     ids = np.asarray(rec.track_ids) + 1
-    return {"loss": loss, "rejected_tracks": [int(i) for i in ids[np.asarray(res.rejected_tracks)]],
+    stat = np.asarray(res.track_residual)
+    rejected = np.asarray(res.rejected_tracks)
+    reasons = {str(int(ids[i])): f"median |e|/sigma = {stat[i]:.3g}, above the outlier test's threshold (3)"
+               for i in np.nonzero(rejected)[0]}
+    return {"loss": loss, "rejected_tracks": [int(i) for i in ids[rejected]], "rejected_reasons": reasons,
             "track_columns": [int(i) for i in ids], "track_weights": [float(v) for v in mean_w],
             "track_residual": [float(v) for v in np.asarray(res.track_residual)]}
 
@@ -334,6 +338,8 @@ def _batch(rec, *, bias, initial, gyro_std=None, time_offset=False, loss=DEFAULT
     modelled = {"bias"} if bias else set()
     if time_offset:
         modelled.add("time_offset")
+    if gyro_std is not None and gyro_std != 0:
+        modelled.add("gyro_noise")
     fitted = _Fitted(fitted_rec, np.asarray(res.residuals), n_params, np.asarray(res.rejected_tracks),
                      loss != "linear", cam_bias, frozenset(modelled), pixel_std)
     return Estimate("batch", k, np.asarray(res.std), status, details), fitted

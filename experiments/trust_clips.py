@@ -19,6 +19,16 @@ writes it, with every RESULT.json's summary and the clips' statistics, to
 ``<work>/summary.json``.
 
     PYTHONPATH=. .venv/bin/python experiments/trust_clips.py [--small] [--only crossing bias_offset]
+
+Times on the 2-core CPU (2026-12-19): rendering and tracking take 5-30 s a clip,
+but the batch fits 3-17 min each on the moving-object clips; the whole run with
+``--small`` about 2 h. To measure another version of the library, put its
+``camobs_jax`` first on the import path ahead of the editable install (whose
+finder otherwise wins), e.g. a ``git archive <commit> camobs_jax`` extracted to
+/tmp/base and ``python -c "import sys; sys.meta_path[:] = [f for f in sys.meta_path
+if 'editable' not in type(f).__module__]; sys.path.insert(0, '/tmp/base');
+sys.argv[0] = 'experiments/trust_clips.py'; import runpy;
+runpy.run_path(sys.argv[0], run_name='__main__')" --work /tmp/trust_base``.
 """
 
 from __future__ import annotations
@@ -35,7 +45,10 @@ import numpy as np
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.dirname(HERE)
-sys.path.insert(0, ROOT)
+# Appended, not prepended: with another checkout's camobs_jax first on sys.path (see
+# the docstring), that one is measured, with these clips.
+if ROOT not in sys.path:
+    sys.path.append(ROOT)
 
 from camobs_jax.cli import main as cli  # noqa: E402
 from tests import _clips  # noqa: E402

@@ -27,13 +27,15 @@ on these tracks cost far more (3-17 min each on the moving-object clips with ~16
 tracks). ``experiments/trust_clips.py`` builds every clip and runs ``estimate`` on
 it.
 
-Status of the library on them (2026-12-19, before issue 16's robust start), batch
-``--bias [--gyro-std 0.002] --time-offset``: on ``crossing`` (both sizes) the robust
-fit already succeeds and rejects every object track; on ``diagonal`` (both sizes)
-it ends in ``nonlinear_divergence`` / ``non_finite`` near fy ≈ 0.12 × the truth, the
-failure the issue reports. ``track_options=["--max-output-tracks", "90"]`` keeps the
-≥ 35 % (40-42 % at 960×540) and makes the fits quick (6-45 s), but then the current
-fit succeeds on both scenes: the 90 longest tracks do not reproduce the failure.
+Status of the library on them before issue 16's robust start (commit 9309902),
+batch ``--bias [--gyro-std 0.002] --time-offset``: on ``crossing`` (both sizes) the
+robust fit already succeeds and rejects every object track; on ``diagonal`` (both
+sizes) it ends in ``nonlinear_divergence`` / ``non_finite`` near fy ≈ 0.12 × the
+truth, the failure the issue reports. A test should use both.
+``track_options=["--max-output-tracks", "90"]`` at ``SMALL_SIZE`` keeps the ≥ 35 %
+(40-42 %) and still reproduces the failure on ``diagonal`` at 9309902 (fy 92, 5 min);
+with the consensus start (the working tree at 840733a + edits, 23:25) the same fits
+take 6-45 s and succeed.
 """
 
 from __future__ import annotations

@@ -228,10 +228,14 @@ def test_gyro_noise_path_robust(with_outliers, extra):
     assert np.all(np.isfinite(np.delete(np.delete(cov, bad, 0), bad, 1)))
 
 
-def test_irls_unsettled_is_not_converged_and_median_ignores_non_finite():
-    """The IRLS reports ``not_converged`` when the outlier test at its final fit
-    rejects other tracks than that fit used; ``masked_median`` skips NaN and inf."""
-    from camobs_jax._batch import LM_CONVERGED, LM_UNSETTLED, _irls, masked_median
+def test_irls_unsettled_is_its_own_result_and_median_ignores_non_finite():
+    """The IRLS reports ``outliers_unsettled`` (not the online methods'
+    ``not_converged``) when the outlier test at its final fit rejects other tracks
+    than that fit used; ``masked_median`` skips NaN and inf."""
+    from camobs_jax._batch import LM_CONVERGED, LM_UNSETTLED, _irls, _lm_result, masked_median
+
+    assert cj.result_name(_lm_result(jnp.asarray(LM_UNSETTLED))) == "outliers_unsettled"
+    assert cj.result_name(_lm_result(jnp.asarray(LM_CONVERGED))) == "successful"
 
     v = jnp.array([[1.0, jnp.nan], [3.0, jnp.inf], [2.0, -jnp.inf]])
     assert float(masked_median(v, jnp.ones((3, 2), bool))) == 2.0
