@@ -169,8 +169,10 @@ def adequacy(e, mask, *, n_params: int, pixel_std: float | None = None, rejected
     rejected = np.zeros(n, bool) if rejected is None else np.asarray(rejected, bool)
     n_obs = mask.sum(axis=0)
     judged = ~rejected & (n_obs > 0)
+    # Every track rejected (a filter's gate, a robust fit): its noise is taken over all of them.
+    pool = judged if judged.any() else n_obs > 0
     if pixel_std is None:
-        sigma, n_d = noise_from_residuals(e, mask & judged[None, :])
+        sigma, n_d = noise_from_residuals(e, mask & pool[None, :])
         source = "estimated: second differences of the residuals"
     else:
         sigma, n_d, source = float(pixel_std), None, "given"
@@ -202,9 +204,10 @@ def adequacy(e, mask, *, n_params: int, pixel_std: float | None = None, rejected
     ratio = math.sqrt(f) if np.isfinite(f) and f >= 0 else float("nan")
     share = float(n_obs[left_out].sum() / max(n_obs.sum(), 1))
     excess = sigma * math.sqrt(max(ratio**2 - 1.0, 0.0)) if np.isfinite(ratio) else float("inf")
-    if not inside.any() and judged.any():   # every track left out: report the ratio over all of them
-        m_all = 2.0 * float(n_obs[judged].sum())
-        ratio = math.sqrt(float(ssr_track[judged].sum() / sigma**2) / max(m_all - n_params, 1.0))
+    if not inside.any() and pool.any():   # every track left out: report the ratio over all of them
+        m_all = 2.0 * float(n_obs[pool].sum())
+        ratio = math.sqrt(float(ssr_track[pool].sum() / sigma**2) / max(m_all - n_params, 1.0))
+        excess = sigma * math.sqrt(max(ratio**2 - 1.0, 0.0)) if np.isfinite(ratio) else float("inf")
     reasons = []
     if not np.isfinite(sigma) or sigma <= 0:
         reasons.append("the noise cannot be estimated (no track has three consecutive observations)")
@@ -213,7 +216,9 @@ def adequacy(e, mask, *, n_params: int, pixel_std: float | None = None, rejected
                        f"{excess:.3g} px RMS beyond it")
     if np.any(poor) and not robust:
         reasons.append(f"{int(poor.sum())} track(s) are not explained (residual above their threshold)")
-    if robust and share > MAX_OUTLIER_SHARE:
+    if not judged.any() and pool.any():
+        reasons.append("every track was left out as an outlier (by the fit or the filter's gate)")
+    elif robust and share > MAX_OUTLIER_SHARE:
         reasons.append(f"the tracks left out as outliers hold {100 * share:.0f} % of the observations")
     return Adequacy("model_mismatch" if reasons else "successful", ratio, threshold, stat, dof, p_value, sigma,
                     source, track_ratio, track_thr, tuple(int(i) for i in np.nonzero(poor)[0]),

@@ -77,6 +77,23 @@ def plausibility(k, image_size) -> str:
     return "successful" if ok else "implausible"
 
 
+def implausible_reason(k, image_size) -> str:
+    """Which bound of :func:`plausibility` the estimate breaks, in words (empty when none)."""
+    k = np.asarray(k, float)
+    w, h = image_size
+    out = []
+    for name, f in zip(("fx", "fy"), k[:2]):
+        if f <= 0:
+            out.append(f"{name} = {f:.4g} is not positive: the tracks turn against the gyro about that axis, so a gyro "
+                       "axis's sign (or an image axis) is flipped; rerun with imu_rotation auto (--imu-rotation auto)")
+        elif not 0.05 * w < f < 20 * w:
+            out.append(f"{name} = {f:.4g} px is {f / w:.3g} image widths")
+    for name, c, size in (("u0", k[2], w), ("v0", k[3], h)):
+        if not 0 <= c <= size:
+            out.append(f"{name} = {c:.4g} px is outside the image (0 to {size:g})")
+    return "; ".join(out)
+
+
 def track_noise(rec: Recording) -> float:
     """The tracks' noise level in px, from their second differences (a white error of
     std σ gives second differences of std σ√6; the motion itself adds ~0.1 px at 30 fps):
@@ -503,8 +520,10 @@ def _judge(est: Estimate, fitted: _Fitted | None, image_size, *, fps=None, imu=N
             f"{n} = {table[n]['value']:.4g} ± {table[n]['std']:.3g}" for n in missing)
             + f" (std above {100 * IDENTIFIED_FRACTION:g} % of the value); record more motion about the axes "
               "that carry them (pan for fx, tilt for fy)")
-    status = _worst(finite, est.status, "successful" if ad is None else ad.status,
-                    plausibility(k, image_size), ident)
+    plausible = plausibility(k, image_size)
+    if plausible == "implausible":
+        notes.append(implausible_reason(k, image_size))
+    status = _worst(finite, est.status, "successful" if ad is None else ad.status, plausible, ident)
     return dataclasses.replace(est, status=status, explanation=" ".join(n for n in notes if n))
 
 

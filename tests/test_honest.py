@@ -10,7 +10,7 @@ import pytest
 
 import camobs_jax as cj
 from camobs_jax._config import parse_config
-from camobs_jax._estimate import plausibility, settling
+from camobs_jax._estimate import implausible_reason, plausibility, settling
 from camobs_jax._estimators import ExplicitGains, Fang2011Options
 from camobs_jax.cli import main
 from camobs_jax.sweeps import parse_sweep
@@ -44,12 +44,30 @@ def test_gyro_in_degrees_is_a_mismatch_that_names_the_unit(paper_file, tmp_path)
     np.testing.assert_allclose([res["fx"], res["fy"]], PAPER_K[:2], rtol=0.01)
 
 
+def test_adequacy_when_every_track_is_left_out():
+    """A filter whose gate dropped every track (the EKF on swapped gyro axes) is a
+    mismatch that says so, with a finite noise and ratio, not NaN."""
+    from camobs_jax._adequacy import adequacy
+
+    rng = np.random.default_rng(0)
+    mask = np.ones((40, 6), bool)
+    e = rng.normal(0, 0.3, (40, 6, 2)) + 30 * np.sin(np.linspace(0, 3, 40))[:, None, None]
+    ad = adequacy(e, mask, n_params=4 + 12, rejected=np.ones(6, bool))
+    assert ad.status == "model_mismatch" and np.isfinite(ad.noise_std) and ad.ratio > 10
+    assert any("every track was left out" in r for r in ad.reasons)
+    ok = adequacy(rng.normal(0, 0.3, (40, 6, 2)), mask, n_params=16)
+    assert ok.status == "successful" and 0.8 < ok.ratio < 1.25
+
+
 def test_plausibility_and_settling_definitions():
     size = (780, 582)
     assert plausibility([710, 700, 390, 290], size) == "successful"
     for bad in ([710, 402 * 0.05, 390, 290], [710, 4295 * 20, 390, 290], [710, 700, -5, 290], [-0.035, 700, 390, 290]):
         assert plausibility(bad, size) == "implausible", bad
     assert plausibility([710, np.nan, 390, 290], size) == "non_finite"
+    assert implausible_reason([710, 700, 390, 290], size) == ""
+    why = implausible_reason([710, -700, 390, 700], size)   # a flipped gyro sign: a negative focal length
+    assert "fy = -700 is not positive" in why and "imu" in why and "v0 = 700 px is outside the image" in why
     ts = np.linspace(0, 10, 301)
     k0 = np.array([500.0, 510.0, 400.0, 300.0])
     settled = PAPER_K + (k0 - PAPER_K) * np.exp(-2 * ts)[:, None]
