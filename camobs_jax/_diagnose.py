@@ -320,7 +320,11 @@ def diagnose(rec: Recording, k, *, adequacy, e, bias=None, modelled=frozenset(),
             causes.append(Cause("units or frame rate", 1.0 - (scales[i] / given_scale) ** 2,
                                 f"reading {cands[i][0]} explains the tracks (residual {scales[i]:.3g} px against "
                                 f"{given_scale:.3g} px)", cands[i][1]))
-    causes.extend(small_corrections(rec, k, bias, modelled=modelled, left_out=adequacy.left_out))
+    observed = np.nonzero(np.asarray(rec.mask).any(axis=0))[0]
+    left_out = adequacy.left_out
+    if set(observed) <= set(left_out):   # every track left out: test the corrections on all of them
+        left_out = ()
+    causes.extend(small_corrections(rec, k, bias, modelled=modelled, left_out=left_out))
     tracks = _track_concentration(e, rec.mask, adequacy)
     if tracks is not None:
         causes.append(tracks)
