@@ -14,6 +14,12 @@ import jax
 # The regression is conditioned ~1e9 in raw pixels: float64 is not optional here.
 jax.config.update("jax_enable_x64", True)
 
+# The persistent compilation cache for every caller, not only the command line: a script
+# run again loads its programs instead of compiling them (folder and opt-out: _cache.py).
+from ._cache import enable_default_cache as _enable_default_cache
+
+_enable_default_cache()
+
 from ._version import __version__ as __version__
 
 # The public API: module -> names it exports.

@@ -2,27 +2,30 @@ import os
 import shutil
 import tempfile
 
-import jax
-import numpy as np
-import pytest
-
-import camobs_jax  # noqa: F401  (enables float64)
-from camobs_jax._cache import ENV as _CACHE_ENV
-from camobs_jax._cache import enable_compilation_cache
-
-# As diffrax's tests: implicit rank promotion is a bug here.
-jax.config.update("jax_numpy_rank_promotion", "raise")  # noqa: E402
-
 # One compilation cache for the session, shared by the xdist workers and the CLI
 # subprocesses they start (they inherit the variable), and kept out of the user's
 # ~/.cache: a program compiled by one test is loaded by the others, and no result
 # depends on what an earlier run left behind. The first process (the controller,
-# or a plain run) creates it and removes it at the end.
+# or a plain run) creates it and removes it at the end. Set before camobs_jax is
+# imported, since the import turns the cache on; a JAX_COMPILATION_CACHE_DIR of the
+# user's would win over it there, so it is dropped, and the folder forced below.
 _OWN_CACHE = None
 if not os.environ.get("CAMOBS_JAX_TEST_CACHE"):
     _OWN_CACHE = tempfile.mkdtemp(prefix="camobs-jax-test-cache-")
     os.environ["CAMOBS_JAX_TEST_CACHE"] = _OWN_CACHE
-    os.environ[_CACHE_ENV] = os.path.join(_OWN_CACHE, "jax")
+    os.environ["CAMOBS_JAX_CACHE_DIR"] = os.path.join(_OWN_CACHE, "jax")
+os.environ.pop("JAX_COMPILATION_CACHE_DIR", None)
+
+import jax  # noqa: E402
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+
+import camobs_jax  # noqa: F401, E402  (enables float64)
+from camobs_jax._cache import enable_compilation_cache  # noqa: E402
+
+# As diffrax's tests: implicit rank promotion is a bug here.
+jax.config.update("jax_numpy_rank_promotion", "raise")  # noqa: E402
+
 enable_compilation_cache()
 
 

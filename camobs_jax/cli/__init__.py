@@ -29,9 +29,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
-    from .._cache import enable_compilation_cache
-
-    enable_compilation_cache()
+    # The compilation cache is already on: ``import camobs_jax`` (the parent package) enables it.
     try:
         return int(args.func(args) or 0)
     except CamobsInputError as err:
