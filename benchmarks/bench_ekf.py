@@ -1,0 +1,136 @@
+"""EKF throughput: the JAX ``PixelEKF`` against the NumPy EKF vectorised by hand over runs.
+
+Workload: ``compare_estimators``' timing cell: the paper scenario (10 s at 30 fps, 301
+frames, the four points of section 4), white pixel noise σ = 0.316 px with a fresh draw
+per run, exact gyro, eq 28's guess; the filter as ``[observer] kind = "ekf"`` runs it
+(σ_p = 0.316 px, the gate, one quadratic-interpolated RK4 step per frame, the first
+second relinearised: two passes). ``--walk W`` adds a W px/√s random walk on every
+intrinsic (experiment 3's model uses 3).
+
+Measured in one process, on the same recordings, float64:
+
+- JAX: ``solve_observer(..., method="scan")``, jitted (batch 1) and ``filter_vmap``-ed
+  (batch B); best of ``--repeats`` warm calls;
+- NumPy: ``tests/_numpy_ekf.py`` (the same filter, structure of arrays with the batch
+  last, one ndarray operation per term for the whole batch; tested against the JAX
+  filter to 1e-8 in ``tests/test_numpy_ekf.py``); best of ``--repeats`` (1 at batch >= 1024).
+
+It prints µs per frame per run for both and their ratio NumPy / JAX, and the largest
+relative difference of the intrinsics (every frame, every run). One core is the
+comparison the README quotes: ``taskset -c 1 .venv/bin/python benchmarks/bench_ekf.py``.
+
+    .venv/bin/python benchmarks/bench_ekf.py [--batch 1 1024] [--repeats 3] [--walk 0] [--out FILE.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import pathlib
+import platform
+import sys
+import time
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+import equinox as eqx  # noqa: E402
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+
+import camobs_jax as cj  # noqa: E402
+from camobs_jax import _paper  # noqa: E402
+from tests._numpy_ekf import NumpyEKF  # noqa: E402
+
+SIGMA = float(np.sqrt(_paper.EXP1_VARIANCE))
+GUESS = np.array(_paper.GUESS)
+
+
+def recordings(batch: int, seed: int = 123):
+    truth = cj.simulate_truth(cj.paper_scenario(_paper.POINTS))
+    keys = jax.random.split(jax.random.PRNGKey(seed), batch)
+    meas = jax.jit(jax.vmap(lambda k: cj.measure(truth, k, pixel_noise=cj.GaussianNoise(SIGMA))))(keys)
+    return eqx.tree_at(lambda m: m.ts, meas, truth.ts)   # one shared time axis
+
+
+def options(walk: float) -> dict:
+    return dict(pixel_std=SIGMA, sample_period=1 / 30, intrinsics_walk=(walk,) * 4, relinearise_at=1.0,
+                measures_omega_z=False)
+
+
+def _best(fn, repeats):
+    out = jax.block_until_ready(fn())
+    best = np.inf
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        out = jax.block_until_ready(fn())
+        best = min(best, time.perf_counter() - t0)
+    return best, out
+
+
+def bench(batch: int, meas_all, walk: float, repeats: int) -> dict:
+    opts = options(walk)
+    meas = jax.tree_util.tree_map(lambda a: a[:batch] if a.ndim and a.shape[0] == meas_all.pixels.shape[0] else a,
+                                  meas_all)
+    guess = jnp.asarray(GUESS)
+
+    def solve(m):
+        return cj.solve_observer(cj.PixelEKF(**opts), m, guess, method="scan", substeps=1,
+                                 interpolation="quadratic", throw=False).intrinsics
+
+    if batch == 1:
+        one = jax.tree_util.tree_map(lambda a: a[0] if a.ndim and a.shape[0] == 1 else a, meas)
+        f = eqx.filter_jit(solve)
+        t0 = time.perf_counter()
+        jax.block_until_ready(f(one))
+        compile_s = time.perf_counter() - t0
+        jax_s, k_jax = _best(lambda: f(one), repeats)
+        k_jax = np.asarray(k_jax)[None]
+    else:
+        f = eqx.filter_jit(eqx.filter_vmap(solve, in_axes=(eqx.if_array(0),)))
+        vm = eqx.tree_at(lambda m: m.ts, meas, jnp.broadcast_to(meas.ts, (batch,) + meas.ts.shape))
+        t0 = time.perf_counter()
+        jax.block_until_ready(f(vm))
+        compile_s = time.perf_counter() - t0
+        jax_s, k_jax = _best(lambda: f(vm), repeats)
+        k_jax = np.asarray(k_jax)
+    args = [np.asarray(a) for a in (meas.ts, meas.pixels, meas.omega, meas.mask)]
+    ekf = NumpyEKF(batch, int(args[1].shape[2]), **opts)
+    np_s, ref = _best(lambda: ekf.run(*args, GUESS, substeps=1, interpolation="quadratic"),
+                      1 if batch >= 1024 else repeats)
+    k_np = ref["mean"][:, :, 8:12]
+    n_frames = int(args[0].shape[0])
+    us = lambda s: 1e6 * s / (batch * n_frames)
+    return {"batch": batch, "frames": n_frames, "jax_compile_s": compile_s, "jax_s": jax_s, "numpy_s": np_s,
+            "jax_us_per_frame": us(jax_s), "numpy_us_per_frame": us(np_s), "numpy_over_jax": np_s / jax_s,
+            "max_rel_diff": float(np.max(np.abs(k_jax - k_np) / np.max(np.abs(k_np), axis=1, keepdims=True)))}
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--batch", type=int, nargs="+", default=[1, 1024])
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--walk", type=float, default=0.0, help="random walk on each intrinsic (px/√s)")
+    ap.add_argument("--out", type=pathlib.Path, help="write the rows as JSON")
+    args = ap.parse_args(argv)
+    meas = recordings(max(args.batch))
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    print(f"EKF, paper scene, 301 frames, walk {args.walk} px/√s; jax {jax.__version__} {jax.default_backend()}, "
+          f"numpy {np.__version__}, {cores} of {os.cpu_count()} cores ({platform.processor() or platform.machine()})")
+    print(f"{'batch':>6} {'compile s':>9} {'JAX µs/frame':>12} {'NumPy µs/frame':>14} {'NumPy/JAX':>9} "
+          f"{'max rel diff':>12}")
+    rows = []
+    for b in args.batch:
+        r = bench(b, meas, args.walk, args.repeats)
+        rows.append(r)
+        print(f"{b:>6} {r['jax_compile_s']:>9.1f} {r['jax_us_per_frame']:>12.2f} {r['numpy_us_per_frame']:>14.2f} "
+              f"{r['numpy_over_jax']:>9.1f} {r['max_rel_diff']:>12.1e}", flush=True)
+    if args.out:
+        args.out.write_text(json.dumps({"walk": args.walk, "cores": cores, "jax": jax.__version__,
+                                        "rows": rows}, indent=1))
+
+
+if __name__ == "__main__":
+    main()
