@@ -47,6 +47,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, ArrayLike, Bool, Float, Int
 
+from ._camera import DISTORTION_MODELS, CameraModel, Pinhole
 from ._errors import CamobsInputError
 from ._gyro import (
     GyroReprojectionModel,
@@ -312,9 +313,14 @@ class ReprojectionModel(eqx.Module):
         return 2 * jnp.sum(self.mask)
 
 
-def initial_bearings(k: Float[ArrayLike, "4"], model: ReprojectionModel | GyroReprojectionModel) -> Float[Array, "N 2"]:
-    """Normalised image coordinates of each track's first observation."""
+def initial_bearings(k: Float[ArrayLike, "4"], model: ReprojectionModel | GyroReprojectionModel,
+                     camera: CameraModel | None = None) -> Float[Array, "N 2"]:
+    """Normalised image coordinates of each track's first observation (undistorted
+    by ``camera`` when given: its rays, divided by their depth)."""
     first = model.pixels[model.ref, jnp.arange(model.n_points)]
+    if camera is not None:
+        ray = camera.unproject(first)
+        return ray[:, :2] / ray[:, 2:]
     return jnp.stack([(first[:, 0] - k[2]) / k[0], (first[:, 1] - k[3]) / k[1]], axis=-1)
 
 
@@ -378,6 +384,10 @@ class BatchResult(eqx.Module):
     ω_imu (the ``imu_rotation`` given, refined when ``estimate_imu_rotation``), and
     ``imu_rotation_std`` (3,) the std (rad) of its refinement about each camera axis
     (NaN when not estimated). ``gyro_bias`` is in the gyro's own axes.
+    ``distortion_model`` the lens (``none``, ``kb4``, ``radtan``: :mod:`camobs_jax._camera`),
+    ``distortion`` (D,) its coefficients and ``distortion_std`` (D,); ``readout`` the
+    rolling shutter's readout time ρ (s; 0 for a global shutter) and ``readout_std``
+    (0 when not estimated).
 
     Parameters the data do not inform (the bearings of a rejected or never observed
     track) have NaN rows and columns in ``full_covariance``, on every solver path.
@@ -407,6 +417,11 @@ class BatchResult(eqx.Module):
     track_residual: Float[Array, " N"] | None = None
     imu_rotation: Float[Array, "3 3"] | None = None
     imu_rotation_std: Float[Array, "3"] | None = None
+    distortion: Float[Array, " D"] | None = None
+    distortion_std: Float[Array, " D"] | None = None
+    readout: Float[Array, ""] | None = None
+    readout_std: Float[Array, ""] | None = None
+    distortion_model: str = eqx.field(static=True, default="none")
 
     @property
     def successful(self) -> Bool[Array, "*batch"]:
@@ -1144,12 +1159,14 @@ def _covariance_pieces(st: _LMState, wg):
 @eqx.filter_jit
 def _fit_general(model, k0, image_size, max_steps: int, pixel_std, gyro_std, noisy: bool,
                  estimate_gyro_std: bool, outer_steps: int, loss: str = "linear", c: float = 1.0,
-                 rounds: int = DEFAULT_ROBUST_ROUNDS, reject: float = REJECT_MEDIAN):
+                 rounds: int = DEFAULT_ROBUST_ROUNDS, reject: float = REJECT_MEDIAN, dist0=None, readout0=0.0):
     k_start = rotation_guess(model, image_size) if k0 is None else k0
     rejected0 = None
     if loss != "linear":
         k_start, rejected0 = consensus_start(model.rotations0, model, image_size, k_start)
-    x = model.pack(k_start, initial_bearings(k_start, model))
+    dist0 = jnp.zeros(model.n_dist) if dist0 is None else jnp.asarray(dist0, float)
+    x = model.pack(k_start, initial_bearings(k_start, model, model.lens(k_start, dist0)), dist=dist0,
+                   readout=readout0)
     m_obs = model.n_observations
     u = model.measured_u()
     n = model.n_points
@@ -1232,24 +1249,33 @@ def _fit_general(model, k0, image_size, max_steps: int, pixel_std, gyro_std, noi
     std = jnp.sqrt(jnp.diag(cov)[:4])
     result = judge(_lm_result(conv), k, std)
     zero = jnp.zeros((), x.dtype)
+    var = jnp.diag(cov)
+    i_dist = model.index("dist")
     return BatchResult(
         intrinsics=k, covariance=cov[:4, :4], std=std,
         bearings=model.bearings_at_reference(x, u), gyro_bias=bias, full_covariance=cov,
         residuals=r.reshape(shape), residual_rms=jnp.sqrt(ssr / jnp.maximum(m_in, 1)),
         noise_std=jnp.sqrt(sigma2), num_steps=steps, result=result, initial_intrinsics=k_start,
         gyro_bias_std=_bias_std(cov, 4 + 2 * n, model.n_bias), time_offset=offset,
-        time_offset_std=jnp.sqrt(cov[-1, -1]) if model.estimate_offset else zero, gyro_std=jnp.sqrt(sg2),
+        time_offset_std=jnp.sqrt(var[model.index("offset")]) if model.estimate_offset else zero,
+        gyro_std=jnp.sqrt(sg2),
         gyro_rates=model.body_rates(u, bias, phi), weights=rob.weights, rejected_tracks=rob.rejected,
         track_residual=rob.track_stat, imu_rotation=cayley(phi),
         imu_rotation_std=_rot_std(cov, 4 + 2 * n + model.n_bias, model.n_rot),
+        distortion=model.distortion(x), distortion_std=jnp.sqrt(var[i_dist : i_dist + model.n_dist]),
+        readout=model.readout(x),
+        readout_std=jnp.sqrt(var[model.index("readout")]) if model.estimate_readout else zero,
+        distortion_model=model.lens.name,
     )
 
 
 @eqx.filter_jit
-def _build_general(tracks: Recording, stream, n_bias: int, estimate_offset: bool, substeps, offset0, n_rot=0):
+def _build_general(tracks: Recording, stream, n_bias: int, estimate_offset: bool, substeps, offset0, n_rot=0,
+                   lens=Pinhole, estimate_readout: bool = False):
     return GyroReprojectionModel.build(tracks.ts, tracks.pixels, tracks.mask, stream, n_bias=n_bias,
                                        estimate_offset=estimate_offset, substeps=substeps, offset0=offset0,
-                                       n_rot=n_rot)
+                                       n_rot=n_rot, lens=lens, estimate_readout=estimate_readout,
+                                       height=float(tracks.image_size[1]))
 
 
 def _check_number(name, value, *, allow_zero: bool = False):
@@ -1287,6 +1313,10 @@ def calibrate_batch(
     solver: str = "structured",
     imu_rotation: Float[ArrayLike, "3 3"] | None = None,
     estimate_imu_rotation: bool = False,
+    distortion: str = "none",
+    initial_distortion: Float[ArrayLike, " D"] | list[float] | None = None,
+    estimate_readout: bool = False,
+    initial_readout: float = 0.0,
     throw: bool = True,
 ) -> BatchResult:
     r"""Maximum-likelihood intrinsics from tracks and gyro by Levenberg-Marquardt on
@@ -1347,6 +1377,15 @@ def calibrate_batch(
       rotation about an axis the motion never turns about is not identified (its
       std is large): see :mod:`camobs_jax._imu` for the discrete search of
       ``estimate --imu-rotation auto``.
+
+    - ``distortion``: the lens, ``"none"`` (the paper's pinhole, eqs 5-7),
+      ``"kb4"`` (Kannala-Brandt, OpenCV ``fisheye``) or ``"radtan"`` (OpenCV's
+      k1, k2, p1, p2, k3): :mod:`camobs_jax._camera`. Its coefficients are estimated
+      with the intrinsics, started at ``initial_distortion`` (default 0).
+    - ``estimate_readout``: a rolling shutter, row v of frame k exposed at
+      t_k + δ + ρ v/H (H the image height; the frame's time is its top row's, as
+      Gyroflow's ``frame_readout_time``); ρ is estimated from ``initial_readout`` (s).
+      With the gyro taken as exact only (no ``gyro_std``).
 
     Solvers: without these options (``gyro_std``, ``estimate_time_offset``,
     ``initial_time_offset``, ``gyro_t``), a Levenberg-Marquardt on the frame-rate
@@ -1415,11 +1454,25 @@ def calibrate_batch(
             g = jnp.asarray(gyro, float)
             gyro = (jnp.pad(g, ((0, 0), (0, 3 - g.shape[1]))) @ r0.T)[:, : g.shape[1]]
     n_rot = 3 if estimate_imu_rotation else 0
+    if not isinstance(distortion, str) or distortion not in DISTORTION_MODELS:
+        raise CamobsInputError(f"distortion must be one of {', '.join(DISTORTION_MODELS)}, got {distortion!r}")
+    lens = DISTORTION_MODELS[distortion]
+    if initial_distortion is not None and not is_traced(initial_distortion):
+        d0 = np.asarray(initial_distortion, float).reshape(-1)
+        if d0.shape != (lens.n_distortion(),) or not np.all(np.isfinite(d0)):
+            raise CamobsInputError(f"initial_distortion for {distortion!r} must be {lens.n_distortion()} finite "
+                                   f"numbers ({', '.join(lens.coefficient_names) or 'none'}), got {initial_distortion!r}")
+    if not is_traced(initial_readout) and not np.isfinite(float(initial_readout)):
+        raise CamobsInputError(f"initial_readout must be a finite number (s), got {initial_readout!r}")
     c = float(LOSS_C.get(loss, 1.0) if loss_c is None else loss_c)
     robust = dict(loss=loss, c=c, rounds=robust_rounds, reject=float(reject_threshold))
     noisy = estimate_gyro_std or not (gyro_std is None or (not is_traced(gyro_std) and float(gyro_std) == 0.0))
     offset_given = is_traced(initial_time_offset) or float(initial_time_offset) != 0.0
-    frame_rate = not (noisy or estimate_time_offset or gyro_t is not None or offset_given)
+    if estimate_readout and noisy:
+        raise CamobsInputError("estimate_readout (a rolling shutter) is fitted with the gyro taken as exact: "
+                               "leave gyro_std unset (None or 0)")
+    lensed = distortion != "none" or estimate_readout
+    frame_rate = not (noisy or estimate_time_offset or gyro_t is not None or offset_given or lensed)
     if solver == "optimistix" and (loss != "linear" or not frame_rate or n_rot):
         raise CamobsInputError(
             'solver="optimistix" (the reference solver) takes the frame-rate model with loss="linear" only: '
@@ -1438,10 +1491,12 @@ def calibrate_batch(
         return _thrown(_in_imu_frame(res, r0, n_bias), throw)
     stream = stream_from_tracks(tracks) if gyro_t is None else gyro_stream(gyro_t, gyro, tracks.ts)
     n_bias = stream.n_axes if estimate_gyro_bias else 0
-    model = _build_general(tracks, stream, n_bias, estimate_time_offset, substeps, initial_time_offset, n_rot)
+    model = _build_general(tracks, stream, n_bias, estimate_time_offset, substeps, initial_time_offset, n_rot,
+                           lens, estimate_readout)
     sg0 = 1e-3 if estimate_gyro_std else (gyro_std if noisy else 0.0)
     res = _fit_general(model, k0, tracks.image_size, max_steps, pixel_std, sg0, noisy,
-                       estimate_gyro_std, variance_steps, **robust)
+                       estimate_gyro_std, variance_steps, **robust, dist0=initial_distortion,
+                       readout0=initial_readout)
     return _thrown(_in_imu_frame(res, r0, n_bias), throw)
 
 

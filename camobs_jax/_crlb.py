@@ -49,6 +49,7 @@ import numpy as np
 from jaxtyping import Array, ArrayLike, Bool, Float
 
 from ._batch import DEFAULT_SUBSTEPS, ReprojectionModel, gauss_newton_covariance, initial_bearings
+from ._camera import DISTORTION_MODELS, Pinhole
 from ._errors import CamobsInputError
 from ._gyro import (
     GyroReprojectionModel,
@@ -111,14 +112,18 @@ def _frame_counts(ts, times):
 def _crlb_general(model: GyroReprojectionModel, x, u, pixel_std, gyro_std, differences: bool, noisy: bool,
                   times) -> CRLBResult:
     w = 1.0 / jnp.asarray(pixel_std, float) ** 2
-    lin = model.linearize(x, u)
-    jac0 = lin.jac
+    # The gyro-noise pieces only where the gyro is noisy (a rolling shutter has none yet).
+    lin = model.linearize(x, u) if noisy else None
+    jac0 = lin.jac if noisy else model.jacobian(x, u)
+    jac = jac0
     if differences:
-        lin = lin._replace(jac=remove_translation(lin.jac, model.mask), a=remove_translation(lin.a, model.mask))
+        jac = remove_translation(jac0, model.mask)
+        if noisy:
+            lin = lin._replace(jac=jac, a=remove_translation(lin.a, model.mask))
     n_t = model.ts.shape[0]
     # Per-frame column norms of the (projected) Jacobian and of the plain one: a
     # parameter whose projected column vanishes carries no information at all.
-    col_proj = _cumsum0(jnp.sum(lin.jac**2, axis=(1, 2)))
+    col_proj = _cumsum0(jnp.sum(jac**2, axis=(1, 2)))
     col_ref = _cumsum0(jnp.sum(jac0**2, axis=(1, 2)))
 
     def structural(n_frames):
@@ -135,7 +140,7 @@ def _crlb_general(model: GyroReprojectionModel, x, u, pixel_std, gyro_std, diffe
             fw = (jnp.arange(n_t) < n_frames).astype(float)
             return eliminate(lin, zeros, w, wg, frame_weight=fw, cc=cc, band=model.band).schur
     else:
-        per_frame = _cumsum0(w * jnp.einsum("tnci,tncj->tij", lin.jac, lin.jac))
+        per_frame = _cumsum0(w * jnp.einsum("tnci,tncj->tij", jac, jac))
 
         def fisher_upto(n_frames):
             return jnp.where(n_frames > 0, per_frame[jnp.maximum(n_frames - 1, 0)], 0.0)
@@ -195,6 +200,10 @@ def crlb(
     gyro_t: ArrayLike | list | None = None,
     gyro: ArrayLike | list | None = None,
     times: ArrayLike | list | None = None,
+    distortion: str = "none",
+    distortion_coefficients: ArrayLike | list | None = None,
+    estimate_readout: bool = False,
+    readout: float = 0.0,
 ) -> CRLBResult:
     """The Cramér-Rao bound on [fx, fy, u0, v0] at pixel-noise std ``pixel_std`` px
     (module docstring for the models).
@@ -220,11 +229,23 @@ def crlb(
       give ``gyro_t`` alone (its true rates are sampled there); for a Recording both.
       Default: the tracks' gyro at the frame times.
     - ``times`` (M,): also the bound for the data up to each time (``result.curve``).
+    - ``distortion`` (``none``, ``kb4``, ``radtan``; a Recording only): the lens, its
+      coefficients ``distortion_coefficients`` (default 0) among the unknowns.
+    - ``estimate_readout``: a rolling shutter's readout time among the unknowns,
+      evaluated at ``readout`` (s; a Recording only, the gyro exact).
 
     Jit/vmap friendly: ``eqx.filter_vmap(lambda s: crlb(s, 0.316))(scenarios)``."""
     _check_options(pixel_std, gyro_std, model, times, time_offset)
+    if distortion not in DISTORTION_MODELS:
+        raise CamobsInputError(f"distortion must be one of {', '.join(DISTORTION_MODELS)}, got {distortion!r}")
+    lens = DISTORTION_MODELS[distortion]
+    lensed = distortion != "none" or estimate_readout
+    if lensed and isinstance(source, Scenario):
+        raise CamobsInputError("crlb with a lens or a rolling shutter takes a Recording (a Scenario is the pinhole)")
+    if estimate_readout and not _is_zero(gyro_std):
+        raise CamobsInputError("crlb with a rolling shutter takes the gyro as exact (gyro_std None or 0)")
     plain = (model == "full" and _is_zero(gyro_std) and not estimate_time_offset and gyro_t is None
-             and gyro is None and times is None and _is_zero(time_offset))
+             and gyro is None and times is None and _is_zero(time_offset) and not lensed)
     if isinstance(source, Scenario):
         truth = simulate_truth(source)
         tracks = truth.recording()
@@ -260,23 +281,28 @@ def crlb(
 
     stream = stream_from_tracks(tracks) if gyro_t is None else gyro_stream(gyro_t, gyro, tracks.ts)
     n_bias = stream.n_axes if estimate_gyro_bias else 0
-    gmodel = _build(tracks, stream, n_bias, estimate_time_offset, substeps, time_offset)
+    gmodel = _build(tracks, stream, n_bias, estimate_time_offset, substeps, time_offset, lens, estimate_readout)
+    dist = jnp.zeros(lens.n_distortion()) if distortion_coefficients is None else jnp.asarray(
+        distortion_coefficients, float)
     if bearings is None:
         if isinstance(source, Scenario):
             m = jnp.einsum("nij,nj->ni", gmodel.chart, source.points)
             bearings = m[:, :2] / m[:, 2:]
         else:
-            bearings = initial_bearings(k, gmodel)
-    x = gmodel.pack(k, bearings, None, time_offset)
+            bearings = initial_bearings(k, gmodel, lens(k, dist) if lensed else None)
+    x = gmodel.pack(k, bearings, None, time_offset, dist=dist, readout=readout)
     noisy = not _is_zero(gyro_std)
     return _crlb_general(gmodel, x, gmodel.measured_u(), pixel_std, gyro_std if noisy else 0.0,
                          model == "differences", noisy, times)
 
 
 @eqx.filter_jit
-def _build(tracks, stream: GyroStream, n_bias, estimate_offset, substeps, offset0) -> GyroReprojectionModel:
+def _build(tracks, stream: GyroStream, n_bias, estimate_offset, substeps, offset0, lens=Pinhole,
+           estimate_readout: bool = False) -> GyroReprojectionModel:
     return GyroReprojectionModel.build(tracks.ts, tracks.pixels, tracks.mask, stream, n_bias=n_bias,
-                                       estimate_offset=estimate_offset, substeps=substeps, offset0=offset0)
+                                       estimate_offset=estimate_offset, substeps=substeps, offset0=offset0,
+                                       lens=lens, estimate_readout=estimate_readout,
+                                       height=float(tracks.image_size[1]))
 
 
 def crlb_curve(source: Scenario | Recording, pixel_std, times: ArrayLike | list, **options) -> CRLBCurve:

@@ -261,7 +261,7 @@ def small_corrections(rec: Recording, k, bias=None, *, modelled=frozenset(), lef
         row = (pred[..., 1] / h)[..., None]
         share = _score_test(loc, e, mask, (row * vel)[..., None])
         causes.append(Cause("rolling shutter", share, "rows are exposed at different times",
-                            "a rolling-shutter model (readout time) is not in this fit"))
+                            "fit its readout time: estimate --rolling-shutter (batch)"))
     if "distortion" not in modelled:
         xn = (pred[..., 0] - k[2]) / k[0]
         yn = (pred[..., 1] - k[3]) / k[1]
@@ -270,7 +270,7 @@ def small_corrections(rec: Recording, k, bias=None, *, modelled=frozenset(), lef
         col = jnp.stack([c * r2[..., None], c * (r2**2)[..., None]], axis=-1)
         share = _score_test(loc, e, mask, col)
         causes.append(Cause("lens distortion", share, "the misfit grows with the distance from the centre",
-                            "a lens model with distortion is not in this fit (the pinhole of eq 5-7 is)"))
+                            "fit a lens: estimate --distortion kb4 (wide and fisheye lenses) or radtan (batch)"))
     return causes
 
 

@@ -269,7 +269,10 @@ def _history(sol, has_std: bool) -> dict:
 # is of its value too (u0 390 ± 20 px).
 IDENTIFIED_FRACTION = 0.05
 # Nuisance parameters count as identified below these stds (they do not feed the status).
-NUISANCE_STD = {"gyro_bias": 0.01, "time_offset": 0.01, "imu_rotation": 0.05}   # rad/s, s, rad
+NUISANCE_STD = {"gyro_bias": 0.01, "time_offset": 0.01, "imu_rotation": 0.05, "readout": 0.002}   # rad/s, s, rad, s
+# A distortion coefficient is identified when one std of it moves the farthest tracked
+# point by at most this (px): its effect where the data are (reported, not a status).
+DISTORTION_EDGE_PX = 0.5
 
 
 @dataclasses.dataclass
@@ -292,13 +295,17 @@ class _Fitted:
 
 
 def _batch(rec, *, bias, initial, gyro_std=None, time_offset=False, loss=DEFAULT_BATCH_LOSS, imu=None,
-           refine_imu=False, pixel_std=None):
+           refine_imu=False, pixel_std=None, distortion="none", rolling_shutter=False):
     from ._imu import describe
 
     options = {}
     if gyro_std is not None:
         options["gyro_std"] = gyro_std if isinstance(gyro_std, str) else float(gyro_std)
-    raw = time_offset and rec.gyro_t is not None
+    if distortion != "none":
+        options["distortion"] = distortion
+    if rolling_shutter:
+        options["estimate_readout"] = True
+    raw = (time_offset or rolling_shutter) and rec.gyro_t is not None
     n_axes = 3 if rec.has_omega_z else 2
     if time_offset:
         options["estimate_time_offset"] = True
@@ -348,18 +355,71 @@ def _batch(rec, *, bias, initial, gyro_std=None, time_offset=False, loss=DEFAULT
         details["imu_rotation_std"] = np.asarray(res.imu_rotation_std).tolist()
     n = rec.n_points
     n_params = 4 + 2 * n + (n_axes if bias else 0) + (3 if refine_imu else 0) + int(bool(time_offset))
+    if distortion != "none":
+        details["distortion"] = _distortion_details(res, n_params, distortion, rec)
+        n_params += len(details["distortion"]["coefficients"])
+    if rolling_shutter:
+        details["readout"] = float(res.readout)
+        details["readout_std"] = float(res.readout_std)
+        details["readout_direction"] = "top to bottom"
+        n_params += 1
     from ._imu import rotate_gyro
 
     fitted_rec = rec if np.allclose(r_ci, np.eye(3)) else rotate_gyro(rec, r_ci)
+    if raw and time_offset:
+        # The diagnosis's frame-rate model then sees the rotations the fit used.
+        fitted_rec = _aligned(fitted_rec, float(res.time_offset))
     cam_bias = None if not bias else r_ci @ np.asarray(res.gyro_bias)
     modelled = {"bias"} if bias else set()
     if time_offset:
         modelled.add("time_offset")
     if gyro_std is not None and gyro_std != 0:
         modelled.add("gyro_noise")
+    if distortion != "none":
+        modelled.add("distortion")
+    if rolling_shutter:
+        modelled.add("rolling_shutter")
     fitted = _Fitted(fitted_rec, np.asarray(res.residuals), n_params, np.asarray(res.rejected_tracks),
                      loss != "linear", cam_bias, frozenset(modelled), pixel_std)
     return Estimate("batch", k, np.asarray(res.std), status, details), fitted
+
+
+def _aligned(rec: Recording, delta: float) -> Recording:
+    """The recording with its frame-rate ``omega`` resampled from its raw gyro stream
+    at the frames' exposure times t_k + δ on the gyro clock."""
+    import equinox as eqx
+
+    from ._gyro import rates_at
+
+    om = rates_at(jnp.asarray(rec.gyro_t), jnp.asarray(rec.gyro), jnp.asarray(rec.ts) + delta)
+    if not rec.has_omega_z:
+        om = om.at[:, 2].set(0.0)
+    return eqx.tree_at(lambda r: r.omega, rec, om)
+
+
+def _distortion_details(res, first: int, name: str, rec) -> dict:
+    """RESULT.json's ``distortion``: the model, its coefficients with their std, the
+    correlations of [fx, fy, u0, v0, coefficients] (from the fit's covariance;
+    ``first`` the coefficients' index in it), and ``edge_effect_px``: how far one std
+    of each coefficient moves the tracked point farthest from the principal point."""
+    from ._camera import DISTORTION_MODELS
+
+    lens = DISTORTION_MODELS[name]
+    names = lens.coefficient_names
+    cam = lens(np.asarray(res.intrinsics), np.asarray(res.distortion))
+    px = np.asarray(rec.pixels)[np.asarray(rec.mask)]
+    far = px[np.argmax(np.sum((px - np.asarray(res.intrinsics)[2:]) ** 2, axis=1))]
+    jac = np.asarray(cam.param_jacobian(cam.unproject(far)))[:, 4:]
+    edge = np.linalg.norm(jac, axis=0) * np.asarray(res.distortion_std)
+    cov = np.asarray(res.full_covariance)
+    idx = [0, 1, 2, 3, *range(first, first + len(names))]
+    sub = cov[np.ix_(idx, idx)]
+    sd = np.sqrt(np.maximum(np.diag(sub), 0.0))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        corr = sub / np.outer(sd, sd)
+    return {"model": name, "names": list(names), "coefficients": np.asarray(res.distortion).tolist(),
+            "std": np.asarray(res.distortion_std).tolist(), "edge_effect_px": edge.tolist(),
+            "edge_pixel": far.tolist(), "correlation_order": [*INTRINSIC_NAMES, *names], "correlation": np.round(corr, 4).tolist()}
 
 
 def _bearing_fit(rec, k, bias=None) -> _Fitted:
@@ -473,6 +533,14 @@ def identification(k, std, image_size, details=None) -> dict:
         s = details["time_offset_std"]
         out["time_offset"] = {"value": details["time_offset"], "std": s,
                               "identified": bool(np.isfinite(s) and s <= NUISANCE_STD["time_offset"])}
+    if "readout_std" in details:
+        s = details["readout_std"]
+        out["readout"] = {"value": details["readout"], "std": s,
+                          "identified": bool(np.isfinite(s) and s <= NUISANCE_STD["readout"])}
+    if "distortion" in details:
+        d = details["distortion"]
+        for name, v, s, e in zip(d["names"], d["coefficients"], d["std"], d["edge_effect_px"]):
+            out[name] = {"value": v, "std": s, "identified": bool(np.isfinite(e) and e <= DISTORTION_EDGE_PX)}
     if "imu_rotation_std" in details:
         for i, s in enumerate(details["imu_rotation_std"]):
             out[f"imu_rotation_{'xyz'[i]}"] = {"value": 0.0, "std": s, "identified": bool(
@@ -570,7 +638,8 @@ def _resolve_imu(rec: Recording, imu_rotation, method: str):
 def estimate(rec: Recording, method: str = "batch", *, initial=None, bias: bool | None = None,
              bandwidth: float | None = None, options=None, pixel_std: float | None = None,
              gyro_std: float | str | None = None, time_offset: bool | None = None, loss: str | None = None,
-             imu_rotation="identity", fps: float | None = None) -> Estimate:
+             imu_rotation="identity", fps: float | None = None, distortion: str = "none",
+             rolling_shutter: bool = False) -> Estimate:
     """Estimate [fx, fy, u0, v0] from a validated recording, and judge it.
 
     ``method``: ``batch`` (maximum likelihood, ``calibrate_batch``; ``bias`` a
@@ -583,6 +652,10 @@ def estimate(rec: Recording, method: str = "batch", *, initial=None, bias: bool 
     estimator with a noise model (``ekf``) takes ``pixel_std`` (px; default: estimated
     from the tracks' second differences, see :func:`track_noise`), ``gyro_std`` and
     ``bias``. ``initial`` is a start [fx, fy, u0, v0] (batch, online).
+
+    ``distortion`` (``none``, the paper's pinhole; ``kb4``; ``radtan``) and
+    ``rolling_shutter`` (a readout time) add the lens and the shutter to the batch fit
+    (:mod:`camobs_jax._camera`, ``calibrate_batch``).
 
     Real data get real defaults: ``bias`` and ``time_offset`` None mean "on when the
     recording carries a raw gyro stream" (``gyro_t``), for the methods that model them.
@@ -628,6 +701,12 @@ def estimate(rec: Recording, method: str = "batch", *, initial=None, bias: bool 
         raise CamobsInputError(f"--bandwidth must be a finite number > 0 rad/s, got {bandwidth}")
     if fps is not None and not (np.isfinite(fps) and fps > 0):
         raise CamobsInputError(f"fps must be a finite number > 0, got {fps}")
+    if distortion not in ("none", "kb4", "radtan"):
+        raise CamobsInputError(f"--distortion must be none, kb4 or radtan, got {distortion!r}")
+    if (distortion != "none" or rolling_shutter) and method != "batch":
+        raise CamobsInputError("--distortion and --rolling-shutter are estimated by --method batch only")
+    if rolling_shutter and gyro_std not in (None, 0, 0.0):
+        raise CamobsInputError("--rolling-shutter is fitted with the gyro taken as exact: drop --gyro-std")
     if initial is not None:
         initial = np.asarray(initial, float)
         if initial.shape != (4,) or not np.all(np.isfinite(initial)) or np.any(initial[:2] <= 0):
@@ -652,7 +731,7 @@ def estimate(rec: Recording, method: str = "batch", *, initial=None, bias: bool 
         # The readings in their own axes: the fit turns them by r (and refines it).
         est, fitted = _batch(rec, bias=bias, initial=initial, gyro_std=gyro_std, time_offset=time_offset,
                              loss=DEFAULT_BATCH_LOSS if loss is None else loss, imu=r, refine_imu=refine,
-                             pixel_std=pixel_std)
+                             pixel_std=pixel_std, distortion=distortion, rolling_shutter=rolling_shutter)
     elif method == "linear":
         est, fitted = _linear(cam_rec, bandwidth=bandwidth)
     else:

@@ -65,10 +65,11 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Float, Int
 
+from ._camera import CameraModel, Pinhole
 from ._errors import CamobsInputError
 from ._imu import cayley
 from ._interp import lagrange_weights
-from ._kinematics import rotation_from_quaternion
+from ._kinematics import rotate_vectors, rotation_from_quaternion
 from ._recording import Recording, is_traced
 
 STENCIL = 6
@@ -153,6 +154,18 @@ def default_substeps(n_frames: int, n_samples: int) -> int:
     """RK4 steps per frame interval: 2, or enough that the stage points are no
     sparser than the gyro samples."""
     return max(2, math.ceil(n_samples / max(n_frames - 1, 1) / 2))
+
+
+def rates_at(gt: Float[Array, " G"], rates: Float[Array, "G 3"], t: Float[Array, "*M"]) -> Float[Array, "*M 3"]:
+    """The rates at times ``t`` (any shape) by the Lagrange polynomial through the
+    ``STENCIL`` samples around each (as :func:`stage_weights`)."""
+    n_s = gt.shape[0]
+    size = min(STENCIL, n_s)
+    st = jnp.clip(jnp.searchsorted(gt, t, side="right") - size // 2, 0, n_s - size)
+    idx = st[..., None] + jnp.arange(size).reshape((1,) * st.ndim + (size,))
+    flat_nodes, flat_t = gt[idx].reshape(-1, size), t.reshape(-1)
+    lw = jax.vmap(lagrange_weights)(flat_nodes, flat_t).reshape(idx.shape)
+    return jnp.einsum("...s,...sa->...a", lw, rates[idx])
 
 
 # ---------------------------------------------------------------------------------
@@ -279,12 +292,18 @@ class GyroReprojectionModel(eqx.Module):
     window: int = eqx.field(static=True)
     band: int = eqx.field(static=True)
     n_rot: int = eqx.field(static=True, default=0)
+    lens: type[CameraModel] = eqx.field(static=True, default=Pinhole)
+    estimate_readout: bool = eqx.field(static=True, default=False)
+    height: float = eqx.field(static=True, default=1.0)
 
     @classmethod
     def build(cls, ts, pixels, mask, gyro: GyroStream, *, n_bias: int = 0, estimate_offset: bool = False,
-              substeps: int | None = None, offset0=0.0, bias0=None, n_rot: int = 0):
+              substeps: int | None = None, offset0=0.0, bias0=None, n_rot: int = 0,
+              lens: type[CameraModel] = Pinhole, estimate_readout: bool = False, height: float = 1.0):
         """Chart rotations (and ``rotations0``) at u = the gyro readings, bias
-        ``bias0`` (default 0) and offset ``offset0``."""
+        ``bias0`` (default 0) and offset ``offset0``. ``lens`` the camera model (its
+        distortion coefficients estimated), ``estimate_readout`` a rolling shutter's
+        readout time ρ over the image's ``height`` rows (px)."""
         n_t, n_s = ts.shape[-1], gyro.t.shape[-1]
         window = window_size(n_t, n_s)
         band = band_width(n_t, n_s, window)
@@ -292,7 +311,7 @@ class GyroReprojectionModel(eqx.Module):
         ref = jnp.argmax(mask, axis=0)
         offset0 = jnp.asarray(offset0, float)
         self = cls(ts, pixels, mask, ref, gyro, jnp.zeros((pixels.shape[-2], 3, 3)), jnp.zeros((n_t, 3, 3)),
-                   offset0, n_bias, estimate_offset, s, window, band, n_rot)
+                   offset0, n_bias, estimate_offset, s, window, band, n_rot, lens, estimate_readout, float(height))
         bias = jnp.zeros(3) if bias0 is None else jnp.zeros(3).at[:3].set(jnp.asarray(bias0, float)[:3])
         rot = self.rotations(self.measured_u(), bias, offset0)
         return eqx.tree_at(lambda mm: (mm.chart, mm.rotations0), self, (rot[ref], rot))
@@ -307,8 +326,23 @@ class GyroReprojectionModel(eqx.Module):
         return self.gyro.n_axes
 
     @property
+    def n_dist(self) -> int:
+        return self.lens.n_distortion()
+
+    @property
     def n_params(self) -> int:
-        return 4 + 2 * self.n_points + self.n_bias + self.n_rot + int(self.estimate_offset)
+        return 4 + 2 * self.n_points + self.n_rest
+
+    def index(self, name: str) -> int:
+        """Position in x of the first of ``bias``, ``rot``, ``offset``, ``dist`` or
+        ``readout`` (the order of the parameters after the bearings)."""
+        first = 4 + 2 * self.n_points
+        for part, size in (("bias", self.n_bias), ("rot", self.n_rot), ("offset", int(self.estimate_offset)),
+                           ("dist", self.n_dist), ("readout", int(self.estimate_readout))):
+            if part == name:
+                return first
+            first += size
+        raise KeyError(name)
 
     @property
     def n_nuisance(self) -> int:
@@ -318,7 +352,7 @@ class GyroReprojectionModel(eqx.Module):
     def n_observations(self) -> Int[Array, ""]:
         return 2 * jnp.sum(self.mask)
 
-    def pack(self, k, bearings, bias=None, offset=None, phi=None) -> Float[Array, " P"]:
+    def pack(self, k, bearings, bias=None, offset=None, phi=None, dist=None, readout=None) -> Float[Array, " P"]:
         parts = [jnp.asarray(k, float), jnp.asarray(bearings, float).reshape(-1)]
         if self.n_bias:
             parts.append(jnp.zeros(self.n_bias) if bias is None else jnp.asarray(bias, float)[: self.n_bias])
@@ -326,6 +360,10 @@ class GyroReprojectionModel(eqx.Module):
             parts.append(jnp.zeros(3) if phi is None else jnp.asarray(phi, float))
         if self.estimate_offset:
             parts.append(jnp.reshape(self.offset0 if offset is None else jnp.asarray(offset, float), (1,)))
+        if self.n_dist:
+            parts.append(jnp.zeros(self.n_dist) if dist is None else jnp.asarray(dist, float).reshape(self.n_dist))
+        if self.estimate_readout:
+            parts.append(jnp.zeros(1) if readout is None else jnp.reshape(jnp.asarray(readout, float), (1,)))
         return jnp.concatenate(parts)
 
     def unpack(self, x):
@@ -333,8 +371,19 @@ class GyroReprojectionModel(eqx.Module):
         n = self.n_points
         k, ab = x[:4], x[4 : 4 + 2 * n].reshape(n, 2)
         bias = jnp.zeros(3, x.dtype).at[: self.n_bias].set(x[4 + 2 * n : 4 + 2 * n + self.n_bias])
-        offset = x[-1] if self.estimate_offset else self.offset0
+        offset = x[self.index("offset")] if self.estimate_offset else self.offset0
         return k, ab, bias, offset
+
+    def distortion(self, x) -> Float[Array, " D"]:
+        i = self.index("dist")
+        return x[i : i + self.n_dist]
+
+    def readout(self, x) -> Float[Array, ""]:
+        """The rolling shutter's readout time ρ (s; 0 for a global shutter)."""
+        return x[self.index("readout")] if self.estimate_readout else jnp.zeros((), x.dtype)
+
+    def camera(self, x) -> CameraModel:
+        return self.lens(x[:4], self.distortion(x))
 
     def imu_phi(self, x) -> Float[Array, "3"]:
         """The IMU rotation's parameters φ (0 when not estimated)."""
@@ -373,11 +422,35 @@ class GyroReprojectionModel(eqx.Module):
         m0 = jnp.concatenate([ab, jnp.ones_like(ab[:, :1])], axis=1)
         return jnp.einsum("nji,nj->ni", self.chart, m0)
 
+    def shutter(self, x, u) -> Float[Array, "T N 3"] | None:
+        r"""The rolling shutter's rotation vector per observation, or None for a global
+        shutter. Row v of frame k is exposed τ = ρ v/H after the frame's top row (v
+        the observed row), when the camera has turned on by
+        :math:`\exp(-[\omega\tau]_\times)`; ω is the body rate at the interval's
+        midpoint t_k + δ + τ/2 (exact to O(τ³)), from the stream's stencil."""
+        if not self.estimate_readout:
+            return None
+        _, _, bias, offset = self.unpack(x)
+        tau = self.readout(x) * jnp.where(self.mask, self.pixels[..., 1], 0.0) / self.height
+        rates = rates_at(self.gyro.t, self.body_rates(u, bias, self.imu_phi(x)), self.ts[:, None] + offset + 0.5 * tau)
+        return -rates * tau[..., None]
+
+    def rays(self, x, rot, u) -> Float[Array, "T N 3"]:
+        """Camera-frame rays of every track at every frame (rolling shutter applied)."""
+        _, ab, _, _ = self.unpack(x)
+        m = jnp.einsum("tij,nj->tni", rot, self.directions(ab))
+        turn = self.shutter(x, u)
+        return m if turn is None else rotate_vectors(turn, m)
+
     def predict(self, x, u=None) -> Float[Array, "T N 2"]:
+        """Pixels p = camera.project(m) (eq 6 for the pinhole)."""
         k, ab, bias, offset = self.unpack(x)
         u = self.measured_u() if u is None else u
         rot = self.rotations(u, bias, offset, self.imu_phi(x))
-        return _project(k, rot, self.directions(ab))
+        return self.camera(x).project(self.rays(x, rot, u))
+
+    def _pixels_at(self, x, rot, u):
+        return self.camera(x).project(self.rays(x, rot, u))
 
     def _split(self, x):
         g = 4 + 2 * self.n_points
@@ -394,8 +467,7 @@ class GyroReprojectionModel(eqx.Module):
         geom, rest = self._split(x)
         k, ab, bias, offset = self.unpack(x)
         rot = self.rotations(u, bias, offset, self.imu_phi(x)) if rotations is None else rotations
-        n = self.n_points
-        jg = jax.jacfwd(lambda gg: _project(gg[:4], rot, self.directions(gg[4:].reshape(n, 2))))(geom)
+        jg = jax.jacfwd(lambda gg: self._pixels_at(jnp.concatenate([gg, jax.lax.stop_gradient(rest)]), rot, u))(geom)
         parts = [jg]
         if rest.shape[0]:
             parts.append(jax.jacfwd(lambda rr: self._predict_parts(jax.lax.stop_gradient(geom), rr, u))(rest))
@@ -414,17 +486,18 @@ class GyroReprojectionModel(eqx.Module):
         geom, rest = self._split(x)
         k, ab, bias, offset = self.unpack(x)
         rot = self.rotations(u, bias, offset, self.imu_phi(x)) if rotations is None else rotations
-        d = self.directions(ab)
-        m = jnp.einsum("tij,nj->tni", rot, d)
-        iz = 1.0 / m[..., 2]
-        xn, yn = m[..., 0] * iz, m[..., 1] * iz
-        # ∂d/∂(a, b) = chartᵀ e_(0, 1); ∂m = Q_t ∂d.
+        m0 = jnp.einsum("tij,nj->tni", rot, self.directions(ab))
+        turn = self.shutter(x, u)
+        m = m0 if turn is None else rotate_vectors(turn, m0)
+        cam = self.camera(x)
+        # ∂p/∂m and ∂p/∂(k) per observation (autodiff of the lens, tiny 3 -> 2 maps).
+        jm = jax.vmap(jax.vmap(cam.ray_jacobian))(m)   # (T, N, 2, 3)
+        jk = jax.vmap(jax.vmap(lambda mm: jax.jacfwd(lambda kk: self.lens(kk, cam.dist).project(mm))(cam.k)))(m)
+        # ∂d/∂(a, b) = chartᵀ e_(0, 1); ∂m = R_shutter Q_t ∂d.
         gt = jnp.einsum("tij,nkj->tnik", rot, self.chart[:, :2, :])   # (T, N, 3, 2)
-        du = k[0] * iz[..., None] * (gt[..., 0, :] - xn[..., None] * gt[..., 2, :])
-        dv = k[1] * iz[..., None] * (gt[..., 1, :] - yn[..., None] * gt[..., 2, :])
-        one, zero = jnp.ones_like(xn), jnp.zeros_like(xn)
-        loc = jnp.stack([jnp.concatenate([jnp.stack([xn, zero, one, zero], axis=-1), du], axis=-1),
-                         jnp.concatenate([jnp.stack([zero, yn, zero, one], axis=-1), dv], axis=-1)], axis=2)
+        if turn is not None:
+            gt = jnp.stack([rotate_vectors(turn, gt[..., 0]), rotate_vectors(turn, gt[..., 1])], axis=-1)
+        loc = jnp.concatenate([jk, jnp.einsum("tnci,tnij->tncj", jm, gt)], axis=-1)
         if rest.shape[0]:
             jr = jax.jacfwd(lambda rr: self._predict_parts(jax.lax.stop_gradient(geom), rr, u))(rest)
             loc = jnp.concatenate([loc, jr], axis=-1)
@@ -432,8 +505,8 @@ class GyroReprojectionModel(eqx.Module):
 
     @property
     def n_rest(self) -> int:
-        """Parameters after the bearings: bias, IMU rotation, offset."""
-        return self.n_bias + self.n_rot + int(self.estimate_offset)
+        """Parameters after the bearings: bias, IMU rotation, offset, distortion, readout."""
+        return self.n_bias + self.n_rot + int(self.estimate_offset) + self.n_dist + int(self.estimate_readout)
 
     def residuals(self, x, u=None) -> Float[Array, " R"]:
         r = jnp.where(self.mask[..., None], self.pixels - self.predict(x, u), 0.0)
@@ -451,6 +524,9 @@ class GyroReprojectionModel(eqx.Module):
     def linearize(self, x, u=None, structured: bool = False) -> Linearization:
         """The pieces of the module docstring at (x, u); ``jac`` the dense ∂p/∂θ, or
         with ``structured`` the per-track :meth:`local_jacobian` (``n_rest`` set)."""
+        if self.estimate_readout:
+            raise CamobsInputError("a rolling-shutter readout is not modelled with gyro noise yet: fit it with the "
+                                   "gyro taken as exact (gyro_std None)")
         u = self.measured_u() if u is None else u
         k, ab, bias, offset = self.unpack(x)
         c = self.n_axes
@@ -459,14 +535,15 @@ class GyroReprojectionModel(eqx.Module):
         phis, stage, h, w0, wts = self.increments(rates, offset)
         rot = chain(phis)
         d = self.directions(ab)
-        pred = _project(k, rot, d)
+        pred = self._pixels_at(x, rot, u)
         mask = self.mask[..., None]
         e = jnp.where(mask, self.pixels - pred, 0.0)
         jac = self.local_jacobian(x, u, rot) if structured else self.jacobian(x, u, rot)
 
+        cam = self.camera(x)
+
         def proj_psi(psi, qk, dn):
-            m = qk @ (dn + jnp.cross(psi, dn))
-            return jnp.stack([k[0] * m[0] / m[2] + k[2], k[1] * m[1] / m[2] + k[3]])
+            return cam.project(qk @ (dn + jnp.cross(psi, dn)))
 
         a = jax.vmap(lambda qk: jax.vmap(lambda dn: jax.jacfwd(proj_psi)(jnp.zeros(3), qk, dn))(d))(rot)
         a = jnp.where(mask[..., None], a, 0.0)
@@ -488,11 +565,6 @@ class GyroReprojectionModel(eqx.Module):
         col = ((w0[:, None] + jnp.arange(self.window)[None, :])[:, :, None] * c
                + jnp.arange(c)[None, None, :]).reshape(w0.shape[0], -1)
         return Linearization(e, jac, a, mmat, col, rot, self.n_rest if structured else -1)
-
-
-def _project(k, rot, d):
-    m = jnp.einsum("tij,nj->tni", rot, d)
-    return jnp.stack([k[0] * m[..., 0] / m[..., 2] + k[2], k[1] * m[..., 1] / m[..., 2] + k[3]], axis=-1)
 
 
 def remove_translation(y, mask):

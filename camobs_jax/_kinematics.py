@@ -86,3 +86,18 @@ def quaternion_rate(q: Float[ArrayLike, "4"], omega: Float[ArrayLike, "3"]) -> F
             a * y - b * x + c * w,
         ]
     )
+
+
+def rotate_vectors(phi: Float[ArrayLike, "*batch 3"], v: Float[ArrayLike, "*batch 3"]) -> Float[Array, "*batch 3"]:
+    """exp([φ]×) v by Rodrigues' formula, v + a φ×v + b φ×(φ×v) with a = sin θ/θ and
+    b = (1 - cos θ)/θ², θ = |φ| (their series below 1e-4 rad, where the closed form
+    loses digits; finite gradients at φ = 0)."""
+    phi, v = jnp.asarray(phi), jnp.asarray(v)
+    t2 = jnp.sum(phi * phi, axis=-1, keepdims=True)
+    small = t2 < 1e-8
+    t2s = jnp.where(small, 1.0, t2)
+    t = jnp.sqrt(t2s)
+    a = jnp.where(small, 1.0 - t2 / 6.0, jnp.sin(t) / t)
+    b = jnp.where(small, 0.5 - t2 / 24.0, (1.0 - jnp.cos(t)) / t2s)
+    pv = jnp.cross(phi, v)
+    return v + a * pv + b * jnp.cross(phi, pv)

@@ -56,6 +56,13 @@ def register(subparsers) -> None:
     p.add_argument("--gyro-std", type=_gyro_std, default=None, metavar="G",
                    help="batch, ekf: gyro noise std per sample in rad/s, modelled in the fit, or 'estimate' (batch) "
                         "(default: exact gyro)")
+    p.add_argument("--distortion", choices=("none", "kb4", "radtan"), default="none",
+                   help="batch: the lens, estimated with the intrinsics: none (the paper's pinhole, default), kb4 "
+                        "(Kannala-Brandt, OpenCV fisheye, Gyroflow opencv_fisheye) or radtan (OpenCV's k1 k2 p1 p2 "
+                        "k3, ROS plumb_bob)")
+    p.add_argument("--rolling-shutter", action="store_true",
+                   help="batch: estimate a rolling shutter's readout time (rows exposed top to bottom; the frame "
+                        "time is the top row's)")
     p.add_argument("--initial", nargs=4, type=float, metavar=("FX", "FY", "U0", "V0"),
                    help="initial intrinsics (default: closed form for batch, linear or generic for online)")
     p.add_argument("--bandwidth", type=float, default=None, help="linear: filter corner λ in rad/s (default 2)")
@@ -82,7 +89,8 @@ def run(args) -> int:
     rec = load_tracks(args.tracks, image_size=args.image_size)
     res = estimate(rec, args.method, initial=args.initial, bias=args.bias, bandwidth=args.bandwidth,
                    pixel_std=args.pixel_std, gyro_std=args.gyro_std, time_offset=args.time_offset, loss=args.loss,
-                   imu_rotation=args.imu_rotation)
+                   imu_rotation=args.imu_rotation, distortion=args.distortion,
+                   rolling_shutter=args.rolling_shutter)
     out = {"method": res.method}
     for i, name in enumerate(INTRINSIC_NAMES):
         out[name] = float(res.intrinsics[i])
