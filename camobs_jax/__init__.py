@@ -27,10 +27,11 @@ _API = {
     # errors and results
     "_errors": ("CamobsInputError",),
     "_results": ("RESULTS", "EstimationError", "result_name"),
-    # model: camera (eqs 5-7, 13), kinematics (eqs 4, 9, 11), regression (eqs 13-15)
+    # model: camera (eqs 5-7, 13; lenses), kinematics (eqs 4, 9, 11), regression (eqs 13-15)
     "_camera": (
         "INTRINSIC_NAMES", "THETA_NAMES", "back_project", "intrinsic_matrix", "intrinsics_from_theta",
-        "project", "theta_from_intrinsics",
+        "project", "theta_from_intrinsics", "CameraModel", "Pinhole", "KannalaBrandt", "RadialTangential",
+        "camera_model", "DISTORTION_MODELS",
     ),
     "_kinematics": ("image_jacobian", "pan_tilt_pixel_velocity", "point_velocity"),
     "_regressor": (

@@ -1314,7 +1314,7 @@ def calibrate_batch(
     imu_rotation: Float[ArrayLike, "3 3"] | None = None,
     estimate_imu_rotation: bool = False,
     distortion: str = "none",
-    initial_distortion: Float[ArrayLike, " D"] | list[float] | None = None,
+    initial_distortion: Float[ArrayLike, " D"] | list[float] | tuple | None = None,
     estimate_readout: bool = False,
     initial_readout: float = 0.0,
     throw: bool = True,

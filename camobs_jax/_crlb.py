@@ -201,7 +201,7 @@ def crlb(
     gyro: ArrayLike | list | None = None,
     times: ArrayLike | list | None = None,
     distortion: str = "none",
-    distortion_coefficients: ArrayLike | list | None = None,
+    distortion_coefficients: ArrayLike | list | tuple | None = None,
     estimate_readout: bool = False,
     readout: float = 0.0,
 ) -> CRLBResult:

@@ -41,6 +41,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import ArrayLike, Float
 
+from ._camera import CameraModel, Pinhole
 from ._errors import CamobsInputError
 from ._motion import AbstractAngularVelocity
 from ._recording import Recording, recording_from_arrays
@@ -224,12 +225,7 @@ def _render_frames(image, image_size, margin, homographies, *, noise_std=0.0, se
     """Yield the uint8 frames, one at a time (so that a long clip is never held whole)."""
     cv2 = _cv2()
     w, h = image_size
-    if isinstance(image, str):
-        canvas = texture(image, (int(round(margin * w)), int(round(margin * h))))
-    else:
-        canvas = np.asarray(image, np.float32)
-        if canvas.ndim != 2:
-            raise CamobsInputError(f"image must be a 2-D grey array, got shape {canvas.shape}")
+    canvas = _canvas(image, image_size, margin)
     ch, cw = canvas.shape
     # Frame-0 pixel p sits at canvas pixel p + offset: the view is centred.
     offset = np.array([[1.0, 0.0, -(cw - w) / 2], [0.0, 1.0, -(ch - h) / 2], [0.0, 0.0, 1.0]])
@@ -247,6 +243,49 @@ def _render_frames(image, image_size, margin, homographies, *, noise_std=0.0, se
                                    borderValue=0)
             fg = cv2.warpAffine(patch, m, (w, h), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
             img = img * (1 - alpha) + fg * alpha
+        if noise_std > 0:
+            img = img + rng.normal(0.0, noise_std, img.shape).astype(np.float32)
+        yield np.clip(np.rint(img), 0, 255).astype(np.uint8)
+
+
+def _canvas(image, image_size, margin):
+    w, h = image_size
+    if isinstance(image, str):
+        return texture(image, (int(round(margin * w)), int(round(margin * h))))
+    canvas = np.asarray(image, np.float32)
+    if canvas.ndim != 2:
+        raise CamobsInputError(f"image must be a 2-D grey array, got shape {canvas.shape}")
+    return canvas
+
+
+def _render_lens_frames(image, image_size, margin, k, camera: CameraModel, omega, ts, readout: float, *,
+                        noise_std=0.0, seed=0) -> Iterator[np.ndarray]:
+    """Frames seen through ``camera`` (a lens) with a rolling shutter: output pixel
+    (u, v) of frame k shows the picture along the ray ``camera.unproject((u, v))``
+    turned back to the frame-0 camera by Q(t_k + ``readout``·v/H) (rows exposed top
+    to bottom), the picture being the frame-0 pinhole image plane of intrinsics
+    ``k`` (as :func:`_render_frames`). Per-pixel ``cv2.remap`` (bilinear)."""
+    cv2 = _cv2()
+    w, h = image_size
+    canvas = _canvas(image, image_size, margin)
+    ch, cw = canvas.shape
+    uu, vv = np.meshgrid(np.arange(w, dtype=float), np.arange(h, dtype=float))
+    rays = np.asarray(camera.unproject(jnp.asarray(np.stack([uu, vv], axis=-1))))   # (H, W, 3)
+    row_t = (np.asarray(ts)[:, None] + readout * np.arange(h)[None, :] / h).reshape(-1)
+    if readout > 0:
+        rot = np.asarray(frame_rotations(omega, jnp.asarray(np.concatenate([[0.0], row_t]))))[1:]
+    else:
+        rot = np.repeat(np.asarray(frame_rotations(omega, jnp.asarray(ts))), h, axis=0)
+    rot = rot.reshape(len(ts), h, 3, 3)
+    rng = np.random.default_rng(seed)
+    for i in range(len(ts)):
+        d = np.einsum("vji,vuj->vui", rot[i], rays)   # Q(t)ᵀ m: the frame-0 direction
+        z = d[..., 2]
+        ok = z > 1e-6
+        zs = np.where(ok, z, 1.0)
+        mx = np.where(ok, k[0] * d[..., 0] / zs + k[2] + (cw - w) / 2, -1e6).astype(np.float32)
+        my = np.where(ok, k[1] * d[..., 1] / zs + k[3] + (ch - h) / 2, -1e6).astype(np.float32)
+        img = cv2.remap(canvas, mx, my, interpolation=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT_101)
         if noise_std > 0:
             img = img + rng.normal(0.0, noise_std, img.shape).astype(np.float32)
         yield np.clip(np.rint(img), 0, 255).astype(np.uint8)
@@ -402,6 +441,8 @@ def render_demo(
     gyro_margin: float = 0.25,
     codec: str = "FFV1",
     seed: int = 0,
+    camera: CameraModel | None = None,
+    readout: float = 0.0,
 ) -> DemoTruth:
     """Render the demo recording to disk: a rotating-camera video (``path``, a video
     file or an image folder, see :func:`write_frames`) and its gyro log.
@@ -417,7 +458,13 @@ def render_demo(
     the gyro's own clock, stamped s = τ + ``clock_offset`` for a sample taken at
     camera time τ, and reads ω(τ) + ``gyro_bias`` + white Gaussian noise of std
     ``gyro_noise_std`` (rad/s, each axis, each sample). It covers the video with
-    ``gyro_margin`` s to spare at both ends."""
+    ``gyro_margin`` s to spare at both ends.
+
+    ``camera`` (a :class:`~camobs_jax._camera.CameraModel` with distortion, its
+    intrinsics those of ``intrinsics``) and ``readout`` (s, a rolling shutter: row v
+    of frame k exposed at t_k + readout·v/H, the frame time its top row's) render
+    through a lens and a shutter (:func:`_render_lens_frames`); a moving object is not
+    drawn then. ``homographies`` stay the pinhole ones."""
     from ._tracking import write_gyro_csv
 
     k, (w, h) = _check_render_args(intrinsics, image_size, fps, duration, margin)
@@ -432,8 +479,16 @@ def render_demo(
 
     ts, om, rot, hom = _camera_motion(k, omega, fps, duration)
     rng = np.random.default_rng(seed)
-    frames = _render_frames(image, (w, h), margin, hom, noise_std=noise_std, seed=int(rng.integers(2**31)),
-                            obj=obj, ts=ts)
+    if camera is not None or readout > 0:
+        if not (np.isfinite(readout) and 0 <= readout <= 1.0 / fps):
+            raise CamobsInputError(f"readout must be in [0, 1/fps] s, got {readout}")
+        obj = None
+        cam = camera if camera is not None else Pinhole(k)
+        frames = _render_lens_frames(image, (w, h), margin, k, cam, omega, ts, float(readout),
+                                     noise_std=noise_std, seed=int(rng.integers(2**31)))
+    else:
+        frames = _render_frames(image, (w, h), margin, hom, noise_std=noise_std, seed=int(rng.integers(2**31)),
+                                obj=obj, ts=ts)
     write_frames(path, frames, fps, codec=codec)
 
     n_gyro = int(np.ceil((ts[-1] + 2 * gyro_margin) * gyro_rate)) + 1

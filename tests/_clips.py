@@ -302,3 +302,43 @@ def bias_offset_clip(folder, *, seed: int = 0, duration: float = 4.0, fps: float
     tracks = _track(truth, folder)
     t2 = time.perf_counter()
     return Clip(truth, tracks, clip_stats(truth, tracks, t1 - t0, t2 - t1))
+
+
+# The lens clip (issue 17): the GoPro HERO9 Black Linear profile (Gyroflow's lens
+# database: KB4 k = 0.350, 0.031, 0.298, -0.159 at fx 2533 px on 5312 px) scaled
+# to 1280x720, a 20 ms rolling-shutter readout, 200 Hz gyro with bias and offset.
+LENS_KB4 = (0.350, 0.031, 0.298, -0.159)
+LENS_SIZE = (1280, 720)
+LENS_K = np.array([2533.0 * 1280 / 5312, 2533.0 * 1280 / 5312 * 0.995, 646.0, 357.0])
+LENS_READOUT = 0.020
+LENS_BIAS = (0.006, -0.004, 0.003)
+
+
+def lens_motion() -> cj.MultisineAngularVelocity:
+    """Pan and tilt of about ±20°, roll ±6°, up to ~0.9 rad/s: the corners of a wide
+    lens see the tracks that tell its distortion."""
+    return cj.MultisineAngularVelocity(
+        jnp.array([[0.55, 0.2], [0.65, 0.2], [0.2, 0.08]]),
+        jnp.array([[0.3, 0.7], [0.25, 0.6], [0.35, 0.8]]),
+        jnp.array([[0.0, 1.0], [0.5, 2.0], [1.0, 0.3]]),
+    )
+
+
+def lens_video_clip(folder, *, seed: int = 0, duration: float = 4.0, fps: float = 30.0,
+                    image_size: tuple[int, int] = LENS_SIZE, readout: float = LENS_READOUT,
+                    max_tracks: int = 100, image: str = "mosaic") -> Clip:
+    """Render (through the KB4 lens, with the rolling shutter) and track the lens clip."""
+    scale = image_size[0] / LENS_SIZE[0]
+    k = LENS_K * scale
+    cam = cj.KannalaBrandt(k, LENS_KB4)
+    folder = os.fspath(folder)
+    os.makedirs(folder, exist_ok=True)
+    t0 = time.perf_counter()
+    truth = _video.render_demo(os.path.join(folder, "lens.avi"), k, lens_motion(), image=image,
+                               image_size=tuple(image_size), fps=fps, duration=duration, moving_object=False,
+                               gyro_rate=GYRO_RATE, gyro_noise_std=GYRO_NOISE, gyro_bias=LENS_BIAS,
+                               clock_offset=CLOCK_OFFSET, seed=seed, camera=cam, readout=readout, margin=2.5)
+    t1 = time.perf_counter()
+    tracks = _track(truth, folder, ["--max-tracks", str(max_tracks), "--min-distance", f"{MIN_DISTANCE * scale:g}"])
+    t2 = time.perf_counter()
+    return Clip(truth, tracks, clip_stats(truth, tracks, t1 - t0, t2 - t1))
