@@ -15,6 +15,12 @@ if not os.environ.get("CAMOBS_JAX_TEST_CACHE"):
     os.environ["CAMOBS_JAX_TEST_CACHE"] = _OWN_CACHE
     os.environ["CAMOBS_JAX_CACHE_DIR"] = os.path.join(_OWN_CACHE, "jax")
 os.environ.pop("JAX_COMPILATION_CACHE_DIR", None)
+# Equinox's runtime checks (error_if) compile to host callbacks by default, and JAX's
+# persistent cache never stores a program with one, so every worker and CLI subprocess
+# compiled those programs again. With "nan" they are plain selects. No test relies on
+# equinox raising: the library calls diffrax/optimistix/lineax with throw=False and
+# raises its own errors from concrete results. Equinox reads it at import (checked below).
+os.environ.setdefault("EQX_ON_ERROR", "nan")
 
 import jax  # noqa: E402
 import numpy as np  # noqa: E402
@@ -27,6 +33,10 @@ from camobs_jax._cache import enable_compilation_cache  # noqa: E402
 jax.config.update("jax_numpy_rank_promotion", "raise")  # noqa: E402
 
 enable_compilation_cache()
+
+import equinox._config  # noqa: E402
+
+assert equinox._config.EQX_ON_ERROR == os.environ["EQX_ON_ERROR"], "equinox was imported before tests/conftest.py"
 
 
 def pytest_unconfigure(config):

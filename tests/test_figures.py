@@ -2,24 +2,41 @@ import json
 import re
 
 import numpy as np
+import pytest
 
 from camobs_jax.cli import main
 
 
+def _check_files(out):
+    for n in range(3, 9):
+        png = out / f"fig{n}.png"
+        assert png.stat().st_size > 20_000
+        data = np.loadtxt(out / f"fig{n}.csv", delimiter=",", skiprows=1)
+        assert np.all(np.isfinite(data)) and data.shape[0] in (301, 421)
+    return json.loads((out / "claims.json").read_text())["claims"], (out / "CLAIMS.md").read_text()
+
+
+def test_figures_smoke_with_the_recommended_estimator(tmp_path):
+    """The whole figures job (every experiment, figure, CSV and claim file) for the EKF
+    alone; the default set of three estimators is the slow test below."""
+    assert main(["figures", "--out", str(tmp_path), "--estimators", "ekf"]) == 0
+    claims, md = _check_files(tmp_path)
+    assert {c["estimator"] for c in claims} == {"ekf"} and len({c["id"] for c in claims}) == 9
+    assert all(isinstance(c["holds"], bool) and c["metric"] for c in claims)
+    assert len(re.findall(r"\| fig\d \|", md)) == len(claims)
+    e0 = np.loadtxt(tmp_path / "fig3.csv", delimiter=",", skiprows=1)[0, 1:]
+    assert np.max(np.abs(e0)) > 5.0                     # the output claims start from a real output error
+    assert next(c for c in claims if c["id"] == "E1-accurate")["holds"]   # measured: the EKF holds experiment 1
+
+
+@pytest.mark.slow
 def test_figures_and_claims(tmp_path):
     assert main(["figures", "--out", str(tmp_path)]) == 0
-    for n in range(3, 9):
-        png = tmp_path / f"fig{n}.png"
-        assert png.stat().st_size > 20_000
-        data = np.loadtxt(tmp_path / f"fig{n}.csv", delimiter=",", skiprows=1)
-        assert np.all(np.isfinite(data)) and data.shape[0] in (301, 421)
-    doc = json.loads((tmp_path / "claims.json").read_text())
-    claims = doc["claims"]
+    claims, md = _check_files(tmp_path)
     assert {c["estimator"] for c in claims} == {"diagonal", "recommended", "ekf"}
     assert len({c["id"] for c in claims}) == 9
     for c in claims:
         assert isinstance(c["holds"], bool) and c["metric"]
-    md = (tmp_path / "CLAIMS.md").read_text()
     assert len(re.findall(r"\| fig\d \|", md)) == len(claims)
     # experiment 2 before the disturbance is noise-free: the diagonal gains reach the 1 % band then
     start = next(c for c in claims if c["id"] == "E2-start" and c["estimator"] == "diagonal")

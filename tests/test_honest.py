@@ -35,11 +35,12 @@ def _estimate(argv, tmp_path):
 
 
 def test_gyro_in_degrees_is_a_mismatch_that_names_the_unit(paper_file, tmp_path):
-    rc, res = _estimate([str(paper_file / "deg.npz"), "--method", "batch"], tmp_path)
+    # the linear loss: the point is the diagnosis of the units, not robustness (test_robust)
+    rc, res = _estimate([str(paper_file / "deg.npz"), "--method", "batch", "--loss", "linear"], tmp_path)
     assert rc == 1 and res["status"] == "model_mismatch"
     assert res["likely_causes"][0]["name"] == "units or frame rate"
     assert "gyro in deg/s" in res["likely_causes"][0]["detail"] and "rad/s" in res["message"]
-    rc, res = _estimate([str(paper_file / "rad.npz"), "--method", "batch"], tmp_path)
+    rc, res = _estimate([str(paper_file / "rad.npz"), "--method", "batch", "--loss", "linear"], tmp_path)
     assert rc == 0 and res["status"] == "successful"
     np.testing.assert_allclose([res["fx"], res["fy"]], PAPER_K[:2], rtol=0.01)
 

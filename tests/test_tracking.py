@@ -310,9 +310,10 @@ def test_offset_and_bias_recovered_from_a_tracked_clip(tmp_path_factory, tmp_pat
     assert main(["track", demo.video_path, "--gyro", demo.gyro_path, "--out", tracks, "--no-progress",
                  "--max-output-tracks", "24"]) == 0
     out = {}
+    # the linear loss: no moving object here, and robustness is test_robust's and test_trust_video's
     for name, extra in (("full", ["--bias", "--time-offset"]), ("default", []), ("none", ["--no-bias", "--no-time-offset"])):
         path = tmp_path / f"{name}.json"
-        main(["estimate", tracks, "--method", "batch", "--out", str(path), *extra])
+        main(["estimate", tracks, "--method", "batch", "--loss", "linear", "--out", str(path), *extra])
         out[name] = json.loads(path.read_text())
     full, none = out["full"], out["none"]
     assert full["status"] == "successful"
