@@ -190,6 +190,10 @@ class Cause:
         return f"{self.name} ({ev}): {self.detail}; {self.fix}"
 
 
+# Below this excess (px RMS), with no tested cause above 20 %, the tracker is the suspect.
+TRACKER_DRIFT_PX = 1.0
+
+
 @eqx.filter_jit
 def _gain(loc, e, mask, n_rest: int):
     """gᵀH⁻¹g of one Gauss-Newton step on the per-track local Jacobian ``loc``
@@ -324,11 +328,29 @@ def diagnose(rec: Recording, k, *, adequacy, e, bias=None, modelled=frozenset(),
     left_out = adequacy.left_out
     if set(observed) <= set(left_out):   # every track left out: test the corrections on all of them
         left_out = ()
-    causes.extend(small_corrections(rec, k, bias, modelled=modelled, left_out=left_out))
+    untested = []
+    if {"distortion", "rolling_shutter"} & set(modelled):
+        # The score tests linearise the pinhole frame model: not this fit's.
+        untested.append(Cause("bias, offset, shutter, lens (score tests)", None,
+                              "not run: they use the pinhole frame model, and this fit has a lens or a rolling "
+                              "shutter", "compare fits with and without each option"))
+    else:
+        causes.extend(small_corrections(rec, k, bias, modelled=modelled, left_out=left_out))
     tracks = _track_concentration(e, rec.mask, adequacy)
     if tracks is not None:
         causes.append(tracks)
     causes.sort(key=lambda c: -(c.evidence or 0.0))
+    strongest = max((c.evidence or 0.0 for c in causes), default=0.0)
+    if adequacy.excess < TRACKER_DRIFT_PX and strongest < 0.2 and adequacy.noise_source != "given":
+        # A small misfit nothing explains: most often the tracker, not the model.
+        rms = float(np.sqrt(adequacy.noise_std**2 + adequacy.excess**2))
+        causes.insert(0, Cause(
+            "tracker error that drifts", None,
+            f"the misfit is small ({adequacy.excess:.3g} px RMS beyond the noise that the residuals' second "
+            f"differences show) and no tested cause explains it: a feature tracker (KLT) whose error wanders "
+            "slowly has more error than its second differences show",
+            f"if about {rms:.2g} px is your tracker's accuracy, give it: --pixel-std {rms:.2g}"))
+    causes.extend(untested)
     if "gyro_noise" not in modelled:
         causes.append(Cause("gyro noise", None, "white gyro noise integrates into a random walk that a fit taking "
                             "the gyro as exact cannot follow", "model it: --gyro-std G, or --gyro-std estimate "

@@ -136,3 +136,32 @@ def test_monte_carlo_against_the_bound():
     print("RMSE/CRLB", ratio, "std/RMSE", cover)
     assert np.all(ratio <= 1.15), ratio
     assert np.all((cover > 0.8) & (cover < 1.25)), cover
+
+
+@pytest.mark.slow
+def test_rendered_lens_clip(tmp_path):
+    """The rendered and tracked lens clip (tests/_clips.py:lens_video_clip: KB4
+    HERO9 Linear at 1280x720, 20 ms readout, 200 Hz gyro with bias and offset):
+    the pinhole default is a mismatch; --distortion kb4 --rolling-shutter, with the
+    tracker's error given (0.35 px: its residual at the true parameters is 0.36 px
+    RMS, which the second differences cannot see), is successful and close."""
+    import json
+
+    from camobs_jax.cli import main
+
+    from . import _clips
+
+    clip = _clips.lens_video_clip(tmp_path)
+    assert clip.stats.n_tracks >= 60
+    k_true = np.asarray(clip.truth.intrinsics)
+    out = tmp_path / "r.json"
+    assert main(["estimate", clip.tracks, "--out", str(out)]) == 1
+    assert json.loads(out.read_text())["status"] == "model_mismatch"
+    assert main(["estimate", clip.tracks, "--out", str(out), "--distortion", "kb4", "--rolling-shutter",
+                 "--pixel-std", "0.35"]) == 0
+    res = json.loads(out.read_text())
+    k = np.array([res[n] for n in ("fx", "fy", "u0", "v0")])
+    assert np.all(np.abs(k[:2] / k_true[:2] - 1) < 0.003) and np.all(np.abs(k[2:] - k_true[2:]) < 2.0)
+    assert abs(res["readout"] - _clips.LENS_READOUT) < 5e-4
+    z = (np.array(res["distortion"]["coefficients"]) - np.array(_clips.LENS_KB4)) / np.array(res["distortion"]["std"])
+    assert np.all(np.abs(z) < 3), z
