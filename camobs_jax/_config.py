@@ -62,10 +62,25 @@ class CameraOptions(Options):
     width: int = option(_paper.IMAGE_SIZE[0], lo=1, traced=False, unit="px", doc="image width")
     height: int = option(_paper.IMAGE_SIZE[1], lo=1, traced=False, unit="px", doc="image height")
     ramp: RampOptions | None = option(None, doc="the eq 29 ramp ([camera.ramp] table)")
+    distortion: str = option("none", choices=("none", "kb4", "radtan"), traced=False,
+                             doc="the lens: none (eqs 5-7), kb4 or radtan; written distortion = { model = \"kb4\", "
+                                 "k = [k1, k2, k3, k4] }")
+    distortion_k: np.ndarray = option([], shape=("D",), doc="the lens's coefficients (kb4: k1..k4; radtan: k1 k2 p1 "
+                                                           "p2 k3), the k of the distortion table")
+    readout: float = option(0.0, lo=0, unit="s", doc="rolling-shutter readout time (rows top to bottom, the frame "
+                                                     "time the top row's); 0: a global shutter")
 
     @property
     def image_size(self) -> tuple[int, int]:
         return (self.width, self.height)
+
+    def check(self, where):
+        from ._camera import DISTORTION_MODELS
+
+        n = DISTORTION_MODELS[self.distortion].n_distortion()
+        got = int(np.size(self.distortion_k))
+        if got != n:
+            fail(where, "distortion", f"model {self.distortion!r} takes {n} coefficients k, got {got}")
 
     def intrinsics(self):
         import jax.numpy as jnp
@@ -274,7 +289,15 @@ def parse_config(doc: dict) -> RunConfig:
     doc = dict(doc)
     cam = doc["camera"]
     if isinstance(cam, dict) and isinstance(cam.get("ramp"), dict):
-        doc["camera"] = dict(cam, ramp=_ramp_table(cam["ramp"]))
+        doc["camera"] = cam = dict(cam, ramp=_ramp_table(cam["ramp"]))
+    if isinstance(cam, dict) and isinstance(cam.get("distortion"), dict):
+        lens = dict(cam["distortion"])
+        unknown = sorted(set(lens) - {"model", "k"})
+        if unknown or "model" not in lens:
+            fail("camera", "distortion", "must be a table { model = \"none\" | \"kb4\" | \"radtan\", k = [...] }"
+                 + (f" (unknown key(s) {', '.join(unknown)})" if unknown else ""))
+        doc["camera"] = dict({k: v for k, v in cam.items() if k != "distortion"}, distortion=lens["model"],
+                             distortion_k=lens.get("k", []))
     return parse_options(RunConfig, doc, "")
 
 

@@ -65,6 +65,19 @@ def build_intrinsics_schedule(cfg: RunConfig):
     return RampIntrinsics(k, jnp.asarray(cam.ramp.rate, float), cam.ramp.start, cam.ramp.stop)
 
 
+def _lens(cfg: RunConfig) -> dict:
+    """The scenario's lens and shutter from ``[camera]`` (none: the paper's pinhole)."""
+    from ._camera import DISTORTION_MODELS
+
+    cam = cfg.camera
+    out = {}
+    if cam.distortion != "none":
+        out.update(lens=DISTORTION_MODELS[cam.distortion], distortion=jnp.asarray(cam.distortion_k, float))
+    if not (isinstance(cam.readout, (int, float)) and cam.readout == 0):
+        out["readout"] = cam.readout
+    return out
+
+
 def build_scenario(cfg: RunConfig, scene_key) -> tuple[Scenario, jax.Array]:
     """The scenario and whether its scene is valid (always, for explicit points; for a
     random scene, whether one satisfying Assumption 1 and staying in view was found)."""
@@ -72,9 +85,10 @@ def build_scenario(cfg: RunConfig, scene_key) -> tuple[Scenario, jax.Array]:
     sc = cfg.scene
     if isinstance(sc, ExplicitScene):
         pts = jnp.asarray(sc.points, float)
-        return Scenario(sched, omega, pts, cfg.image_size, cfg.motion.fps, cfg.motion.duration), jnp.asarray(True)
+        return Scenario(sched, omega, pts, cfg.image_size, cfg.motion.fps, cfg.motion.duration,
+                        **_lens(cfg)), jnp.asarray(True)
     base = Scenario(sched, omega, jnp.zeros((sc.n_points, 3)), cfg.image_size, cfg.motion.fps,
-                    cfg.motion.duration)
+                    cfg.motion.duration, **_lens(cfg))
     pts, ok = random_scene(scene_key, base, sc.n_points, region=sc.region,
                            depth_range=(sc.depth[0], sc.depth[1]))
     return eqx.tree_at(lambda s: s.points, base, pts), ok

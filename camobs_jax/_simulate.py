@@ -11,7 +11,7 @@ import numpy as np
 from jaxtyping import Array, ArrayLike, Bool, Float
 
 from . import _paper
-from ._camera import project
+from ._camera import CameraModel, Pinhole, project
 from ._errors import CamobsInputError
 from ._kinematics import quaternion_rate, rotation_from_quaternion
 from ._motion import (
@@ -26,7 +26,9 @@ from ._scene import check_assumption_1, collinearity_margin, random_bearings
 
 class Scenario(eqx.Module):
     """A pan-tilt run: true intrinsics schedule, body rates, points at t = 0
-    (camera frame, metres), image size in px, frame rate and duration."""
+    (camera frame, metres), image size in px, frame rate and duration; the lens
+    (:mod:`camobs_jax._camera`, default the paper's pinhole) with its ``distortion``
+    coefficients, and a rolling shutter's ``readout`` time (s, 0: global)."""
 
     intrinsics: AbstractIntrinsicsSchedule
     omega: AbstractAngularVelocity
@@ -34,6 +36,9 @@ class Scenario(eqx.Module):
     image_size: tuple[int, int] = eqx.field(static=True, default=(780, 582))
     fps: float = eqx.field(static=True, default=30.0)
     duration: float = eqx.field(static=True, default=10.0)
+    lens: type[CameraModel] = eqx.field(static=True, default=Pinhole)
+    distortion: Float[Array, " D"] | None = None
+    readout: Float[Array, ""] | float = 0.0
 
     @property
     def n_frames(self) -> int:
@@ -101,14 +106,45 @@ def frame_rotations(omega: AbstractAngularVelocity, ts, substeps: int = 16):
 def _project_all(scenario: Scenario, rotations, ts):
     ks = jax.vmap(scenario.intrinsics)(ts)
     cam = jnp.einsum("tij,nj->tni", rotations, scenario.points)
-    pixels = project(ks[:, None, :], cam)
     w, h = scenario.image_size
+    if scenario.lens is Pinhole and scenario.distortion is None and not _nonzero(scenario.readout):
+        pixels = project(ks[:, None, :], cam)   # eq 6, as the paper writes it
+    else:
+        pixels, cam = _lens_pixels(scenario, ks, cam, ts)
     visible = (
         (cam[..., 2] > 0)
         & (pixels[..., 0] >= 0) & (pixels[..., 0] <= w)
         & (pixels[..., 1] >= 0) & (pixels[..., 1] <= h)
     )
     return pixels, ks, visible
+
+
+def _nonzero(v) -> bool:
+    return not (isinstance(v, (int, float)) and v == 0.0)
+
+
+def _lens_pixels(scenario: Scenario, ks, cam, ts):
+    """Pixels through the lens, each row exposed ρ v/H after the frame's top row: the
+    ray turned by exp(-[ω τ]×), ω at the midpoint t + τ/2 (exact to O(τ³)), the row
+    found by three fixed-point rounds from the global-shutter one."""
+    from ._kinematics import rotate_vectors
+
+    n_d = scenario.lens.n_distortion()
+    dist = jnp.zeros(n_d) if scenario.distortion is None else jnp.asarray(scenario.distortion, float)
+    _, h = scenario.image_size
+
+    def pix(k, m):
+        return scenario.lens(k, dist).project(m)
+
+    pixels = jax.vmap(pix)(ks, cam)
+    rho = jnp.asarray(scenario.readout, float)
+    m = cam
+    for _ in range(3):
+        tau = rho * jnp.clip(pixels[..., 1], 0.0, h) / h
+        w_mid = jax.vmap(jax.vmap(scenario.omega))(ts[:, None] + 0.5 * tau)
+        m = rotate_vectors(-w_mid * tau[..., None], cam)
+        pixels = jax.vmap(pix)(ks, m)
+    return pixels, m
 
 
 @eqx.filter_jit

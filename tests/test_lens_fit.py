@@ -165,3 +165,48 @@ def test_rendered_lens_clip(tmp_path):
     assert abs(res["readout"] - _clips.LENS_READOUT) < 5e-4
     z = (np.array(res["distortion"]["coefficients"]) - np.array(_clips.LENS_KB4)) / np.array(res["distortion"]["std"])
     assert np.all(np.abs(z) < 3), z
+
+
+def test_simulator_lens_and_shutter_against_exact_exposure_times():
+    """simulate_truth through a KB4 lens with a 20 ms readout (midpoint rate, three
+    row rounds) against the independent generator's exposure times solved exactly
+    on a 10 kHz rotation grid: agree to 5e-3 px (1.7e-3 measured, from the shutter's
+    midpoint-rate turn: with readout 0 the two agree to 1e-6 px). And the [camera]
+    table spells it."""
+    from camobs_jax._config import parse_config
+    from camobs_jax._run import build_scenario
+    from camobs_jax._simulate import Scenario
+
+    from ._lens_data import SIZE, _grid_rotations, _rot_at, motion
+
+    pts = np.array([[0.1, 0.05, 1.0], [-0.4, 0.2, 1.0], [0.5, -0.25, 1.0], [-0.3, -0.3, 1.0], [0.7, 0.35, 1.0]])
+    sc = Scenario(cj.ConstantIntrinsics(jnp.asarray(K)), motion(), jnp.asarray(pts), SIZE, 30.0, 2.0,
+                  lens=KannalaBrandt, distortion=jnp.asarray(HERO9_KB4), readout=READOUT)
+    truth = cj.simulate_truth(sc)
+    cam = KannalaBrandt(K, HERO9_KB4)
+    grid, rots = _grid_rotations(motion(), 0.0, 2.2)   # Q(0) = I, as the simulator
+    ts = np.asarray(truth.ts)
+    t = np.repeat(ts[:, None], len(pts), axis=1)
+    for _ in range(8):
+        m = np.einsum("tnij,nj->tni", _rot_at(grid, rots, t), pts)
+        p = np.asarray(cam.project(jnp.asarray(m)))
+        t = ts[:, None] + READOUT * np.clip(p[..., 1], 0, SIZE[1]) / SIZE[1]
+    seen = np.asarray(truth.mask)
+    assert seen.sum() > 0.5 * seen.size
+    err = np.abs(np.asarray(truth.pixels)[seen] - p[seen])
+    print("max px difference", err.max())
+    assert err.max() < 5e-3   # 1.7e-3 measured, 200x below the pixel noise
+
+    base = {"camera": {"fx": 610.0, "fy": 607.0, "u0": 646.0, "v0": 357.0, "width": 1280, "height": 720,
+                       "readout": 0.02, "distortion": {"model": "kb4", "k": list(HERO9_KB4)}},
+            "scene": {"n_points": 6}}
+    cfg = parse_config(base)
+    built, _ = build_scenario(cfg, jax.random.PRNGKey(0))
+    assert built.lens is KannalaBrandt and float(built.readout) == 0.02
+    np.testing.assert_allclose(np.asarray(built.distortion), HERO9_KB4)
+    bad = {**base, "camera": {**base["camera"], "distortion": {"model": "kb4", "k": [0.1]}}}
+    with pytest.raises(CamobsInputError, match="takes 4 coefficients k, got 1"):
+        parse_config(bad)
+    bad = {**base, "camera": {**base["camera"], "distortion": {"model": "kb4", "kk": [0.1]}}}
+    with pytest.raises(CamobsInputError, match="unknown key"):
+        parse_config(bad)
