@@ -318,6 +318,31 @@ def test_relinearised_prediction_against_numpy(truth, guess):
         np.testing.assert_allclose(d.cov, F + F.T, rtol=1e-10, atol=1e-12 * np.max(np.abs(F)))
 
 
+def test_walk_term_is_formed_only_where_the_walk_can_be_nonzero(truth, guess):
+    """A concrete zero walk drops the B diag(q) Bᵀ term from Ṗ (it is exactly zero); a
+    traced walk keeps it; the two give the same Ṗ; a walk put in later by tree_at
+    behind the flag's back makes the estimator invalid rather than silently wrong."""
+    assert not cj.PixelEKF(pixel_std=0.3).walk_term
+    assert cj.PixelEKF(pixel_std=0.3, intrinsics_walk=(0.0, 0.0, 0.1, 0.0)).walk_term
+    meas = cj.measure(truth)
+    y = cj.PixelEKF(pixel_std=0.3, gyro_std=0.002).init(meas.pixels[0], meas.mask[0], guess)
+    args = (jnp.asarray(0.3), y, meas.pixels[9], meas.omega[9], meas.mask[9])
+
+    def field(walk):
+        ekf = cj.PixelEKF(pixel_std=0.3, gyro_std=0.002, intrinsics_walk=walk)
+        return ekf.walk_term, ekf.vector_field(*args).cov
+
+    skipped, d0 = field(jnp.zeros(4))
+    formed, d1 = eqx.filter_vmap(field)(jnp.zeros((1, 4)))
+    assert not skipped and formed
+    np.testing.assert_array_equal(np.asarray(d1[0]), np.asarray(d0))
+    assert np.any(np.asarray(d0) != 0)
+    _, d2 = field(jnp.full(4, 0.5))
+    np.testing.assert_allclose(np.diagonal(np.asarray(d2 - d0))[8:12], 0.25, rtol=1e-12)   # q on the k rows
+    stale = eqx.tree_at(lambda e: e.intrinsics_walk, cj.PixelEKF(pixel_std=0.3), jnp.full(4, 0.5))
+    assert not bool(stale.valid()) and bool(cj.PixelEKF(pixel_std=0.3).valid())
+
+
 def test_per_track_noise_and_experiment_keys_reach_the_filter():
     """``pixel_std_per_track`` and ``start_offset`` reach ``PixelEKF``; the per-track σ
     replaces ``pixel_std`` (not both), is tunable and written back under its own key;

@@ -229,9 +229,20 @@ class PixelEKF(AbstractEstimator):
     # (A finite placeholder, not NaN: JAX_DEBUG_NANS must stay usable; -inf switches it off.)
     reference_intrinsics: Float[Array, "4"] = eqx.field(converter=_f64, default=(0.0,) * 4)
     reference_until: Float[Array, ""] = eqx.field(converter=_f64, default=-np.inf)
+    # Whether Ṗ has the intrinsics' walk term (an M x M sum formed at every RK4 stage):
+    # set at construction, False where the walk is concrete and zero, True where it is
+    # traced (a sweep axis, a gradient). Not an option; ``valid`` flags a stale False.
+    walk_term: bool = eqx.field(static=True, default=True, repr=False)
 
     has_update: ClassVar[bool] = True
     joins_late_tracks: ClassVar[bool] = True
+
+    def __post_init__(self):
+        try:
+            walk = np.asarray(self.intrinsics_walk, float)   # before the converter: any array-like
+        except TypeError:   # a tracer: decided at run time, so the term stays
+            return
+        self.walk_term = bool(np.any(walk != 0))
 
     def __check_init__(self):
         self._check_values()
@@ -296,7 +307,8 @@ class PixelEKF(AbstractEstimator):
         nonneg = jnp.all(jnp.stack([jnp.all(leaves[k] >= 0) for k in ("gyro_std", "intrinsics_walk", "bias_walk",
                                                                        "start_offset")]))
         gate = (self.gate_probability >= 0) & (self.gate_probability < 1)
-        return finite & positive & nonneg & gate
+        walk = jnp.asarray(self.walk_term) | jnp.all(self.intrinsics_walk == 0)   # a walk put in by tree_at
+        return finite & positive & nonneg & gate & walk
 
     # -- state layout ------------------------------------------------------------
 
@@ -412,14 +424,17 @@ class PixelEKF(AbstractEstimator):
         # The intrinsics' walk moves the pixels with them (p_i = K m_i at fixed normalised
         # m_i): B = [∂p_i/∂k; I_4; 0] and the noise B diag(q_k) Bᵀ. (On the k rows alone
         # the pixels would not follow, and the gate would drop every track on a ramp.)
-        pix, k = state.mean[: 2 * n].reshape(n, 2), state.mean[2 * n : 2 * n + 4]
-        one, zero = jnp.ones(n, p.dtype), jnp.zeros(n, p.dtype)
-        xn, yn = (pix[:, 0] - k[2]) / k[0], (pix[:, 1] - k[3]) / k[1]
-        bp = jnp.stack([jnp.stack([xn, zero, one, zero], -1), jnp.stack([zero, yn, zero, one], -1)], 1) * act
-        b = jnp.concatenate([bp.reshape(2 * n, 4), jnp.eye(4, dtype=p.dtype), jnp.zeros((m - 2 * n - 4, 4), p.dtype)])
-        bqb = sum(q_rw[c] * b[:, c : c + 1] * b[None, :, c] for c in range(4))
-        noise = jnp.pad(gqg, ((0, m - 2 * n), (0, m - 2 * n))) + bqb + jnp.diag(
-            jnp.concatenate([jnp.zeros(2 * n + 4, p.dtype), q_rw[4:]]))
+        noise = jnp.pad(gqg, ((0, m - 2 * n), (0, m - 2 * n)))
+        if self.walk_term:   # exactly zero without a walk, and a third of the prediction's cost
+            pix, k = state.mean[: 2 * n].reshape(n, 2), state.mean[2 * n : 2 * n + 4]
+            one, zero = jnp.ones(n, p.dtype), jnp.zeros(n, p.dtype)
+            xn, yn = (pix[:, 0] - k[2]) / k[0], (pix[:, 1] - k[3]) / k[1]
+            bp = jnp.stack([jnp.stack([xn, zero, one, zero], -1), jnp.stack([zero, yn, zero, one], -1)], 1) * act
+            b = jnp.concatenate([bp.reshape(2 * n, 4), jnp.eye(4, dtype=p.dtype),
+                                 jnp.zeros((m - 2 * n - 4, 4), p.dtype)])
+            noise = noise + sum(q_rw[c] * b[:, c : c + 1] * b[None, :, c] for c in range(4))
+        if self.estimate_bias:   # the bias walk, on the bias rows
+            noise = noise + jnp.diag(jnp.concatenate([jnp.zeros(2 * n + 4, p.dtype), q_rw[4:]]))
         # P Fᵀ is taken as (F P)ᵀ, so Ṗ is symmetric to the last bit (x + y = y + x,
         # and G Q Gᵀ is formed symmetrically): this is the symmetrisation.
         dcov = fp + fp.T + noise
