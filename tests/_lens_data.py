@@ -63,7 +63,9 @@ def _rot_at(grid, rots, t):
 
 def lens_clip(*, duration: float = 4.0, n_points: int = 160, pixel_std: float = 0.3, gyro_std: float = 0.0,
               readout: float = READOUT, offset: float = OFFSET, bias=BIAS, dist=HERO9_KB4, k=K, seed: int = 0,
-              scale: float = 1.0, margin: float = 4.0) -> LensClip:
+              scale: float = 1.0, margin: float = 4.0, region: float = 1.0) -> LensClip:
+    """``region``: the points start in the central ``region`` share of the image (1: all
+    of it); ``scale`` scales the motion's rates."""
     rng = np.random.default_rng(seed)
     cam = KannalaBrandt(k, dist)
     omega = motion(scale)
@@ -73,7 +75,8 @@ def lens_clip(*, duration: float = 4.0, n_points: int = 160, pixel_std: float = 
     seen = []
     while sum(len(s) for s in seen) < n_points:
         t = rng.uniform(0, duration, 4 * n_points)
-        px = rng.uniform([0, 0], SIZE, (4 * n_points, 2))
+        half = 0.5 * region * np.asarray(SIZE, float)
+        px = rng.uniform(0.5 * np.asarray(SIZE) - half, 0.5 * np.asarray(SIZE) + half, (4 * n_points, 2))
         ray = np.asarray(cam.unproject(px))
         q = _rot_at(grid, rots, t + offset)
         seen.append(np.einsum("nji,nj->ni", q, ray))   # world direction Qᵀ m

@@ -210,3 +210,22 @@ def test_simulator_lens_and_shutter_against_exact_exposure_times():
     bad = {**base, "camera": {**base["camera"], "distortion": {"model": "kb4", "kk": [0.1]}}}
     with pytest.raises(CamobsInputError, match="unknown key"):
         parse_config(bad)
+
+
+def test_what_a_small_turn_over_the_centre_identifies():
+    """Tracks that stay within the central fifth of the image under a small pan-tilt
+    say little about the high-order KB4 terms (θ⁷, θ⁹ are tiny there): the bound
+    shows it, and `estimate`'s identification table reports k3, k4 as not identified
+    (without failing the intrinsics), while the wide clip identifies all four."""
+    narrow = lens_clip(duration=3.0, n_points=40, pixel_std=SIGMA, seed=4, region=0.2, scale=0.15, bias=np.zeros(3))
+    opts = dict(gyro_t=narrow.gyro_t, gyro=narrow.gyro, distortion="kb4")
+    b = crlb(narrow.rec, SIGMA, intrinsics=K, time_offset=OFFSET, estimate_time_offset=True,
+             distortion_coefficients=HERO9_KB4, **opts)
+    n = narrow.rec.pixels.shape[1]
+    k_std = np.sqrt(np.diag(np.asarray(b.full_covariance)))[4 + 2 * n + 1:]
+    assert np.all(k_std[2:] > 1.0), k_std   # k3, k4: unknown to within 1 (their values are 0.3, -0.16)
+    est = cj.estimate(narrow.rec, "batch", distortion="kb4", loss="linear", time_offset=True, bias=False)
+    table = est.details["identification"]
+    assert not table["k3"]["identified"] and not table["k4"]["identified"]
+    assert all(table[n]["identified"] for n in ("fx", "fy"))
+    assert est.status != "not_identified"
