@@ -295,7 +295,7 @@ class _Fitted:
 
 
 def _batch(rec, *, bias, initial, gyro_std=None, time_offset=False, loss=DEFAULT_BATCH_LOSS, imu=None,
-           refine_imu=False, pixel_std=None, distortion="none", rolling_shutter=False):
+           refine_imu=False, pixel_std=None, distortion="none", rolling_shutter=False, initial_distortion=None):
     from ._imu import describe
 
     options = {}
@@ -303,6 +303,8 @@ def _batch(rec, *, bias, initial, gyro_std=None, time_offset=False, loss=DEFAULT
         options["gyro_std"] = gyro_std if isinstance(gyro_std, str) else float(gyro_std)
     if distortion != "none":
         options["distortion"] = distortion
+    if initial_distortion is not None:
+        options["initial_distortion"] = initial_distortion
     if rolling_shutter:
         options["estimate_readout"] = True
     raw = (time_offset or rolling_shutter) and rec.gyro_t is not None
@@ -311,6 +313,9 @@ def _batch(rec, *, bias, initial, gyro_std=None, time_offset=False, loss=DEFAULT
         options["estimate_time_offset"] = True
     if raw:   # the offset is resolved finer from the gyro at its own rate
         options.update(gyro_t=rec.gyro_t, gyro=rec.gyro[:, :n_axes])
+    sync = _coarse_sync(rec) if (raw and time_offset) else None
+    if sync is not None and sync.get("used"):
+        options["initial_time_offset"] = sync["offset"]
     if imu is not None:
         options["imu_rotation"] = imu
     if refine_imu:
@@ -339,6 +344,8 @@ def _batch(rec, *, bias, initial, gyro_std=None, time_offset=False, loss=DEFAULT
                "initial": np.asarray(res.initial_intrinsics).tolist(), **_robust_details(rec, res, loss)}
     if gyro_std is not None:
         details["gyro_std"] = float(res.gyro_std)
+    if sync is not None:
+        details["coarse_sync"] = sync
     if time_offset:
         details["time_offset"] = float(res.time_offset)
         details["time_offset_std"] = float(res.time_offset_std)
@@ -382,6 +389,29 @@ def _batch(rec, *, bias, initial, gyro_std=None, time_offset=False, loss=DEFAULT
     fitted = _Fitted(fitted_rec, np.asarray(res.residuals), n_params, np.asarray(res.rejected_tracks),
                      loss != "linear", cam_bias, frozenset(modelled), pixel_std)
     return Estimate("batch", k, np.asarray(res.std), status, details), fitted
+
+
+# The coarse offset starts the fit only when its peak stands out by this much of
+# correlation over any offset more than 5 widths away (periodic motion repeats).
+SYNC_MARGIN = 0.02
+
+
+def _coarse_sync(rec: Recording) -> dict:
+    """The coarse sync (:mod:`camobs_jax._sync`) as RESULT.json's ``coarse_sync``,
+    with ``used`` whether its offset starts the fit."""
+    from ._sync import coarse_offset
+
+    try:
+        s = coarse_offset(rec)
+    except CamobsInputError as err:
+        return {"used": False, "reason": str(err)}
+    out = s.to_dict()
+    clear = not (s.second > s.correlation - SYNC_MARGIN)
+    out["used"] = bool(clear)
+    if not clear:
+        out["reason"] = (f"ambiguous: a correlation of {s.second:.3f} far from the peak's {s.correlation:.3f}; "
+                         "the fit starts at offset 0")
+    return out
 
 
 def _aligned(rec: Recording, delta: float) -> Recording:
@@ -639,7 +669,7 @@ def estimate(rec: Recording, method: str = "batch", *, initial=None, bias: bool 
              bandwidth: float | None = None, options=None, pixel_std: float | None = None,
              gyro_std: float | str | None = None, time_offset: bool | None = None, loss: str | None = None,
              imu_rotation="identity", fps: float | None = None, distortion: str = "none",
-             rolling_shutter: bool = False) -> Estimate:
+             rolling_shutter: bool = False, initial_distortion=None) -> Estimate:
     """Estimate [fx, fy, u0, v0] from a validated recording, and judge it.
 
     ``method``: ``batch`` (maximum likelihood, ``calibrate_batch``; ``bias`` a
@@ -655,7 +685,8 @@ def estimate(rec: Recording, method: str = "batch", *, initial=None, bias: bool 
 
     ``distortion`` (``none``, the paper's pinhole; ``kb4``; ``radtan``) and
     ``rolling_shutter`` (a readout time) add the lens and the shutter to the batch fit
-    (:mod:`camobs_jax._camera`, ``calibrate_batch``).
+    (:mod:`camobs_jax._camera`, ``calibrate_batch``); ``initial_distortion`` starts the
+    coefficients there (default zeros; ``estimate --prior``).
 
     Real data get real defaults: ``bias`` and ``time_offset`` None mean "on when the
     recording carries a raw gyro stream" (``gyro_t``), for the methods that model them.
@@ -705,6 +736,8 @@ def estimate(rec: Recording, method: str = "batch", *, initial=None, bias: bool 
         raise CamobsInputError(f"--distortion must be none, kb4 or radtan, got {distortion!r}")
     if (distortion != "none" or rolling_shutter) and method != "batch":
         raise CamobsInputError("--distortion and --rolling-shutter are estimated by --method batch only")
+    if initial_distortion is not None and distortion == "none":
+        raise CamobsInputError("initial distortion coefficients need a lens model to fit (--distortion kb4|radtan)")
     if rolling_shutter and gyro_std not in (None, 0, 0.0):
         raise CamobsInputError("--rolling-shutter is fitted with the gyro taken as exact: drop --gyro-std")
     if initial is not None:
@@ -731,7 +764,8 @@ def estimate(rec: Recording, method: str = "batch", *, initial=None, bias: bool 
         # The readings in their own axes: the fit turns them by r (and refines it).
         est, fitted = _batch(rec, bias=bias, initial=initial, gyro_std=gyro_std, time_offset=time_offset,
                              loss=DEFAULT_BATCH_LOSS if loss is None else loss, imu=r, refine_imu=refine,
-                             pixel_std=pixel_std, distortion=distortion, rolling_shutter=rolling_shutter)
+                             pixel_std=pixel_std, distortion=distortion, rolling_shutter=rolling_shutter,
+                             initial_distortion=initial_distortion)
     elif method == "linear":
         est, fitted = _linear(cam_rec, bandwidth=bandwidth)
     else:

@@ -12,7 +12,7 @@ from __future__ import annotations
 import argparse
 import os
 
-from ._io import check_not_input, check_output_file, write_json
+from ._io import check_not_input, check_output_file, same_file, write_json
 
 
 def _gyro_std(text: str):
@@ -22,6 +22,15 @@ def _gyro_std(text: str):
         return float(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected a number (rad/s) or 'estimate', got {text!r}") from None
+
+
+def _export_spec(text: str):
+    from .._export import FORMATS
+
+    fmt, sep, path = text.partition(":")
+    if not sep or not path or fmt not in FORMATS:
+        raise argparse.ArgumentTypeError(f"expected FORMAT:FILE with FORMAT one of {', '.join(FORMATS)}, got {text!r}")
+    return fmt, path
 
 
 def register(subparsers) -> None:
@@ -66,6 +75,13 @@ def register(subparsers) -> None:
     p.add_argument("--initial", nargs=4, type=float, metavar=("FX", "FY", "U0", "V0"),
                    help="initial intrinsics (default: closed form for batch, linear or generic for online)")
     p.add_argument("--bandwidth", type=float, default=None, help="linear: filter corner λ in rad/s (default 2)")
+    p.add_argument("--prior", metavar="FILE",
+                   help="start from a calibration: an OpenCV YAML (cv2.FileStorage), a Gyroflow lens profile or a "
+                        "RESULT.json, scaled to the tracks' image size; its lens model (kb4, radtan) and coefficients "
+                        "are fitted from there unless --distortion says otherwise")
+    p.add_argument("--export", action="append", type=_export_spec, default=[], metavar="FORMAT:FILE",
+                   help="also write the calibration as opencv, gyroflow, ros or kalibr (repeatable; as `camobs-jax "
+                        "export`; only a successful estimate is written)")
     p.add_argument("--out", required=True, help="result JSON path")
     p.set_defaults(func=run)
 
@@ -85,12 +101,31 @@ def run(args) -> int:
     from .._tracks import load_tracks
 
     check_output_file(args.out)
-    check_not_input(args.out, args.tracks)
+    check_not_input(args.out, args.tracks, args.prior)
+    for i, (_, path) in enumerate(args.export):
+        check_output_file(path, "--export")
+        check_not_input(path, args.tracks, args.prior, what="--export")
+        if any(same_file(path, other) for other in [args.out] + [p for _, p in args.export[:i]]):
+            from .._errors import CamobsInputError
+
+            raise CamobsInputError(f"--export {path!r} is written twice (as --out or another --export); give each "
+                                   "output its own file")
+    initial, distortion, initial_distortion, prior = args.initial, args.distortion, None, None
+    if args.prior is not None:
+        from .._errors import CamobsInputError
+        from .._export import prior_start, read_prior
+
+        if args.initial is not None:
+            raise CamobsInputError("--prior and --initial both give the start; give one")
+        prior = read_prior(args.prior)
     rec = load_tracks(args.tracks, image_size=args.image_size)
-    res = estimate(rec, args.method, initial=args.initial, bias=args.bias, bandwidth=args.bandwidth,
+    if prior is not None:
+        prior = prior.scaled_to(rec.image_size)
+        initial, distortion, initial_distortion = prior_start(prior, args.distortion, args.method)
+    res = estimate(rec, args.method, initial=initial, bias=args.bias, bandwidth=args.bandwidth,
                    pixel_std=args.pixel_std, gyro_std=args.gyro_std, time_offset=args.time_offset, loss=args.loss,
-                   imu_rotation=args.imu_rotation, distortion=args.distortion,
-                   rolling_shutter=args.rolling_shutter)
+                   imu_rotation=args.imu_rotation, distortion=distortion,
+                   rolling_shutter=args.rolling_shutter, initial_distortion=initial_distortion)
     out = {"method": res.method}
     for i, name in enumerate(INTRINSIC_NAMES):
         out[name] = float(res.intrinsics[i])
@@ -99,6 +134,8 @@ def run(args) -> int:
     out.update(status=res.status, message=None if res.successful else res.message, **res.details,
                n_frames=rec.n_frames, n_points=rec.n_points, image_size=list(rec.image_size),
                has_omega_z=rec.has_omega_z, input=os.path.abspath(args.tracks))
+    if prior is not None:
+        out["prior"] = prior.to_dict()
     write_json(args.out, out)
     k = res.intrinsics
     print(f"{args.method}: fx={k[0]:.3f} fy={k[1]:.3f} u0={k[2]:.3f} v0={k[3]:.3f} status={res.status} -> {args.out}")
@@ -109,4 +146,20 @@ def run(args) -> int:
               f"threshold {ad['threshold']:.3g}x: {ad['status']}")
     if not res.successful:
         print(f"camobs-jax estimate: {res.status}: {res.message}")
+    _export(args, res)
     return 0 if res.successful else 1
+
+
+def _export(args, res) -> None:
+    """``--export``: the RESULT.json just written, in each format asked for; an estimate
+    that is not successful is not exported (``camobs-jax export --force`` can)."""
+    from .._export import export_calibration, load_result
+
+    result = load_result(args.out) if args.export and res.successful else None
+    for fmt, path in args.export:
+        if result is None:
+            print(f"camobs-jax estimate: not exported to {path}: the estimate is {res.status}; `camobs-jax export "
+                  f"{args.out} --format {fmt} --out {path} --force` writes it anyway")
+            continue
+        export_calibration(result, fmt, path, where=args.out)
+        print(f"  exported {fmt} -> {path}")
