@@ -415,7 +415,9 @@ class TrackingResult:
     raw gyro log; ``image_size`` (W, H); per track ``track_start`` (first frame),
     ``track_length`` (frames), ``track_end_reason`` (str, see :class:`TrackingStats`)
     and ``track_fb_error`` (largest forward-backward error along it, px);
-    ``stats`` (:class:`TrackingStats`); ``source`` the video path."""
+    ``stats`` (:class:`TrackingStats`); ``source`` the video path; ``motion`` what the
+    gyro log was (:meth:`camobs_jax._telemetry.MotionLog.metadata`: its source, axes,
+    the camera's make, model and lens mode where known)."""
 
     t: np.ndarray
     pixels: np.ndarray
@@ -429,6 +431,7 @@ class TrackingResult:
     track_fb_error: np.ndarray
     stats: TrackingStats
     source: str
+    motion: dict = dataclasses.field(default_factory=dict)
 
     @property
     def n_frames(self) -> int:
@@ -456,7 +459,7 @@ def _progress_bar(enabled: bool, total, desc: str):
 
 def track_video(
     video,
-    gyro_csv,
+    gyro_csv=None,
     *,
     fps: float | int | None = None,
     max_tracks: int = 60,
@@ -471,7 +474,9 @@ def track_video(
     progress: bool = True,
 ) -> TrackingResult:
     """Track features through ``video`` and attach the gyro ``gyro_csv`` (module
-    docstring for both formats and the frame times).
+    docstring for both formats and the frame times): a gyro CSV, a Gyroflow
+    ``.gcsv``, a file with telemetry, or None for the video's own telemetry
+    (:func:`camobs_jax._telemetry.read_motion`).
 
     The tracker is :class:`camobs_jax._video.LKTracker`: at most ``max_tracks`` live
     tracks (new corners are detected, ``min_distance`` px from each other and from
@@ -495,7 +500,7 @@ def track_video(
     of :func:`read_gyro_csv` / :func:`check_gyro_covers`."""
     cv2 = _cv2()
     video = os.fspath(video)
-    gyro_csv = os.fspath(gyro_csv)
+    gyro_csv = None if gyro_csv is None else os.fspath(gyro_csv)
     if fps is not None and not (np.isfinite(fps) and fps > 0):
         raise CamobsInputError(f"fps must be a positive frame rate, got {fps}")
     if int(min_track_length) < 2:
@@ -504,7 +509,11 @@ def track_video(
         raise CamobsInputError(f"max_output_tracks must be >= 4, got {max_output_tracks}")
     tracker = LKTracker(max_tracks=max_tracks, quality=quality, min_distance=min_distance,
                         fb_threshold=fb_threshold, win_size=win_size, max_level=max_level, border=border)
-    gyro_t, gyro = read_gyro_csv(gyro_csv)
+    from ._telemetry import read_motion
+
+    log = read_motion(video if gyro_csv is None else gyro_csv)
+    gyro_csv = log.path
+    gyro_t, gyro = log.t, log.omega
     what = f"{gyro_csv}: the gyro log"
     frames = _Frames(cv2, video, fps)
     try:
@@ -557,7 +566,7 @@ def track_video(
         n_redetected=int(out.detections[1:, 1].sum()), time_source=time_source, fps=rate, seconds=seconds)
     omega = interpolate_gyro(gyro_t, gyro, t)
     return TrackingResult(t, out.pixels, omega, gyro_t, gyro, (int(w), int(h)), out.start, out.length,
-                          out.end_reason, out.fb_error, stats, video)
+                          out.end_reason, out.fb_error, stats, video, log.metadata())
 
 
 def write_tracks_npz(path, result: TrackingResult) -> None:
@@ -578,4 +587,4 @@ def write_tracks_npz(path, result: TrackingResult) -> None:
             f"inconsistent shapes: t {t.shape}, omega {omega.shape}, pixels {pixels.shape}, "
             f"gyro_t {gyro_t.shape}, gyro {gyro.shape}")
     rec = recording_from_arrays(t, omega, pixels, result.image_size, gyro_t=gyro_t, gyro=gyro, validate=False)
-    save_tracks(path, rec)
+    save_tracks(path, rec, meta={**result.motion, "video": os.path.abspath(result.source)})

@@ -25,6 +25,7 @@ In memory a file becomes a validated :class:`~camobs_jax._recording.Recording`."
 from __future__ import annotations
 
 import csv
+import json
 import math
 import os
 import re
@@ -88,6 +89,23 @@ def load_tracks(path, image_size=None) -> Recording:
         return recording_from_arrays(t, omega, pixels, image_size, **gyro)
     except CamobsInputError as err:
         raise CamobsInputError(f"{path}: {err}") from err
+
+
+def tracks_metadata(path) -> dict:
+    """The ``meta`` of an NPZ tracks file (:func:`save_tracks`), {} when it has none
+    (older files, CSV)."""
+    path = os.fspath(path)
+    if os.path.splitext(path)[1].lower() != ".npz":
+        return {}
+    headers = npz_headers(path)
+    if "meta" not in headers:
+        return {}
+    check_npz_members(path, headers, ["meta"], what="its metadata")
+    try:
+        value = json.loads(str(read_npz(path, ["meta"], headers=headers)["meta"]))
+    except ValueError as err:
+        raise CamobsInputError(f"{path}: its 'meta' is not JSON ({err})") from None
+    return value if isinstance(value, dict) else {}
 
 
 def _read_npz(path):
@@ -170,9 +188,11 @@ def _read_csv(path):
     return t, omega, pixels
 
 
-def save_tracks(path, tracks: Recording) -> None:
+def save_tracks(path, tracks: Recording, meta: dict | None = None) -> None:
     """Write ``tracks`` as NPZ or CSV (by extension), NaN/empty where missing. The raw
-    gyro stream, if any, goes into the NPZ only (a CSV has one row per frame)."""
+    gyro stream, if any, and ``meta`` (JSON-ready: where the gyro came from, the
+    camera; :func:`tracks_metadata` reads it) go into the NPZ only (a CSV has one row
+    per frame)."""
     path = os.fspath(path)
     ext = os.path.splitext(path)[1].lower()
     t = np.asarray(tracks.ts)
@@ -182,6 +202,8 @@ def save_tracks(path, tracks: Recording) -> None:
         with open(path, "wb") as fh:   # a handle: np.savez would append ".npz" to "x.NPZ"
             extra = {} if tracks.gyro_t is None else {"gyro_t": np.asarray(tracks.gyro_t),
                                                       "gyro": np.asarray(tracks.gyro)}
+            if meta:
+                extra["meta"] = np.array(json.dumps(meta))
             np.savez(fh, t=t, omega=omega, pixels=pixels, image_size=np.array(tracks.image_size), **extra)
     elif ext == ".csv":
         names = ["t", "omega_x", "omega_y"] + (["omega_z"] if tracks.has_omega_z else [])

@@ -1,7 +1,8 @@
-"""``camobs-jax track VIDEO --gyro GYRO.csv --out TRACKS.npz``: tracks from a video file.
+"""``camobs-jax track VIDEO [--gyro GYRO] --out TRACKS.npz``: tracks from a video file.
 
-Needs the ``video`` extra (``pip install camobs-jax[video]``: OpenCV). The output is
-the recorded-tracks NPZ of ``camobs-jax estimate`` plus the raw gyro stream."""
+Needs the ``video`` extra (``pip install camobs-jax[video]``: OpenCV), and for a
+video's own motion track the ``telemetry`` extra. The output is the recorded-tracks
+NPZ of ``camobs-jax estimate`` plus the raw gyro stream and where it came from."""
 
 from __future__ import annotations
 
@@ -12,7 +13,9 @@ def register(sub):
     p = sub.add_parser("track", help="track features in a video file (or image folder) and attach a gyro log",
                        description=__doc__.splitlines()[0])
     p.add_argument("video", help="a video file OpenCV can decode, or a folder of images (then --fps)")
-    p.add_argument("--gyro", required=True, help="gyro CSV: t, omega_x, omega_y, omega_z (s, rad/s, camera frame)")
+    p.add_argument("--gyro", default=None,
+                   help="gyro log: a CSV t, omega_x, omega_y, omega_z (s, rad/s, camera frame), a Gyroflow .gcsv, or "
+                        "a file with telemetry (default: the video's own motion track, read by telemetry-parser)")
     p.add_argument("--out", required=True, help="output tracks .npz")
     p.add_argument("--fps", type=float, default=None,
                    help="frame rate (required for an image folder; overrides a video's container)")
@@ -32,7 +35,7 @@ def register(sub):
 def _main(args) -> int:
     from .._errors import CamobsInputError
 
-    check_not_input(args.out, args.video, args.gyro)
+    check_not_input(args.out, args.video, *([] if args.gyro is None else [args.gyro]))
     check_output_file(args.out)
     if not args.out.lower().endswith(".npz"):
         raise CamobsInputError(f"--out {args.out!r}: tracks are written as .npz")
@@ -60,5 +63,9 @@ def _main(args) -> int:
         raise CamobsInputError(str(err)) from None
     write_tracks_npz(args.out, res)
     print(res.stats.summary())
+    m = res.motion
+    camera = " ".join(v for v in (m.get("camera_brand"), m.get("camera_model"), m.get("lens_mode")) if v)
+    print(f"gyro: {m.get('gyro_source')} ({m.get('gyro_rate_hz') or 0:.1f} Hz, {m.get('imu_frame')})"
+          + (f"; camera: {camera}" if camera else "") + "".join(f"; {n}" for n in m.get("gyro_notes", [])))
     print(f"wrote {args.out} ({res.n_points} tracks, {res.t.shape[0]} frames, {res.gyro_t.shape[0]} gyro samples)")
     return 0
