@@ -205,8 +205,9 @@ def _exported_batch(rec, *, bias, initial, loss=DEFAULT_BATCH_LOSS):
         r = Recording(ts, pixels, omega, mask, image_size=size, has_omega_z=has_z)
         res = calibrate_batch(r, estimate_gyro_bias=bias, initial_intrinsics=k0 if has_initial else None,
                               throw=False, loss=loss)
+        # Arrays only: the static fields (distortion_model) are known without the program.
         out = {f.name: getattr(res, f.name) for f in dataclasses.fields(BatchResult)
-               if f.name != "result" and getattr(res, f.name) is not None}
+               if f.name != "result" and not f.metadata.get("static") and getattr(res, f.name) is not None}
         out["result"] = result_index(res.result)
         return out
 
@@ -214,7 +215,7 @@ def _exported_batch(rec, *, bias, initial, loss=DEFAULT_BATCH_LOSS):
     out = exported_call("calibrate_batch", fit, (rec.ts, rec.pixels, rec.omega, rec.mask, k0),
                         dict(image_size=size, has_omega_z=has_z, bias=bias, has_initial=has_initial, loss=loss))
     status = NAMES[int(out.pop("result"))]
-    return types.SimpleNamespace(**out), status
+    return types.SimpleNamespace(**out, distortion_model="none"), status
 
 
 def _noise_options(opts, part, *, pixel_std, gyro_std, bias, given: bool):

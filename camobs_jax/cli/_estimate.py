@@ -51,8 +51,9 @@ def register(subparsers) -> None:
                    help="batch: estimate a constant camera-gyro time offset (frames exposed at t + delta on the gyro "
                         "clock), from the raw gyro stream when the tracks file has one (default: on with a raw "
                         "stream; --no-time-offset turns it off)")
-    p.add_argument("--imu-rotation", default="identity", metavar="R",
-                   help="the gyro's axes: 'identity' (default: camera frame, x right, y down, z forward), 'auto' "
+    p.add_argument("--imu-rotation", default=None, metavar="R",
+                   help="the gyro's axes: 'identity' (camera frame, x right, y down, z forward; the default, but "
+                        "'auto' for a gyro read from a camera's telemetry by `track`), 'auto' "
                         "(search the 24 signed axis permutations by the data, then refine), an axis string as "
                         "Gyroflow's IMU orientation ('zxY': camera x = imu z, ...; lower case negates) or nine "
                         "numbers R_ci row by row (omega_camera = R_ci omega_imu)")
@@ -119,12 +120,18 @@ def run(args) -> int:
             raise CamobsInputError("--prior and --initial both give the start; give one")
         prior = read_prior(args.prior)
     rec = load_tracks(args.tracks, image_size=args.image_size)
+    from .._tracks import tracks_metadata
+
+    meta = tracks_metadata(args.tracks)
+    imu_rotation = args.imu_rotation
+    if imu_rotation is None:   # telemetry's IMU axes are not the camera's: search them
+        imu_rotation = "auto" if meta.get("gyro_source") == "telemetry" else "identity"
     if prior is not None:
         prior = prior.scaled_to(rec.image_size)
         initial, distortion, initial_distortion = prior_start(prior, args.distortion, args.method)
     res = estimate(rec, args.method, initial=initial, bias=args.bias, bandwidth=args.bandwidth,
                    pixel_std=args.pixel_std, gyro_std=args.gyro_std, time_offset=args.time_offset, loss=args.loss,
-                   imu_rotation=args.imu_rotation, distortion=distortion,
+                   imu_rotation=imu_rotation, distortion=distortion,
                    rolling_shutter=args.rolling_shutter, initial_distortion=initial_distortion)
     out = {"method": res.method}
     for i, name in enumerate(INTRINSIC_NAMES):
@@ -136,6 +143,9 @@ def run(args) -> int:
                has_omega_z=rec.has_omega_z, input=os.path.abspath(args.tracks))
     if prior is not None:
         out["prior"] = prior.to_dict()
+    for key in ("camera_brand", "camera_model", "lens_mode", "gyro_source", "imu_frame", "gyro_notes"):
+        if meta.get(key):
+            out[key] = meta[key]
     write_json(args.out, out)
     k = res.intrinsics
     print(f"{args.method}: fx={k[0]:.3f} fy={k[1]:.3f} u0={k[2]:.3f} v0={k[3]:.3f} status={res.status} -> {args.out}")
