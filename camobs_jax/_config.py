@@ -74,6 +74,9 @@ class CameraOptions(Options):
     def image_size(self) -> tuple[int, int]:
         return (self.width, self.height)
 
+    def inactive(self) -> set[str]:
+        return {"distortion_k"} if self.distortion == "none" else set()
+
     def check(self, where):
         from ._camera import DISTORTION_MODELS
 

@@ -296,7 +296,8 @@ class _Fitted:
 
 
 def _batch(rec, *, bias, initial, gyro_std=None, time_offset=False, loss=DEFAULT_BATCH_LOSS, imu=None,
-           refine_imu=False, pixel_std=None, distortion="none", rolling_shutter=False, initial_distortion=None):
+           refine_imu=False, pixel_std=None, distortion="none", rolling_shutter=False, initial_distortion=None,
+           sync=None):
     from ._imu import describe
 
     options = {}
@@ -314,8 +315,9 @@ def _batch(rec, *, bias, initial, gyro_std=None, time_offset=False, loss=DEFAULT
         options["estimate_time_offset"] = True
     if raw:   # the offset is resolved finer from the gyro at its own rate
         options.update(gyro_t=rec.gyro_t, gyro=rec.gyro[:, :n_axes])
-    sync = _coarse_sync(rec) if (raw and time_offset) else None
-    if sync is not None and sync.get("used"):
+    if sync is None and raw and time_offset:
+        sync = _coarse_sync(rec)
+    if sync is not None and sync.get("used") and time_offset:
         options["initial_time_offset"] = sync["offset"]
     if imu is not None:
         options["imu_rotation"] = imu
@@ -626,7 +628,7 @@ def _judge(est: Estimate, fitted: _Fitted | None, image_size, *, fps=None, imu=N
     return dataclasses.replace(est, status=status, explanation=" ".join(n for n in notes if n))
 
 
-def _resolve_imu(rec: Recording, imu_rotation, method: str):
+def _resolve_imu(rec: Recording, imu_rotation, method: str, search_rec: Recording | None = None):
     """The recording with its gyro turned into the camera frame, the rotation R_ci
     (None for the identity), whether the batch fit refines it, and what the search
     found (``imu_rotation="auto"``): ``(rec, r, refine, details, note, status)``."""
@@ -639,7 +641,9 @@ def _resolve_imu(rec: Recording, imu_rotation, method: str):
         return rotate_gyro(rec, value), value, False, {"imu_rotation_source": "given"}, "", "successful"
     from ._diagnose import search_axes
 
-    search = search_axes(rec)
+    # Searched on the gyro at the coarse-synced exposure times when known (a frame's
+    # misalignment on a fast turn scores the right axes worse than a wrong one).
+    search = search_axes(rec if search_rec is None else search_rec)
     r = search.best
     details = {"imu_rotation_source": "auto", "imu_rotation_search": search.to_dict()}
     note, status = "", "successful"
@@ -760,12 +764,14 @@ def estimate(rec: Recording, method: str = "batch", *, initial=None, bias: bool 
         bias = raw and has_bias
     if time_offset is None:
         time_offset = raw and method == "batch"
-    cam_rec, r, refine, imu_details, note, imu_status = _resolve_imu(rec, imu_rotation, method)
+    sync = _coarse_sync(rec) if (raw and (time_offset or rolling_shutter) and method == "batch") else None
+    search_rec = _aligned(rec, sync["offset"]) if sync is not None and sync.get("used") else None
+    cam_rec, r, refine, imu_details, note, imu_status = _resolve_imu(rec, imu_rotation, method, search_rec)
     if method == "batch":
         # The readings in their own axes: the fit turns them by r (and refines it).
         est, fitted = _batch(rec, bias=bias, initial=initial, gyro_std=gyro_std, time_offset=time_offset,
                              loss=DEFAULT_BATCH_LOSS if loss is None else loss, imu=r, refine_imu=refine,
-                             pixel_std=pixel_std, distortion=distortion, rolling_shutter=rolling_shutter,
+                             pixel_std=pixel_std, distortion=distortion, rolling_shutter=rolling_shutter, sync=sync,
                              initial_distortion=initial_distortion)
     elif method == "linear":
         est, fitted = _linear(cam_rec, bandwidth=bandwidth)

@@ -13,7 +13,8 @@ and :math:`Q_0 = I` (the world frame is the camera at the first frame). Over eac
 frame interval it is integrated by RK4 (``substeps`` steps) on rates interpolated at
 the stage times :math:`\tau = t_k + \delta + j h_k / (2S)` by the Lagrange polynomial
 through the ``STENCIL`` = 6 samples around τ (three on each side; one-sided at the
-ends, which extrapolates when |δ| pushes a frame past the stream). Interval k then
+ends; a τ beyond the stream, when |δ| pushes a frame past it, takes the end sample's
+rate: polynomial extrapolation would amplify the gyro's noise a thousandfold). Interval k then
 reads only the samples of a window :math:`[w_k, w_k + W)`.
 
 **Bias and gyro noise.** The gyro reads :math:`\tilde\omega_j = u_j + n_j`,
@@ -161,6 +162,7 @@ def rates_at(gt: Float[Array, " G"], rates: Float[Array, "G 3"], t: Float[Array,
     ``STENCIL`` samples around each (as :func:`stage_weights`)."""
     n_s = gt.shape[0]
     size = min(STENCIL, n_s)
+    t = jnp.clip(t, gt[0], gt[-1])   # held at the ends, as stage_weights
     st = jnp.clip(jnp.searchsorted(gt, t, side="right") - size // 2, 0, n_s - size)
     idx = st[..., None] + jnp.arange(size).reshape((1,) * st.ndim + (size,))
     flat_nodes, flat_t = gt[idx].reshape(-1, size), t.reshape(-1)
@@ -182,6 +184,9 @@ def stage_weights(ts, gt, delta, substeps: int, window: int):
     size = min(STENCIL, n_s)
     frac = jnp.arange(2 * substeps + 1) / (2 * substeps)
     tau = ts[:-1, None] + delta + (ts[1:] - ts[:-1])[:, None] * frac[None, :]
+    # Beyond the stream the rate is held at its end sample: a degree-5 polynomial
+    # extrapolated even ten samples out multiplies the gyro's noise by ~1e3.
+    tau = jnp.clip(tau, gt[0], gt[-1])
     ss = jnp.searchsorted(gt, tau, side="right")
     st = jnp.clip(ss - size // 2, 0, n_s - size)
     nodes = gt[st[..., None] + jnp.arange(size)[None, None, :]]

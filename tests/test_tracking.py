@@ -15,7 +15,7 @@ cv2 = pytest.importorskip("cv2")
 pytest.importorskip("skimage")
 
 from camobs_jax import _tracking, _video  # noqa: E402
-from camobs_jax._tracks import load_tracks, save_tracks  # noqa: E402
+from camobs_jax._tracks import load_tracks, save_tracks, tracks_metadata  # noqa: E402
 
 # Neither the paper's camera nor the one of test_video_tracking.
 K_TRUE = np.array([620.0, 610.0, 325.0, 238.0])
@@ -246,13 +246,15 @@ def test_tracks_file_round_trip(demo, result, tmp_path):
     path = tmp_path / "TRACKS.NPZ"
     _tracking.write_tracks_npz(path, result)
     with np.load(path) as data:
-        assert set(data.files) == {"t", "omega", "pixels", "image_size", "gyro_t", "gyro"}
+        assert set(data.files) == {"t", "omega", "pixels", "image_size", "gyro_t", "gyro", "meta"}
         np.testing.assert_array_equal(data["pixels"], result.pixels)
         np.testing.assert_array_equal(data["image_size"], [640, 480])
         raw_t, raw = _tracking.read_gyro_csv(demo.gyro_path)
         np.testing.assert_array_equal(data["gyro_t"], raw_t)
         np.testing.assert_array_equal(data["gyro"], raw)
         assert data["omega"].shape == (N_FRAMES, 3)
+    meta = tracks_metadata(path)   # where the gyro came from, kept beside the tracks
+    assert meta["gyro_source"] == "csv" and meta["gyro_file"].endswith(".csv") and meta["video"]
     back = load_tracks(path)
     assert back.n_points == result.n_points and back.has_omega_z and back.image_size == (640, 480)
     np.testing.assert_array_equal(np.asarray(back.mask), np.isfinite(result.pixels[..., 0]))
