@@ -51,6 +51,18 @@ def image_speed(rec: Recording) -> tuple[np.ndarray, np.ndarray]:
     return 0.5 * (ts[1:] + ts[:-1]), speed
 
 
+def mean_rate_norm(rec: Recording, a, b) -> np.ndarray:
+    """|mean gyro rate vector over [a, b]| (rad/s; ``a``, ``b`` arrays of times on the
+    gyro clock): the image moves by the rate integrated over a frame interval, and
+    the mean also averages out vibration."""
+    gt, g = np.asarray(rec.gyro_t, float), np.asarray(rec.gyro, float)
+    integral = np.concatenate([np.zeros((1, 3)), np.cumsum(0.5 * (g[1:] + g[:-1]) * np.diff(gt)[:, None], axis=0)])
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    ia = np.stack([np.interp(a, gt, integral[:, j]) for j in range(3)], axis=-1)
+    ib = np.stack([np.interp(b, gt, integral[:, j]) for j in range(3)], axis=-1)
+    return np.linalg.norm(ib - ia, axis=-1) / (b - a)
+
+
 def coarse_offset(rec: Recording, *, max_lag: float = 1.0, grid: float = 1e-3) -> SyncResult:
     """The coarse offset of ``rec``'s raw gyro stream against its tracks (module
     docstring). Raises :class:`CamobsInputError` without a raw stream or image motion."""
@@ -60,18 +72,13 @@ def coarse_offset(rec: Recording, *, max_lag: float = 1.0, grid: float = 1e-3) -
     ok = np.isfinite(speed)
     if ok.sum() < 10 or np.std(speed[ok]) == 0:
         raise CamobsInputError("the coarse sync needs image motion in at least 10 frame intervals")
-    gt, g = np.asarray(rec.gyro_t, float), np.asarray(rec.gyro, float)
-    # The image moves by the rate integrated over the interval: the norm of the mean
-    # rate vector over [t_k + δ, t_{k+1} + δ] (which also averages out vibration).
-    integral = np.concatenate([np.zeros((1, 3)), np.cumsum(0.5 * (g[1:] + g[:-1]) * np.diff(gt)[:, None], axis=0)])
+    gt = np.asarray(rec.gyro_t, float)
     ts = np.asarray(rec.ts, float)
     t0, t1 = ts[:-1][ok], ts[1:][ok]
     lags = np.arange(-max_lag, max_lag + 0.5 * grid, grid)
     a, b = t0[None, :] + lags[:, None], t1[None, :] + lags[:, None]
     inside = (a >= gt[0]) & (b <= gt[-1])
-    ia = np.stack([np.interp(a, gt, integral[:, j]) for j in range(3)], axis=-1)
-    ib = np.stack([np.interp(b, gt, integral[:, j]) for j in range(3)], axis=-1)
-    s = np.linalg.norm(ib - ia, axis=-1) / (t1 - t0)[None, :]
+    s = mean_rate_norm(rec, a, b)
     y = speed[ok][None, :]
     curve = np.full(len(lags), np.nan)
     for i in range(len(lags)):   # Pearson over the intervals the log covers at this lag

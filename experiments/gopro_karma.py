@@ -1,0 +1,186 @@
+"""The real GoPro HERO5 Black clip end to end: MP4 -> tracks -> calibration.
+
+``tests/data/gopro-karma/karma.mp4`` (12 s, 854x480 at 29.97 fps, GPMF gyro at
+397.5 Hz, stabilisation off, FOV "Medium", on a Karma drone; no ground truth):
+
+1. ``camobs-jax track karma.mp4`` with no other input (the gyro from the file's
+   telemetry, the camera named from it);
+2. the coarse sync (``camobs_jax._sync``): the offset, its correlation curve;
+3. ``camobs-jax estimate --distortion kb4 --rolling-shutter`` (IMU rotation ``auto``,
+   the default for telemetry) on the whole clip, on its first 6 s and on its last 6 s,
+   and whether the halves agree within their combined std;
+4. beside: OpenCV's ``calibrateRotatingCamera`` on homographies of the same tracks,
+   and the three HERO5 Black Gyroflow profiles (tests/data) scaled to 854x480 — a
+   reference of scale (they disagree with each other), not a truth.
+
+Writes ``experiments/gopro_karma.json`` and ``experiments/gopro_karma_sync.png``,
+and prints a table. What it cannot determine is said in the JSON's ``limits``.
+
+    PYTHONPATH=. .venv/bin/python experiments/gopro_karma.py [--work runs/karma] [--tracks 100]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+
+import numpy as np
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+ROOT = os.path.dirname(HERE)
+sys.path.insert(0, ROOT)
+
+import camobs_jax as cj  # noqa: E402
+from camobs_jax.cli import main as cli  # noqa: E402
+
+CLIP = os.path.join(ROOT, "tests", "data", "gopro-karma", "karma.mp4")
+PROFILES = os.path.join(ROOT, "tests", "data", "gyroflow-lens-profiles")
+NAMES = ("fx", "fy", "u0", "v0")
+
+
+def half(rec, lo: float, hi: float):
+    """The recording's frames in [lo, hi] s (tracks seen there), with the whole gyro log."""
+    ts = np.asarray(rec.ts)
+    keep = (ts >= lo) & (ts <= hi)
+    px = np.asarray(rec.pixels_nan())[keep]
+    return cj.recording_from_arrays(ts[keep], np.asarray(rec.omega)[keep], px, rec.image_size,
+                                    gyro_t=np.asarray(rec.gyro_t), gyro=np.asarray(rec.gyro))
+
+
+def estimate(tracks: str, out: str, extra=()):
+    t0 = time.perf_counter()
+    rc = cli(["estimate", tracks, "--out", out, "--distortion", "kb4", "--rolling-shutter", *extra])
+    with open(out) as fh:
+        res = json.load(fh)
+    res["rc"], res["seconds"] = rc, time.perf_counter() - t0
+    return res
+
+
+def rotating_camera(rec, gap: int = 10):
+    """OpenCV's rotating-camera calibration (no lens model) in centred coordinates."""
+    import cv2
+
+    px, mask = np.asarray(rec.pixels), np.asarray(rec.mask)
+    w, h = rec.image_size
+    c = np.array([[1.0, 0, -w / 2], [0, 1.0, -h / 2], [0, 0, 1.0]])
+    hs = []
+    for a in range(0, rec.n_frames - gap, 2):
+        both = mask[a] & mask[a + gap]
+        if both.sum() >= 12:
+            hm, _ = cv2.findHomography(px[a, both], px[a + gap, both], cv2.RANSAC, 1.0)
+            if hm is not None:
+                hc = c @ hm @ np.linalg.inv(c)
+                hs.append(hc / hc[2, 2])
+    ok, k = cv2.detail.calibrateRotatingCamera(hs)
+    k = np.linalg.inv(c) @ np.asarray(k) / np.asarray(k)[2, 2]
+    return {"ok": bool(ok), "n_homographies": len(hs), "fx": k[0, 0], "fy": k[1, 1], "u0": k[0, 2], "v0": k[1, 2]}
+
+
+def profiles(size):
+    out = {}
+    for name in sorted(os.listdir(PROFILES)):
+        if not name.endswith(".json"):
+            continue
+        with open(os.path.join(PROFILES, name)) as fh:
+            d = json.load(fh)
+        cw, ch = d["calib_dimension"]["w"], d["calib_dimension"]["h"]
+        m = np.asarray(d["fisheye_params"]["camera_matrix"], float)
+        sx, sy = size[0] / cw, size[1] / ch
+        out[name.removesuffix(".json")] = {"fx": m[0, 0] * sx, "fy": m[1, 1] * sy, "u0": m[0, 2] * sx,
+                                           "v0": m[1, 2] * sy, "k": d["fisheye_params"]["distortion_coeffs"],
+                                           "readout_ms": d.get("frame_readout_time")}
+    return out
+
+
+def sync_figure(rec, sync, path):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from camobs_jax._sync import image_speed, mean_rate_norm
+
+    fig, (a, b) = plt.subplots(1, 2, figsize=(11, 3.6))
+    a.plot(1e3 * sync.lags, sync.curve, lw=1)
+    a.axvline(1e3 * sync.offset, color="C3", ls="--", label=f"coarse offset {1e3 * sync.offset:.1f} ms")
+    a.set_xlabel("clock offset δ (ms): frames exposed at t + δ on the gyro clock")
+    a.set_ylabel("correlation of image speed and gyro rate")
+    a.legend(loc="lower center")
+    tm, speed = image_speed(rec)
+    ts = np.asarray(rec.ts)
+    rate = mean_rate_norm(rec, ts[:-1] + sync.offset, ts[1:] + sync.offset)
+    ok = np.isfinite(speed)
+    scale = float(np.sum(speed[ok] * rate[ok]) / np.sum(rate[ok] ** 2))   # px per rad (a focal length)
+    b.plot(tm, speed, lw=1, label="median track speed (px/s)")
+    b.plot(tm, scale * rate, lw=1, label=f"|mean gyro rate over the interval at t + δ| × {scale:.0f} px/rad")
+    b.set_xlabel("frame time t (s)")
+    b.set_ylabel("image speed (px/s)")
+    b.set_yscale("log")
+    b.legend(loc="upper right", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--work", default="runs/karma")
+    ap.add_argument("--tracks", type=int, default=100, help="--max-output-tracks of track (default 100)")
+    args = ap.parse_args(argv)
+    os.makedirs(args.work, exist_ok=True)
+    tracks = os.path.join(args.work, "tracks.npz")
+    if os.path.exists(tracks):
+        os.remove(tracks)
+    assert cli(["track", CLIP, "--out", tracks, "--no-progress", "--max-tracks", "100",
+                "--max-output-tracks", str(args.tracks)]) == 0
+    rec = cj.load_tracks(tracks)
+    from camobs_jax._sync import coarse_offset
+
+    sync = coarse_offset(rec)
+    sync_figure(rec, sync, os.path.join(HERE, "gopro_karma_sync.png"))
+    out = {"clip": {"n_tracks": rec.n_points, "n_frames": rec.n_frames, "image_size": list(rec.image_size)},
+           "coarse_sync": sync.to_dict(), "fits": {}}
+    parts = {"whole": tracks}
+    dur = float(rec.ts[-1])
+    for name, (lo, hi) in {"first 6 s": (0.0, 6.0), "last 6 s": (dur - 6.0, dur)}.items():
+        path = os.path.join(args.work, f"{name.split()[0]}.npz")
+        cj.save_tracks(path, half(rec, lo, hi))
+        parts[name] = path
+    for name, path in parts.items():
+        res = estimate(path, os.path.join(args.work, f"{name.split()[0]}.json"))
+        out["fits"][name] = {k: res.get(k) for k in (
+            "status", "rc", "fx", "fy", "u0", "v0", "fx_std", "fy_std", "u0_std", "v0_std", "readout",
+            "readout_std", "time_offset", "time_offset_std", "imu_rotation_description", "distortion",
+            "identification", "residual_rms", "message", "seconds", "camera_model")}
+    a, b = out["fits"]["first 6 s"], out["fits"]["last 6 s"]
+    agree = {}
+    for n in (*NAMES, "readout", "time_offset"):
+        sa, sb = a.get(f"{n}_std"), b.get(f"{n}_std")
+        if a.get(n) is not None and b.get(n) is not None and sa and sb:
+            agree[n] = (a[n] - b[n]) / float(np.hypot(sa, sb))
+    out["halves_z"] = agree
+    out["opencv_rotating_camera"] = rotating_camera(rec)
+    out["gyroflow_profiles_scaled"] = profiles(rec.image_size)
+    out["limits"] = ["no ground truth: agreement between halves and with references is consistency, not accuracy",
+                     "pan dominates: tilt and roll are weakly excited, so fy and the IMU axes other than the pan "
+                     "axis are poorly determined (see each fit's identification table)",
+                     "the scene has moving water and clouds, and the drone translates: both are outside the model"]
+    with open(os.path.join(HERE, "gopro_karma.json"), "w") as fh:
+        json.dump(out, fh, indent=1, default=float)
+    print(f"coarse sync: {1e3 * sync.offset:.2f} ms (correlation {sync.correlation:.4f}, width "
+          f"{1e3 * sync.width:.1f} ms)")
+    for name, f in out["fits"].items():
+        print(f"{name:<10} {f['status']:<18} fx {f['fx']:.1f} fy {f['fy']:.1f} u0 {f['u0']:.1f} v0 {f['v0']:.1f} "
+              f"offset {1e3 * (f['time_offset'] or 0):.1f} ms  {f['imu_rotation_description']}")
+    print("halves z:", {k: round(v, 2) for k, v in agree.items()})
+    print("OpenCV rotating camera:", {k: round(v, 1) if isinstance(v, float) else v
+                                      for k, v in out["opencv_rotating_camera"].items()})
+    for name, p in out["gyroflow_profiles_scaled"].items():
+        print(f"{name}: fx {p['fx']:.1f} fy {p['fy']:.1f} u0 {p['u0']:.1f} v0 {p['v0']:.1f}")
+
+
+if __name__ == "__main__":
+    main()
