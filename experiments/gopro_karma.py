@@ -50,7 +50,10 @@ def half(rec, lo: float, hi: float):
                                     gyro_t=np.asarray(rec.gyro_t), gyro=np.asarray(rec.gyro))
 
 
-def estimate(tracks: str, out: str, extra=()):
+def estimate(tracks: str, out: str, extra=(), reuse: bool = False):
+    if reuse and os.path.exists(out):   # a result of an earlier run on the same tracks
+        with open(out) as fh:
+            return {**json.load(fh), "rc": None, "seconds": None}
     t0 = time.perf_counter()
     rc = cli(["estimate", tracks, "--out", out, "--distortion", "kb4", "--rolling-shutter", *extra])
     with open(out) as fh:
@@ -75,8 +78,11 @@ def rotating_camera(rec, gap: int = 10):
                 hc = c @ hm @ np.linalg.inv(c)
                 hs.append(hc / hc[2, 2])
     ok, k = cv2.detail.calibrateRotatingCamera(hs)
-    k = np.linalg.inv(c) @ np.asarray(k) / np.asarray(k)[2, 2]
-    return {"ok": bool(ok), "n_homographies": len(hs), "fx": k[0, 0], "fy": k[1, 1], "u0": k[0, 2], "v0": k[1, 2]}
+    k = np.asarray(k)
+    if not ok or k.shape != (3, 3):
+        return {"ok": False, "n_homographies": len(hs)}
+    k = np.linalg.inv(c) @ k / k[2, 2]
+    return {"ok": True, "n_homographies": len(hs), "fx": k[0, 0], "fy": k[1, 1], "u0": k[0, 2], "v0": k[1, 2]}
 
 
 def profiles(size):
@@ -129,13 +135,15 @@ def main(argv=None):
     ap = argparse.ArgumentParser()
     ap.add_argument("--work", default="runs/karma")
     ap.add_argument("--tracks", type=int, default=100, help="--max-output-tracks of track (default 100)")
+    ap.add_argument("--reuse", action="store_true", help="keep the tracks and fits already in --work")
     args = ap.parse_args(argv)
     os.makedirs(args.work, exist_ok=True)
     tracks = os.path.join(args.work, "tracks.npz")
-    if os.path.exists(tracks):
-        os.remove(tracks)
-    assert cli(["track", CLIP, "--out", tracks, "--no-progress", "--max-tracks", "100",
-                "--max-output-tracks", str(args.tracks)]) == 0
+    if not (args.reuse and os.path.exists(tracks)):
+        if os.path.exists(tracks):
+            os.remove(tracks)
+        assert cli(["track", CLIP, "--out", tracks, "--no-progress", "--max-tracks", "100",
+                    "--max-output-tracks", str(args.tracks)]) == 0
     rec = cj.load_tracks(tracks)
     from camobs_jax._sync import coarse_offset
 
@@ -147,10 +155,11 @@ def main(argv=None):
     dur = float(rec.ts[-1])
     for name, (lo, hi) in {"first 6 s": (0.0, 6.0), "last 6 s": (dur - 6.0, dur)}.items():
         path = os.path.join(args.work, f"{name.split()[0]}.npz")
-        cj.save_tracks(path, half(rec, lo, hi))
+        if not (args.reuse and os.path.exists(path)):
+            cj.save_tracks(path, half(rec, lo, hi))
         parts[name] = path
     for name, path in parts.items():
-        res = estimate(path, os.path.join(args.work, f"{name.split()[0]}.json"))
+        res = estimate(path, os.path.join(args.work, f"{name.split()[0]}.json"), reuse=args.reuse)
         out["fits"][name] = {k: res.get(k) for k in (
             "status", "rc", "fx", "fy", "u0", "v0", "fx_std", "fy_std", "u0_std", "v0_std", "readout",
             "readout_std", "time_offset", "time_offset_std", "imu_rotation_description", "distortion",
