@@ -24,7 +24,8 @@ def clip():
     return lens_clip(duration=3.0, n_points=90, pixel_std=SIGMA, seed=1)
 
 
-@pytest.mark.parametrize("lens,dist", [(KannalaBrandt, HERO9_KB4), (RadialTangential, (-0.05, 0.01, 1e-3, -5e-4, 0.0))])
+@pytest.mark.parametrize("lens,dist", [(KannalaBrandt, HERO9_KB4), pytest.param(
+    RadialTangential, (-0.05, 0.01, 1e-3, -5e-4, 0.0), marks=pytest.mark.slow)])   # the same code; 33 s
 def test_local_jacobian_is_the_autodiff_jacobian(lens, dist):
     """The per-track Jacobian (autodiff of the lens, analytic chaining, the rest by
     forward mode) placed into the full matrix equals jacfwd of the prediction."""
