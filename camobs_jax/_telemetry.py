@@ -193,3 +193,23 @@ def _read_gcsv(path) -> MotionLog:
     return MotionLog(t, omega, "gcsv", path, "the .gcsv's IMU axes (its orientation tag, if any, not applied)",
                      meta.get("vendor"), meta.get("id") or meta.get("model"), meta.get("lens_info"),
                      meta.get("orientation"), ())
+
+
+def write_gcsv(path, t, omega, *, tscale: float = 1e-6, gscale: float = 1e-6, orientation: str = "XYZ",
+               vendor: str = "camobs-jax", note: str = "") -> None:
+    """Write a gyro log (``t`` (G,) s, ``omega`` (G, 3) rad/s) as a Gyroflow ``.gcsv``:
+    integer ticks of ``tscale`` s and integer units of ``gscale`` rad/s (1 µs and
+    1e-6 rad/s by default: the round trip is exact to half of each), the accelerometer
+    columns zero (this log has none)."""
+    t, omega = np.asarray(t, float), np.asarray(omega, float)
+    if t.ndim != 1 or omega.shape != (t.shape[0], 3):
+        raise CamobsInputError(f"a .gcsv needs t (G,) and omega (G, 3), got {t.shape} and {omega.shape}")
+    ticks = np.rint(t / tscale).astype(np.int64)
+    units = np.rint(omega / gscale).astype(np.int64)
+    lines = ["GYROFLOW IMU LOG", "version,1.3", f"id,{vendor}", f"orientation,{orientation}", f"vendor,{vendor}"]
+    if note:
+        lines.append(f"note,{note}")
+    lines += [f"tscale,{tscale!r}", f"gscale,{gscale!r}", "ascale,1", "t,gx,gy,gz,ax,ay,az"]
+    lines += [f"{k},{g[0]},{g[1]},{g[2]},0,0,0" for k, g in zip(ticks, units)]
+    with open(os.fspath(path), "w") as fh:
+        fh.write("\n".join(lines) + "\n")

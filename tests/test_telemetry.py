@@ -102,3 +102,20 @@ def test_track_without_a_motion_track_says_so(tmp_path, capsys):
     rc = main(["track", str(video), "--out", str(tmp_path / "t.npz"), "--no-progress"])
     err = capsys.readouterr().err
     assert rc == 2 and "no motion track telemetry-parser can read" in err and "--gyro" in err, err
+
+
+def test_gcsv_written_from_a_simulated_recording_reads_back():
+    """A simulated recording's gyro stream written as a .gcsv (1 µs ticks, 1e-6 rad/s
+    units) reads back to the same samples within half a tick and half a unit."""
+    import tempfile
+
+    from camobs_jax._telemetry import write_gcsv
+
+    clip = lens_clip(duration=1.0, n_points=10, pixel_std=0.0, seed=6)
+    with tempfile.TemporaryDirectory() as d:
+        path = pathlib.Path(d) / "sim.gcsv"
+        write_gcsv(path, clip.gyro_t + 0.25, clip.gyro, orientation="zxY", note="simulated")
+        log = read_motion(path)
+    assert log.source == "gcsv" and log.orientation == "zxY" and log.t.shape == clip.gyro_t.shape
+    assert np.max(np.abs(log.t - (clip.gyro_t + 0.25))) <= 0.5e-6 + 1e-12
+    assert np.max(np.abs(log.omega - clip.gyro)) <= 0.5e-6 + 1e-12
