@@ -29,7 +29,7 @@ import sys
 import numpy as np
 
 from ._errors import CamobsInputError
-from ._recording import MAX_OMEGA
+from ._recording import omega_limit_problem
 
 TELEMETRY_HINT = ("reading a camera's own motion track needs telemetry-parser: pip install 'camobs-jax[telemetry]'"
                   " (CPython 3.12 or older: it has no wheel for {python}); or export the gyro with Gyroflow or "
@@ -96,10 +96,9 @@ def _check(path, t, omega, what: str):
         i = int(np.argmax(np.diff(t) <= 0)) + 1
         raise CamobsInputError(f"{path}: {what}: times must strictly increase, but sample {i + 1} "
                                f"(t = {t[i]:.9g} s) follows t = {t[i - 1]:.9g} s")
-    peak = float(np.max(np.abs(omega)))
-    if peak > MAX_OMEGA:
-        raise CamobsInputError(f"{path}: {what}: |omega| reaches {peak:.4g} rad/s, above {MAX_OMEGA:g} rad/s "
-                               "(a unit error: deg/s or raw counts?)")
+    problem = omega_limit_problem(omega, f"{path}: {what}", where=lambda k: f"sample {k + 1} (t = {t[k]:g} s)")
+    if problem:
+        raise CamobsInputError(problem)
     return t, omega
 
 

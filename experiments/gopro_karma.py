@@ -33,6 +33,8 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.dirname(HERE)
 sys.path.insert(0, ROOT)
 
+from _opencv import rotating_camera  # noqa: E402
+
 import camobs_jax as cj  # noqa: E402
 from camobs_jax.cli import main as cli  # noqa: E402
 
@@ -60,29 +62,6 @@ def estimate(tracks: str, out: str, extra=(), reuse: bool = False):
         res = json.load(fh)
     res["rc"], res["seconds"] = rc, time.perf_counter() - t0
     return res
-
-
-def rotating_camera(rec, gap: int = 10):
-    """OpenCV's rotating-camera calibration (no lens model) in centred coordinates."""
-    import cv2
-
-    px, mask = np.asarray(rec.pixels), np.asarray(rec.mask)
-    w, h = rec.image_size
-    c = np.array([[1.0, 0, -w / 2], [0, 1.0, -h / 2], [0, 0, 1.0]])
-    hs = []
-    for a in range(0, rec.n_frames - gap, 2):
-        both = mask[a] & mask[a + gap]
-        if both.sum() >= 12:
-            hm, _ = cv2.findHomography(px[a, both], px[a + gap, both], cv2.RANSAC, 1.0)
-            if hm is not None:
-                hc = c @ hm @ np.linalg.inv(c)
-                hs.append(hc / hc[2, 2])
-    ok, k = cv2.detail.calibrateRotatingCamera(hs)
-    k = np.asarray(k)
-    if not ok or k.shape != (3, 3):
-        return {"ok": False, "n_homographies": len(hs)}
-    k = np.linalg.inv(c) @ k / k[2, 2]
-    return {"ok": True, "n_homographies": len(hs), "fx": k[0, 0], "fy": k[1, 1], "u0": k[0, 2], "v0": k[1, 2]}
 
 
 def profiles(size):

@@ -39,6 +39,7 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, os.path.dirname(HERE))
 
 import cv2  # noqa: E402
+from _opencv import rotating_camera  # noqa: E402
 
 import camobs_jax as cj  # noqa: E402
 from camobs_jax.cli import main as cli  # noqa: E402
@@ -55,29 +56,6 @@ def estimate(tracks, out, extra):
     res["seconds"] = time.perf_counter() - t0
     res["rc"] = rc
     return res
-
-
-def rotating_camera(tracks_path, gap: int = 10):
-    """OpenCV's rotating-camera calibration from the tracks' homographies, in
-    coordinates centred on the image (it returns K with the principal point where the
-    origin is: tried on exact pinhole homographies, it recovers f to 1e-4 and puts the
-    principal point at the origin)."""
-    rec = cj.load_tracks(tracks_path)
-    px, mask = np.asarray(rec.pixels), np.asarray(rec.mask)
-    w, h = rec.image_size
-    centre = np.array([[1.0, 0, -w / 2], [0, 1.0, -h / 2], [0, 0, 1.0]])
-    hs = []
-    for a in range(0, rec.n_frames - gap, 2):
-        both = mask[a] & mask[a + gap]
-        if both.sum() < 12:
-            continue
-        hm, _ = cv2.findHomography(px[a, both], px[a + gap, both], cv2.RANSAC, 1.0)
-        if hm is not None:
-            hc = centre @ hm @ np.linalg.inv(centre)
-            hs.append(hc / hc[2, 2])
-    ok, k = cv2.detail.calibrateRotatingCamera(hs)
-    k = np.linalg.inv(centre) @ np.asarray(k) / np.asarray(k)[2, 2]
-    return {"ok": bool(ok), "n_homographies": len(hs), "K": k.tolist()}
 
 
 def board_views(cam: cj.KannalaBrandt, size, n_views: int = 20, seed: int = 0, noise: float = 1.0):
@@ -152,10 +130,9 @@ def main(argv=None):
                               "readout": res.get("readout"), "readout_std": res.get("readout_std"),
                               "distortion": res.get("distortion", {}).get("coefficients"),
                               "distortion_std": res.get("distortion", {}).get("std"), "seconds": res["seconds"]}
-    rot = rotating_camera(clip.tracks)
-    kr = np.asarray(rot["K"])
+    rot = rotating_camera(cj.load_tracks(clip.tracks))
     out["rows"]["OpenCV calibrateRotatingCamera"] = {"status": "ok" if rot["ok"] else "failed",
-                                                     "intrinsics": [kr[0, 0], kr[1, 1], kr[0, 2], kr[1, 2]],
+                                                     "intrinsics": [rot.get(n, np.nan) for n in NAMES],
                                                      "n_homographies": rot["n_homographies"]}
     fe = fisheye_calibrate(cj.KannalaBrandt(k_true, _clips.LENS_KB4), tuple(truth.image_size))
     kf = np.asarray(fe["K"])
