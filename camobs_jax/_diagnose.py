@@ -49,6 +49,9 @@ from ._recording import Recording
 # reading's by this factor; two candidates tie when within TIE_FACTOR of each other.
 BETTER_FACTOR = 3.0
 TIE_FACTOR = 1.25
+# A mapping is ruled out when its image-motion score (a sum of t statistics) is below
+# the best proper one's by more than max(absolute, relative x best).
+FLOW_MARGIN = (10.0, 0.2)
 QUICK_STEPS = 40
 TIME_UNITS = (("ms", 1e-3), ("µs", 1e-6), ("ns", 1e-9))
 DEG = float(np.pi / 180.0)
@@ -118,6 +121,15 @@ class AxisSearch:
     best_scale: float
     ties: tuple
     improper_better: bool
+    flow_scores: np.ndarray | None = None
+    flow_kept: np.ndarray | None = None
+    evidence: object = None
+
+    def identified_axes(self) -> list[int]:
+        """The camera axes on which every mapping the image motion leaves agrees."""
+        kept = [self.rotations[i] for i in range(len(self.rotations))
+                if self.proper[i] and (self.flow_kept is None or self.flow_kept[i])]
+        return [a for a in range(3) if all(np.array_equal(r[a], kept[0][a]) for r in kept)]
 
     def describe_best(self) -> str:
         return describe(self.best)
@@ -128,21 +140,38 @@ class AxisSearch:
                                 "intrinsics": k.tolist()}
                                for r, p, s, k in list(zip(self.rotations, self.proper, self.scales,
                                                           self.intrinsics))[:6]],
-                "ties": [self.rotations[i].tolist() for i in self.ties], "improper_better": self.improper_better}
+                "ties": [self.rotations[i].tolist() for i in self.ties], "improper_better": self.improper_better,
+                **({} if self.evidence is None else {
+                    "image_motion": self.evidence.to_dict(),
+                    "ruled_out_by_image_motion": int(np.sum(~self.flow_kept)),
+                    "identified_camera_axes": ["xyz"[a] for a in self.identified_axes()]})}
 
 
-def search_axes(rec: Recording) -> AxisSearch:
-    """Score every candidate IMU rotation (:func:`axis_candidates`) by the quick fit."""
+def search_axes(rec: Recording, offset: float | None = None) -> AxisSearch:
+    """Score every candidate IMU rotation (:func:`axis_candidates`): first by the image
+    motion's evidence for each axis (:func:`camobs_jax._sync.axis_evidence`), which
+    rules out the mappings it contradicts (score below the best by more than
+    ``FLOW_MARGIN``), then the rest by the quick fit. The first step is what a clip
+    whose rotation is one fast turn among seconds of drift needs: there every quick
+    fit is poor and they rank by noise."""
+    from ._sync import axis_evidence
+
     rs, proper = axis_candidates(rec)
+    evidence = axis_evidence(rec, offset)
+    flow = np.array([evidence.score(r) for r in rs])
     recs = [with_gyro(rec, rec.omega @ r.T) for r in rs]
     scales, ks = quick_scores(recs)
-    order = np.argsort(scales, kind="stable")
-    rs, proper, scales, ks = rs[order], proper[order], scales[order], ks[order]
-    ip = np.nonzero(proper)[0]
+    top = np.max(flow[proper])
+    kept = flow >= top - max(FLOW_MARGIN[0], FLOW_MARGIN[1] * abs(top))
+    order = np.lexsort((scales, ~kept))
+    rs, proper, scales, ks, kept, flow = rs[order], proper[order], scales[order], ks[order], kept[order], flow[order]
+    ip = np.nonzero(proper & kept)[0]
     best = int(ip[0])
     ties = tuple(int(i) for i in ip if scales[i] <= TIE_FACTOR * scales[best])
-    improper_better = bool(np.any(~proper) and scales[np.nonzero(~proper)[0][0]] * BETTER_FACTOR < scales[best])
-    return AxisSearch(rs, scales, proper, ks, rs[best], float(scales[best]), ties, improper_better)
+    imp = np.nonzero(~proper & kept)[0]
+    improper_better = bool(len(imp) and scales[imp[0]] * BETTER_FACTOR < scales[best])
+    return AxisSearch(rs, scales, proper, ks, rs[best], float(scales[best]), ties, improper_better, flow, kept,
+                      evidence)
 
 
 def reading_candidates(rec: Recording, fps: float | None = None) -> list[tuple[str, str, Recording]]:

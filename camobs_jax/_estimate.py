@@ -628,7 +628,8 @@ def _judge(est: Estimate, fitted: _Fitted | None, image_size, *, fps=None, imu=N
     return dataclasses.replace(est, status=status, explanation=" ".join(n for n in notes if n))
 
 
-def _resolve_imu(rec: Recording, imu_rotation, method: str, search_rec: Recording | None = None):
+def _resolve_imu(rec: Recording, imu_rotation, method: str, search_rec: Recording | None = None,
+                 offset: float | None = None):
     """The recording with its gyro turned into the camera frame, the rotation R_ci
     (None for the identity), whether the batch fit refines it, and what the search
     found (``imu_rotation="auto"``): ``(rec, r, refine, details, note, status)``."""
@@ -643,7 +644,7 @@ def _resolve_imu(rec: Recording, imu_rotation, method: str, search_rec: Recordin
 
     # Searched on the gyro at the coarse-synced exposure times when known (a frame's
     # misalignment on a fast turn scores the right axes worse than a wrong one).
-    search = search_axes(rec if search_rec is None else search_rec)
+    search = search_axes(rec if search_rec is None else search_rec, offset)
     r = search.best
     details = {"imu_rotation_source": "auto", "imu_rotation_search": search.to_dict()}
     note, status = "", "successful"
@@ -667,6 +668,14 @@ def _resolve_imu(rec: Recording, imu_rotation, method: str, search_rec: Recordin
             note += (f" {len(search.ties)} IMU mountings explain the tracks equally ({names}); they differ about axes "
                      "the motion does not turn about, and the intrinsics do not depend on which.")
     refine = method == "batch" and rec.has_omega_z
+    known = search.identified_axes()
+    if len(known) < 3 and rec.has_omega_z:
+        # Refining a mounting the motion turns about one axis only drifts in the others.
+        refine = False
+        names = ", ".join(describe(r).split(", ")[a] for a in known)
+        note += (f" The image motion identifies {names or 'no axis'} of the IMU mounting; the "
+                 f"{'other axes' if known else 'axes'} are the quick fit's best guess, not refined: record "
+                 "turns about every axis, or give --imu-rotation.")
     return rotate_gyro(rec, r) if not np.allclose(r, np.eye(3)) else rec, r, refine, details, note.strip(), status
 
 
@@ -766,7 +775,8 @@ def estimate(rec: Recording, method: str = "batch", *, initial=None, bias: bool 
         time_offset = raw and method == "batch"
     sync = _coarse_sync(rec) if (raw and (time_offset or rolling_shutter) and method == "batch") else None
     search_rec = _aligned(rec, sync["offset"]) if sync is not None and sync.get("used") else None
-    cam_rec, r, refine, imu_details, note, imu_status = _resolve_imu(rec, imu_rotation, method, search_rec)
+    cam_rec, r, refine, imu_details, note, imu_status = _resolve_imu(
+        rec, imu_rotation, method, search_rec, None if search_rec is None else sync["offset"])
     if method == "batch":
         # The readings in their own axes: the fit turns them by r (and refines it).
         est, fitted = _batch(rec, bias=bias, initial=initial, gyro_std=gyro_std, time_offset=time_offset,

@@ -51,16 +51,21 @@ def image_speed(rec: Recording) -> tuple[np.ndarray, np.ndarray]:
     return 0.5 * (ts[1:] + ts[:-1]), speed
 
 
-def mean_rate_norm(rec: Recording, a, b) -> np.ndarray:
-    """|mean gyro rate vector over [a, b]| (rad/s; ``a``, ``b`` arrays of times on the
-    gyro clock): the image moves by the rate integrated over a frame interval, and
-    the mean also averages out vibration."""
+def mean_rate_vector(rec: Recording, a, b) -> np.ndarray:
+    """The mean gyro rate vector over [a, b] (rad/s, ``a``, ``b`` arrays of times on
+    the gyro clock; shape ``a.shape + (3,)``): the image moves by the rate integrated
+    over a frame interval, and the mean also averages out vibration."""
     gt, g = np.asarray(rec.gyro_t, float), np.asarray(rec.gyro, float)
     integral = np.concatenate([np.zeros((1, 3)), np.cumsum(0.5 * (g[1:] + g[:-1]) * np.diff(gt)[:, None], axis=0)])
     a, b = np.asarray(a, float), np.asarray(b, float)
     ia = np.stack([np.interp(a, gt, integral[:, j]) for j in range(3)], axis=-1)
     ib = np.stack([np.interp(b, gt, integral[:, j]) for j in range(3)], axis=-1)
-    return np.linalg.norm(ib - ia, axis=-1) / (b - a)
+    return (ib - ia) / (b - a)[..., None]
+
+
+def mean_rate_norm(rec: Recording, a, b) -> np.ndarray:
+    """|mean gyro rate vector over [a, b]| (rad/s; :func:`mean_rate_vector`)."""
+    return np.linalg.norm(mean_rate_vector(rec, a, b), axis=-1)
 
 
 def coarse_offset(rec: Recording, *, max_lag: float = 1.0, grid: float = 1e-3) -> SyncResult:
@@ -110,3 +115,90 @@ def coarse_offset(rec: Recording, *, max_lag: float = 1.0, grid: float = 1e-3) -
     far = np.abs(lags - lags[i]) > max(5 * width, 0.05)
     second = float(np.nanmax(np.where(far, curve, np.nan))) if np.any(far & np.isfinite(curve)) else float("nan")
     return SyncResult(off, peak, float(width), second, lags, curve)
+
+
+def flow_rotations(rec: Recording, k=None) -> np.ndarray:
+    """The camera's rotation over each frame interval that the tracks' motion shows
+    (T-1, 3) rad: Δp ≈ J_ω(A, p̄) θ, the rotational columns of eq 9's image Jacobian
+    at the interval's midpoint pixels, solved by least squares over the tracks seen
+    in both frames, trimmed twice at 3 robust std (moving objects). ``k`` a guess of
+    [fx, fy, u0, v0] (default: focal half the width, the image centre): a wrong focal
+    length scales θx, θy, which the uses below (correlations, signs) do not see.
+    NaN where fewer than 4 tracks are seen in both frames."""
+    import jax
+    import jax.numpy as jnp
+
+    from ._kinematics import image_jacobian
+
+    w, h = rec.image_size
+    k = np.array([w / 2, w / 2, w / 2, h / 2], float) if k is None else np.asarray(k, float)
+    px, mask = np.asarray(rec.pixels, float), np.asarray(rec.mask)
+    both = mask[1:] & mask[:-1]
+    mid = 0.5 * (px[1:] + px[:-1])
+    jac = jax.vmap(jax.vmap(lambda p: image_jacobian(jnp.asarray(k), p, 1.0)[:, 3:]))
+    g = np.asarray(jac(jnp.asarray(mid)))                        # (T-1, N, 2, 3)
+    dp = px[1:] - px[:-1]
+    out = np.full((len(dp), 3), np.nan)
+    for i in range(len(dp)):
+        b = both[i]
+        if b.sum() < 4:
+            continue
+        a, y = g[i, b].reshape(-1, 3), dp[i, b].reshape(-1)
+        keep = np.ones(len(y), bool)
+        for _ in range(3):
+            th = np.linalg.lstsq(a[keep], y[keep], rcond=None)[0]
+            r = np.abs(y - a @ th)
+            keep = r <= 3.0 * 1.4826 * np.median(r[keep]) + 1e-9
+        out[i] = th
+    return out
+
+
+@dataclasses.dataclass(frozen=True)
+class AxisEvidence:
+    """The regression of the tracks' rotations on the gyro's (:func:`axis_evidence`):
+    ``gain[j, i]`` how much camera axis i turns per radian of gyro axis j, ``t`` its
+    t statistic, ``n`` the intervals used."""
+
+    gain: np.ndarray
+    t: np.ndarray
+    n: int
+
+    def score(self, r) -> float:
+        """Σ_ij R[i, j] t[j, i]: how strongly the image motion supports the mapping
+        ω_camera = R ω_imu (a signed permutation puts one t per camera axis)."""
+        return float(np.sum(np.asarray(r) * self.t.T))
+
+    def to_dict(self) -> dict:
+        return {"gain": self.gain.tolist(), "t": self.t.tolist(), "intervals": self.n}
+
+
+def axis_evidence(rec: Recording, offset: float | None = None) -> AxisEvidence:
+    """Which gyro axis turns which camera axis, from the image motion alone: the
+    rotations of :func:`flow_rotations` regressed on the gyro's over the same frame
+    intervals: the raw gyro stream integrated over [t_k + δ, t_{k+1} + δ] when the
+    recording has one and ``offset`` δ is given (vibration averages out), else the
+    trapezoid of the frame-rate ``omega``. Unlike a fit of the whole model, one fast turn decides it
+    even when the rest of the clip is explained by nothing (translation, drift), and
+    an axis the motion does not turn about gets t ≈ 0: no evidence either way."""
+    flow = flow_rotations(rec)
+    om, ts = np.asarray(rec.omega, float), np.asarray(rec.ts, float)
+    axes = 3 if rec.has_omega_z else 2
+    if offset is not None and rec.gyro_t is not None:
+        a, b = ts[:-1] + offset, ts[1:] + offset
+        gyro = mean_rate_vector(rec, a, b) * (b - a)[:, None]
+    else:
+        gyro = 0.5 * (om[1:] + om[:-1]) * np.diff(ts)[:, None]
+    ok = np.all(np.isfinite(flow), axis=1)
+    x, y = gyro[ok, :axes], flow[ok]
+    gain, t = np.zeros((3, 3)), np.zeros((3, 3))
+    # A gyro axis that never turns carries no evidence (and would make the fit singular).
+    norms = np.sqrt(np.sum(x**2, axis=0))
+    used = np.nonzero(norms > 1e-9 * max(float(norms.max(initial=0.0)), 1e-300))[0]
+    x = x[:, used]
+    if len(used) and ok.sum() > len(used) + 3 and np.linalg.matrix_rank(x) == len(used):
+        m = np.linalg.lstsq(x, y, rcond=None)[0]
+        s2 = np.sum((y - x @ m) ** 2, axis=0) / (len(x) - len(used))
+        se = np.sqrt(np.outer(np.diag(np.linalg.inv(x.T @ x)), s2))
+        gain[used] = m
+        t[used] = np.where(se > 0, m / np.where(se > 0, se, 1.0), 0.0)
+    return AxisEvidence(gain, t, int(ok.sum()))

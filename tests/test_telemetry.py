@@ -91,6 +91,13 @@ def test_gopro_clip_tracked_from_its_own_telemetry_and_synced(tmp_path):
     s = coarse_offset(rec)
     assert -0.05 < s.offset < -0.025 and s.correlation > 0.99, s.to_dict()
     (tmp_path / "sync.json").write_text(json.dumps(s.to_dict()))
+    # Which gyro axis turns the camera: the pan (camera y = -imu x, the data's README)
+    # stands out; tilt and roll are too weakly excited to name theirs.
+    from camobs_jax._sync import axis_evidence
+
+    ev = axis_evidence(rec, s.offset)
+    assert ev.t[0, 1] < -100, ev.t
+    assert np.all(np.abs(ev.t[:, [0, 2]]) < 30), ev.t   # camera x and z: no axis named
 
 
 def test_track_without_a_motion_track_says_so(tmp_path, capsys):
