@@ -319,6 +319,10 @@ def _batch(rec, *, bias, initial, gyro_std=None, time_offset=False, loss=DEFAULT
         sync = _coarse_sync(rec)
     if sync is not None and sync.get("used") and time_offset:
         options["initial_time_offset"] = sync["offset"]
+    if initial is None and sync is not None and sync.get("used"):
+        initial = _sync_start(rec, sync, imu)
+        if initial is not None:
+            sync["start"] = initial.tolist()
     if imu is not None:
         options["imu_rotation"] = imu
     if refine_imu:
@@ -415,6 +419,26 @@ def _coarse_sync(rec: Recording) -> dict:
         out["reason"] = (f"ambiguous: a correlation of {s.second:.3f} far from the peak's {s.correlation:.3f}; "
                          "the fit starts at offset 0")
     return out
+
+
+def _sync_start(rec: Recording, sync: dict, imu) -> np.ndarray | None:
+    """[f, f, w/2, h/2] with f the coarse sync's image speed per gyro rate, when the
+    closed-form start (``rotation_guess``, a least-squares fit of all the motion since
+    each track's first frame) puts fx or fy more than 1.5x from it: one fast turn among
+    seconds of drift (a drone's clip) makes that fit's scale, and an axis turned by
+    vibration alone its other focal length, meaningless."""
+    from ._batch import ReprojectionModel, rotation_guess
+    from ._imu import rotate_gyro
+
+    f = sync.get("focal_px_per_rad")
+    if f is None or not np.isfinite(f) or f <= 0:
+        return None
+    cam = _aligned(rec if imu is None else rotate_gyro(rec, imu), sync["offset"])
+    k = np.asarray(rotation_guess(ReprojectionModel.from_tracks(cam), rec.image_size))
+    if np.all(np.isfinite(k[:2])) and np.all(np.abs(np.log(k[:2] / f)) <= np.log(1.5)):
+        return None
+    w, h = rec.image_size
+    return np.array([f, f, w / 2, h / 2], float)
 
 
 def _aligned(rec: Recording, delta: float) -> Recording:
@@ -581,6 +605,22 @@ def identification(k, std, image_size, details=None) -> dict:
     return out
 
 
+def readout_problem(details: dict, ts) -> str:
+    """Why a fitted rolling-shutter readout is impossible (empty when it is not): a
+    sensor reads a frame's rows within the frame's time, so 0 <= ρ <= the frame
+    interval; outside by more than 3 std, the fit explained something else with it."""
+    rho, std = details.get("readout"), details.get("readout_std")
+    if rho is None or ts is None or len(ts) < 2:
+        return ""
+    period = float(np.median(np.diff(np.asarray(ts))))
+    slack = 3.0 * (std if std is not None and np.isfinite(std) else 0.0)
+    if rho + slack < 0 or rho - slack > period:
+        return (f"readout = {1e3 * rho:.3g} ± {1e3 * (std or 0):.2g} ms is outside 0 to the frame interval "
+                f"({1e3 * period:.3g} ms) that a rolling shutter reads a frame in: the fit used it to explain "
+                "something else (translation, moving objects, a wrong lens)")
+    return ""
+
+
 def _judge(est: Estimate, fitted: _Fitted | None, image_size, *, fps=None, imu=None) -> Estimate:
     """The one verdict for every method: finite, then the method's own code, then
     explains the tracks (the adequacy check, with the diagnosis of a mismatch, whose
@@ -624,6 +664,11 @@ def _judge(est: Estimate, fitted: _Fitted | None, image_size, *, fps=None, imu=N
     plausible = plausibility(k, image_size)
     if plausible == "implausible":
         notes.append(implausible_reason(k, image_size))
+    shutter = readout_problem(est.details, None if fitted is None else fitted.rec.ts)
+    if shutter and plausible == "successful":
+        plausible = "implausible"
+    if shutter:
+        notes.append(shutter)
     status = _worst(finite, est.status, "successful" if ad is None else ad.status, plausible, ident)
     return dataclasses.replace(est, status=status, explanation=" ".join(n for n in notes if n))
 
@@ -683,7 +728,8 @@ def estimate(rec: Recording, method: str = "batch", *, initial=None, bias: bool 
              bandwidth: float | None = None, options=None, pixel_std: float | None = None,
              gyro_std: float | str | None = None, time_offset: bool | None = None, loss: str | None = None,
              imu_rotation="identity", fps: float | None = None, distortion: str = "none",
-             rolling_shutter: bool = False, initial_distortion=None) -> Estimate:
+             rolling_shutter: bool = False, initial_distortion=None,
+             max_track_duration: float | None = None) -> Estimate:
     """Estimate [fx, fy, u0, v0] from a validated recording, and judge it.
 
     ``method``: ``batch`` (maximum likelihood, ``calibrate_batch``; ``bias`` a
@@ -717,7 +763,9 @@ def estimate(rec: Recording, method: str = "batch", *, initial=None, bias: bool 
     own code is successful, it is plausible for the image, and every intrinsic is
     identified (``IDENTIFIED_FRACTION``). Options that do not apply to the method are
     errors, not silently ignored. ``fps`` (the frame rate the tracks were made at, when
-    known) sharpens the diagnosis of a wrong frame rate."""
+    known) sharpens the diagnosis of a wrong frame rate. ``max_track_duration`` (s,
+    batch only) cuts each track into pieces with bearings of their own
+    (:func:`camobs_jax._recording.split_tracks`): for a camera that also moves slowly."""
     if method not in METHODS:
         raise CamobsInputError(f"unknown method {method!r}; choose one of {', '.join(METHODS)}")
     if pixel_std is not None and method == "linear":
@@ -761,6 +809,15 @@ def estimate(rec: Recording, method: str = "batch", *, initial=None, bias: bool 
                                    f"got {initial.tolist()}")
         if method == "linear":
             raise CamobsInputError("--initial has no effect with --method linear (it is closed form)")
+    split = None
+    if max_track_duration is not None:
+        if method != "batch":
+            raise CamobsInputError("--max-track-duration (tracks cut into pieces) applies to --method batch only")
+        from ._recording import split_tracks
+
+        n_before = rec.n_points
+        rec = split_tracks(rec, float(max_track_duration))
+        split = {"max_duration_s": float(max_track_duration), "tracks": n_before, "pieces": rec.n_points}
     raw = rec.gyro_t is not None
     kind = RECOMMENDED_KIND if method == "observer" else method
     if method == "batch":
@@ -791,6 +848,8 @@ def estimate(rec: Recording, method: str = "batch", *, initial=None, bias: bool 
         if r is not None:
             est.details["imu_rotation"] = np.asarray(r).tolist()
     est.details.update(imu_details)
+    if split is not None:
+        est.details["tracks_split"] = split
     est.details["defaults"] = {"bias": bool(bias), "time_offset": bool(time_offset),
                                "reason": "raw gyro stream" if raw else "no raw gyro stream"}
     est = dataclasses.replace(est, status=_worst(imu_status, est.status), explanation=note)

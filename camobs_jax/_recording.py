@@ -275,3 +275,41 @@ def validate_recording(rec: Recording, *, min_frames: int = MIN_FRAMES) -> None:
     validate_arrays(rec.ts, rec.omega, rec.pixels, rec.mask, rec.image_size, min_frames=min_frames)
     if rec.gyro_t is not None or rec.gyro is not None:
         validate_gyro_stream(rec.gyro_t, rec.gyro, rec.ts)
+
+
+def split_tracks(rec: Recording, max_duration: float, min_frames: int = 3) -> Recording:
+    """Each track cut into pieces of at most ``max_duration`` s, each piece a track
+    of its own (its own bearing in the batch fit; ``track_ids`` keep the original's).
+
+    The paper's model holds a point's bearing fixed (a camera that only turns). A
+    camera that also moves slowly (a drone, a hand) changes the bearings of the
+    points it tracks; over a long clip that drift is many pixels, and a fit that must
+    explain it with one bearing per track rejects the tracks or bends the intrinsics.
+    Cut into pieces, each bearing need only hold for ``max_duration``: the rotation
+    within a piece still informs the fit, the drift between pieces no longer does.
+    The price is two parameters per piece. Pieces are cut at fixed times from each
+    track's first frame; pieces shorter than ``min_frames`` frames are dropped."""
+    if not (np.isfinite(max_duration) and max_duration > 0):
+        raise CamobsInputError(f"max_track_duration must be a finite number of seconds > 0, got {max_duration}")
+    ts, mask = np.asarray(rec.ts, float), np.asarray(rec.mask)
+    px, ids = np.asarray(rec.pixels), np.asarray(rec.track_ids)
+    cols = []
+    for j in range(mask.shape[1]):
+        seen = np.nonzero(mask[:, j])[0]
+        if not len(seen):
+            continue
+        piece = np.floor((ts[seen] - ts[seen[0]]) / max_duration).astype(int)
+        for p in np.unique(piece):
+            frames = seen[piece == p]
+            if len(frames) >= min_frames:
+                cols.append((j, frames))
+    if not cols:
+        raise CamobsInputError(f"no track has {min_frames} frames within {max_duration:g} s")
+    new_px = np.zeros((len(ts), len(cols), 2))
+    new_mask = np.zeros((len(ts), len(cols)), bool)
+    for c, (j, frames) in enumerate(cols):
+        new_px[frames, c] = px[frames, j]
+        new_mask[frames, c] = True
+    return Recording(rec.ts, jnp.asarray(new_px), rec.omega, jnp.asarray(new_mask), image_size=rec.image_size,
+                     track_ids=jnp.asarray([ids[j] for j, _ in cols]), has_omega_z=rec.has_omega_z,
+                     gyro_t=rec.gyro_t, gyro=rec.gyro)

@@ -26,7 +26,9 @@ from ._recording import Recording
 class SyncResult:
     """``offset`` δ (s), ``correlation`` at it, ``width`` (s, see the module
     docstring), ``second`` the correlation of the best offset more than 5 widths (and
-    at least 50 ms) away, and the ``lags`` (s) and ``curve`` searched."""
+    at least 50 ms) away, the ``lags`` (s) and ``curve`` searched, and ``focal`` the
+    image speed per gyro rate at the offset (px/rad, a least-squares slope through 0):
+    a focal length's scale, robust to drift, to start a fit from."""
 
     offset: float
     correlation: float
@@ -34,10 +36,12 @@ class SyncResult:
     second: float
     lags: np.ndarray
     curve: np.ndarray
+    focal: float = float("nan")
 
     def to_dict(self) -> dict:
         return {"offset": self.offset, "correlation": self.correlation, "width": self.width,
-                "second_best_correlation": self.second, "grid_s": float(self.lags[1] - self.lags[0]),
+                "second_best_correlation": self.second, "focal_px_per_rad": self.focal,
+                "grid_s": float(self.lags[1] - self.lags[0]),
                 "range_s": [float(self.lags[0]), float(self.lags[-1])]}
 
 
@@ -114,7 +118,9 @@ def coarse_offset(rec: Recording, *, max_lag: float = 1.0, grid: float = 1e-3) -
     width = 0.5 * (lags[hi] - lags[lo]) + 0.5 * grid
     far = np.abs(lags - lags[i]) > max(5 * width, 0.05)
     second = float(np.nanmax(np.where(far, curve, np.nan))) if np.any(far & np.isfinite(curve)) else float("nan")
-    return SyncResult(off, peak, float(width), second, lags, curve)
+    rate = mean_rate_norm(rec, t0 + off, t1 + off)
+    focal = float(np.sum(speed[ok] * rate) / np.sum(rate**2)) if np.sum(rate**2) > 0 else float("nan")
+    return SyncResult(off, peak, float(width), second, lags, curve, focal)
 
 
 def flow_rotations(rec: Recording, k=None) -> np.ndarray:

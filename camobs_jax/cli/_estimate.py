@@ -73,6 +73,10 @@ def register(subparsers) -> None:
     p.add_argument("--rolling-shutter", action="store_true",
                    help="batch: estimate a rolling shutter's readout time (rows exposed top to bottom; the frame "
                         "time is the top row's)")
+    p.add_argument("--max-track-duration", type=float, default=None, metavar="S",
+                   help="batch: cut each track into pieces of at most S seconds, each with its own bearing, for a "
+                        "camera that also moves slowly (a drone, a hand): the drift between pieces is then not "
+                        "taken for rotation (default: whole tracks, the paper's model)")
     p.add_argument("--initial", nargs=4, type=float, metavar=("FX", "FY", "U0", "V0"),
                    help="initial intrinsics (default: closed form for batch, linear or generic for online)")
     p.add_argument("--bandwidth", type=float, default=None, help="linear: filter corner λ in rad/s (default 2)")
@@ -132,7 +136,8 @@ def run(args) -> int:
     res = estimate(rec, args.method, initial=initial, bias=args.bias, bandwidth=args.bandwidth,
                    pixel_std=args.pixel_std, gyro_std=args.gyro_std, time_offset=args.time_offset, loss=args.loss,
                    imu_rotation=imu_rotation, distortion=distortion,
-                   rolling_shutter=args.rolling_shutter, initial_distortion=initial_distortion)
+                   rolling_shutter=args.rolling_shutter, initial_distortion=initial_distortion,
+                   max_track_duration=args.max_track_duration)
     out = {"method": res.method}
     for i, name in enumerate(INTRINSIC_NAMES):
         out[name] = float(res.intrinsics[i])
