@@ -41,6 +41,7 @@ _API = {
     "_motion": (
         "AbstractAngularVelocity", "AbstractIntrinsicsSchedule", "ConstantIntrinsics",
         "MultisineAngularVelocity", "PaperAngularVelocity", "RampIntrinsics", "SampledAngularVelocity",
+        "ZoomIntrinsics",
     ),
     "_scene": ("check_assumption_1",),
     "_simulate": ("Scenario", "Truth", "check_scenario", "paper_scenario", "random_scene", "simulate_truth"),
@@ -65,6 +66,7 @@ _API = {
     "_batch": ("BatchResult", "ReprojectionModel", "calibrate_batch"),
     "_crlb": ("CRLBCurve", "CRLBResult", "crlb", "crlb_curve"),
     "_linear": ("LinearResult", "calibrate_linear"),
+    "_zoom": ("ZoomResult", "ZoomSegment", "ZoomWindow", "calibrate_zoom"),
     # runs, estimates and metrics
     "_config": ("RunConfig", "load_config", "parse_config"),
     "_estimate": ("Estimate", "estimate"),

@@ -1,6 +1,6 @@
 """Run configurations: TOML tables parsed once into frozen, typed values.
 
-A config has the tables ``[camera]`` (+ ``[camera.ramp]``), ``[motion]``,
+A config has the tables ``[camera]`` (+ ``[camera.ramp]`` or ``[camera.zoom]``), ``[motion]``,
 ``[scene]``, ``[noise]`` and ``[observer]``; every key is documented in README.md
 (the table there is generated from the declarations below: ``config_reference``).
 Where a key selects a variant the table parses into one of several types:
@@ -54,6 +54,32 @@ def _ramp_table(table):
 
 @no_type_check   # validated by parse_options; sweeps put traced values in option tables
 @table
+class ZoomOptions(Options):
+    """A zoom (issue 18): fx goes to ``fx[k]`` from ``times[k]`` to ``times[k] + transition``
+    (a smootherstep), constant between; fy keeps its ratio to fx, u0 and v0 stay fixed."""
+
+    times: np.ndarray = option(shape=("S",), traced=False, unit="s", doc="start of each transition")
+    fx: np.ndarray = option(shape=("S",), lo=0, lo_open=True, unit="px",
+                            doc="fx after each transition (fy follows: fy/fx stays as at t = 0)")
+    transition: float = option(0.3, lo=0, lo_open=True, traced=False, unit="s", doc="length of each transition")
+
+    def check(self, where):
+        times = np.asarray(self.times, float)
+        if times.size == 0:
+            fail(where, "times", "must list at least one transition time")
+        if np.shape(self.fx) != times.shape:
+            fail(where, "fx", f"must give one focal length per time ({times.size}), got {np.size(self.fx)}")
+        if times[0] < 0:
+            fail(where, "times", f"must be >= 0 s (the recording starts at 0), got {times[0]:g} s")
+        gaps = np.diff(times)
+        if np.any(gaps < self.transition):
+            k = int(np.nonzero(gaps < self.transition)[0][0])
+            fail(where, "times", f"transitions must not overlap: {times[k + 1]:g} s starts less than transition = "
+                                 f"{self.transition:g} s after {times[k]:g} s (times must increase by at least that)")
+
+
+@no_type_check   # validated by parse_options; sweeps put traced values in option tables
+@table
 class CameraOptions(Options):
     fx: float = option(lo=0, lo_open=True, unit="px", doc="true focal length along x at t = 0")
     fy: float = option(lo=0, lo_open=True, unit="px", doc="true focal length along y at t = 0")
@@ -62,6 +88,7 @@ class CameraOptions(Options):
     width: int = option(_paper.IMAGE_SIZE[0], lo=1, traced=False, unit="px", doc="image width")
     height: int = option(_paper.IMAGE_SIZE[1], lo=1, traced=False, unit="px", doc="image height")
     ramp: RampOptions | None = option(None, doc="the eq 29 ramp ([camera.ramp] table)")
+    zoom: ZoomOptions | None = option(None, doc="a zoom ([camera.zoom] table, or zoom = { times, fx, transition })")
     distortion: str = option("none", choices=("none", "kb4", "radtan"), traced=False,
                              doc="the lens: none (eqs 5-7), kb4 or radtan; written distortion = { model = \"kb4\", "
                                  "k = [k1, k2, k3, k4] }")
@@ -80,6 +107,8 @@ class CameraOptions(Options):
     def check(self, where):
         from ._camera import DISTORTION_MODELS
 
+        if self.ramp is not None and self.zoom is not None:
+            fail(where, "zoom", "give either a ramp (the paper's eq 29) or a zoom, not both")
         n = DISTORTION_MODELS[self.distortion].n_distortion()
         got = int(np.size(self.distortion_k))
         if got != n:
@@ -269,6 +298,10 @@ class RunConfig(Options):
     def check(self, where):
         self.observer.check_points(self.n_points, "observer")
         m = self.motion
+        zoom = self.camera.zoom
+        if zoom is not None and float(np.max(zoom.times)) + zoom.transition > m.duration:
+            fail("camera.zoom", "times", f"the last transition ({float(np.max(zoom.times)):g} s + {zoom.transition:g} s) "
+                                         f"ends after the recording ([motion] duration = {m.duration:g} s)")
         check_budget(f"[motion] duration = {m.duration:g} s at fps = {m.fps:g} ({m.n_frames} frames) with "
                      f"{self.n_points} points", simulate_bytes(m.n_frames, self.n_points),
                      "shorten [motion] duration, lower [motion] fps or use fewer [scene] points")
@@ -372,6 +405,7 @@ def config_reference() -> str:
 
     emit("camera", CameraOptions, "")
     emit("camera.ramp", RampOptions, "")
+    emit("camera.zoom", ZoomOptions, "")
     for spec, tname in ((MOTIONS, "motion"), (SCENES, "scene"), (NOISES, "noise"), (OBSERVERS, "observer")):
         base = common(spec.classes)
         if spec.tag:

@@ -87,3 +87,34 @@ class RampIntrinsics(AbstractIntrinsicsSchedule):
     def __call__(self, t):
         elapsed = jnp.clip(t - self.start, 0.0, self.stop - self.start)
         return self.value + self.rate * elapsed
+
+
+class ZoomIntrinsics(AbstractIntrinsicsSchedule):
+    """A zoom: fx steps from ``value[0]`` to ``fx[k]`` over the ``k``-th transition,
+    ``times[k]`` to ``times[k] + transition`` (s), along the quintic smootherstep
+    6s⁵ - 15s⁴ + 10s³ (C² in t, so the pixels' accelerations stay continuous), and
+    constant between transitions; fy keeps its ratio to fx (a zoom scales both focal
+    lengths of eq 5 alike), u0 and v0 stay fixed. The paper's exp 3 changes all four
+    intrinsics along one ramp instead (:class:`RampIntrinsics`)."""
+
+    value: Float[Array, "4"]
+    times: Float[Array, " S"]
+    fx: Float[Array, " S"]
+    transition: Float[Array, ""] | float = 0.3
+
+    def __init__(self, value, times, fx, transition=0.3):
+        self.value = jnp.asarray(value, float)
+        self.times = jnp.atleast_1d(jnp.asarray(times, float))
+        self.fx = jnp.atleast_1d(jnp.asarray(fx, float))
+        if self.times.shape != self.fx.shape or self.times.ndim != 1:
+            raise CamobsInputError(f"zoom times and fx must be two lists of one length, got shapes "
+                                   f"{self.times.shape} and {self.fx.shape}")
+        self.transition = transition
+
+    def __call__(self, t):
+        s = jnp.clip((t - self.times) / self.transition, 0.0, 1.0)
+        s = s**3 * (10.0 - 15.0 * s + 6.0 * s**2)
+        before = jnp.concatenate([self.value[:1], self.fx[:-1]])
+        fx = self.value[0] + jnp.sum((self.fx - before) * s)
+        scale = fx / self.value[0]
+        return jnp.stack([fx, self.value[1] * scale, self.value[2] + 0.0 * t, self.value[3] + 0.0 * t])

@@ -33,6 +33,7 @@ from ._motion import (
     PaperAngularVelocity,
     RampIntrinsics,
     SampledAngularVelocity,
+    ZoomIntrinsics,
 )
 from ._recording import Recording
 from ._results import RESULTS
@@ -57,9 +58,12 @@ def build_omega(cfg: RunConfig):
 
 
 def build_intrinsics_schedule(cfg: RunConfig):
-    """The true [fx, fy, u0, v0](t): constant, or the eq 29 ramp of ``[camera.ramp]``."""
+    """The true [fx, fy, u0, v0](t): constant, the eq 29 ramp of ``[camera.ramp]``, or
+    the zoom of ``[camera.zoom]``."""
     cam = cfg.camera
     k = cam.intrinsics()
+    if cam.zoom is not None:
+        return ZoomIntrinsics(k, cam.zoom.times, cam.zoom.fx, cam.zoom.transition)
     if cam.ramp is None:
         return ConstantIntrinsics(k)
     return RampIntrinsics(k, jnp.asarray(cam.ramp.rate, float), cam.ramp.start, cam.ramp.stop)
