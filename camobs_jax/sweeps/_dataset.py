@@ -2,9 +2,11 @@
 
 Layout of a sweep directory::
 
+    DIR/.lock                      the writer's lock (one writer at a time: ``_lock.py``)
     DIR/sweep.json                 the plan: spec, axes, point coordinates, chunks (written first)
     DIR/spec.toml                  the spec as given
-    DIR/chunks/c000012.npz         one file per finished chunk (atomic rename: never half-written)
+    DIR/chunks/c000012.npz         one file per finished chunk (atomic rename: never half-written),
+                                   carrying its chunk id and the plan's ``plan_id``
     DIR/chunks/c000012.npz.sha256  its checksum, written after it: a chunk counts as done
                                    only when the two agree (a damaged file is recomputed)
     DIR/dataset.npz/.json          the merged arrays and their labels
@@ -13,7 +15,11 @@ Layout of a sweep directory::
 :func:`load_sweep` returns an ``xarray.Dataset``: dimensions are the grid axes in spec
 order (``mode = "grid"``) or ``sample`` (``mode = "random"``, the axes then being
 coordinates along it), then ``trajectory``, and ``intrinsic`` (fx, fy, u0, v0) for
-vector metrics (``time`` too with saved trajectories)."""
+vector metrics (``time`` too with saved trajectories).
+
+A sweep folder is self-contained: a symlink in it that leads out of it is refused
+(never followed, so nothing outside is written or deleted), a chunk of another plan is
+refused by name, and a non-empty folder without ``sweep.json`` is not written into."""
 
 from __future__ import annotations
 
@@ -32,6 +38,7 @@ import numpy as np
 from .._camera import INTRINSIC_NAMES
 from .._errors import CamobsInputError
 from .._limits import read_npz
+from ._plan import plan_id
 
 DATASET_VERSION = 2
 _CHUNK_DIR = "chunks"
@@ -61,8 +68,15 @@ def write_json(path, obj) -> None:
 
 
 def read_json(path) -> dict:
-    with open(path) as f:
-        return json.load(f)
+    try:
+        with open(path, encoding="utf-8") as f:
+            obj = json.load(f)
+    except (UnicodeDecodeError, json.JSONDecodeError) as err:
+        raise CamobsInputError(f"{path} is not a readable JSON file ({err}); the sweep folder is damaged: "
+                               "start it again with --overwrite") from None
+    if not isinstance(obj, dict):
+        raise CamobsInputError(f"{path} holds no sweep record (a JSON {type(obj).__name__}, not an object)")
+    return obj
 
 
 def chunk_path(out_dir, chunk_id: int) -> pathlib.Path:
@@ -73,16 +87,80 @@ def _digest(path: pathlib.Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
-def write_chunk(out_dir, chunk_id: int, arrays: dict) -> None:
-    """Store one finished chunk (``arrays`` holds ``index`` (C,) and the metric fields),
-    then its checksum."""
+def write_chunk(out_dir, chunk_id: int, arrays: dict, plan_id: str) -> None:
+    """Store one finished chunk (``arrays`` holds ``index`` (C,) and the metric fields)
+    with its id and the plan's, then its checksum."""
     path = chunk_path(out_dir, chunk_id)
     buf = io.BytesIO()
-    np.savez(buf, **arrays)
+    np.savez(buf, **arrays, chunk_id=np.int64(chunk_id), plan_id=np.str_(plan_id))
     data = buf.getvalue()
     _atomic_write(path, lambda f: f.write(data))
     digest = hashlib.sha256(data).hexdigest()
     _atomic_write(path.with_name(path.name + ".sha256"), lambda f: f.write(digest.encode()))
+
+
+# --- the folder: nothing outside it, nothing foreign in it ---
+
+def _inside(root: pathlib.Path, path: pathlib.Path) -> bool:
+    real, top = os.path.realpath(path), os.path.realpath(root)
+    return real == top or real.startswith(top.rstrip(os.sep) + os.sep)
+
+
+def check_folder(out_dir, *, writing: bool) -> None:
+    """Refuse a sweep folder with a symlink that leads out of it (``chunks``, a chunk, a
+    dataset file), and, when ``writing``, a non-empty folder that is not a sweep (no
+    ``sweep.json``: nothing of it is deleted or overwritten) or one that cannot be written."""
+    out_dir = pathlib.Path(out_dir)
+    if not out_dir.exists():
+        return
+    if not out_dir.is_dir():
+        raise CamobsInputError(f"{out_dir} exists and is not a folder")
+    entries = list(out_dir.iterdir())
+    chunk_dir = out_dir / _CHUNK_DIR
+    if chunk_dir.is_dir() and _inside(out_dir, chunk_dir):
+        entries += list(chunk_dir.iterdir())
+    for p in entries:
+        if p.is_symlink() and not _inside(out_dir, p):
+            raise CamobsInputError(f"{p} is a symlink to {os.path.realpath(p)}, outside the sweep folder "
+                                   f"{out_dir}; a sweep does not follow links out of its folder (remove the link)")
+    if not writing:
+        return
+    from ._lock import LOCK_NAME
+
+    if not (out_dir / "sweep.json").is_file() and any(p.name != LOCK_NAME for p in out_dir.iterdir()):
+        raise CamobsInputError(f"{out_dir} is not empty and holds no sweep (no sweep.json); give a new or "
+                               "empty folder (nothing in it was changed)")
+    for d in (out_dir, chunk_dir):
+        if d.is_dir() and not _writable(d):
+            raise CamobsInputError(f"the sweep folder {d} is read-only; make it writable or give another --out")
+
+
+def _writable(folder: pathlib.Path) -> bool:
+    """Whether a file can be created in ``folder`` (tried: ``os.access`` says yes to root on a read-only mount)."""
+    try:
+        fd, tmp = tempfile.mkstemp(dir=folder, prefix=".probe.")
+    except OSError:
+        return False
+    os.close(fd)
+    os.unlink(tmp)
+    return True
+
+
+def check_belongs(out_dir, chunk_id: int, plan_id: str | None) -> None:
+    """Refuse, by name, a chunk written for another plan (another spec, seed or chunking)."""
+    path = chunk_path(out_dir, chunk_id)
+    with np.load(path, allow_pickle=False) as z:
+        theirs = str(z["plan_id"]) if "plan_id" in z.files else None
+        cid = int(z["chunk_id"]) if "chunk_id" in z.files else None
+    if plan_id is not None and theirs is None:
+        raise CamobsInputError(f"chunk {chunk_id} ({path}) carries no plan id (written by an older version of "
+                               "camobs-jax); run the sweep again with --overwrite")
+    if theirs != plan_id:
+        raise CamobsInputError(f"chunk {chunk_id} ({path}) belongs to another sweep (plan {theirs}, this sweep's "
+                               f"is {plan_id}); remove it, or run with --overwrite to recompute everything")
+    if cid != chunk_id:
+        raise CamobsInputError(f"{path} holds chunk {cid}, not chunk {chunk_id} (renamed or copied over "
+                               "another); remove it")
 
 
 def _chunk_ids(out_dir) -> list[int]:
@@ -108,13 +186,16 @@ def chunk_problem(out_dir, chunk_id: int) -> str | None:
     return None
 
 
-def done_chunks(out_dir, *, repair: bool = False) -> set[int]:
+def done_chunks(out_dir, *, repair: bool = False, plan: dict | None = None) -> set[int]:
     """The chunks on disk that are sound. With ``repair``, a damaged chunk is named on
-    stderr and deleted, so that the caller recomputes it."""
+    stderr and deleted, so that the caller recomputes it. With ``plan``, a sound chunk
+    of another plan (or of another id) is refused (:func:`check_belongs`)."""
     good = set()
     for cid in _chunk_ids(out_dir):
         problem = chunk_problem(out_dir, cid)
         if problem is None:
+            if plan is not None:
+                check_belongs(out_dir, cid, plan_id(plan))
             good.add(cid)
         elif repair:
             path = chunk_path(out_dir, cid)
@@ -149,7 +230,7 @@ def assemble_arrays(out_dir, plan: dict) -> dict:
     flat = {name: np.full((n_items, *shape), _fill_value(np.dtype(dt)), dtype=dt)
             for name, (shape, dt) in fields.items()}
     done = np.zeros(n_items, bool)
-    for cid in sorted(done_chunks(out_dir)):
+    for cid in sorted(done_chunks(out_dir, plan=plan)):
         if cid >= plan["n_chunks"]:
             continue
         ch = read_chunk(out_dir, cid)
@@ -224,6 +305,7 @@ def load_sweep(out_dir):
     """A sweep directory as an ``xarray.Dataset``: the merged dataset if the sweep
     finished, else whatever chunks are done so far (``attrs["complete"]`` is False)."""
     out_dir = pathlib.Path(out_dir)
+    check_folder(out_dir, writing=False)
     if (out_dir / "dataset.npz").is_file() and (out_dir / "dataset.json").is_file():
         meta = read_json(out_dir / "dataset.json")
         if meta.get("version") == DATASET_VERSION:

@@ -20,8 +20,18 @@ from jax.sharding import Mesh, NamedSharding
 from jax.sharding import PartitionSpec as P
 
 from .._errors import CamobsInputError
-from ._dataset import assemble_arrays, done_chunks, read_json, save_arrays, to_xarray, write_chunk, write_json
-from ._plan import auto_chunk_size, chunk_items, make_plan
+from ._dataset import (
+    assemble_arrays,
+    check_folder,
+    done_chunks,
+    read_json,
+    save_arrays,
+    to_xarray,
+    write_chunk,
+    write_json,
+)
+from ._lock import SweepLock
+from ._plan import auto_chunk_size, chunk_items, make_plan, plan_id
 from ._spec import SEED_AXES, SweepSpec
 from ._trajectory import trajectory_fn
 
@@ -104,6 +114,29 @@ def _open_plan(spec: SweepSpec, out_dir: pathlib.Path, chunk_size: int | None, d
     return plan
 
 
+def _lock_folder(out_dir: pathlib.Path) -> SweepLock | None:
+    """Process 0 takes the folder's lock (one writer per folder: a second sweep into it
+    is refused, not mixed in); with several processes the others learn whether it did,
+    so that all stop together rather than hang in a collective."""
+    pid, nproc = jax.process_index(), jax.process_count()
+    lock, refusal = None, None
+    if pid == 0:
+        out_dir.mkdir(parents=True, exist_ok=True)
+        try:
+            lock = SweepLock(out_dir).acquire()
+        except CamobsInputError as err:
+            refusal = err
+    if nproc > 1:
+        from jax.experimental import multihost_utils
+
+        ok = int(multihost_utils.broadcast_one_to_all(np.int64(refusal is None)))
+        if not ok and pid != 0:
+            _err(f"process 0 could not lock {out_dir} (see its message)")
+    if refusal is not None:
+        raise refusal
+    return lock
+
+
 def run_sweep(
     spec: SweepSpec,
     out_dir,
@@ -124,15 +157,30 @@ def run_sweep(
     With several processes (``jax.distributed``) all wait at a barrier; process 0 then
     merges ``dataset.npz`` and ``summary.csv`` if every chunk is present (shared
     filesystem), else :func:`merge_sweep` does it later. ``on_chunk(chunk_id)`` is
-    called after each chunk is written."""
+    called after each chunk is written.
+
+    One writer at a time: ``out_dir`` is locked for the run (a second writer is
+    refused; a killed run's lock is taken over, with a note). A non-empty folder that
+    is not a sweep, a symlink leading out of the folder and a chunk of another plan are
+    refused (:class:`CamobsInputError`) before anything is deleted or written."""
     out_dir = pathlib.Path(out_dir)
     devices = list(devices or jax.local_devices())
+    check_folder(out_dir, writing=True)
+    lock = _lock_folder(out_dir)
+    try:
+        return _run_locked(spec, out_dir, chunk_size, progress, devices, overwrite, on_chunk, spec_text, lock)
+    finally:
+        if lock is not None:
+            lock.release()
+
+
+def _run_locked(spec, out_dir, chunk_size, progress, devices, overwrite, on_chunk, spec_text, lock) -> SweepRun:
     plan = _open_plan(spec, out_dir, chunk_size, devices, overwrite)
     if spec_text is not None and (overwrite or not (out_dir / "spec.toml").exists()):
         (out_dir / "spec.toml").write_text(spec_text)   # the spec the plan now describes
     pid, nproc = jax.process_index(), jax.process_count()
     mine = [c for c in range(plan["n_chunks"]) if c % nproc == pid]
-    have = done_chunks(out_dir, repair=True)     # damaged chunks are named and recomputed
+    have = done_chunks(out_dir, repair=True, plan=plan)   # damaged: recomputed; foreign: refused
     todo = [c for c in mine if c not in have]
     skipped = [c for c in mine if c in have]
     label = "sweep" if nproc == 1 else f"sweep[{pid}/{nproc}]"
@@ -170,7 +218,9 @@ def run_sweep(
         arrays["index"] = items
         arrays["process"] = np.asarray(pid)
         arrays["n_devices"] = np.asarray(ndev)
-        write_chunk(out_dir, cid, arrays)
+        write_chunk(out_dir, cid, arrays, plan_id(plan))
+        if lock is not None:
+            lock.touch()
         clock["first_chunk_s" if i == 0 else "compute_s"] += t1 - t0   # the first one compiles
         clock["write_s"] += time.perf_counter() - t1
         bar.update(items.size)
@@ -182,7 +232,7 @@ def run_sweep(
 
         multihost_utils.sync_global_devices("camobs_jax.sweep.done")
     bar.close()
-    missing = sorted(set(range(plan["n_chunks"])) - done_chunks(out_dir))
+    missing = sorted(set(range(plan["n_chunks"])) - done_chunks(out_dir, plan=plan))
     dataset = None
     if pid == 0 and not missing:
         t0 = time.perf_counter()
@@ -202,8 +252,14 @@ def merge_sweep(out_dir):
     out_dir = pathlib.Path(out_dir)
     if not (out_dir / "sweep.json").is_file():
         _err(f"{out_dir} is not a sweep directory (no sweep.json)")
+    check_folder(out_dir, writing=True)
+    with SweepLock(out_dir, what="sweep or merge"):
+        return _merge_locked(out_dir)
+
+
+def _merge_locked(out_dir: pathlib.Path):
     plan = read_json(out_dir / "sweep.json")
-    missing = sorted(set(range(plan["n_chunks"])) - done_chunks(out_dir))
+    missing = sorted(set(range(plan["n_chunks"])) - done_chunks(out_dir, plan=plan))
     if missing:
         shown = ", ".join(map(str, missing[:10])) + (" ..." if len(missing) > 10 else "")
         _err(f"{out_dir}: {len(missing)} of {plan['n_chunks']} chunks are missing ({shown}); "

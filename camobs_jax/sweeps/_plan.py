@@ -4,6 +4,9 @@ resumed sweep recomputes exactly the missing chunks."""
 
 from __future__ import annotations
 
+import hashlib
+import json
+
 import jax
 import numpy as np
 
@@ -39,7 +42,7 @@ def make_plan(spec: SweepSpec, chunk_size: int) -> dict:
         ts = (np.arange(n_frames) / cfg.motion.fps).tolist()
         fields["intrinsics_hat"] = [[n_frames, 4], "float64"]
         fields["intrinsics_true"] = [[n_frames, 4], "float64"]
-    return {
+    plan = {
         "version": PLAN_VERSION, "fingerprint": spec.fingerprint(), "mode": spec.mode, "axes": list(spec.axes),
         "value_axes": list(spec.value_axes), "dims": list(spec.dims), "coords": jsonable(spec.coords()),
         "point_shape": list(spec.point_shape), "n_points": spec.n_points, "trajectories": r, "seed": spec.seed,
@@ -51,6 +54,17 @@ def make_plan(spec: SweepSpec, chunk_size: int) -> dict:
                     "diverge": spec.metrics.diverge, "hold": spec.metrics.hold},
         "status_names": list(NAMES), "ts": ts,
     }
+    plan["plan_id"] = plan_id(plan)
+    return plan
+
+
+def plan_id(plan: dict) -> str:
+    """The plan's fingerprint (spec, seed, chunking: everything but the code hash), which
+    every chunk carries: a chunk of another plan is refused, not merged."""
+    if "plan_id" in plan:
+        return plan["plan_id"]
+    body = {k: v for k, v in plan.items() if k not in ("code", "plan_id")}
+    return hashlib.sha256(json.dumps(body, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
 
 def chunk_items(plan: dict, chunk_id: int) -> np.ndarray:
