@@ -44,7 +44,6 @@ from jaxtyping import Array, Bool, Float
 from ._adequacy import Adequacy, adequacy
 from ._errors import CamobsInputError
 from ._recording import MIN_FRAMES, Recording
-from ._results import result_name
 
 # calibrate_batch options a zoom fit passes through (the rest change what a segment's
 # parameters are, and the adequacy check would count them wrong).
@@ -171,6 +170,7 @@ def _judge(r, rec_mask: np.ndarray, frames: np.ndarray, options: dict) -> tuple[
     """The fit ``r`` of the ``frames``: its status as :func:`estimate` would give it
     (solver, adequacy, identification), its adequacy, and why not successful."""
     from ._estimate import IDENTIFIED_FRACTION
+    from ._results import result_name
 
     mask = rec_mask & frames[:, None]
     observed = int(np.sum(mask.any(axis=0)))

@@ -244,3 +244,30 @@ def test_zoom_result_to_dict(detected):
     assert len(doc["segments"]) == len(detected.segments)
     assert np.allclose(doc["intrinsics"], detected.intrinsics)
 
+
+
+def test_cli_zoom(zoom, tmp_path, capsys):
+    import json
+
+    from camobs_jax._tracks import save_tracks
+    from camobs_jax.cli import main
+
+    tracks, out = str(tmp_path / "T.npz"), str(tmp_path / "Z.json")
+
+    def read():
+        with open(out) as fh:
+            return json.load(fh)
+
+    save_tracks(tracks, zoom[1])
+    assert main(["zoom", tracks, "--out", out]) == 0
+    doc = read()
+    assert doc["status"] == "successful" and len(doc["transitions"]) == 1
+    a, b = doc["transitions"][0]
+    assert a <= RAMP[0] + 1e-9 and b >= RAMP[1] - 1e-9
+    assert abs(doc["segments"][1]["intrinsics"][0] - 900.0) < TOL * 900.0
+    # One constant segment: written, and exit 1 (ran, not to be trusted).
+    assert main(["zoom", tracks, "--breakpoints", "", "--out", out]) == 1
+    assert read()["status"] == "model_mismatch"
+    # Bad input: exit 2 with one line naming the problem.
+    assert main(["zoom", tracks, "--breakpoints", "2.2,1", "--out", out]) == 2
+    assert "strictly increasing" in capsys.readouterr().err

@@ -15,7 +15,7 @@ from .._errors import CamobsInputError
 from .._version import __version__
 
 # One module per subcommand, in help order.
-_COMMANDS = ("_simulate", "_figures", "_estimate", "_export", "_track", "_sweep", "_tune", "_plot")
+_COMMANDS = ("_simulate", "_figures", "_estimate", "_zoom", "_export", "_track", "_sweep", "_tune", "_plot")
 
 
 def build_parser() -> argparse.ArgumentParser:
