@@ -9,7 +9,10 @@ paper's motion (eq 27), 8 random points, white pixel noise σ = 0.3 px, 30 fps:
   the breakpoint given (2.2 s ± 0.2 s), and as one constant segment (wrong on
   purpose: must not be successful); then the detected fit again on 20 noise seeds;
 - **two steps**: 700 -> 900 px at 2.5 s and -> 800 px at 5.5 s (0.3 s each), 8 s,
-  detected.
+  detected;
+- beside them, the online way of the paper's exp 3 on the one-step recording: the
+  EKF (``[observer] kind = "ekf"``, σ = 0.3 px) with a random walk on fx, fy of
+  ``EKF_WALKS`` px/√s (1 px/√s on u0, v0), started at the paper's guess (eq 28).
 
 Reports, outside the transitions, the largest relative error of fx and fy and the
 largest |error| / std, and the transitions found. Writes ``experiments/zoom.json``
@@ -18,7 +21,7 @@ relative errors).
 
     PYTHONPATH=. .venv/bin/python experiments/zoom.py
 
-About a minute on the 2-core CPU (two compilations; the fits take well under a second).
+About a minute on the 2-core CPU (compilations; each zoom fit then takes well under a second).
 """
 
 from __future__ import annotations
@@ -48,6 +51,8 @@ TWO_STEPS = copy.deepcopy(ONE_STEP)
 TWO_STEPS["camera"]["zoom"] = {"times": [2.5, 5.5], "fx": [900.0, 800.0], "transition": 0.3}
 TWO_STEPS["motion"]["duration"] = 8.0
 SEEDS = 20
+EKF_WALKS = (30.0, 100.0)   # px/√s on fx, fy
+EKF_FROM = 1.0              # s: the EKF's start-up from the paper's guess is not judged
 
 
 def simulate(doc, noise_seed=None):
@@ -79,6 +84,28 @@ def summary(z: cj.ZoomResult, truth) -> dict:
             "windows": [w.to_dict() for w in z.windows]}
 
 
+def online(doc, walk):
+    """The EKF on the same recording (same seeds), with an intrinsics random walk."""
+    doc = copy.deepcopy(doc)
+    doc["observer"] = {"kind": "ekf", "pixel_std": 0.3, "intrinsics_walk": [walk, walk, 1.0, 1.0]}
+    res = cj.run_config(cj.parse_config(doc))
+    k, kt = np.asarray(res.solution.intrinsics), np.asarray(res.truth.intrinsics)
+    ts = np.asarray(res.truth.ts)
+    judged = (ts >= EKF_FROM) & outside(ts, true_transitions(doc))
+    rel = np.abs(k - kt) / kt
+    return k, {"walk_px_per_sqrt_s": walk, "solver_status": cj.result_name(res.solution.result),
+               "final": k[-1].tolist(), "judged_from_s": EKF_FROM,
+               "max_rel_error_pct_outside_true_transitions": {n: float(100 * rel[judged, i].max())
+                                                               for i, n in enumerate(("fx", "fy"))}}
+
+
+def outside(ts, intervals):
+    keep = np.ones(ts.shape, bool)
+    for a, b in intervals:
+        keep &= ~((ts > a) & (ts < b))
+    return keep
+
+
 def figure(panels, path):
     import matplotlib
 
@@ -87,7 +114,7 @@ def figure(panels, path):
 
     fig, axes = plt.subplots(2, len(panels), figsize=(6.2 * len(panels), 6.4), sharex="col",
                              gridspec_kw={"height_ratios": [2, 1]})
-    for col, (title, z, truth, true_tr) in enumerate(panels):
+    for col, (title, z, truth, true_tr, ekf) in enumerate(panels):
         top, bottom = axes[0, col], axes[1, col]
         k = np.asarray(truth.intrinsics)
         ts = z.ts
@@ -104,9 +131,13 @@ def figure(panels, path):
                  label="interpolated (not fitted)")
         top.fill_between(ts, z.fx - 2 * z.fx_std, z.fx + 2 * z.fx_std, where=fit, color="tab:blue", alpha=0.3,
                          lw=0, label="fx ±2σ")
+        if ekf is not None:
+            top.plot(ts, ekf[1][:, 0], color="tab:green", lw=1.0, ls="-.",
+                     label=f"online EKF fx (walk {ekf[0]:g} px/√s)")
         top.plot(ts, k[:, 1], color="0.4", lw=0.8, ls="--", label="true fy")
         top.plot(ts, np.where(fit, z.fy, np.nan), color="tab:orange", lw=1.0, ls="--", label="batch fy(t)")
         top.set_ylabel("focal length (px)")
+        top.set_ylim(680, 920)
         top.set_title(title, fontsize=10)
         top.legend(fontsize=7, loc="center left", ncol=2)
         out = ~z.in_transition
@@ -151,11 +182,14 @@ def main():
     truth2, rec2 = simulate(TWO_STEPS)
     two = cj.calibrate_zoom(rec2)
     out["two_steps"] = {"detected": summary(two, truth2)}
+    ekf = {w: online(ONE_STEP, w) for w in EKF_WALKS}
+    out["one_step_online_ekf"] = [e[1] for e in ekf.values()]
     out["seconds"] = time.perf_counter() - t0
     with open(os.path.join(HERE, "zoom.json"), "w") as fh:
         json.dump(out, fh, indent=1)
-    figure([("fx 700 → 900 px over 2.0-2.4 s (transition detected)", detected, truth, true_transitions(ONE_STEP)),
-            ("700 → 900 → 800 px at 2.5 s and 5.5 s (detected)", two, truth2, true_transitions(TWO_STEPS))],
+    figure([("fx 700 → 900 px over 2.0-2.4 s (transition detected)", detected, truth, true_transitions(ONE_STEP),
+             (EKF_WALKS[-1], ekf[EKF_WALKS[-1]][0])),
+            ("700 → 900 → 800 px at 2.5 s and 5.5 s (detected)", two, truth2, true_transitions(TWO_STEPS), None)],
            os.path.join(HERE, "zoom.png"))
     ms = out["one_step_noise_seeds"]
     print(f"one step, detected: {detected.status}, transitions {detected.transitions.tolist()}, max fx error "
@@ -164,7 +198,12 @@ def main():
     print(f"{SEEDS} seeds: {ms['successful']} successful, {ms['one_transition_holding_the_ramp']} found the ramp, "
           f"worst fx error {max(ms['max_rel_error_pct_fx']):.3f} %, fy {max(ms['max_rel_error_pct_fy']):.3f} %")
     print(f"two steps: {two.status}, transitions {two.transitions.tolist()}, max fx error "
-          f"{out['two_steps']['detected']['max_rel_error_pct']['fx']:.3f} %; {out['seconds']:.0f} s")
+          f"{out['two_steps']['detected']['max_rel_error_pct']['fx']:.3f} %")
+    for e in out["one_step_online_ekf"]:
+        print(f"online EKF, walk {e['walk_px_per_sqrt_s']:g} px/√s: {e['solver_status']}, final fx {e['final'][0]:.1f}, "
+              f"max fx error from {EKF_FROM:g} s outside the ramp "
+              f"{e['max_rel_error_pct_outside_true_transitions']['fx']:.2f} %")
+    print(f"{out['seconds']:.0f} s")
 
 
 if __name__ == "__main__":

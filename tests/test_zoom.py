@@ -199,6 +199,19 @@ def test_gyro_in_wrong_units_is_not_successful(zoom):
     assert all(s.status != "successful" for s in z.segments)
 
 
+def test_unmodelled_gyro_bias_is_not_successful_and_modelled_is(zoom):
+    """Wrong on purpose: a gyro bias of (10, -8) mrad/s leaves a misfit in every segment,
+    unless estimate_gyro_bias models it."""
+    _, rec = zoom
+    biased = cj.Recording(rec.ts, rec.pixels, np.asarray(rec.omega) + np.array([0.010, -0.008, 0.0]), rec.mask,
+                          image_size=rec.image_size)
+    plain = cj.calibrate_zoom(biased, breakpoints=[2.2], guard=0.2)
+    assert plain.status == "model_mismatch" and all(s.status == "model_mismatch" for s in plain.segments)
+    fitted = cj.calibrate_zoom(biased, breakpoints=[2.2], guard=0.2, estimate_gyro_bias=True)
+    assert fitted.successful, fitted.reasons
+    np.testing.assert_allclose(fitted.segments[1].batch.gyro_bias[:2], [0.010, -0.008], atol=5e-4)
+
+
 @pytest.mark.parametrize("kwargs, message", [
     ({"breakpoints": [5.0]}, "outside the recording"),
     ({"breakpoints": [0.0]}, "outside the recording"),
