@@ -84,6 +84,13 @@ reported value uses only data up to its own time; from t_r on every output
 (including ``dropped``, whose gate decisions the second pass makes afresh) is the
 second pass's.
 
+Lens (``lens``, ``distortion``; default the paper's pinhole). With a camera model of
+:mod:`camobs_jax._camera` with *fixed* coefficients the pixel of a fixed direction
+moves as d/dt project(R(t)ᵀ m) (``camera_pixel_velocity``): the ray m = unproject(p)
+turns by ṁ = m × (ω̃ - b) and ṗ = J_project(m) ṁ, which is eq 11 for the pinhole
+(tested to 1e-12). The walk's B below is the same for every model, since each maps
+its distorted normalised coordinates to pixels by p = K x_d.
+
 Random walks: ``intrinsics_walk`` (px/√s; e.g. for the eq 29 ramp of 6 px/s) and
 ``bias_walk`` (rad/s/√s). The bias walk adds diag(walk²) to Ṗ on its rows. The
 intrinsics' walk moves the pixels with the intrinsics, since a point's pixel is
@@ -93,7 +100,7 @@ and ∂p_y/∂(…) = (0, y, 0, 1), x = (p_x - u0)/fx, y = (p_y - v0)/fy.
 """
 
 import dataclasses
-from typing import ClassVar, no_type_check
+from typing import Any, ClassVar, no_type_check
 
 import equinox as eqx
 import jax
@@ -102,7 +109,7 @@ import numpy as np
 from jaxtyping import Array, ArrayLike, Bool, Float
 
 from .. import _paper
-from .._camera import theta_from_intrinsics
+from .._camera import DISTORTION_MODELS, CameraModel, Pinhole, theta_from_intrinsics
 from .._errors import CamobsInputError
 from .._options import fail, option, table
 from ._base import (
@@ -161,6 +168,36 @@ def rotational_pixel_velocity(
                       fy * ((1 + y * y) * omega[0] - x * y * omega[1] - x * omega[2])])
 
 
+def camera_pixel_velocity(
+    camera: CameraModel, p: Float[Array, "2"], omega: Float[Array, "3"]
+) -> Float[Array, "2"]:
+    r"""ṗ = d/dt project(R(t)ᵀ m) for a pixel p of a fixed direction seen by a camera
+    turning at ω (camera frame): the ray m = unproject(p) moves by ṁ = -ω × m = m × ω
+    (eq 9's rotation, v = 0), and ṗ = J_project(m) ṁ (one ``jax.jvp``). For
+    :class:`Pinhole` this is :func:`rotational_pixel_velocity` (eq 11; tested to 1e-12).
+
+    Differentiable in p, ``camera.k`` and ω without differentiating the iterative
+    ``unproject``: it is taken as a constant m₀ (on the chart z = 1: rays in front of
+    the camera), then one Newton step m = m₀ + (δ, 0), δ = (∂p/∂(x, y))⁻¹ (p - project(m₀)),
+    whose value is m₀ (the residual is the unprojection's, ~1e-12 px) and whose first
+    derivatives are the implicit function's, exactly."""
+    m0 = jax.lax.stop_gradient(camera.unproject(p))
+    xy0 = m0[:2] / m0[2]
+
+    def pixel(xy):
+        return camera.project(jnp.concatenate([xy, jnp.ones(1, xy.dtype)]))
+
+    res, j = p - pixel(xy0), jax.jacfwd(pixel)(xy0)
+    det = j[0, 0] * j[1, 1] - j[0, 1] * j[1, 0]
+    xy = xy0 + jnp.stack([j[1, 1] * res[0] - j[0, 1] * res[1], j[0, 0] * res[1] - j[1, 0] * res[0]]) / det
+    m = jnp.concatenate([xy, jnp.ones(1, xy.dtype)])
+    return jax.jvp(camera.project, (m,), (jnp.cross(m, omega),))[1]
+
+
+def _optional_f64(x):
+    return None if x is None else _f64(x)
+
+
 class EKFState(eqx.Module):
     """``mean`` (2N+4[+3],): pixels (point-major), fx, fy, u0, v0[, bias];
     ``cov`` its covariance; ``active`` (N,) 1.0 once a track has joined; ``fails``
@@ -194,6 +231,10 @@ class PixelEKF(AbstractEstimator):
       d² = νᵀ S⁻¹ ν <= χ²₂(p) = -2 ln(1 - p); 0 = no gate.
     - ``drop_after``: a track that fails this many tested frames in a row is dropped
       for good; 0 = never drop (failed frames are still skipped).
+    - ``lens`` (static, a :class:`CameraModel` subclass; default :class:`Pinhole`, the
+      paper's eq 11) and its fixed coefficients ``distortion`` (D,) (default zeros):
+      the prediction is :func:`camera_pixel_velocity` through this lens, with the
+      state's intrinsics.
     - ``relinearise_at`` t_r (s, static): run twice, the second pass linearised up to
       t_r about the first pass's intrinsics at t_r (module docstring); 0 = one pass,
       the plain EKF (the default here; ``[observer] kind = "ekf"`` uses 1 s).
@@ -233,6 +274,8 @@ class PixelEKF(AbstractEstimator):
     # set at construction, False where the walk is concrete and zero, True where it is
     # traced (a sweep axis, a gradient). Not an option; ``valid`` flags a stale False.
     walk_term: bool = eqx.field(static=True, default=True, repr=False)
+    lens: Any = eqx.field(static=True, default=Pinhole)   # a CameraModel subclass (checked: a clear error)
+    distortion: Float[Array, " D"] | None = eqx.field(converter=_optional_f64, default=None)
 
     has_update: ClassVar[bool] = True
     joins_late_tracks: ClassVar[bool] = True
@@ -245,7 +288,15 @@ class PixelEKF(AbstractEstimator):
         self.walk_term = bool(np.any(walk != 0))
 
     def __check_init__(self):
+        if not (isinstance(self.lens, type) and issubclass(self.lens, CameraModel)):
+            names = ", ".join(c.__name__ for c in DISTORTION_MODELS.values())
+            raise CamobsInputError(f"PixelEKF lens must be a camera model class ({names}), got {self.lens!r}")
         self._check_values()
+
+    @property
+    def coefficients(self) -> Float[Array, " D"]:
+        """The lens's fixed distortion coefficients (zeros where not given)."""
+        return jnp.zeros(self.lens.n_distortion()) if self.distortion is None else self.distortion
 
     # -- validation --------------------------------------------------------------
 
@@ -275,6 +326,13 @@ class PixelEKF(AbstractEstimator):
         if np.any(np.asarray(self.gate_probability) >= 1):
             raise CamobsInputError(f"PixelEKF gate_probability must be < 1 (0: no gate), "
                                    f"got {np.asarray(self.gate_probability).tolist()}")
+        n_d = self.lens.n_distortion()
+        if self.distortion is not None and not isinstance(self.distortion, jax.core.Tracer):
+            d = np.asarray(self.distortion, float)
+            if d.shape[-1:] != (n_d,) or not np.all(np.isfinite(d)):
+                raise CamobsInputError(f"PixelEKF distortion must be the {n_d} finite coefficients of the "
+                                       f"{self.lens.__name__} lens ({', '.join(self.lens.coefficient_names) or 'none'}), "
+                                       f"got {d.tolist()}")
         if not (np.isfinite(self.relinearise_at) and self.relinearise_at >= 0):
             raise CamobsInputError(f"PixelEKF relinearise_at must be a time >= 0 s (0: one pass), "
                                    f"got {self.relinearise_at!r}")
@@ -308,7 +366,8 @@ class PixelEKF(AbstractEstimator):
                                                                        "start_offset")]))
         gate = (self.gate_probability >= 0) & (self.gate_probability < 1)
         walk = jnp.asarray(self.walk_term) | jnp.all(self.intrinsics_walk == 0)   # a walk put in by tree_at
-        return finite & positive & nonneg & gate & walk
+        lens = jnp.all(jnp.isfinite(self.coefficients))
+        return finite & positive & nonneg & gate & walk & lens
 
     # -- state layout ------------------------------------------------------------
 
@@ -368,8 +427,12 @@ class PixelEKF(AbstractEstimator):
         w = omega - mean[2 * n + 4 : 2 * n + 7] if self.estimate_bias else omega
         k_lin = jnp.where(t < self.reference_until, self.reference_intrinsics, k)
 
-        def one(z):
-            return rotational_pixel_velocity(z[2:6], z[:2], z[6:9])
+        if self.lens is Pinhole:   # the paper's eq 11 written out (the fast default)
+            def one(z):
+                return rotational_pixel_velocity(z[2:6], z[:2], z[6:9])
+        else:
+            def one(z):
+                return camera_pixel_velocity(self.lens(z[2:6], self.coefficients), z[:2], z[6:9])
 
         z = jnp.concatenate([pix, jnp.broadcast_to(k_lin, (n, 4)), jnp.broadcast_to(w, (n, 3))], axis=1)
         jac = jax.vmap(jax.jacfwd(one))(z)                   # (N, 2, 9)
@@ -551,14 +614,27 @@ class EKFOptions(EstimatorOptions):
     relinearise_at: float = option(DEFAULT_RELINEARISE_AT, lo=0, traced=False, unit="s",
                                    doc="run twice; the second pass linearises the prediction up to this time about "
                                        "the first pass's intrinsics then (0: one pass)")
+    distortion: str = option("none", choices=tuple(DISTORTION_MODELS), traced=False,
+                             doc="the filter's lens, with fixed coefficients distortion_k: none (eq 11, the "
+                                 "paper's pinhole), kb4 or radtan")
+    distortion_k: np.ndarray = option([], shape=("D",), doc="the lens's fixed coefficients (kb4: k1..k4; radtan: "
+                                                           "k1 k2 p1 p2 k3)")
 
     @classmethod
     def check_table(cls, table, where):
         if "pixel_std" in table and "pixel_std_per_track" in table:
             fail(where, "pixel_std_per_track", "replaces pixel_std: give one of them, not both")
 
+    def check(self, where):
+        lens = DISTORTION_MODELS[self.distortion]
+        got = int(np.size(self.distortion_k))
+        if got != lens.n_distortion():
+            fail(where, "distortion_k", f"lens {self.distortion!r} takes {lens.n_distortion()} coefficients "
+                                        f"({', '.join(lens.coefficient_names) or 'none'}), got {got}")
+
     def inactive(self):
         out = set() if self.estimate_bias else {"bias_prior_std", "bias_walk"}
+        out = out if self.distortion != "none" else out | {"distortion_k"}
         return out if self.pixel_std_per_track is None else out | {"pixel_std"}
 
     def check_points(self, n_points: int, where: str) -> None:
@@ -579,7 +655,8 @@ class EKFOptions(EstimatorOptions):
                         bias_prior_std=jnp.full(3, self.bias_prior_std), bias_walk=jnp.full(3, self.bias_walk),
                         gate_probability=self.gate_probability, drop_after=self.drop_after,
                         estimate_bias=self.estimate_bias, measures_omega_z=rec.has_omega_z,
-                        relinearise_at=float(self.relinearise_at))
+                        relinearise_at=float(self.relinearise_at), lens=DISTORTION_MODELS[self.distortion],
+                        distortion=None if self.distortion == "none" else self.distortion_k)
 
     def tunable(self, rec):
         """log pixel_std; log gyro_std where it is nonzero; log intrinsics_walk where some
