@@ -341,9 +341,23 @@ def read_toml(path) -> dict:
     """A TOML file as a dict; a missing file or a syntax error names the file."""
     try:
         with open(path, "rb") as f:
-            return tomllib.load(f)
+            raw = f.read()
     except FileNotFoundError:
         raise CamobsInputError(f"{path}: no such file") from None
+    except IsADirectoryError:
+        raise CamobsInputError(f"{path} is a folder, not a TOML file") from None
+    except OSError as e:
+        raise CamobsInputError(f"{path}: cannot read it ({e.strerror})") from None
+    if raw.startswith(b"PK\x03\x04"):   # the zip magic: an NPZ (a RUN.npz, a tracks file) given as a config
+        raise CamobsInputError(f"{path} is an NPZ/zip file, not a TOML config (a RUN.npz is drawn by "
+                               "`camobs-jax plot`; a tracks file is read by `camobs-jax estimate`)")
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as e:
+        raise CamobsInputError(f"{path}: not UTF-8 text (byte 0x{raw[e.start]:02x} at offset {e.start}); a TOML "
+                               "file is UTF-8") from None
+    try:
+        return tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
         raise CamobsInputError(f"{path}: not valid TOML: {e}") from None
 

@@ -27,7 +27,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from ._errors import CamobsInputError
+from ._errors import CamobsInputError, did_you_mean
 
 MISSING = dataclasses.MISSING
 
@@ -87,7 +87,8 @@ class Variants:
         if tag is None:
             fail(where, self.tag, f"is required (one of {', '.join(map(repr, tags))})")
         if tag not in tags:
-            fail(where, self.tag, f"must be one of {', '.join(map(repr, tags))}, got {tag!r}")
+            fail(where, self.tag, f"must be one of {', '.join(map(repr, tags))}, got {tag!r}"
+                 + did_you_mean(tag, tags))
         return tags[tag]
 
 
@@ -252,7 +253,8 @@ def _coerce(hint, value, where, key, meta):
             fail(where, key, f"must be a string, got {value!r}")
         choices = meta.get("choices")
         if choices and value not in choices:
-            fail(where, key, f"must be one of {', '.join(map(repr, choices))}, got {value!r}")
+            fail(where, key, f"must be one of {', '.join(map(repr, choices))}, got {value!r}"
+                 + did_you_mean(value, choices))
         return value
     if base is np.ndarray:
         return _array(value, where, key, meta)
@@ -295,6 +297,10 @@ def parse_options(cls: type, table: dict, where: str):
             values[f.name] = _coerce(hints[f.name], table[f.name], where, f.name, f.metadata)
             consumed.add(f.name)
         elif f.default is MISSING and f.default_factory is MISSING:
+            # A misspelt key reads as the key it was meant to be: name the typo first.
+            typo = [k for k in table if k not in hints and did_you_mean(k, [f.name])]
+            if typo:
+                fail(where, typo[0], f"unknown key{did_you_mean(typo[0], [f.name])}")
             fail(where, None, f"is missing required key '{f.name}'")
     unknown = sorted(set(table) - consumed)
     if unknown:
@@ -311,7 +317,8 @@ def parse_options(cls: type, table: dict, where: str):
             allowed = (allowed - set().union(*(_table_keys(c) for c in spec.classes))) | _table_keys(chosen)
         allowed = sorted(allowed)
         what = f" for {cls.TAG!r}" if cls.TAG else ""
-        fail(where, ", ".join(unknown), f"unknown key{'s' if len(unknown) > 1 else ''}{what} "
+        hint = "".join(did_you_mean(k, allowed) for k in unknown[:1])
+        fail(where, ", ".join(unknown), f"unknown key{'s' if len(unknown) > 1 else ''}{what}{hint} "
                                         f"(allowed: {', '.join(allowed)})")
     obj = cls(**values)
     obj.check(where)

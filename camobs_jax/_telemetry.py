@@ -74,14 +74,20 @@ def read_motion(path) -> MotionLog:
     path = os.fspath(path)
     if not os.path.exists(path):
         raise CamobsInputError(f"gyro log not found: {path}")
+    if os.path.isdir(path):
+        raise CamobsInputError(f"{path} is a folder, not a gyro log")
     ext = os.path.splitext(path)[1].lower()
-    if ext in CSV_SUFFIXES:
-        from ._tracking import read_gyro_csv
+    try:
+        if ext in CSV_SUFFIXES:
+            from ._tracking import read_gyro_csv
 
-        t, omega = read_gyro_csv(path)
-        return MotionLog(t, omega, "csv", path, "as written (the camera frame: x right, y down, z forward)")
-    if ext in GCSV_SUFFIXES:
-        return _read_gcsv(path)
+            t, omega = read_gyro_csv(path)
+            return MotionLog(t, omega, "csv", path, "as written (the camera frame: x right, y down, z forward)")
+        if ext in GCSV_SUFFIXES:
+            return _read_gcsv(path)
+    except UnicodeDecodeError as e:
+        raise CamobsInputError(f"{path}: not UTF-8 text ({e.reason} at byte {e.start}); a {ext} gyro log is "
+                               "plain text") from None
     return _read_telemetry(path)
 
 

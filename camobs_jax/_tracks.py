@@ -72,6 +72,8 @@ def load_tracks(path, image_size=None) -> Recording:
     ext = os.path.splitext(path)[1].lower()
     if not os.path.exists(path):
         raise CamobsInputError(f"tracks file not found: {path}")
+    if os.path.isdir(path):
+        raise CamobsInputError(f"{path} is a folder, not a tracks file (.npz or .csv)")
     gyro = {}
     if ext == ".npz":
         t, omega, pixels, size, gyro = _read_npz(path)
@@ -80,7 +82,11 @@ def load_tracks(path, image_size=None) -> Recording:
                 raise CamobsInputError(f"{path}: no 'image_size' array; give the image size (--image-size W H)")
             image_size = size
     elif ext == ".csv":
-        t, omega, pixels = _read_csv(path)
+        try:
+            t, omega, pixels = _read_csv(path)
+        except UnicodeDecodeError as e:
+            raise CamobsInputError(f"{path}: not UTF-8 text ({e.reason} at byte {e.start}); a CSV tracks file "
+                                   "is plain text") from None
         if image_size is None:
             raise CamobsInputError(f"{path}: CSV tracks need the image size (--image-size W H)")
     else:
