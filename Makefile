@@ -4,8 +4,9 @@ VENV := .venv
 PY := $(VENV)/bin/python
 BASE := $(VENV)/.installed-base
 TEST := $(VENV)/.installed-test
+DOCS := $(VENV)/.installed-docs
 
-.PHONY: figures test test-all bench lint clean
+.PHONY: figures test test-all bench lint docs clean
 
 $(BASE): pyproject.toml
 	python3 -m venv $(VENV)
@@ -16,6 +17,10 @@ $(BASE): pyproject.toml
 $(TEST): $(BASE)
 	$(PY) -m pip install -q -e ".[test]"
 	touch $(TEST)
+
+$(DOCS): $(BASE)
+	$(PY) -m pip install -q -e ".[docs]"
+	touch $(DOCS)
 
 figures: $(BASE)
 	$(VENV)/bin/camobs-jax figures --out paper_figs
@@ -31,6 +36,10 @@ bench: $(TEST)
 	$(PY) benchmarks/bench_observer.py --large
 	$(PY) benchmarks/bench_batch_vs_scipy.py
 	$(PY) benchmarks/bench_sweep.py
+
+# The documentation site (mkdocs, mkdocstrings) into site/; strict: any warning fails the build.
+docs: $(DOCS)
+	NO_MKDOCS_2_WARNING=1 $(VENV)/bin/mkdocs build --strict --site-dir site
 
 lint: $(TEST)
 	$(VENV)/bin/ruff check .
