@@ -190,3 +190,16 @@ def test_output_cut_short_by_its_reader_ends_quietly(tmp_path):
     p.wait(timeout=120)
     assert p.returncode == 2 and err == ""
     assert (tmp_path / "cam.yaml").is_file()    # the work was done; only its report had no reader
+
+
+def test_sweep_spec_typos_and_axes(tmp_path, capsys):
+    spec = tmp_path / "spec.toml"
+    for text, match in [(SWEEP_SPEC.replace("trajectories = 1", "trajectories = 1\nsed = 3"),
+                         "[sweep] sed: unknown key (did you mean 'seed'?)"),
+                        (SWEEP_SPEC + "[metrics]\nepsilom = 0.02\n", "[metrics] epsilom: unknown key (did you mean "
+                                                                     "'epsilon'?)"),
+                        (SWEEP_SPEC.replace('"observer.gain_scale"', '"observer.gain_scael"'),
+                         "gain_scael: unknown key for 'fang2011' (did you mean 'gain_scale'?)")]:
+        spec.write_text(text)
+        _fails(capsys, "sweep", spec, "--out", tmp_path / "sw", "--no-progress", match=match)
+    assert not (tmp_path / "sw").exists()          # refused before the folder is made

@@ -22,7 +22,7 @@ import json
 import numpy as np
 
 from .._config import RunConfig, parse_config, read_toml
-from .._errors import CamobsInputError
+from .._errors import CamobsInputError, did_you_mean
 from .._limits import check_budget
 from .._metrics import METRIC_FIELDS, MetricSpec
 from .._options import check_value, value_paths
@@ -232,13 +232,15 @@ def parse_sweep(doc: dict) -> SweepSpec:
         _err("[sweep] must be a table")
     unknown = sorted(set(sw) - _SWEEP_KEYS)
     if unknown:
-        _err(f"[sweep] {', '.join(unknown)}: unknown key (allowed: {', '.join(sorted(_SWEEP_KEYS))})")
+        _err(f"[sweep] {', '.join(unknown)}: unknown key{did_you_mean(unknown[0], _SWEEP_KEYS)} "
+             f"(allowed: {', '.join(sorted(_SWEEP_KEYS))})")
     mt = doc.get("metrics", {})
     if not isinstance(mt, dict):
         _err("[metrics] must be a table")
     unknown = sorted(set(mt) - _METRIC_KEYS)
     if unknown:
-        _err(f"[metrics] {', '.join(unknown)}: unknown key (allowed: {', '.join(sorted(_METRIC_KEYS))})")
+        _err(f"[metrics] {', '.join(unknown)}: unknown key{did_you_mean(unknown[0], _METRIC_KEYS)} "
+             f"(allowed: {', '.join(sorted(_METRIC_KEYS))})")
     for k, v in mt.items():
         if isinstance(v, bool) or not isinstance(v, (int, float)):
             _err(f"[metrics] {k}: must be a number, got {v!r}")
