@@ -108,10 +108,11 @@ def _keep_xla_flags(monkeypatch):
 
 def test_a_second_writer_is_refused_while_the_first_runs(specs, tmp_path):
     """The reported fault: `sweep --overwrite` (another seed) started on the folder a
-    sweep is writing. The second is refused with exit 2 before it deletes anything; the
-    first finishes with only its own chunks."""
+    sweep is writing. The second is refused with exit 2 before it deletes anything.
+    The first is then killed, and the next run takes its lock over and finishes with
+    only the first sweep's chunks."""
     out = tmp_path / "busy"
-    first = subprocess.Popen(_cmd(specs["a"], out, delay=5.0), env=_env(), stdout=subprocess.PIPE,
+    first = subprocess.Popen(_cmd(specs["a"], out, delay=60.0), env=_env(), stdout=subprocess.PIPE,
                              stderr=subprocess.PIPE, text=True)
     try:
         t0 = time.monotonic()
@@ -122,14 +123,18 @@ def test_a_second_writer_is_refused_while_the_first_runs(specs, tmp_path):
         before = chunk_path(out, 0).read_bytes()
         second = _run(_cmd(specs["b"], out, "--overwrite"), code=2, timeout=120)
         assert first.poll() is None, "the first sweep had already finished: the test proved nothing"
-        err = second.stderr.strip()
-        assert len(err.splitlines()) == 1 and "Traceback" not in err
-        assert "in use by another sweep" in err and f"pid {first.pid}" in err
-        assert chunk_path(out, 0).read_bytes() == before      # nothing deleted or rewritten
-        o, e = first.communicate(timeout=240)
     finally:
         first.kill()
-    assert first.returncode == 0, e[-3000:]
+        first.communicate()
+    err = second.stderr.strip()
+    assert len(err.splitlines()) == 1 and "Traceback" not in err
+    assert "in use by another sweep" in err and f"pid {first.pid}" in err
+    assert chunk_path(out, 0).read_bytes() == before      # nothing deleted or rewritten
+    assert json.loads((out / LOCK_NAME).read_text())["pid"] == first.pid     # left behind by the kill
+
+    r = _run(_cmd(specs["a"], out))
+    assert f"taking over the lock of a killed sweep (pid {first.pid}" in r.stderr
+    assert "1 already done" in r.stdout
     ds = load_sweep(out)
     assert ds.attrs["complete"] and ds.attrs["seed"] == 7
     plan = json.loads((out / "sweep.json").read_text())
@@ -164,24 +169,6 @@ def test_lock_records_a_live_holder_and_a_stale_one(tmp_path, capsys):
         else:
             with pytest.raises(CamobsInputError, match=f"pid {record['pid']} on host '{record['host']}'"):
                 SweepLock(tmp_path).acquire()
-
-
-def test_a_killed_runs_lock_is_taken_over(specs, tmp_path):
-    out = tmp_path / "killed"
-    first = subprocess.Popen(_cmd(specs["a"], out, delay=30.0), env=_env(), stdout=subprocess.PIPE,
-                             stderr=subprocess.PIPE, text=True)
-    try:
-        t0 = time.monotonic()
-        while not done_chunks(out):
-            assert first.poll() is None and time.monotonic() - t0 < 240
-            time.sleep(0.05)
-    finally:
-        first.kill()
-        first.communicate()
-    assert json.loads((out / LOCK_NAME).read_text())["pid"] == first.pid     # left behind
-    r = _run(_cmd(specs["a"], out))
-    assert f"taking over the lock of a killed sweep (pid {first.pid}" in r.stderr
-    assert "1 already done" in r.stdout and load_sweep(out).attrs["complete"]
 
 
 # --- chunks that do not belong ---
