@@ -59,8 +59,15 @@ import scipy
 from scipy.optimize import least_squares
 
 import camobs_jax as cj
-from camobs_jax import _batch, _paper
-from camobs_jax._batch import ReprojectionModel, calibrate_batch, initial_bearings, rotation_guess
+from camobs_jax import _paper
+from camobs_jax._batch import (
+    DEFAULT_SUBSTEPS,
+    ReprojectionModel,
+    calibrate_batch,
+    initial_bearings,
+    rotation_guess,
+)
+from camobs_jax._batch._fit_frame import _build_model, _fit
 
 POINTS = [list(p) for p in _paper.POINTS]
 SIGMA = 0.316
@@ -98,7 +105,7 @@ def camobs_answer(res):
 
 @eqx.filter_jit
 def _setup(tracks):
-    """The model, start x0 and Jacobi scaling of ``calibrate_batch`` (``_batch._fit``)."""
+    """The model, start x0 and Jacobi scaling of ``calibrate_batch`` (``_batch._fit_frame._fit``)."""
     model = ReprojectionModel.from_tracks(tracks)
     k0 = rotation_guess(model, tracks.image_size)
     x0 = model.pack(k0, initial_bearings(k0, model))
@@ -144,8 +151,8 @@ def bench(tracks, repeats):
     t0 = time.perf_counter()
     res = run_camobs(tracks)
     rec["camobs_lm"] = {**camobs_answer(res), "first_call_s": time.perf_counter() - t0}
-    model = _batch._build_model(tracks, 0, _batch.DEFAULT_SUBSTEPS)
-    fit = functools.partial(_batch._fit, model, None, tracks.image_size, 200, TOL, TOL)
+    model = _build_model(tracks, 0, DEFAULT_SUBSTEPS)
+    fit = functools.partial(_fit, model, None, tracks.image_size, 200, TOL, TOL)
     calls[("camobs_lm", "warm")] = lambda: camobs_answer(run_camobs(tracks))
     calls[("camobs_lm", "solve_only")] = lambda: camobs_answer(jax.block_until_ready(fit()))
     for method in ("lm", "trf"):

@@ -2,7 +2,7 @@ r"""The Cramér-Rao lower bound of the intrinsics for a scenario or for tracks.
 
 **Full model** (default). The measurement model is the batch fit's (eq 6 of bearings
 rotated by the sampled gyro, see :class:`ReprojectionModel` and
-:mod:`camobs_jax._gyro`), with white Gaussian pixel noise of std σ on every observed
+:mod:`camobs_jax._batch._gyro_model`), with white Gaussian pixel noise of std σ on every observed
 coordinate. The Fisher information of the unknowns x = (fx, fy, u0, v0, bearings[, gyro
 bias][, time offset]) is :math:`F = J^\top J/\sigma^2`, J = ∂(predicted pixels)/∂x at
 the true x (``jax.jacfwd``). The bound on any unbiased estimate of the intrinsics is
@@ -25,7 +25,7 @@ frame (the same for any choice of reference point). Because
 :math:`\partial y/\partial(u_0, v_0) \equiv 0`, :math:`F_{diff}` is singular: u0 and v0
 are reported with an infinite bound (``identifiable`` False), and the bound on the
 other parameters is taken on the identifiable subspace (see
-:func:`camobs_jax._gyro.marginal_bound`).
+:func:`camobs_jax._batch.marginal_bound`).
 
 **Gyro noise** (``gyro_std`` = σ_g > 0): every gyro sample reads
 :math:`\tilde\omega_j = u_j + n_j`, :math:`n_j \sim N(0, \sigma_g^2 I)`, on its measured
@@ -33,7 +33,7 @@ axes. The noise-free readings :math:`u_j` become nuisance parameters, with infor
 :math:`\sigma_g^{-2} I` from the samples, and the rotations are built from them. The
 bound on θ is that of the Schur complement
 :math:`F_{\theta\theta} - F_{\theta u}(F_{uu} + \sigma_g^{-2}I)^{-1}F_{u\theta}`, computed
-without forming :math:`F_{uu}` (:mod:`camobs_jax._gyro`).
+without forming :math:`F_{uu}` (:mod:`camobs_jax._batch._gyro_model`).
 
 **Time** (``times``): the bound for the data up to each time t (the frames with
 :math:`t_k \le t`, and the gyro; the gyro interpolation is that of the whole record).
@@ -48,20 +48,23 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, ArrayLike, Bool, Float
 
-from ._batch import DEFAULT_SUBSTEPS, ReprojectionModel, gauss_newton_covariance, initial_bearings
-from ._camera import DISTORTION_MODELS, Pinhole
-from ._errors import CamobsInputError
-from ._gyro import (
+from ._batch import (
+    DEFAULT_SUBSTEPS,
     GyroReprojectionModel,
     GyroStream,
-    _cumsum0,
+    ReprojectionModel,
     cct,
     eliminate,
+    gauss_newton_covariance,
     gyro_stream,
+    initial_bearings,
     marginal_bound,
     remove_translation,
     stream_from_tracks,
 )
+from ._batch._eliminate import _cumsum0
+from ._camera import DISTORTION_MODELS, Pinhole
+from ._errors import CamobsInputError
 from ._recording import Recording, is_traced
 from ._simulate import Scenario, simulate_truth
 

@@ -34,14 +34,14 @@ import numpy as np
 from ._batch import (
     RAYLEIGH_MEDIAN,
     ReprojectionModel,
-    _frame_lm,
-    _refit_bearings,
+    arrow_solve,
     frame_parts,
     initial_bearings,
     masked_median,
     rotation_guess,
 )
-from ._gyro import arrow_solve
+from ._batch._frame import _frame_lm
+from ._batch._robust import _refit_bearings
 from ._imu import describe, describe_columns, signed_permutations
 from ._recording import Recording
 

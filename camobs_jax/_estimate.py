@@ -422,7 +422,7 @@ def _aligned(rec: Recording, delta: float) -> Recording:
     at the frames' exposure times t_k + δ on the gyro clock."""
     import equinox as eqx
 
-    from ._gyro import rates_at
+    from ._batch import rates_at
 
     om = rates_at(jnp.asarray(rec.gyro_t), jnp.asarray(rec.gyro), jnp.asarray(rec.ts) + delta)
     if not rec.has_omega_z:

@@ -143,7 +143,8 @@ def test_result_codes_and_throw(paper_truth):
 def test_lm_failure_is_not_reported_as_convergence(paper_truth):
     """λ overflowing, a non-finite start and a fit stopped after one step from a bad
     start are failures (not ``successful``)."""
-    from camobs_jax._batch import LM_DIVERGED, _frame_lm, initial_bearings
+    from camobs_jax._batch import LM_DIVERGED, initial_bearings
+    from camobs_jax._batch._frame import _frame_lm
     from camobs_jax._results import result_name
 
     tracks = cj.measure(paper_truth, jax.random.PRNGKey(5), pixel_noise=cj.GaussianNoise(0.3))

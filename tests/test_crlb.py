@@ -8,10 +8,15 @@ import numpy as np
 import pytest
 
 import camobs_jax as cj
-from camobs_jax._batch import ReprojectionModel, interpolate_rates, rotations_from_rates
+from camobs_jax._batch import (
+    GyroReprojectionModel,
+    ReprojectionModel,
+    gyro_stream,
+    interpolate_rates,
+    rotations_from_rates,
+)
 from camobs_jax._crlb import crlb, crlb_curve
 from camobs_jax._errors import CamobsInputError
-from camobs_jax._gyro import GyroReprojectionModel, gyro_stream
 
 from .helpers import PAPER_K, PAPER_POINTS
 from .test_io import PAPER5

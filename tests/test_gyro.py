@@ -9,10 +9,9 @@ import numpy as np
 import pytest
 
 import camobs_jax as cj
-from camobs_jax._batch import ReprojectionModel
-from camobs_jax._errors import CamobsInputError
-from camobs_jax._gyro import (
+from camobs_jax._batch import (
     GyroReprojectionModel,
+    ReprojectionModel,
     apply_c,
     cct,
     eliminate,
@@ -21,6 +20,7 @@ from camobs_jax._gyro import (
     marginal_bound,
     stream_from_tracks,
 )
+from camobs_jax._errors import CamobsInputError
 from camobs_jax._simulate import frame_rotations
 
 from .helpers import PAPER_K, PAPER_POINTS

@@ -15,7 +15,7 @@ LAYERS = [
     ("scenario", {"_motion", "_simulate"}),
     ("measurements", {"_measurements", "_tracks", "_video", "_tracking", "_telemetry"}),
     ("estimators", {"_gains", "_estimators"}),
-    ("drivers and batch fits", {"_solvers", "_solve", "_scan", "_interp", "_batch", "_linear", "_crlb", "_gyro"}),
+    ("drivers and batch fits", {"_solvers", "_solve", "_scan", "_interp", "_batch", "_linear", "_crlb"}),
     ("jobs", {"_metrics", "_adequacy", "_diagnose", "_sync", "_estimate", "_export", "plotting", "_cache", "_aot",
               "_zoom"}),
     ("configured runs", {"_config", "_run", "_claims", "_figures", "_tune"}),

@@ -8,11 +8,10 @@ import numpy as np
 import pytest
 
 import camobs_jax as cj
-from camobs_jax._batch import calibrate_batch
+from camobs_jax._batch import GyroReprojectionModel, calibrate_batch, gyro_stream, place_blocks
 from camobs_jax._camera import KannalaBrandt, RadialTangential
 from camobs_jax._crlb import crlb
 from camobs_jax._errors import CamobsInputError
-from camobs_jax._gyro import GyroReprojectionModel, gyro_stream, place_blocks
 
 from ._lens_data import BIAS, HERO9_KB4, OFFSET, READOUT, K, lens_clip
 

@@ -179,8 +179,9 @@ def test_structured_normal_equations_match_jacfwd(with_outliers, n_bias):
     """The LM's per-track normal equations (analytic Jacobian, frames-minor layout)
     are Σ w JᵀJ and Σ w Jᵀe of ``jax.jacfwd`` of the residual, with robust weights
     and missing observations."""
-    from camobs_jax._batch import ReprojectionModel, _frame_kernel
-    from camobs_jax._gyro import place_blocks as _place_blocks
+    from camobs_jax._batch import ReprojectionModel
+    from camobs_jax._batch import place_blocks as _place_blocks
+    from camobs_jax._batch._frame import _frame_kernel
 
     rec = with_outliers.select(slice(0, 40), np.arange(len(POINTS)))
     mask = np.asarray(rec.mask).copy()
@@ -232,7 +233,9 @@ def test_irls_unsettled_is_its_own_result_and_median_ignores_non_finite():
     """The IRLS reports ``outliers_unsettled`` (not the online methods'
     ``not_converged``) when the outlier test at its final fit rejects other tracks
     than that fit used; ``masked_median`` skips NaN and inf."""
-    from camobs_jax._batch import LM_CONVERGED, LM_UNSETTLED, _irls, _lm_result, masked_median
+    from camobs_jax._batch import LM_CONVERGED, LM_UNSETTLED, masked_median
+    from camobs_jax._batch._lm import _lm_result
+    from camobs_jax._batch._robust import _irls
 
     assert cj.result_name(_lm_result(jnp.asarray(LM_UNSETTLED))) == "outliers_unsettled"
     assert cj.result_name(_lm_result(jnp.asarray(LM_CONVERGED))) == "successful"
@@ -261,8 +264,8 @@ def test_irls_unsettled_is_its_own_result_and_median_ignores_non_finite():
 def test_arrow_solve_equals_the_dense_damped_solve(with_outliers):
     """The bearings eliminated track by track give the dense damped step, uninformed
     (rejected, unobserved) bearings included."""
-    from camobs_jax._batch import _jacobi_solve, _with_unit_diagonal
-    from camobs_jax._gyro import arrow_solve, place_blocks
+    from camobs_jax._batch import arrow_solve, place_blocks
+    from camobs_jax._batch._normal import _jacobi_solve, _with_unit_diagonal
 
     rng = np.random.default_rng(3)
     n, rest = 7, 3
