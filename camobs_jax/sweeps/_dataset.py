@@ -42,6 +42,7 @@ from ._plan import plan_id
 
 DATASET_VERSION = 2
 _CHUNK_DIR = "chunks"
+_PROBE = ".probe."      # the writability test's file (removed at once)
 
 
 # --- atomic, checked files ---
@@ -127,7 +128,8 @@ def check_folder(out_dir, *, writing: bool) -> None:
         return
     from ._lock import LOCK_NAME
 
-    if not (out_dir / "sweep.json").is_file() and any(p.name != LOCK_NAME for p in out_dir.iterdir()):
+    ours = lambda name: name == LOCK_NAME or name.startswith(_PROBE)   # noqa: E731  (another process's, now)
+    if not (out_dir / "sweep.json").is_file() and any(not ours(p.name) for p in out_dir.iterdir()):
         raise CamobsInputError(f"{out_dir} is not empty and holds no sweep (no sweep.json); give a new or "
                                "empty folder (nothing in it was changed)")
     for d in (out_dir, chunk_dir):
@@ -138,7 +140,7 @@ def check_folder(out_dir, *, writing: bool) -> None:
 def _writable(folder: pathlib.Path) -> bool:
     """Whether a file can be created in ``folder`` (tried: ``os.access`` says yes to root on a read-only mount)."""
     try:
-        fd, tmp = tempfile.mkstemp(dir=folder, prefix=".probe.")
+        fd, tmp = tempfile.mkstemp(dir=folder, prefix=_PROBE)
     except OSError:
         return False
     os.close(fd)
