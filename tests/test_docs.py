@@ -1,5 +1,6 @@
-"""What a user meets first: the README's config table is the declarations, its first
-example runs and converges, and every shipped config and spec parses."""
+"""What a user meets first: the README's two commands and first example (it runs and
+converges), and every shipped config and spec parses. (The config reference is
+generated when the site is built: tests/test_docs_site.py.)"""
 
 import contextlib
 import io
@@ -11,7 +12,7 @@ import pytest
 
 import camobs_jax as cj
 from camobs_jax._claims import ESTIMATOR_PRESETS, experiment_doc, with_estimator
-from camobs_jax._config import config_reference, load_config, read_toml
+from camobs_jax._config import load_config, read_toml
 from camobs_jax._tune import parse_tune_spec
 from camobs_jax.sweeps import parse_sweep
 
@@ -22,11 +23,6 @@ README = (ROOT / "README.md").read_text()
 def test_readme_starts_with_the_two_commands():
     block = README.split("```sh", 1)[1].split("```", 1)[0].strip().splitlines()
     assert [ln.split()[:2] for ln in block] == [["make", "figures"], ["make", "test"]]
-
-
-def test_readme_config_table_is_generated_from_the_declarations():
-    table = README.split("<!-- config-reference -->", 1)[1].split("<!-- /config-reference -->", 1)[0].strip()
-    assert table == config_reference(), "README's key table is stale: regenerate it from config_reference()"
 
 
 def test_readme_first_example_runs_prints_and_converges():

@@ -56,6 +56,12 @@ def test_generated_references_are_the_code(site):
         assert f"camobs-jax {name}" in cli and f"usage: camobs-jax {name}" in cli, name
     config = (site / "reference" / "config" / "index.html").read_text()
     assert config.count("<tr>") > 60 and "<code>[observer]</code>" in config
+    from camobs_jax._config import config_reference
+
+    rows = [ln.split("|")[1:3] for ln in config_reference().splitlines()[2:] if ln.startswith("|")]
+    text = _text(site / "reference" / "config" / "index.html")
+    for table, key in rows:   # every declared key is on the page, under its table
+        assert key.strip().strip("`") in text and table.strip().strip("`") in text, (table, key)
 
 
 def test_figures_are_served_and_no_page_cites_what_is_not_in_the_repository(site):
@@ -68,10 +74,9 @@ def test_figures_are_served_and_no_page_cites_what_is_not_in_the_repository(site
         assert "shared/" not in md.read_text(), md
 
 
-def test_the_proposed_readme_is_short_and_starts_with_the_two_commands():
-    proposed = (ROOT / "docs" / "README.proposed.md").read_text()
-    assert len(proposed.splitlines()) <= 150
+def test_the_readme_is_short_and_links_to_pages_that_exist():
     readme = (ROOT / "README.md").read_text()
-    first = lambda text: text.split("```sh", 1)[1].split("```", 1)[0].strip().splitlines()[:2]  # noqa: E731
-    assert first(proposed) == first(readme)
-    assert "source .venv/bin/activate" in proposed
+    assert len(readme.splitlines()) <= 150
+    assert "source .venv/bin/activate" in readme
+    for link in re.findall(r"\]\((docs/[^)#]+\.md)", readme):
+        assert (ROOT / link).is_file(), link
