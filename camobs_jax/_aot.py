@@ -72,3 +72,27 @@ def exported_call(name: str, fn, args: tuple, static: dict):
         except OSError:
             pass   # a read-only cache: run without keeping it
     return exported.call(*args)
+
+
+def exported_module_call(name: str, fn, modules: tuple, arrays: tuple = (), static: dict | None = None):
+    """:func:`exported_call` of ``fn(*modules, *arrays)`` where ``modules`` are pytrees
+    (``eqx.Module``s: recordings, estimators) with static fields: their array leaves
+    are the program's inputs, and their static parts (the tree, the non-array
+    fields, printed) join ``static`` in the program's key, so two estimators that
+    differ in a static option never share a program."""
+    import equinox as eqx
+
+    parts = [eqx.partition(m, eqx.is_array) for m in modules]
+    leaves, defs = zip(*(jax.tree_util.tree_flatten(dyn) for dyn, _ in parts)) if parts else ((), ())
+    sizes = [len(x) for x in leaves]
+    flat = tuple(a for x in leaves for a in x)
+
+    def call(*args):
+        mods, i = [], 0
+        for (_, stat), tdef, n in zip(parts, defs, sizes):
+            mods.append(eqx.combine(jax.tree_util.tree_unflatten(tdef, args[i:i + n]), stat))
+            i += n
+        return fn(*mods, *args[i:])
+
+    key = {**(static or {}), "modules": repr([(str(d), repr(st)) for d, (_, st) in zip(defs, parts)])}
+    return exported_call(name, call, flat + tuple(arrays), key)

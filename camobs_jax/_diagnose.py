@@ -263,7 +263,7 @@ def small_corrections(rec: Recording, k, bias=None, *, modelled=frozenset(), lef
     rolling-shutter readout and radial distortion (those not in ``modelled``), at
     intrinsics ``k`` with the bearings refitted, on the frame-rate model, over the
     tracks not ``left_out`` (the fit's outliers)."""
-    model, x, e = _bearings_fit(rec, k, bias)
+    model, x, e = bearings_fit(rec, k, bias)
     k = jnp.asarray(k, float)
     pred, loc = _pieces(model, x)
     mask = model.mask.at[:, jnp.asarray(list(left_out), int)].set(False) if len(left_out) else model.mask
@@ -404,10 +404,10 @@ def residuals_at(rec: Recording, k, bias=None) -> np.ndarray:
     """Residuals (T, N, 2) of intrinsics ``k`` and a camera-frame gyro ``bias`` (3,)
     on the frame-rate model, each track's bearing refitted (4 Gauss-Newton steps,
     from its first observation)."""
-    return np.asarray(_bearings_fit(rec, k, bias)[2])
+    return np.asarray(bearings_fit(rec, k, bias)[2])
 
 
-def _bearings_fit(rec: Recording, k, bias=None):
+def bearings_fit(rec: Recording, k, bias=None):
     n_bias = 0 if bias is None else (3 if rec.has_omega_z else 2)
     model = ReprojectionModel.from_tracks(rec, n_bias)
     k = jnp.asarray(k, float)

@@ -151,12 +151,19 @@ def start_frame(rec: Recording) -> tuple[int, np.ndarray]:
 def online_guess(rec: Recording) -> tuple[np.ndarray, str]:
     """The start of an online estimator: the linear estimate when plausible, else the
     generic guess (f = image width, principal point = image centre)."""
-    from ._linear import calibrate_linear
+    from ._aot import exported_module_call
 
     w, h = rec.image_size
-    lin = calibrate_linear(rec, throw=False)
-    if bool(lin.successful) and plausibility(lin.intrinsics, rec.image_size) == "successful":
-        return np.asarray(lin.intrinsics, float), "linear"
+
+    def fit(r):   # traced only when no program is kept (lineax is not imported then)
+        from ._linear import calibrate_linear
+
+        res = calibrate_linear(r, throw=False)
+        return res.intrinsics, res.successful
+
+    lin = exported_module_call("calibrate_linear", fit, (rec,))
+    if bool(lin[1]) and plausibility(lin[0], rec.image_size) == "successful":
+        return np.asarray(lin[0], float), "linear"
     return np.array([w, w, w / 2, h / 2], float), "generic"
 
 
@@ -483,9 +490,16 @@ def _bearing_fit(rec, k, bias=None) -> _Fitted:
     """The residuals of intrinsics ``k`` (and a camera-frame gyro ``bias``) on the
     tracks, every bearing refitted: how the adequacy check judges a method that fits
     no bearings of its own (linear, online)."""
-    from ._diagnose import residuals_at
+    from ._aot import exported_module_call
 
-    e = residuals_at(rec, k, bias)
+    def fit(r, kk, bb):   # traced only when no program is kept
+        from ._diagnose import bearings_fit
+
+        return (bearings_fit(r, kk, None if bias is None else bb)[2],)
+
+    b = np.zeros(3) if bias is None else np.asarray(bias, float)
+    e = np.asarray(exported_module_call("bearing_fit", fit, (rec,), (np.asarray(k, float), b),
+                                        {"bias": bias is not None})[0])
     modelled = frozenset({"bias"}) if bias is not None else frozenset()
     return _Fitted(rec, e, 4 + 2 * rec.n_points, None, False, None if bias is None else np.asarray(bias), modelled)
 
@@ -503,9 +517,38 @@ def _linear(rec, *, bandwidth):
     return Estimate("linear", k, None, _name(res.result), details), fitted
 
 
-def _online(rec, method, *, initial, options, pixel_std=None, gyro_std=None, bias=False):
-    from ._solve import solve_observer
+def _solved(est, part, guess, opts, bias: bool):
+    """``solve_observer`` as one exported program (:mod:`camobs_jax._aot`): a repeated
+    ``estimate`` on same-shaped tracks skips tracing and lowering it. A namespace of
+    the solution's arrays, the result's name in ``status``, and with ``bias`` the
+    last state's bias and covariance (``bias_last``, ``cov_last``)."""
+    from ._aot import exported_module_call
+    from ._results import result_index
 
+    def run(e, p, g):
+        from ._solve import solve_observer
+
+        sol = solve_observer(e, p, g, substeps=opts.substeps, interpolation=opts.interpolation,
+                             method=opts.driver, throw=False, save_state=bias)
+        out = {"ts": sol.ts, "intrinsics": sol.intrinsics, "std": sol.std, "output_error": sol.output_error,
+               "num_steps": sol.num_steps, "result": result_index(sol.result)}
+        if sol.dropped is not None:
+            out["dropped"] = sol.dropped
+        if bias:
+            last = jax.tree_util.tree_map(lambda a: a[-1], sol.estimator_state)
+            out["bias_last"], out["cov_last"] = e.bias(last), last.cov
+        return out
+
+    out = exported_module_call("solve_observer", run, (est, part), (np.asarray(guess, float),),
+                               {"substeps": opts.substeps, "interpolation": opts.interpolation,
+                                "driver": opts.driver, "bias": bias})
+    out = dict(out)
+    out["result"] = NAMES[int(out["result"])]
+    out.setdefault("dropped", None)
+    return types.SimpleNamespace(**out)
+
+
+def _online(rec, method, *, initial, options, pixel_std=None, gyro_std=None, bias=False):
     kind = RECOMMENDED_KIND if method == "observer" else method
     start, sel = start_frame(rec)
     part = rec.select(slice(start, None), sel)
@@ -522,8 +565,7 @@ def _online(rec, method, *, initial, options, pixel_std=None, gyro_std=None, bia
         sel = np.nonzero(np.asarray(rec.mask)[start:].any(axis=0))[0]
         part = rec.select(slice(start, None), sel)
         est = opts.design(part)
-    sol = solve_observer(est, part, jnp.asarray(guess), substeps=opts.substeps, interpolation=opts.interpolation,
-                         method=opts.driver, throw=False, save_state=bias)
+    sol = _solved(est, part, guess, opts, bias)
     ks = np.asarray(sol.intrinsics)
     k = ks[-1]
     std = np.asarray(sol.std[-1])
@@ -532,7 +574,7 @@ def _online(rec, method, *, initial, options, pixel_std=None, gyro_std=None, bia
     # judged by the adequacy check, and left out of the output-error RMS (rows
     # relative to a dropped point 1 too).
     dropped = None if sol.dropped is None else np.asarray(sol.dropped)
-    status = _worst(_name(sol.result), settling(sol.ts, ks, guess, std if has_std else None))
+    status = _worst(sol.result, settling(sol.ts, ks, guess, std if has_std else None))
     err = np.asarray(sol.output_error)
     if dropped is not None:
         err = np.where(np.repeat(dropped[:, 1:] | dropped[:, :1], 2, axis=1), np.nan, err)
@@ -551,11 +593,10 @@ def _online(rec, method, *, initial, options, pixel_std=None, gyro_std=None, bia
     cam_bias = None
     if bias:
         n_b = 3 if rec.has_omega_z else 2
-        last = jax.tree_util.tree_map(lambda a: a[-1], sol.estimator_state)
         cam_bias = np.zeros(3)
-        cam_bias[:n_b] = np.asarray(est.bias(last))[:n_b]
+        cam_bias[:n_b] = np.asarray(sol.bias_last)[:n_b]
         details["gyro_bias"] = cam_bias[:n_b].tolist()
-        cov = np.asarray(last.cov)
+        cov = np.asarray(sol.cov_last)
         n = part.n_points
         details["gyro_bias_std"] = np.sqrt(np.diag(cov)[2 * n + 4 : 2 * n + 4 + n_b]).tolist()
     details["history"] = _history(sol, has_std)
