@@ -88,7 +88,9 @@ def sync_figure(rec, sync, path):
 
     from camobs_jax._sync import image_speed, mean_rate_norm
 
-    fig, (a, b) = plt.subplots(1, 2, figsize=(11, 3.6))
+    from camobs_jax._sync import axis_evidence, flow_rotations, mean_rate_vector
+
+    fig, (a, b, c) = plt.subplots(1, 3, figsize=(16, 3.8))
     a.plot(1e3 * sync.lags, sync.curve, lw=1)
     a.axvline(1e3 * sync.offset, color="C3", ls="--", label=f"coarse offset {1e3 * sync.offset:.1f} ms")
     a.set_xlabel("clock offset δ (ms): frames exposed at t + δ on the gyro clock")
@@ -105,6 +107,24 @@ def sync_figure(rec, sync, path):
     b.set_ylabel("image speed (px/s)")
     b.set_yscale("log")
     b.legend(loc="upper right", fontsize=8)
+    # Per axis: the camera's rotation rate the tracks show (eq 9's rotational columns,
+    # focal guessed as half the width) against the gyro axis the regression maps to it.
+    ev = axis_evidence(rec, sync.offset)
+    flow = flow_rotations(rec) / np.diff(ts)[:, None]
+    gyro = mean_rate_vector(rec, ts[:-1] + sync.offset, ts[1:] + sync.offset)
+    for cam, colour in zip(range(3), ("C0", "C1", "C2")):
+        j = int(np.argmax(np.abs(ev.t[:, cam])))
+        mutual = int(np.argmax(np.abs(ev.t[j]))) == cam and abs(ev.t[j, cam]) > 50
+        sign = np.sign(ev.t[j, cam])
+        label = (f"camera {'xyz'[cam]}: tracks; dashed {'-' if sign < 0 else ''}gyro {'xyz'[j]} (t = "
+                 f"{ev.t[j, cam]:.0f})" if mutual else f"camera {'xyz'[cam]}: tracks (no gyro axis stands out)")
+        c.plot(tm, flow[:, cam], color=colour, lw=1.2, label=label)
+        if mutual:
+            c.plot(tm, sign * gyro[:, j], color=colour, lw=0.8, ls="--")
+    c.set_xlabel("frame time t (s)")
+    c.set_ylabel("camera rotation rate (rad/s)")
+    c.set_xlim(max(float(ts[0]), float(ts[-1]) - 2.0), float(ts[-1]))
+    c.legend(loc="upper left", fontsize=7)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
