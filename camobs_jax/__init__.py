@@ -63,7 +63,7 @@ _API = {
     "_solve": ("FramePath", "ObserverSolution", "solve_observer"),
     "_solvers": ("RK4",),
     # batch fits and the bound
-    "_batch": ("BatchResult", "ReprojectionModel", "calibrate_batch"),
+    "_batch": ("BatchResult", "Cauchy", "Huber", "Linear", "ReprojectionModel", "calibrate_batch"),
     "_crlb": ("CRLBCurve", "CRLBResult", "crlb", "crlb_curve"),
     "_linear": ("LinearResult", "calibrate_linear"),
     "_zoom": ("ZoomResult", "ZoomSegment", "ZoomWindow", "calibrate_zoom"),

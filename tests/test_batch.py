@@ -154,6 +154,14 @@ def test_lm_failure_is_not_reported_as_convergence(paper_truth):
     # λ past its overflow: every step is tiny and "decreases" nothing: not a minimum.
     _, steps, code = eqx.filter_jit(_frame_lm)(model, x0, model.mask.astype(float), 50, 1e-10, 1e-10, lam0=1e15)
     assert int(code) == LM_DIVERGED and int(steps) == 1
+    # The gyro-stream model runs the same loop (camobs_jax._batch._lm): the same verdict.
+    from camobs_jax._batch import GyroReprojectionModel, stream_from_tracks
+    from camobs_jax._batch._fit_gyro import _lm
+
+    gm = GyroReprojectionModel.build(tracks.ts, tracks.pixels, tracks.mask, stream_from_tracks(tracks))
+    st = eqx.filter_jit(_lm)(gm, gm.pack(k0, initial_bearings(k0, gm)), gm.measured_u(), 1.0, 1.0, False, 50,
+                             lam0=1e15)
+    assert int(st.code) == LM_DIVERGED and int(st.steps) == 1
     res = calibrate_batch(tracks, initial_intrinsics=PAPER_K * 1.3, max_steps=1, throw=False)
     assert result_name(res.result) == "nonlinear_max_steps_reached"
     res = calibrate_batch(tracks, initial_intrinsics=[np.nan, 800.0, 320.0, 240.0], throw=False)
@@ -217,3 +225,36 @@ def test_optimistix_reference_agrees(paper_truth):
             calibrate_batch(tracks, solver="optimistix", **kw)
     with pytest.raises(CamobsInputError, match="solver must be one of structured, optimistix"):
         calibrate_batch(tracks, solver="scipy")
+
+
+@pytest.mark.parametrize("loss", [cj.Linear(), cj.Huber(), cj.Huber(0.7), cj.Cauchy(), cj.Cauchy(1.5)],
+                         ids=lambda loss: f"{loss.name}-{loss.c}")
+def test_loss_weights_and_slope_are_its_derivatives(loss):
+    """w = ρ'(r)/r and the sandwich's slope w + w'(r)·r/2, from ρ by finite differences
+    (off Huber's kink at c)."""
+    r = jnp.linspace(0.05, 8.0, 161)
+    r = r[jnp.abs(r - loss.c) > 0.02]
+    h = 1e-6
+    drho = (loss.rho(r + h) - loss.rho(r - h)) / (2 * h)
+    np.testing.assert_allclose(np.asarray(loss.weights(r)), np.asarray(drho / r), rtol=1e-7)
+    dw = (loss.weights(r + h) - loss.weights(r - h)) / (2 * h)
+    np.testing.assert_allclose(np.asarray(loss.slope(r)), np.asarray(loss.weights(r) + 0.5 * dw * r), rtol=1e-6,
+                               atol=1e-9)
+
+
+def test_loss_objects_are_the_named_losses(paper_truth):
+    """``loss=Huber()`` is ``loss="huber"``, ``Cauchy(3.0)`` is ``"cauchy"`` with
+    ``loss_c=3.0``, another c gives another fit; a loss object with ``loss_c``, or an
+    unknown name, is refused naming the problem."""
+    tracks = cj.measure(paper_truth, jax.random.PRNGKey(7), pixel_noise=cj.GaussianNoise(0.3))
+    by_name = calibrate_batch(tracks, loss="huber")
+    np.testing.assert_array_equal(np.asarray(calibrate_batch(tracks, loss=cj.Huber()).intrinsics),
+                                  np.asarray(by_name.intrinsics))
+    np.testing.assert_array_equal(np.asarray(calibrate_batch(tracks, loss=cj.Cauchy(3.0)).intrinsics),
+                                  np.asarray(calibrate_batch(tracks, loss="cauchy", loss_c=3.0).intrinsics))
+    other = calibrate_batch(tracks, loss=cj.Huber(0.5))
+    assert float(jnp.max(jnp.abs(other.intrinsics - by_name.intrinsics))) > 1e-6
+    with pytest.raises(cj.CamobsInputError, match="loss_c goes with a loss name"):
+        calibrate_batch(tracks, loss=cj.Huber(), loss_c=2.0)
+    with pytest.raises(cj.CamobsInputError, match="loss must be one of linear, huber, cauchy, got 'l1'"):
+        calibrate_batch(tracks, loss="l1")

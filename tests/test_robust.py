@@ -233,7 +233,7 @@ def test_irls_unsettled_is_its_own_result_and_median_ignores_non_finite():
     """The IRLS reports ``outliers_unsettled`` (not the online methods'
     ``not_converged``) when the outlier test at its final fit rejects other tracks
     than that fit used; ``masked_median`` skips NaN and inf."""
-    from camobs_jax._batch import LM_CONVERGED, LM_UNSETTLED, masked_median
+    from camobs_jax._batch import LM_CONVERGED, LM_UNSETTLED, Huber, masked_median
     from camobs_jax._batch._lm import _lm_result
     from camobs_jax._batch._robust import _irls
 
@@ -253,7 +253,7 @@ def test_irls_unsettled_is_its_own_result_and_median_ignores_non_finite():
         def resid(x):
             bad = ((jnp.round(x[0]) % 2) == 1) if flip else True
             return base.at[:, 0].add(jnp.where(bad, 50.0, 0.0))
-        return _irls(jnp.zeros(1), fit, resid, lambda x, rej: x, mask, "huber", 1.94, 1, 3.0, 1.0, 2)
+        return _irls(jnp.zeros(1), fit, resid, lambda x, rej: x, mask, Huber(1.94), 1, 3.0, 1.0, 2)
 
     _, rob, _, code = run(flip=True)
     assert int(code) == LM_UNSETTLED and bool(rob.rejected[0])

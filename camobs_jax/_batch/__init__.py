@@ -70,16 +70,16 @@ from ._gyro_model import (
     stream_from_tracks,
 )
 from ._lm import LM_CONVERGED, LM_DIVERGED, LM_MAX_STEPS, LM_UNSETTLED
-from ._losses import LOSS_C, LOSSES
+from ._losses import LOSS_C, LOSSES, Cauchy, Huber, Linear, Loss, as_loss
 from ._normal import arrow_solve, place_blocks
 from ._result import BatchResult
 from ._robust import DEFAULT_ROBUST_ROUNDS, RAYLEIGH_MEDIAN, REJECT_MEDIAN, consensus_start, masked_median
 
 __all__ = [
     "DEFAULT_ROBUST_ROUNDS", "DEFAULT_SUBSTEPS", "LM_CONVERGED", "LM_DIVERGED", "LM_MAX_STEPS", "LM_UNSETTLED",
-    "LOSSES", "LOSS_C", "RAYLEIGH_MEDIAN", "REJECT_MEDIAN", "SOLVERS", "STENCIL", "BatchResult", "Eliminated",
-    "GyroReprojectionModel", "GyroStream", "Linearization", "ReprojectionModel", "apply_c", "apply_ct",
-    "arrow_solve", "calibrate_batch", "cct", "consensus_start", "eliminate", "frame_coupling", "frame_parts",
+    "LOSSES", "LOSS_C", "RAYLEIGH_MEDIAN", "REJECT_MEDIAN", "SOLVERS", "STENCIL", "BatchResult", "Cauchy", "Eliminated",
+    "GyroReprojectionModel", "GyroStream", "Huber", "Linear", "Linearization", "Loss", "ReprojectionModel", "apply_c", "apply_ct",
+    "arrow_solve", "as_loss", "calibrate_batch", "cct", "consensus_start", "eliminate", "frame_coupling", "frame_parts",
     "gauss_newton_covariance", "gyro_stream", "huu_inverse_trace", "initial_bearings", "interpolate_rates",
     "marginal_bound", "masked_median", "place_blocks", "rates_at", "reference_frames", "remove_translation",
     "rotation_guess", "rotations_from_rates", "sampled_rotations", "stream_from_tracks",

@@ -16,7 +16,7 @@ from ._fit_frame import _build_model, _fit
 from ._fit_gyro import _build_general, _fit_general
 from ._frame import DEFAULT_SUBSTEPS
 from ._gyro_model import gyro_stream, stream_from_tracks
-from ._losses import LOSS_C, LOSSES
+from ._losses import Loss, as_loss
 from ._optx import _fit_optimistix
 from ._result import BatchResult
 from ._robust import DEFAULT_ROBUST_ROUNDS, REJECT_MEDIAN
@@ -54,7 +54,7 @@ def calibrate_batch(
     gyro_t: ArrayLike | list | None = None,
     gyro: ArrayLike | list | None = None,
     variance_steps: int = 3,
-    loss: str = "linear",
+    loss: str | Loss = "linear",
     loss_c: float | None = None,
     robust_rounds: int = DEFAULT_ROBUST_ROUNDS,
     reject_threshold: float = REJECT_MEDIAN,
@@ -107,7 +107,9 @@ def calibrate_batch(
       min(1, c/r), Cauchy 1/(1 + (r/c)²), r = |e|/σ̂; rejected tracks 0) and
       refit, warm-started (rejected tracks' bearings are refitted alone, so a track
       can come back). ``loss_c`` is c in units of σ̂ (default 1.94 Huber, 3.64 Cauchy:
-      98 % efficiency at Gaussian noise). The result names the rejected tracks
+      98 % efficiency at Gaussian noise). ``loss`` may also be a loss object,
+      :class:`Linear`, :class:`Huber` or :class:`Cauchy` (``Huber(c=2.5)``), which
+      carries its own c (``loss_c`` is then an error). The result names the rejected tracks
       (``rejected_tracks``) and gives the final ``weights``. Its covariance is Huber's
       sandwich A⁻¹BA⁻¹ over the inliers (A = Σ (w + w'r/2) JᵀJ, B = Σ w²|e|²/2 JᵀJ,
       times m/(m - P)), so ``std`` does not rely on the weights being right; with
@@ -180,11 +182,10 @@ def calibrate_batch(
         raise CamobsInputError("a raw gyro stream needs both gyro_t and gyro")
     if not isinstance(variance_steps, int) or variance_steps < 1:
         raise CamobsInputError(f"variance_steps must be an integer >= 1, got {variance_steps!r}")
-    if not isinstance(loss, str) or loss not in LOSSES:
-        raise CamobsInputError(f"loss must be one of {', '.join(LOSSES)}, got {loss!r}")
     if not isinstance(robust_rounds, int) or isinstance(robust_rounds, bool) or robust_rounds < 1:
         raise CamobsInputError(f"robust_rounds must be an integer >= 1, got {robust_rounds!r}")
     _check_number("loss_c", loss_c)
+    loss_fn = as_loss(loss, loss_c)
     _check_number("reject_threshold", reject_threshold)
     if not isinstance(solver, str) or solver not in SOLVERS:
         raise CamobsInputError(f"solver must be one of {', '.join(SOLVERS)}, got {solver!r}")
@@ -212,8 +213,7 @@ def calibrate_batch(
                                    f"numbers ({', '.join(lens.coefficient_names) or 'none'}), got {initial_distortion!r}")
     if not is_traced(initial_readout) and not np.isfinite(float(initial_readout)):
         raise CamobsInputError(f"initial_readout must be a finite number (s), got {initial_readout!r}")
-    c = float(LOSS_C.get(loss, 1.0) if loss_c is None else loss_c)
-    robust = dict(loss=loss, c=c, rounds=robust_rounds, reject=float(reject_threshold))
+    robust = dict(loss=loss_fn, rounds=robust_rounds, reject=float(reject_threshold))
     noisy = estimate_gyro_std or not (gyro_std is None or (not is_traced(gyro_std) and float(gyro_std) == 0.0))
     offset_given = is_traced(initial_time_offset) or float(initial_time_offset) != 0.0
     if estimate_readout and noisy:
@@ -221,7 +221,7 @@ def calibrate_batch(
                                "leave gyro_std unset (None or 0)")
     lensed = distortion != "none" or estimate_readout
     frame_rate = not (noisy or estimate_time_offset or gyro_t is not None or offset_given or lensed)
-    if solver == "optimistix" and (loss != "linear" or not frame_rate or n_rot):
+    if solver == "optimistix" and (loss_fn.robust or not frame_rate or n_rot):
         raise CamobsInputError(
             'solver="optimistix" (the reference solver) takes the frame-rate model with loss="linear" only: '
             "no robust loss, gyro_std, estimate_time_offset, initial_time_offset or raw gyro stream "

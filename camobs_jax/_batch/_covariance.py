@@ -5,24 +5,18 @@ matrix."""
 
 from __future__ import annotations
 
-import jax
 import jax.numpy as jnp
 from jaxtyping import Array, ArrayLike, Float
 
-from ._losses import _slope
+from ._eliminate import Eliminated, huu_inverse_trace
+from ._losses import Loss
 from ._normal import _jacobi_inverse, _with_unit_diagonal
 from ._robust import _Robust
 
 
 def gauss_newton_covariance(jac: Float[ArrayLike, "M P"], sigma2) -> Float[Array, "P P"]:
     """σ² (JᵀJ)⁻¹, inverted in Jacobi-scaled form (raw cond is ~1e10)."""
-    d = jnp.sqrt(jnp.sum(jac**2, axis=0))
-    d = jnp.where(d > 0, d, 1.0)
-    js = jac / d[None, :]
-    info = js.T @ js
-    chol = jax.scipy.linalg.cho_factor(info)
-    inv = jax.scipy.linalg.cho_solve(chol, jnp.eye(info.shape[0], dtype=info.dtype))
-    return sigma2 * inv / (d[:, None] * d[None, :])
+    return sigma2 * _jacobi_inverse(jac.T @ jac)
 
 
 def _bias_std(cov, first: int, n_bias: int):
@@ -57,30 +51,28 @@ def _sandwich(bread, meat, dof_factor):
     return _blank_uninformed(0.5 * (cov + cov.T), bread)
 
 
-def _robust_covariance(loc_or_jac, e, rob: _Robust, loss: str, c: float, n_params, assemble):
+def _robust_covariance(loc_or_jac, e, rob: _Robust, loss: Loss, n_params, assemble):
     """Covariance of the M-estimate at its solution: A⁻¹ B A⁻¹ with A = Σ a_i JᵢᵀJᵢ
     (a_i = w + w'r/2, the influence's mean slope), B = Σ b_i JᵢᵀJᵢ (b_i = w²|e|²/2,
     the per-coordinate variance of the weighted residual) over the inlier
     observations, times m/(m - P). It does not assume the weights are right."""
     live = rob.weights > 0
-    a = jnp.where(live, _slope(rob.norm, loss, c), 0.0)
+    a = jnp.where(live, loss.slope(rob.norm), 0.0)
     b = jnp.where(live, 0.5 * rob.weights**2 * jnp.sum(e**2, axis=-1), 0.0)
     m = 2.0 * jnp.sum(live)
     return _sandwich(assemble(loc_or_jac, a), assemble(loc_or_jac, b), m / jnp.maximum(m - n_params, 1.0))
 
 
-def _covariance_pieces(st, wg):
-    """From the last reduced system of an LM run: Cov_θθ = S⁻¹ and the gyro
+def _covariance_pieces(el: Eliminated):
+    """From the reduced system at the solution of an LM run: Cov_θθ = S⁻¹ and the gyro
     redundancy r_g = wg·tr(Cov_uu), tr(Cov_uu) = tr(H_uu⁻¹) + tr(S⁻¹ Y_θᵀ Y_θ) (the
     share of the gyro readings the fit has used). Parameters without information
     (S's diagonal 0) get NaN rows and columns (:func:`_info_inverse`; they do not
     enter r_g: their columns of Y_θ are 0)."""
-    cov = _jacobi_inverse(_with_unit_diagonal(st.schur))
-    n_k = st.chol.shape[0]
-    linv = jax.scipy.linalg.solve_triangular(st.chol, jnp.eye(n_k, dtype=st.chol.dtype), lower=True)
-    tr_huu_inv = (st.u.size - n_k + jnp.sum(linv**2)) / wg
-    tr_cov_uu = tr_huu_inv + jnp.sum(cov * (st.y_theta.T @ st.y_theta))
-    return _blank_uninformed(cov, st.schur), wg * tr_cov_uu
+    cov = _jacobi_inverse(_with_unit_diagonal(el.schur))
+    y_theta = el.y[:, : el.schur.shape[0]]
+    tr_cov_uu = huu_inverse_trace(el) + jnp.sum(cov * (y_theta.T @ y_theta))
+    return _blank_uninformed(cov, el.schur), el.wg * tr_cov_uu
 
 
 def marginal_bound(fisher, structural_zero, n_interest: int = 4, rtol: float = 1e-12, null_tol: float = 1e-6):

@@ -12,6 +12,7 @@ from .._results import judge
 from ._covariance import _bias_std, _info_inverse, _robust_covariance, _rot_std
 from ._frame import ReprojectionModel, _frame_kernel, _frame_lm, initial_bearings, rotation_guess
 from ._lm import _lm_result
+from ._losses import Linear, Loss
 from ._normal import place_blocks
 from ._result import BatchResult
 from ._robust import DEFAULT_ROBUST_ROUNDS, REJECT_MEDIAN, ROUND_RTOL, _irls, consensus_start
@@ -25,11 +26,11 @@ def _build_model(tracks: Recording, n_bias: int, substeps: int, n_rot: int = 0) 
 
 @eqx.filter_jit
 def _fit(model: ReprojectionModel, k0, image_size, max_steps: int, rtol: float, atol: float, pixel_std=None,
-         loss: str = "linear", c: float = 1.0, rounds: int = DEFAULT_ROBUST_ROUNDS, reject: float = REJECT_MEDIAN):
+         loss: Loss = Linear(), rounds: int = DEFAULT_ROBUST_ROUNDS, reject: float = REJECT_MEDIAN):
     k_start = rotation_guess(model, image_size) if k0 is None else k0
     nb = model.n_gyro
     rejected0 = None
-    if loss != "linear":
+    if loss.robust:
         k_start, rejected0 = consensus_start(model.rotations0, model, image_size, k_start)
     x0 = model.pack(k_start, initial_bearings(k_start, model))
 
@@ -40,11 +41,11 @@ def _fit(model: ReprojectionModel, k0, image_size, max_steps: int, rtol: float, 
         x0, lambda xx, wt, rej, final: _frame_lm(model, xx, wt, max_steps, jnp.where(final, rtol, ROUND_RTOL), atol,
                                                  rejected=rej),
         lambda xx: kernel(xx, unit)[3], None,
-        model.mask, loss, c, rounds, reject, pixel_std, 4 + nb, rejected0)
-    return _frame_result(model, x, k_start, rob, loss, c, pixel_std, steps, _lm_result(conv))
+        model.mask, loss, rounds, reject, pixel_std, 4 + nb, rejected0)
+    return _frame_result(model, x, k_start, rob, loss, pixel_std, steps, _lm_result(conv))
 
 
-def _frame_result(model: ReprojectionModel, x, k_start, rob, loss: str, c: float, pixel_std, steps, code):
+def _frame_result(model: ReprojectionModel, x, k_start, rob, loss: Loss, pixel_std, steps, code):
     """The frame-rate fit's :class:`BatchResult` at ``x`` (either solver): σ̂ and the
     covariance (Gauss-Newton for the linear loss, the sandwich over the inliers for a
     robust one), ``code`` the solver's result before :func:`judge`."""
@@ -58,14 +59,14 @@ def _frame_result(model: ReprojectionModel, x, k_start, rob, loss: str, c: float
     inlier = model.mask & ~rob.rejected[None, :]
     m = 2 * jnp.sum(inlier)
     ssr = jnp.sum(jnp.where(inlier[..., None], e, 0.0) ** 2)
-    if loss == "linear":
+    if not loss.robust:
         dof = jnp.maximum(m - model.n_params, 1)
         sigma2 = ssr / dof if pixel_std is None else jnp.asarray(pixel_std, float) ** 2
         cov = sigma2 * _info_inverse(normal_matrix(model.mask.astype(x.dtype)))
     else:
         sigma2 = rob.scale**2
         n_params = 4 + nb + 2 * jnp.sum(jnp.any(inlier, axis=0))
-        cov = _robust_covariance(None, e, rob, loss, c, n_params, lambda _, w: normal_matrix(w))
+        cov = _robust_covariance(None, e, rob, loss, n_params, lambda _, w: normal_matrix(w))
     k, bearings, bias = model.unpack(x)
     phi = model.imu_phi(x)
     zero = jnp.zeros((), x.dtype)

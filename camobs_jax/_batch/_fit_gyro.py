@@ -6,7 +6,6 @@ from __future__ import annotations
 import equinox as eqx
 import jax
 import jax.numpy as jnp
-from jaxtyping import Array
 
 from .._camera import Pinhole
 from .._imu import cayley
@@ -16,9 +15,9 @@ from ._covariance import _bias_std, _covariance_pieces, _info_inverse, _robust_c
 from ._eliminate import cct, eliminate
 from ._frame import initial_bearings, rotation_guess
 from ._gyro_model import GyroReprojectionModel
-from ._lm import LM_CONVERGED, LM_UNSETTLED, _lm_code, _lm_result
-from ._losses import robust_weights
-from ._normal import _jacobi_solve, _with_unit_diagonal, arrow_solve, place_blocks
+from ._lm import LM_CONVERGED, LM_UNSETTLED, _lm_result, levenberg_marquardt
+from ._losses import Linear, Loss
+from ._normal import _jacobi_solve, _with_unit_diagonal, arrow_step, place_blocks
 from ._result import BatchResult
 from ._robust import (
     DEFAULT_ROBUST_ROUNDS,
@@ -31,98 +30,64 @@ from ._robust import (
 )
 
 
-class _LMState(eqx.Module):
-    x: Array
-    u: Array
-    lam: Array
-    cost: Array
-    steps: Array
-    converged: Array
-    failed: Array
-    schur: Array
-    y_theta: Array
-    chol: Array
-
-
 def _lm(model, x, u, w, wg, noisy: bool, max_steps: int, tol=1e-12, lam0: float = 1e-4, obs_w=None):
-    """Levenberg-Marquardt on -log L (:mod:`camobs_jax._batch._gyro_model`). Without gyro noise
-    over θ alone (u = the readings), damping λ·diag(H). With it over (θ, u): each step
-    eliminates u exactly (Schur complement, Woodbury form) and damps the reduced
+    """Levenberg-Marquardt (:func:`~._lm.levenberg_marquardt`) on -log L
+    (:mod:`camobs_jax._batch._gyro_model`). Without gyro noise over θ alone (u = the
+    readings), on the per-track normal equations (:func:`~._normal.arrow_step`). With
+    it over (θ, u): each linearisation eliminates u exactly (Schur complement,
+    Woodbury form: :func:`~._eliminate.eliminate`) and the step damps the reduced
     system, S + λ·diag(S) (u is then solved given the θ step; its block is strongly
     convex through the gyro term). It stops when the predicted decrease of the damped
-    Gauss-Newton model, times (1 + λ), is below ``tol``·cost (a minimum to that
-    accuracy: converged), and fails when λ overflows 1e14 or a step is not finite
-    (``converged``/``failed``; :func:`_lm_code`). The state
-    keeps the last reduced system (S, Y_θ, K's factor) for the covariance.
-    ``obs_w`` (T, N) weights each observation's pixel rows (robust IRLS; 0 drops it)."""
+    Gauss-Newton model, times (1 + λ), is below ``tol``·cost (+ ``floor``, the cost
+    of a 1e-9 px rms misfit: a step refused by rounding at the minimum ends the loop
+    instead of raising λ without end). The state's ``z`` is (θ, u) and its
+    ``system`` the reduced system at the solution (for the covariance); without
+    gyro noise ``z`` is θ. ``obs_w`` (T, N) weights each observation's pixel rows
+    (robust IRLS; 0 drops it)."""
     u_meas = model.measured_u()
     p = x.shape[0]
     floor = 0.5 * w * 1e-18 * model.n_observations
-    sw = None if obs_w is None else jnp.repeat(jnp.sqrt(obs_w).reshape(-1), 2)
+    q = None if obs_w is None else jnp.sqrt(obs_w)[..., None]
 
-    def weighted(r):
-        return r if sw is None else r * sw
-
-    def cost_of(xx, uu):
-        r = weighted(model.residuals(xx, uu))
-        c = 0.5 * w * jnp.sum(r**2)
-        return c + 0.5 * wg * jnp.sum((u_meas - uu) ** 2) if noisy else c
-
-    def step(st: _LMState):
-        if noisy:
-            lin = model.linearize(st.x, st.u, structured=True)
-            if obs_w is not None:
-                q = jnp.sqrt(obs_w)[..., None]
-                lin = lin._replace(e=lin.e * q, jac=lin.jac * q[..., None], a=lin.a * q[..., None])
-            el = eliminate(lin, u_meas - st.u, w, wg, cc=cct(lin, u.size, model.band), band=model.band)
-            # A rejected or never observed track's bearing has all-zero rows and
-            # columns in S (weight 0): unit diagonal there, so the solve exists
-            # (its step is 0); the raw S is kept for the covariance.
-            sch = el.schur
-            su = _with_unit_diagonal(sch)
-            dx = _jacobi_solve(su + st.lam * jnp.diag(jnp.diag(su)), el.rhs)
-            du = (el.y[:, p] - el.y[:, :p] @ dx).reshape(st.u.shape)
-            predicted = dx @ el.grad + du.reshape(-1) @ el.grad_u
-            keep = (sch, el.y[:, :p], el.chol)
-        else:
-            loc = model.local_jacobian(st.x, st.u)
-            e = model.residuals(st.x, st.u).reshape(model.pixels.shape)
-            if obs_w is not None:
-                q = jnp.sqrt(obs_w)[..., None]
+    if not noisy:
+        def linearize(xx):
+            loc = model.local_jacobian(xx, u)
+            e = model.residuals(xx, u).reshape(model.pixels.shape)
+            if q is not None:
                 loc, e = loc * q[..., None], e * q
             blocks, gl = w * jnp.einsum("tnci,tncj->nij", loc, loc), w * jnp.einsum("tnci,tnc->ni", loc, e)
-            dx = arrow_solve(blocks, gl, st.lam, model.n_rest)
-            g = jnp.concatenate([gl[:, :4].sum(0), gl[:, 4:6].reshape(-1), gl[:, 6:].sum(0)])
-            du = jnp.zeros_like(st.u)
-            predicted = dx @ g
-            keep = (st.schur, st.y_theta, st.chol)
-        xn, un = st.x + dx, st.u + du
-        cn = cost_of(xn, un)
-        ok = jnp.isfinite(cn) & (cn <= st.cost)
-        # A step rejected by rounding at the minimum ends the loop here instead of
-        # raising λ without end; ``floor`` is the cost of a 1e-9 px rms misfit (the
-        # round-off level of noise-free data).
-        # λ overflowing (or a non-finite step) is a failure, not a minimum.
-        converged = (1.0 + st.lam) * predicted <= tol * st.cost + floor
-        failed = ~converged & ((st.lam > 1e14) | ~jnp.all(jnp.isfinite(dx)) | ~jnp.all(jnp.isfinite(du)))
-        return _LMState(jnp.where(ok, xn, st.x), jnp.where(ok, un, st.u),
-                        jnp.where(ok, jnp.maximum(st.lam / 5, 1e-12), st.lam * 8), jnp.where(ok, cn, st.cost),
-                        st.steps + 1, converged, failed, *keep)
+            return 0.5 * w * jnp.sum(e**2), (blocks, gl)
 
-    n_k = 3 * (model.ts.shape[0] - 1) if noisy else 1
-    st = _LMState(x, u, jnp.asarray(lam0), cost_of(x, u), jnp.asarray(0), jnp.asarray(False), jnp.asarray(False),
-                  jnp.zeros((p, p), x.dtype), jnp.zeros((u.size if noisy else 1, p), x.dtype),
-                  jnp.zeros((n_k, n_k), x.dtype))
-    return jax.lax.while_loop(lambda s: ~(s.converged | s.failed) & (s.steps < max_steps), step, st)
+        return levenberg_marquardt(linearize, arrow_step(model.n_rest), x, max_steps=max_steps, rtol=tol,
+                                   floor=floor, lam0=lam0)
+
+    def linearize(z):
+        xx, uu = z
+        lin = model.linearize(xx, uu, structured=True)
+        if q is not None:
+            lin = lin._replace(e=lin.e * q, jac=lin.jac * q[..., None], a=lin.a * q[..., None])
+        el = eliminate(lin, u_meas - uu, w, wg, cc=cct(lin, u.size, model.band), band=model.band)
+        return 0.5 * w * jnp.sum(lin.e**2) + 0.5 * wg * jnp.sum((u_meas - uu) ** 2), el
+
+    def solve(el, lam):
+        # A rejected or never observed track's bearing has all-zero rows and
+        # columns in S (weight 0): unit diagonal there, so the solve exists
+        # (its step is 0); the raw S is kept for the covariance.
+        su = _with_unit_diagonal(el.schur)
+        dx = _jacobi_solve(su + lam * jnp.diag(jnp.diag(su)), el.rhs)
+        du = (el.y[:, p] - el.y[:, :p] @ dx).reshape(u.shape)
+        return (dx, du), dx @ el.grad + du.reshape(-1) @ el.grad_u
+
+    return levenberg_marquardt(linearize, solve, (x, u), max_steps=max_steps, rtol=tol, floor=floor, lam0=lam0)
 
 
 @eqx.filter_jit
 def _fit_general(model, k0, image_size, max_steps: int, pixel_std, gyro_std, noisy: bool,
-                 estimate_gyro_std: bool, outer_steps: int, loss: str = "linear", c: float = 1.0,
+                 estimate_gyro_std: bool, outer_steps: int, loss: Loss = Linear(),
                  rounds: int = DEFAULT_ROBUST_ROUNDS, reject: float = REJECT_MEDIAN, dist0=None, readout0=0.0):
     k_start = rotation_guess(model, image_size) if k0 is None else k0
     rejected0 = None
-    if loss != "linear":
+    if loss.robust:
         k_start, rejected0 = consensus_start(model.rotations0, model, image_size, k_start)
     dist0 = jnp.zeros(model.n_dist) if dist0 is None else jnp.asarray(dist0, float)
     x = model.pack(k_start, initial_bearings(k_start, model, model.lens(k_start, dist0)), dist=dist0,
@@ -131,13 +96,13 @@ def _fit_general(model, k0, image_size, max_steps: int, pixel_std, gyro_std, noi
     u = model.measured_u()
     n = model.n_points
     shape = model.pixels.shape
-    robust = loss != "linear"
+    robust = loss.robust
 
     def fit(xx, wt, _rejected, final):
         # θ with the gyro as exact: the whole fit without gyro noise, the start with it.
         st = _lm(model, xx, u, 1.0, 1.0, False, max_steps, jnp.where(final, 1e-14, ROUND_RTOL), 1e-3,
                  obs_w=wt if robust else None)
-        return st.x, st.steps, _lm_code(st.converged, st.failed)
+        return st.z, st.steps, st.code
 
     def bearing_parts(xx):
         jb = model.local_jacobian(xx)[..., 4:6]   # (T, N, 2, 2): track n's own columns
@@ -147,7 +112,7 @@ def _fit_general(model, k0, image_size, max_steps: int, pixel_std, gyro_std, noi
     x, rob, steps, conv = _irls(
         x, fit, lambda xx: model.residuals(xx).reshape(shape),
         lambda xx, rej: _refit_bearings(xx, rej, bearing_parts, n),
-        model.mask, loss, c, rounds, reject, pixel_std, model.n_params - 2 * n, rejected0)
+        model.mask, loss, rounds, reject, pixel_std, model.n_params - 2 * n, rejected0)
     inlier = (model.mask & ~rob.rejected[None, :]) if robust else model.mask
     n_params = model.n_params - 2 * jnp.sum(~jnp.any(inlier, axis=0))
     m_in = 2 * jnp.sum(inlier)
@@ -164,7 +129,7 @@ def _fit_general(model, k0, image_size, max_steps: int, pixel_std, gyro_std, noi
             return place_blocks(jnp.einsum("tnci,tn,tncj->nij", j, w, j), None, n, model.n_rest)
 
         if robust:
-            cov = _robust_covariance(loc, r.reshape(shape), rob, loss, c, n_params, normal)
+            cov = _robust_covariance(loc, r.reshape(shape), rob, loss, n_params, normal)
         else:
             cov = sigma2 * _info_inverse(normal(loc, model.mask.astype(loc.dtype)))
         sg2 = jnp.zeros((), x.dtype)
@@ -182,13 +147,14 @@ def _fit_general(model, k0, image_size, max_steps: int, pixel_std, gyro_std, noi
         def outer(carry, _):
             x, u, sigma2, sg2, steps, _, _, _ = carry
             st = _lm(model, x, u, 1.0 / sigma2, 1.0 / sg2, True, max_steps, obs_w=wt)
-            cov, r_g = _covariance_pieces(st, 1.0 / sg2)
-            ssr_p = jnp.sum(model.residuals(st.x, st.u) ** 2)
-            ssr_g = jnp.sum((model.measured_u() - st.u) ** 2)
+            (xs, us), el = st.z, st.system
+            cov, r_g = _covariance_pieces(el)
+            ssr_p = jnp.sum(model.residuals(xs, us) ** 2)
+            ssr_g = jnp.sum((model.measured_u() - us) ** 2)
             s2 = ssr_p / jnp.maximum(m_obs - (n_p + n_u - r_g), 1.0) if (pixel_std is None and not robust) \
                 else sigma2
             g2 = ssr_g / jnp.maximum(n_u - r_g, 1.0) if estimate_gyro_std else sg2
-            return (st.x, st.u, s2, g2, steps + st.steps, _lm_code(st.converged, st.failed), cov,
+            return (xs, us, s2, g2, steps + st.steps, st.code, cov,
                     (sigma2, sg2)), None
 
         p = model.n_params
@@ -200,8 +166,8 @@ def _fit_general(model, k0, image_size, max_steps: int, pixel_std, gyro_std, noi
         r = model.residuals(x, u)
         if robust:   # the weights at the final θ, u (the rejected set held)
             held = rob.rejected
-            rob = _robust_state(r.reshape(shape), model.mask, held, loss, c, reject, pixel_std, model.n_params - 2 * n)
-            w = jnp.where(held[None, :] | ~model.mask, 0.0, robust_weights(rob.norm, loss, c))
+            rob = _robust_state(r.reshape(shape), model.mask, held, loss, reject, pixel_std, model.n_params - 2 * n)
+            w = jnp.where(held[None, :] | ~model.mask, 0.0, loss.weights(rob.norm))
             rob = rob._replace(weights=w, rejected=held)
     ssr = jnp.sum(jnp.where(inlier[..., None], r.reshape(shape), 0.0) ** 2)
     k, ab, bias, offset = model.unpack(x)

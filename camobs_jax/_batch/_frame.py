@@ -14,8 +14,8 @@ from .._errors import CamobsInputError
 from .._imu import cayley
 from .._recording import Recording
 from ._gyro_model import GyroReprojectionModel
-from ._lm import _lm_code
-from ._normal import arrow_solve
+from ._lm import levenberg_marquardt
+from ._normal import arrow_step
 
 DEFAULT_SUBSTEPS = 2
 # Samples per interpolating polynomial of the gyro rates (degree STENCIL - 1).
@@ -424,31 +424,15 @@ def _frame_kernel(model: ReprojectionModel):
     return general
 
 
-class _FrameLMState(eqx.Module):
-    x: Array
-    lam: Array
-    cost: Array
-    hess: Array
-    grad: Array
-    steps: Array
-    converged: Array
-    failed: Array
-
-
 def _frame_lm(model: ReprojectionModel, x, wt, max_steps: int, rtol, atol: float, lam0: float = 1e-5,
               rejected=None):
-    """Levenberg-Marquardt on ½ Σ wt·|e|² of the frame-rate model: normal equations
-    assembled per track (:func:`_frame_kernel`), damping λ·diag(H), a Jacobi-scaled
-    Cholesky solve (P = 4 + 2N unknowns), and one model evaluation per step (residual
-    and Jacobian at the trial point together, kept if the step is taken). It stops
-    when the Gauss-Newton step's predicted decrease is below ``rtol``·cost (+ the
-    cost of a 1e-9 px rms misfit: the round-off level of noise-free data), or an
-    accepted step's components (times 1 + λ) are all below ``atol + rtol·|x|`` (converged), or
-    when λ overflows 1e14 or a step is not finite (failed: a run that never
-    converged is not reported as one). The predicted decrease is that of the damped
-    step times (1 + λ), so that a large λ (which shrinks the step and its predicted
-    decrease without any convergence) does not pass for a minimum. Under vmap the loop
-    runs until every member stops; finished members keep their state. λ starts at
+    """Levenberg-Marquardt (:func:`~._lm.levenberg_marquardt`) on ½ Σ wt·|e|² of the
+    frame-rate model: normal equations assembled per track (:func:`_frame_kernel`),
+    solved by :func:`~._normal.arrow_solve` (P = 4 + 2N unknowns), the residual and
+    Jacobian at the trial point together. It stops when the Gauss-Newton step's
+    predicted decrease is below ``rtol``·cost (+ the cost of a 1e-9 px rms misfit:
+    the round-off level of noise-free data), or an accepted step's components are
+    all below ``atol + rtol·|x|`` (both times 1 + λ). λ starts at
     1e-5 (in units of diag H): from the closed-form start the Gauss-Newton step is
     good, and 1e-3 took 7 steps where this takes 4 on the paper problem.
 
@@ -470,28 +454,9 @@ def _frame_lm(model: ReprojectionModel, x, wt, max_steps: int, rtol, atol: float
     def lin(xx):
         _, blocks, gl, e = kernel(xx, w_nt)
         cost = 0.5 * jnp.sum(wt[..., None] * e**2)
-        return cost, jnp.where(keep_h, blocks, 0.0), jnp.where(keep_g, gl, 0.0)
+        return cost, (jnp.where(keep_h, blocks, 0.0), jnp.where(keep_g, gl, 0.0))
 
-    def step(st: _FrameLMState):
-        # ``hess``, ``grad``: the per-track blocks of the normal equations (arrow_solve).
-        dx = arrow_solve(st.hess, st.grad, st.lam, nb)
-        grad = jnp.concatenate([st.grad[:, :4].sum(0), st.grad[:, 4:6].reshape(-1), st.grad[:, 6:].sum(0)])
-        predicted = jnp.where(live, dx, 0.0) @ grad
-        xn = st.x + dx
-        cn, hn, gn = lin(xn)
-        ok = jnp.isfinite(cn) & (cn <= st.cost)
-        # Only an accepted step counts as tiny, and scaled by (1 + λ) as the
-        # predicted decrease: a large λ shrinks the steps without convergence.
-        tiny = ok & jnp.all((1.0 + st.lam) * jnp.abs(dx) <= atol + rtol * jnp.abs(st.x))
-        converged = ((1.0 + st.lam) * predicted <= rtol * st.cost + floor) | tiny
-        failed = ~converged & ((st.lam > 1e14) | ~jnp.all(jnp.isfinite(dx)))
-        keep = lambda new, old: jnp.where(ok, new, old)  # noqa: E731
-        return _FrameLMState(keep(xn, st.x), jnp.where(ok, jnp.maximum(st.lam / 5, 1e-12), st.lam * 8),
-                             keep(cn, st.cost), keep(hn, st.hess), keep(gn, st.grad), st.steps + 1,
-                             converged, failed)
-
-    c0, h0, g0 = lin(x)
-    false = jnp.asarray(False)
-    st = _FrameLMState(x, jnp.asarray(lam0, x.dtype), c0, h0, g0, jnp.asarray(0), false, false)
-    st = jax.lax.while_loop(lambda s: ~(s.converged | s.failed) & (s.steps < max_steps), step, st)
-    return st.x, st.steps, _lm_code(st.converged, st.failed)
+    # The system: the per-track blocks of the normal equations (arrow_solve).
+    st = levenberg_marquardt(lin, arrow_step(nb, live), x, max_steps=max_steps, rtol=rtol, floor=floor, lam0=lam0,
+                             xtol=(atol, rtol))
+    return st.z, st.steps, st.code

@@ -16,19 +16,29 @@ def _with_unit_diagonal(h):
     return h + jnp.diag(jnp.where(dg > 0, 0.0, 1.0))
 
 
-def _jacobi_inverse(a):
+def _jacobi_factor(a):
+    """Cholesky factor of ``a`` in Jacobi scaling (unit diagonal; raw conditioning
+    is ~1e10) and the scale d, a = D (L Lᵀ) D."""
     d = jnp.sqrt(jnp.abs(jnp.diag(a)))
     d = jnp.where(d > 0, d, 1.0)
-    chol = jax.scipy.linalg.cho_factor(a / (d[:, None] * d[None, :]))
+    return jax.scipy.linalg.cho_factor(a / (d[:, None] * d[None, :])), d
+
+
+def _jacobi_inverse(a):
+    chol, d = _jacobi_factor(a)
     inv = jax.scipy.linalg.cho_solve(chol, jnp.eye(a.shape[0], dtype=a.dtype))
     return inv / (d[:, None] * d[None, :])
 
 
 def _jacobi_solve(a, b):
-    d = jnp.sqrt(jnp.abs(jnp.diag(a)))
-    d = jnp.where(d > 0, d, 1.0)
-    chol = jax.scipy.linalg.cho_factor(a / (d[:, None] * d[None, :]))
+    chol, d = _jacobi_factor(a)
     return jax.scipy.linalg.cho_solve(chol, b / d) / d
+
+
+def flat_rhs(gl):
+    """The P-vector over [fx, fy, u0, v0, a_1, b_1, ..., rest...] from per-track
+    right-hand sides (N, L): the shared parameters summed over the tracks."""
+    return jnp.concatenate([gl[:, :4].sum(0), gl[:, 4:6].reshape(-1), gl[:, 6:].sum(0)])
 
 
 def place_blocks(blocks, gl, n: int, n_rest: int):
@@ -46,8 +56,7 @@ def place_blocks(blocks, gl, n: int, n_rest: int):
                          jnp.concatenate([kz.T, hbz.T, zz], axis=1)], axis=0)
     if gl is None:
         return h
-    g = jnp.concatenate([gl[:, :4].sum(0), gl[:, 4:6].reshape(-1), gl[:, 6:].sum(0)])
-    return h, g
+    return h, flat_rhs(gl)
 
 
 def arrow_solve(blocks, gl, lam, n_rest: int):
@@ -75,9 +84,20 @@ def arrow_solve(blocks, gl, lam, n_rest: int):
     w = jnp.einsum("ngi,nij->ngj", hgl, inv)                # H_gl H_ll⁻¹ per track
     schur = hgg - jnp.einsum("ngj,nhj->gh", w, hgl)
     rhs = gg - jnp.einsum("ngj,nj->g", w, gb)
-    d = jnp.sqrt(jnp.abs(jnp.diagonal(schur)))
-    d = jnp.where(d > 0, d, 1.0)
-    chol = jax.scipy.linalg.cho_factor(schur / (d[:, None] * d[None, :]))
-    dg = jax.scipy.linalg.cho_solve(chol, rhs / d) / d
+    dg = _jacobi_solve(schur, rhs)
     db = jnp.einsum("nij,nj->ni", inv, gb - jnp.einsum("ngi,g->ni", hgl, dg))
     return jnp.concatenate([dg[:4], db.reshape(-1), dg[4:]])
+
+
+def arrow_step(n_rest: int, live=None):
+    """``solve(system, λ) -> (dx, predicted)`` for :func:`~._lm.levenberg_marquardt`
+    on per-track normal equations ``system = (blocks, gl)``: the step of
+    :func:`arrow_solve` and its predicted decrease gᵀdx over the ``live`` parameters
+    (all when None)."""
+
+    def solve(system, lam):
+        blocks, gl = system
+        dx = arrow_solve(blocks, gl, lam, n_rest)
+        return dx, (dx if live is None else jnp.where(live, dx, 0.0)) @ flat_rhs(gl)
+
+    return solve

@@ -7,6 +7,7 @@ import jax.numpy as jnp
 
 from ._fit_frame import _frame_result
 from ._frame import ReprojectionModel, _frame_kernel, initial_bearings, rotation_guess
+from ._losses import Linear
 from ._robust import REJECT_MEDIAN, _robust_state
 
 
@@ -33,6 +34,6 @@ def _fit_optimistix(model: ReprojectionModel, k0, image_size, max_steps: int, rt
                              max_steps=max_steps, throw=False)
     x = x0 + scale * sol.value
     e = _frame_kernel(model)(x, model.mask.T.astype(x.dtype))[3]
-    rob = _robust_state(e, model.mask, jnp.zeros(model.n_points, bool), "linear", 1.0, REJECT_MEDIAN, pixel_std,
+    rob = _robust_state(e, model.mask, jnp.zeros(model.n_points, bool), Linear(), REJECT_MEDIAN, pixel_std,
                         4 + model.n_bias)
-    return _frame_result(model, x, k_start, rob, "linear", 1.0, pixel_std, sol.stats["num_steps"], sol.result)
+    return _frame_result(model, x, k_start, rob, Linear(), pixel_std, sol.stats["num_steps"], sol.result)

@@ -12,7 +12,7 @@ from jaxtyping import Array, ArrayLike, Bool, Float
 
 from ._frame import ReprojectionModel, _frame_lm, frame_parts, initial_bearings, rotation_guess
 from ._lm import LM_CONVERGED, LM_UNSETTLED
-from ._losses import robust_weights
+from ._losses import Loss
 
 # The median of |e|/σ for a 2-D Gaussian residual of std σ per coordinate (Rayleigh):
 # σ̂ = median |e| / RAYLEIGH_MEDIAN is consistent for σ (1.4826·MAD is for 1-D data).
@@ -60,7 +60,7 @@ class _Robust(NamedTuple):
     norm: Array       # (T, N) |e|/σ̂
 
 
-def _robust_state(e, mask, rejected, loss: str, c: float, reject: float, pixel_std, n_fixed: int,
+def _robust_state(e, mask, rejected, loss: Loss, reject: float, pixel_std, n_fixed: int,
                   statistic: bool = True):
     """Scale, weights and outlier test from residuals ``e`` (T, N, 2). σ̂ is the
     median residual norm over the observations of the tracks not in ``rejected``
@@ -89,12 +89,12 @@ def _robust_state(e, mask, rejected, loss: str, c: float, reject: float, pixel_s
         stat = jnp.zeros(r.shape[1], r.dtype)
     n_obs = jnp.sum(mt, axis=1)
     above = (jnp.sum(mt & (rt <= reject), axis=1) < jnp.ceil(n_obs / 2.0)) & (n_obs > 0)
-    new_rejected = above if loss != "linear" else jnp.zeros_like(rejected)
-    w = jnp.where(mask & ~new_rejected[None, :], robust_weights(r, loss, c), 0.0)
+    new_rejected = above if loss.robust else jnp.zeros_like(rejected)
+    w = jnp.where(mask & ~new_rejected[None, :], loss.weights(r), 0.0)
     return _Robust(w, new_rejected, s, stat, r)
 
 
-def _irls(x, fit, resid, refit, mask, loss: str, c: float, rounds: int, reject: float, pixel_std, n_fixed: int,
+def _irls(x, fit, resid, refit, mask, loss: Loss, rounds: int, reject: float, pixel_std, n_fixed: int,
           rejected0=None):
     """Plain ML from ``x`` (over the tracks not in ``rejected0``, the consensus
     start's outliers, when given), then (robust losses) ``rounds`` rounds of: weights, scale
@@ -109,22 +109,22 @@ def _irls(x, fit, resid, refit, mask, loss: str, c: float, rounds: int, reject: 
     set the last fit used, steps, the last fit's code)``."""
     n = mask.shape[1]
     none = jnp.zeros(n, bool) if rejected0 is None else rejected0
-    x, steps, conv = fit(x, (mask & ~none[None, :]).astype(x.dtype), none, jnp.asarray(loss == "linear"))
-    if loss == "linear":
-        return x, _robust_state(resid(x), mask, none, loss, c, reject, pixel_std, n_fixed), steps, conv
+    x, steps, conv = fit(x, (mask & ~none[None, :]).astype(x.dtype), none, jnp.asarray(not loss.robust))
+    if not loss.robust:
+        return x, _robust_state(resid(x), mask, none, loss, reject, pixel_std, n_fixed), steps, conv
 
     def body(carry, i):
         x, rejected, steps, _ = carry
-        rob = _robust_state(resid(x), mask, rejected, loss, c, reject, pixel_std, n_fixed, statistic=False)
+        rob = _robust_state(resid(x), mask, rejected, loss, reject, pixel_std, n_fixed, statistic=False)
         x, st, cv = fit(x, rob.weights, rob.rejected, i == rounds - 1)
         x = x if refit is None else refit(x, rob.rejected)
         return (x, rob.rejected, steps + st, cv), None
 
     (x, rejected, steps, conv), _ = jax.lax.scan(body, (x, none, steps, conv), jnp.arange(rounds))
-    rob = _robust_state(resid(x), mask, rejected, loss, c, reject, pixel_std, n_fixed)
+    rob = _robust_state(resid(x), mask, rejected, loss, reject, pixel_std, n_fixed)
     # Report the rejected set the last fit used; the test at x differs only if the
     # rounds had not settled: then the fit is not converged (LM_UNSETTLED).
-    w = jnp.where(rejected[None, :], 0.0, jnp.where(mask, robust_weights(rob.norm, loss, c), 0.0))
+    w = jnp.where(rejected[None, :], 0.0, jnp.where(mask, loss.weights(rob.norm), 0.0))
     conv = jnp.where((conv == LM_CONVERGED) & jnp.any(rob.rejected != rejected), LM_UNSETTLED, conv)
     return x, rob._replace(weights=w, rejected=rejected), steps, conv
 
