@@ -10,14 +10,18 @@ intrinsic (experiment 3's model uses 3).
 Measured in one process, on the same recordings, float64:
 
 - JAX: ``solve_observer(..., method="scan")``, jitted (batch 1) and ``filter_vmap``-ed
-  (batch B); best of ``--repeats`` warm calls;
+  (batch B) over the runs on their shared time axis, as the NumPy EKF takes it (the
+  frame times are not a batched input: the first pass's stop at the relinearisation
+  frame is then a real skip, not a select); best of ``--repeats`` warm calls. Also, at
+  batch B, the times given per run (``ts per run``: the first pass then does all the
+  work, masked);
 - NumPy: ``tests/_numpy_ekf.py`` (the same filter, structure of arrays with the batch
   last, one ndarray operation per term for the whole batch; tested against the JAX
   filter to 1e-8 in ``tests/test_numpy_ekf.py``); best of ``--repeats`` (1 at batch >= 1024).
 
 It prints µs per frame per run for both and their ratio NumPy / JAX, and the largest
 relative difference of the intrinsics (every frame, every run). One core is the
-comparison the README quotes: ``taskset -c 1 .venv/bin/python benchmarks/bench_ekf.py``.
+comparison the README quotes: ``taskset -c 0 .venv/bin/python benchmarks/bench_ekf.py``.
 
     .venv/bin/python benchmarks/bench_ekf.py [--batch 1 1024] [--repeats 3] [--walk 0] [--out FILE.json]
 """
@@ -89,13 +93,20 @@ def bench(batch: int, meas_all, walk: float, repeats: int) -> dict:
         jax_s, k_jax = _best(lambda: f(one), repeats)
         k_jax = np.asarray(k_jax)[None]
     else:
-        f = eqx.filter_jit(eqx.filter_vmap(solve, in_axes=(eqx.if_array(0),)))
         vm = eqx.tree_at(lambda m: m.ts, meas, jnp.broadcast_to(meas.ts, (batch,) + meas.ts.shape))
+
+        def solve_shared(m, ts):
+            return solve(eqx.tree_at(lambda r: r.ts, m, ts))
+
+        shared = eqx.filter_jit(eqx.filter_vmap(solve_shared, in_axes=(eqx.if_array(0), None)))
         t0 = time.perf_counter()
-        jax.block_until_ready(f(vm))
+        jax.block_until_ready(shared(vm, meas.ts))
         compile_s = time.perf_counter() - t0
-        jax_s, k_jax = _best(lambda: f(vm), repeats)
+        jax_s, k_jax = _best(lambda: shared(vm, meas.ts), repeats)
         k_jax = np.asarray(k_jax)
+        per_run = eqx.filter_jit(eqx.filter_vmap(solve, in_axes=(eqx.if_array(0),)))
+        per_run_s, k_per_run = _best(lambda: per_run(vm), repeats)
+        assert np.array_equal(np.asarray(k_per_run), k_jax) or np.allclose(k_per_run, k_jax, rtol=1e-12)
     args = [np.asarray(a) for a in (meas.ts, meas.pixels, meas.omega, meas.mask)]
     ekf = NumpyEKF(batch, int(args[1].shape[2]), **opts)
     np_s, ref = _best(lambda: ekf.run(*args, GUESS, substeps=1, interpolation="quadratic"),
@@ -103,8 +114,10 @@ def bench(batch: int, meas_all, walk: float, repeats: int) -> dict:
     k_np = ref["mean"][:, :, 8:12]
     n_frames = int(args[0].shape[0])
     us = lambda s: 1e6 * s / (batch * n_frames)
+    per_run_us = us(per_run_s) if batch > 1 else None
     return {"batch": batch, "frames": n_frames, "jax_compile_s": compile_s, "jax_s": jax_s, "numpy_s": np_s,
-            "jax_us_per_frame": us(jax_s), "numpy_us_per_frame": us(np_s), "numpy_over_jax": np_s / jax_s,
+            "jax_us_per_frame": us(jax_s), "jax_ts_per_run_us_per_frame": per_run_us,
+            "numpy_us_per_frame": us(np_s), "numpy_over_jax": np_s / jax_s,
             "max_rel_diff": float(np.max(np.abs(k_jax - k_np) / np.max(np.abs(k_np), axis=1, keepdims=True)))}
 
 
@@ -119,14 +132,15 @@ def main(argv=None):
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
     print(f"EKF, paper scene, 301 frames, walk {args.walk} px/√s; jax {jax.__version__} {jax.default_backend()}, "
           f"numpy {np.__version__}, {cores} of {os.cpu_count()} cores ({platform.processor() or platform.machine()})")
-    print(f"{'batch':>6} {'compile s':>9} {'JAX µs/frame':>12} {'NumPy µs/frame':>14} {'NumPy/JAX':>9} "
-          f"{'max rel diff':>12}")
+    print(f"{'batch':>6} {'compile s':>9} {'JAX µs/frame':>12} {'ts per run':>10} {'NumPy µs/frame':>14} "
+          f"{'NumPy/JAX':>9} {'max rel diff':>12}")
     rows = []
     for b in args.batch:
         r = bench(b, meas, args.walk, args.repeats)
         rows.append(r)
-        print(f"{b:>6} {r['jax_compile_s']:>9.1f} {r['jax_us_per_frame']:>12.2f} {r['numpy_us_per_frame']:>14.2f} "
-              f"{r['numpy_over_jax']:>9.1f} {r['max_rel_diff']:>12.1e}", flush=True)
+        per_run = "-" if r["jax_ts_per_run_us_per_frame"] is None else f"{r['jax_ts_per_run_us_per_frame']:.2f}"
+        print(f"{b:>6} {r['jax_compile_s']:>9.1f} {r['jax_us_per_frame']:>12.2f} {per_run:>10} "
+              f"{r['numpy_us_per_frame']:>14.2f} {r['numpy_over_jax']:>9.1f} {r['max_rel_diff']:>12.1e}", flush=True)
     if args.out:
         args.out.write_text(json.dumps({"walk": args.walk, "cores": cores, "jax": jax.__version__,
                                         "rows": rows}, indent=1))

@@ -24,7 +24,7 @@ from collections.abc import Callable
 
 import jax
 import jax.numpy as jnp
-from jaxtyping import Array, ArrayLike, Bool, Float, PyTree
+from jaxtyping import Array, ArrayLike, Bool, Float, Int, PyTree
 
 from ._errors import CamobsInputError
 from ._estimators import AbstractEstimator
@@ -151,6 +151,7 @@ def scan_states(
     substeps: int = 10,
     interpolation: str = "linear",
     save: Callable[[PyTree], PyTree] | None = None,
+    n_frames: Int[ArrayLike, ""] | None = None,
 ) -> PyTree:
     """The estimator's state at every frame time (leading axis T), integrated by RK4
     with ``substeps`` equal steps per frame interval from ``y0`` at ``meas.ts[0]``
@@ -161,7 +162,11 @@ def scan_states(
     It is applied inside the scan, so a large state (a covariance) need not be
     stored for every frame. The step times are those of ``_solve.step_grid``
     (``ta + (tb - ta)·j/substeps``). This is one pass: a two-pass estimator's second
-    pass (``relinearise_time`` > 0) is run by ``solve_observer``, not here."""
+    pass (``relinearise_time`` > 0) is run by ``solve_observer``, not here.
+
+    ``n_frames`` (traced int): only the frames before it are computed; the state is
+    then held (``lax.cond``: skipped work, where its predicate is not batched under
+    vmap; differentiable)."""
     if substeps < 1:
         raise ValueError(f"substeps must be >= 1, got {substeps}")
     check_interpolation(interpolation)
@@ -177,14 +182,20 @@ def scan_states(
             t1 = jnp.where(last, tb, ta + (tb - ta) * frac[jnp.minimum(j + 1, substeps - 1)])
             return _rk4_step(estimator, y, t0, t1, xs, interpolation, last)
 
-        # One traced RK4 step in a loop (unrolling the substeps into the body compiles
-        # slower and ran no faster on CPU).
-        y = jax.lax.fori_loop(0, substeps, substep, y)
-        if estimator.has_update:
-            y = estimator.update(tb, y, xs["pb"], xs["mb"])
+        def advance(y):
+            # One traced RK4 step in a loop (unrolling the substeps into the body compiles
+            # slower and ran no faster on CPU).
+            y = jax.lax.fori_loop(0, substeps, substep, y)
+            if estimator.has_update:
+                y = estimator.update(tb, y, xs["pb"], xs["mb"])
+            return y
+
+        y = advance(y) if n_frames is None else jax.lax.cond(xs["k"] < n_frames, advance, lambda y: y, y)
         return y, (y if save is None else save(y))
 
-    _, ys = jax.lax.scan(frame, y0, _frame_inputs(meas, interpolation))
+    xs = _frame_inputs(meas, interpolation)
+    xs["k"] = jnp.arange(1, meas.ts.shape[0])   # the frame each interval ends on
+    _, ys = jax.lax.scan(frame, y0, xs)
     first = y0 if save is None else save(y0)
     return jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a[None], b]), first, ys)
 

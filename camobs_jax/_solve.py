@@ -128,41 +128,39 @@ def _saver(estimator, save_state):
 
 
 def _passes(estimator, ts, run):
-    """``run(estimator) -> (saved, result, num_steps)``, once, or for a two-pass
-    estimator (``relinearise_time`` t_r > 0) twice: the second pass linearised about the
-    first's intrinsics at the frame nearest t_r, frame i. Frames before i keep the first
-    pass's values (each estimate then uses only the data up to its own time), the
+    """``run(estimator, n_frames) -> (saved, result, num_steps)``, once, or for a
+    two-pass estimator (``relinearise_time`` t_r > 0) twice: the second pass linearised
+    about the first's intrinsics at the frame nearest t_r, frame i. Frames before i keep
+    the first pass's values (each estimate then uses only data up to its own time), the
     others the second pass's, ``dropped`` included; the first failure and the steps of
-    both passes are reported. The passes are a ``lax.scan`` of length 2, so the solve
-    is traced and compiled once (with ``save_state`` both passes' states are kept
-    until the splice: twice the memory). Only estimators with an update relinearise."""
+    both passes are reported. The first pass is needed up to frame i only, so it runs
+    the frames up to i (``n_frames`` = i + 1; None: all) and holds its state after.
+    The two passes are traced one after the other: as a ``lax.scan`` of length 2 (one
+    traced body) the solve ran at half the speed on CPU. Only estimators with an update
+    relinearise."""
     t_r = estimator.relinearise_time() if estimator.has_update else 0.0
     if not t_r:
-        return run(estimator)
+        return run(estimator, None)
     i = jnp.argmin(jnp.abs(ts - (ts[0] + t_r)))
-
-    def one(carry, _):
-        out = run(estimator.with_reference(*carry))
-        k = split_state(out[0][0][i])[2]
-        return (k, ts[i]), out
-
-    start = (jnp.zeros(4, ts.dtype), jnp.asarray(-jnp.inf, ts.dtype))   # -inf: no reference
-    _, (saved, result, num_steps) = jax.lax.scan(one, start, None, length=2)
-    first = jnp.arange(ts.shape[0]) < i
+    first = run(estimator.with_reference(jnp.zeros(4, ts.dtype), -jnp.inf), i + 1)   # -inf: no reference
+    k = split_state(first[0][0][i])[2]
+    second = run(estimator.with_reference(k, ts[i]), None)
+    (s0, r0, n0), (s1, r1, n1) = first, second
+    before = jnp.arange(ts.shape[0]) < i
     saved = jax.tree_util.tree_map(
-        lambda a: jnp.where(first.reshape((-1,) + (1,) * (a.ndim - 2)), a[0], a[1]), saved)
-    r0, r1 = (jax.tree_util.tree_map(lambda a, j=j: a[j], result) for j in (0, 1))
+        lambda a, b: jnp.where(before.reshape((-1,) + (1,) * (a.ndim - 1)), a, b), s0, s1)
     enum = r0._enumeration   # diffrax's RESULTS or ours, whichever ``run`` returns
-    return saved, enum.where(r0 == enum.successful, r1, r0), num_steps.sum()
+    return saved, enum.where(r0 == enum.successful, r1, r0), n0 + n1
 
 
 @eqx.filter_jit
 def _solve(estimator, meas, intrinsics0, pixels0, solver, substeps, interpolation, adjoint, save_state):
     path = FramePath(meas.ts, meas.pixels, meas.omega, meas.mask, interpolation)
     if estimator.has_update:
-        def run(est):
+        def run(est, n_frames):
             y0 = est.init(pixels0, meas.mask[0], intrinsics0)
-            return _solve_intervals(est, meas, path, y0, solver, substeps, adjoint, _saver(est, save_state))
+            return _solve_intervals(est, meas, path, y0, solver, substeps, adjoint, _saver(est, save_state),
+                                    n_frames)
 
         saved, result, num_steps = _passes(estimator, meas.ts, run)
         return _solution(estimator, meas, *saved, result, num_steps)
@@ -186,40 +184,48 @@ def _solve(estimator, meas, intrinsics0, pixels0, solver, substeps, interpolatio
     return _solution(estimator, meas, *saved, sol.result, sol.stats["num_steps"])
 
 
-def _solve_intervals(estimator, meas, path, y0, solver, substeps, adjoint, save):
+def _solve_intervals(estimator, meas, path, y0, solver, substeps, adjoint, save, n_frames=None):
     """One diffeqsolve per frame interval (the grid of ``step_grid``), each followed
-    by the discrete update at its end frame, as a ``lax.scan`` over the intervals."""
+    by the discrete update at its end frame, as a ``lax.scan`` over the intervals;
+    with ``n_frames``, only the frames before it (the state then held)."""
     ts = meas.ts
     grids = jnp.concatenate([_interval_steps(ts, substeps), ts[1:, None]], axis=1)  # rows of step_grid
     term = diffrax.ODETerm(_vector_field)
 
     def interval(carry, xs):
-        y, result, num_steps = carry
-        grid, pixels, mask = xs
-        sol = diffrax.diffeqsolve(
-            term, solver, t0=grid[0], t1=grid[-1], dt0=None, y0=y, args=(estimator, path),
-            saveat=diffrax.SaveAt(t1=True), stepsize_controller=diffrax.StepTo(grid),
-            max_steps=substeps, adjoint=adjoint, throw=False,
-        )
-        y = jax.tree_util.tree_map(lambda a: a[-1], sol.ys)
-        y = estimator.update(grid[-1], y, pixels, mask)
-        # keep the first failure
-        result = diffrax.RESULTS.where(result == diffrax.RESULTS.successful, sol.result, result)
-        return (y, result, num_steps + sol.stats["num_steps"]), save(y)
+        grid, pixels, mask, k = xs
+
+        def advance(carry):
+            y, result, num_steps = carry
+            sol = diffrax.diffeqsolve(
+                term, solver, t0=grid[0], t1=grid[-1], dt0=None, y0=y, args=(estimator, path),
+                saveat=diffrax.SaveAt(t1=True), stepsize_controller=diffrax.StepTo(grid),
+                max_steps=substeps, adjoint=adjoint, throw=False,
+            )
+            y = jax.tree_util.tree_map(lambda a: a[-1], sol.ys)
+            y = estimator.update(grid[-1], y, pixels, mask)
+            # keep the first failure
+            result = diffrax.RESULTS.where(result == diffrax.RESULTS.successful, sol.result, result)
+            return y, result, num_steps + sol.stats["num_steps"]
+
+        carry = advance(carry) if n_frames is None else jax.lax.cond(k < n_frames, advance, lambda c: c, carry)
+        return carry, save(carry[0])
 
     init = (y0, diffrax.RESULTS.successful, jnp.asarray(0))
-    (_, result, num_steps), ys = jax.lax.scan(interval, init, (grids, meas.pixels[1:], meas.mask[1:]))
+    xs = (grids, meas.pixels[1:], meas.mask[1:], jnp.arange(1, ts.shape[0]))
+    (_, result, num_steps), ys = jax.lax.scan(interval, init, xs)
     saved = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a[None], b]), save(y0), ys)
     return saved, result, num_steps
 
 
 @eqx.filter_jit
 def _solve_scan(estimator, meas, intrinsics0, pixels0, substeps, interpolation, save_state):
-    def run(est):
+    def run(est, n_frames):
         y0 = est.init(pixels0, meas.mask[0], intrinsics0)
         saved = scan_states(est, meas, y0, substeps=substeps, interpolation=interpolation,
-                            save=_saver(est, save_state))
-        return saved, RESULTS.successful, jnp.asarray((meas.ts.shape[0] - 1) * substeps)
+                            save=_saver(est, save_state), n_frames=n_frames)
+        n = meas.ts.shape[0] if n_frames is None else jnp.minimum(n_frames, meas.ts.shape[0])
+        return saved, RESULTS.successful, jnp.asarray((n - 1) * substeps)
 
     saved, result, num_steps = _passes(estimator, meas.ts, run)
     return _solution(estimator, meas, *saved, result, num_steps)

@@ -9,8 +9,9 @@ arrays (N, ..., B), so that every term is one ndarray operation for the whole ba
 does is here, written from its docstring: the prediction of eq 9 with v = 0 (hand
 Jacobians), Ṗ = FP + PFᵀ + G Q_ω Gᵀ + the walks' noise, classic RK4 with the scan
 driver's stage times and interpolation (linear or the causal quadratic), the χ²
-gate with consecutive-failure drops, the Joseph update one coordinate at a time,
-late tracks joining, a gyro bias in the state, and the relinearised second pass.
+gate with consecutive-failure drops, the update one track at a time (rank 2),
+late tracks joining, a gyro bias in the state, and the relinearised second pass
+(the first pass up to the relinearisation frame only).
 A walk term that is zero for every run is skipped (what a NumPy programmer writes).
 The runs share one time axis."""
 
@@ -129,7 +130,7 @@ class NumpyEKF:
     # -- update --------------------------------------------------------------------
 
     def update(self, mean, cov, active, fails, dropped, pixels, mask):
-        """Gate, Joseph update one coordinate at a time, late tracks join. ``pixels``
+        """Gate, the update one track at a time (rank 2), late tracks join. ``pixels``
         (N, 2, B), ``mask`` (N, B) bool. Returns the new (mean, cov, active, fails, dropped)."""
         n = self.n
         pix_hat = mean[: 2 * n].reshape(n, 2, -1)
@@ -143,16 +144,17 @@ class NumpyEKF:
         fails = np.where(tested, np.where(passed, 0.0, fails + 1.0), fails)
         if self.drop_after > 0:
             dropped = dropped | (fails >= self.drop_after)
-        use = np.repeat(tested & passed, 2, axis=0).astype(float)          # (2N, B)
+        use = (tested & passed).astype(float)                              # (N, B)
         r_rows = self.r.reshape(2 * n, -1)
-        mean, cov = mean.copy(), cov
-        for j in range(2 * n):
-            r = r_rows[j]
-            col = cov[:, j]
-            gain = col * (use[j] / (col[j] + r))
-            mean += gain * (z[j] - mean[j])
-            a = cov - gain[:, None] * cov[j][None]
-            cov = a - a[:, j][:, None] * gain[None] + r * (gain[:, None] * gain[None])
+        mean = mean.copy()
+        for i in range(n):   # one track at a time: P -= C S⁻¹ Cᵀ, C = P[:, ab], S = P[ab, ab] + R
+            a, b = 2 * i, 2 * i + 1
+            ca, cb = cov[:, a], cov[:, b]                                   # (M, B)
+            saa, sbb, sab = ca[a] + r_rows[a], cb[b] + r_rows[b], 0.5 * (ca[b] + cb[a])
+            g = use[i] / (saa * sbb - sab * sab)
+            ka, kb = (ca * sbb - cb * sab) * g, (cb * saa - ca * sab) * g
+            mean += ka * (z[a] - mean[a]) + kb * (z[b] - mean[b])
+            cov = cov - ka[:, None] * ca[None] - kb[:, None] * cb[None]
         cov = 0.5 * (cov + cov.transpose(1, 0, 2))
         new = np.repeat(mask & ~active, 2, axis=0)                          # (2N, B)
         if new.any():
@@ -179,7 +181,8 @@ class NumpyEKF:
         cov[idx, idx] = var
         return np.concatenate(parts), cov
 
-    def _pass(self, ts, px, om, mk, pixels0, k0, substeps, interpolation, k_ref, t_ref, save_cov):
+    def _pass(self, ts, px, om, mk, pixels0, k0, substeps, interpolation, k_ref, t_ref, save_cov, n_run=None):
+        """One pass over the frames before ``n_run`` (None: all; the rest of ``out`` is left unset)."""
         n_frames, axes = ts.shape[0], self.axes
         mean, cov = self._init(pixels0, mk[0], k0)
         active, fails, dropped = mk[0].copy(), np.zeros(mk[0].shape), np.zeros(mk[0].shape, bool)
@@ -196,7 +199,7 @@ class NumpyEKF:
 
         keep(0)
         fracs = np.arange(substeps) / substeps
-        for k in range(n_frames - 1):
+        for k in range((n_frames if n_run is None else n_run) - 1):
             ta, tb = ts[k], ts[k + 1]
             h = tb - ta
 
@@ -258,9 +261,10 @@ class NumpyEKF:
         k0 = _batch_last(initial_intrinsics, (4,), self.batch)
         p0 = px[0] if initial_pixels is None else _batch_last(initial_pixels, (self.n, 2), self.batch)
         args = (ts, px, om, mk, p0, k0, substeps, interpolation)
-        out = self._pass(*args, None, -np.inf, save_cov)
-        if self.relinearise_at > 0:
-            i = int(np.argmin(np.abs(ts - (ts[0] + self.relinearise_at))))
+        i = int(np.argmin(np.abs(ts - (ts[0] + self.relinearise_at)))) if self.relinearise_at > 0 else None
+        # two passes: the first over the frames up to i only (as solve_observer runs it)
+        out = self._pass(*args, None, -np.inf, save_cov, None if i is None else i + 1)
+        if i is not None:
             k_ref = out["mean"][i, 2 * self.n : 2 * self.n + 4]
             second = self._pass(*args, k_ref, ts[i], save_cov)
             out = {key: np.concatenate([a[:i], second[key][i:]]) for key, a in out.items()}

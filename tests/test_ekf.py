@@ -284,7 +284,8 @@ def test_relinearised_second_pass(truth, guess):
     assert _rel(b.state[i:], ref.state[i:]) < 1e-12 and _rel(b.std[i:], ref.std[i:]) < 1e-12
     shift = np.abs(np.asarray(b.intrinsics[-1] - a.intrinsics[-1])) / np.asarray(b.std[-1])
     assert np.all(shift < 1.0) and np.max(shift) > 1e-3, shift     # a real change, within the noise
-    assert int(b.num_steps) == 2 * int(a.num_steps) and bool(b.successful)
+    # the first pass runs the frames up to t_r only (one RK4 step each), the second all
+    assert int(b.num_steps) == int(a.num_steps) + i and bool(b.successful)
     c = run(two, "diffrax")
     assert _rel(c.state, b.state) < 1e-12 and _rel(c.std, b.std) < 1e-12 and int(c.num_steps) == int(b.num_steps)
     # linearised about the estimate itself, the prediction is the plain one, bit for bit

@@ -20,10 +20,9 @@ State x = (p_1, …, p_N, fx, fy, u0, v0[, b]) with p_i the current pixel of tra
   F = ∂f/∂x and G = ∂f/∂ω by ``jax.jacfwd``, symmetrised.
 - **Update** (discrete, ``update``, at each frame t_1..t_{T-1}): z = the observed
   pixels, H = [I 0] on the rows of observed, active tracks, R = diag(σ_p²) (one σ_p,
-  or one per track and axis), Joseph form
-  :math:`P^+ = (I - KH) P (I - KH)^T + K R K^T`, symmetrised, applied one
-  coordinate at a time (R is diagonal, so this is the batch update, with no matrix
-  inverse). Missing tracks skip their rows (zero gain).
+  or one per track and axis), :math:`P^+ = P - P H^T S^{-1} H P`, symmetrised,
+  applied one track at a time (R is block diagonal, so this is the batch update,
+  with a 2x2 inverse per track). Missing tracks skip their rows (zero gain).
 - **Gate** (``gate_probability``, ``drop_after``): before the update, each observed,
   active track's innovation ν_i = z_i - p̂_i is tested against its own 2x2
   innovation covariance S_i = H_i P H_iᵀ + R_i (the prior P_ii block + σ_p² I):
@@ -521,37 +520,44 @@ class PixelEKF(AbstractEstimator):
         return d2, tested, d2 <= chi2_2dof_threshold(self.gate_probability)
 
     def update(self, t, state: EKFState, pixels, mask) -> EKFState:
-        """Gate, then the Joseph-form update on the observed active tracks that pass it;
+        """Gate, then the Kalman update on the observed active tracks that pass it;
         tracks seen for the first time join (measured pixel, variance σ_p², no
         cross-covariance).
 
-        R = σ_p² I is diagonal, so the update is done one coordinate at a time
-        (exactly the batch update in exact arithmetic): for row j of H = [I 0],
-        s = P_jj + σ_p², k = P e_j / s, x += k (z_j - x_j),
-        P = (I - k e_jᵀ) P (I - k e_jᵀ)ᵀ + σ_p² k kᵀ, then P is symmetrised. No
-        matrix is inverted, each step keeps P positive semi-definite, and a missing,
-        gated or dropped row is skipped by a zero gain. The gate is decided on the
-        prior P for every track at once, so the order of the rows does not matter."""
+        R is diagonal, so the update is done one track at a time (exactly the batch
+        update in exact arithmetic): for track i's rows ab of H = [I 0],
+        C = P[:, ab], S = P[ab, ab] + R_i (2x2, inverted in closed form),
+        x += C S⁻¹ (z_ab - x_ab), P -= C S⁻¹ Cᵀ (a rank-2 correction, the Schur
+        complement: positive semi-definite), then P is symmetrised; a missing, gated
+        or dropped track is skipped by a zero gain. (The Joseph form, one coordinate
+        at a time, gave the same values to rounding at three times the passes over P:
+        at batch 1024 the update was the larger half of the filter's time.) The gate
+        is decided on the prior P for every track at once, so the order of the tracks
+        does not matter."""
         n = pixels.shape[0]
         active = state.active > 0.5
         pix_hat = state.mean[: 2 * n].reshape(n, 2)
         z = jnp.where(mask[:, None], pixels, pix_hat).reshape(-1)   # NaN-safe where missing
         _, tested, passed = self.gate(state, pixels, mask)
-        rows = jnp.repeat(tested & passed, 2)
         fails, dropped = count_gate_failures(tested, passed, state.fails, state.dropped > 0.5, self.drop_after)
         r_rows = self._pixel_var(n).reshape(-1)
+        use_track = (tested & passed).astype(state.cov.dtype)
 
-        def one_row(j, carry):
+        def one_track(i, carry):
+            # rows a = 2i, b = 2i + 1: S = P[ab, ab] + R, K = P[:, ab] S⁻¹ (2x2 inverse written out)
             mean, p = carry
-            use = rows[j].astype(p.dtype)
-            r = r_rows[j]
-            col = p[:, j]
-            k = col * (use / (col[j] + r))
-            mean = mean + k * (z[j] - mean[j])
-            a = p - k[:, None] * p[j][None, :]               # (I - k e_jᵀ) P
-            return mean, a - a[:, j][:, None] * k[None, :] + r * (k[:, None] * k[None, :])
+            c = jax.lax.dynamic_slice_in_dim(p, 2 * i, 2, axis=1)                 # (M, 2)
+            ci = jax.lax.dynamic_slice_in_dim(c, 2 * i, 2, axis=0)                # P[ab, ab]
+            ra, rb = r_rows[2 * i], r_rows[2 * i + 1]
+            saa, sbb, sab = ci[0, 0] + ra, ci[1, 1] + rb, 0.5 * (ci[0, 1] + ci[1, 0])
+            g = use_track[i] / (saa * sbb - sab * sab)
+            ka = (c[:, 0] * sbb - c[:, 1] * sab) * g
+            kb = (c[:, 1] * saa - c[:, 0] * sab) * g
+            nu = jax.lax.dynamic_slice_in_dim(z, 2 * i, 2) - jax.lax.dynamic_slice_in_dim(mean, 2 * i, 2)
+            mean = mean + ka * nu[0] + kb * nu[1]
+            return mean, p - ka[:, None] * c[None, :, 0] - kb[:, None] * c[None, :, 1]
 
-        mean, cov = jax.lax.fori_loop(0, 2 * n, one_row, (state.mean, state.cov))
+        mean, cov = jax.lax.fori_loop(0, n, one_track, (state.mean, state.cov))
         cov = 0.5 * (cov + cov.T)
         # late tracks join
         m = mean.shape[0]
