@@ -76,3 +76,32 @@ def test_no_motion_rules_nothing_out():
     rec = recording(still, z=True, seed=4)
     ev = axis_evidence(rec)
     assert np.all(ev.t == 0.0)
+
+
+def test_a_gopro_like_gcsv_in_deg_per_s_is_recovered(tmp_path):
+    """A simulated 3-axis recording whose gyro is written as a .gcsv in the IMU frame
+    of a GoPro (zxY) and in deg/s (integer milli-degrees per second), with the tracks
+    marked as telemetry: `estimate` reads it in rad/s, searches the axes by default
+    and recovers the mounting and the intrinsics within 3 std."""
+    import json
+
+    from camobs_jax._telemetry import read_motion, write_gcsv
+    from camobs_jax.cli import main
+
+    base = recording(ROLLING, z=True, seed=2)
+    gt = np.arange(-0.2, float(base.ts[-1]) + 0.2, 1 / 200)
+    r_ci = from_axis_string("zxY")
+    om_imu = np.asarray(jax.vmap(ROLLING)(jnp.asarray(gt))) @ r_ci        # rows: ω_imu = R_ciᵀ ω_camera
+    write_gcsv(tmp_path / "gyro.gcsv", gt, om_imu, gscale=np.pi / 180 * 1e-3, note="deg/s, GoPro axes")
+    log = read_motion(tmp_path / "gyro.gcsv")
+    assert np.max(np.abs(log.omega - om_imu)) < 1e-5
+    rec = cj.Recording(base.ts, base.pixels, base.omega @ r_ci, base.mask, image_size=base.image_size,
+                       has_omega_z=True, gyro_t=jnp.asarray(log.t), gyro=jnp.asarray(log.omega))
+    cj.save_tracks(tmp_path / "t.npz", rec, meta={"gyro_source": "telemetry"})
+    rc = main(["estimate", str(tmp_path / "t.npz"), "--out", str(tmp_path / "r.json")])
+    res = json.loads((tmp_path / "r.json").read_text())
+    assert rc == 0 and res["status"] == "successful", res.get("message")
+    r = np.asarray(res["imu_rotation"])
+    assert np.degrees(np.arccos(np.clip((np.trace(r @ r_ci.T) - 1) / 2, -1, 1))) < 0.5
+    for i, name in enumerate(("fx", "fy", "u0", "v0")):
+        assert abs(res[name] - K[i]) < 3 * res[f"{name}_std"], (name, res[name], res[f"{name}_std"])
