@@ -86,9 +86,7 @@ def sync_figure(rec, sync, path):
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from camobs_jax._sync import image_speed, mean_rate_norm
-
-    from camobs_jax._sync import axis_evidence, flow_rotations, mean_rate_vector
+    from camobs_jax._sync import axis_evidence, flow_rotations, image_speed, mean_rate_norm, mean_rate_vector
 
     fig, (a, b, c) = plt.subplots(1, 3, figsize=(16, 3.8))
     a.plot(1e3 * sync.lags, sync.curve, lw=1)
@@ -135,6 +133,7 @@ def main(argv=None):
     ap.add_argument("--work", default="runs/karma")
     ap.add_argument("--tracks", type=int, default=100, help="--max-output-tracks of track (default 100)")
     ap.add_argument("--reuse", action="store_true", help="keep the tracks and fits already in --work")
+    ap.add_argument("--pieces", type=float, default=1.0, help="--max-track-duration of the pan's fit (s)")
     args = ap.parse_args(argv)
     os.makedirs(args.work, exist_ok=True)
     tracks = os.path.join(args.work, "tracks.npz")
@@ -150,19 +149,30 @@ def main(argv=None):
     sync_figure(rec, sync, os.path.join(HERE, "gopro_karma_sync.png"))
     out = {"clip": {"n_tracks": rec.n_points, "n_frames": rec.n_frames, "image_size": list(rec.image_size)},
            "coarse_sync": sync.to_dict(), "fits": {}}
-    parts = {"whole": tracks}
+    from camobs_jax._tracks import tracks_metadata
+
+    meta = tracks_metadata(tracks)   # the halves keep "gyro from telemetry": the axes are searched
+    parts = {"whole": (tracks, ())}
     dur = float(rec.ts[-1])
-    for name, (lo, hi) in {"first 6 s": (0.0, 6.0), "last 6 s": (dur - 6.0, dur)}.items():
-        path = os.path.join(args.work, f"{name.split()[0]}.npz")
+    pieces = ("--max-track-duration", str(args.pieces))
+    for name, (lo, hi), extra in (("first 6 s", (0.0, 6.0), ()), ("last 6 s", (dur - 6.0, dur), ()),
+                                  (f"the pan: last 2 s, tracks in {args.pieces:g} s pieces", (dur - 2.0, dur),
+                                   pieces)):
+        path = os.path.join(args.work, f"{name.split()[0].rstrip(':')}.npz")
         if not (args.reuse and os.path.exists(path)):
-            cj.save_tracks(path, half(rec, lo, hi))
-        parts[name] = path
-    for name, path in parts.items():
-        res = estimate(path, os.path.join(args.work, f"{name.split()[0]}.json"), reuse=args.reuse)
+            cj.save_tracks(path, half(rec, lo, hi), meta=meta)
+        parts[name] = (path, extra)
+    for name, (path, extra) in parts.items():
+        res = estimate(path, os.path.join(args.work, f"{name.split()[0].rstrip(':')}.json"), extra, reuse=args.reuse)
         out["fits"][name] = {k: res.get(k) for k in (
             "status", "rc", "fx", "fy", "u0", "v0", "fx_std", "fy_std", "u0_std", "v0_std", "readout",
             "readout_std", "time_offset", "time_offset_std", "imu_rotation_description", "distortion",
-            "identification", "residual_rms", "message", "seconds", "camera_model")}
+            "identification", "residual_rms", "message", "seconds", "camera_model", "tracks_split")}
+        search = res.get("imu_rotation_search") or {}
+        out["fits"][name]["identified_camera_axes"] = search.get("identified_camera_axes")
+        if res.get("readout") is not None and res.get("time_offset") is not None:
+            # The offset of the middle row, comparable with a by-eye alignment that has no shutter model.
+            out["fits"][name]["mid_frame_offset"] = res["time_offset"] + 0.5 * res["readout"]
     a, b = out["fits"]["first 6 s"], out["fits"]["last 6 s"]
     agree = {}
     for n in (*NAMES, "readout", "time_offset"):
@@ -182,7 +192,8 @@ def main(argv=None):
           f"{1e3 * sync.width:.1f} ms)")
     for name, f in out["fits"].items():
         print(f"{name:<10} {f['status']:<18} fx {f['fx']:.1f} fy {f['fy']:.1f} u0 {f['u0']:.1f} v0 {f['v0']:.1f} "
-              f"offset {1e3 * (f['time_offset'] or 0):.1f} ms  {f['imu_rotation_description']}")
+              f"offset {1e3 * (f['time_offset'] or 0):.1f} ms  axes identified {f['identified_camera_axes']}  "
+              f"{f['imu_rotation_description']}")
     print("halves z:", {k: round(v, 2) for k, v in agree.items()})
     print("OpenCV rotating camera:", {k: round(v, 1) if isinstance(v, float) else v
                                       for k, v in out["opencv_rotating_camera"].items()})
