@@ -582,6 +582,25 @@ def test_gradients_through_both_drivers(truth, guess):
     np.testing.assert_allclose(g_rev, fd, rtol=1e-5)
 
 
+@pytest.mark.slow
+def test_gradient_through_the_two_passes(truth, guess):
+    """Reverse mode through the relinearised solve (its first pass stops at t_r by a
+    ``lax.cond``) against forward mode and central differences."""
+    meas = cj.measure(truth, jax.random.PRNGKey(9), pixel_noise=cj.GaussianNoise(SIGMA))
+
+    def final_fx(log_s):
+        ekf = cj.PixelEKF(pixel_std=jnp.exp(log_s), relinearise_at=1.0)
+        return cj.solve_observer(ekf, meas, guess, method="scan", substeps=1,
+                                 interpolation="quadratic").intrinsics[-1, 0]
+
+    x, h = jnp.log(0.3), 1e-4
+    fd = (final_fx(x + h) - final_fx(x - h)) / (2 * h)
+    g_rev, g_fwd = jax.grad(final_fx)(x), jax.jacfwd(final_fx)(x)
+    assert abs(float(fd)) > 1e-3
+    np.testing.assert_allclose(g_fwd, g_rev, rtol=1e-10)
+    np.testing.assert_allclose(g_rev, fd, rtol=1e-5)
+
+
 # ---------------------------------------------------------------------------------
 # Selection by config and by `estimate`
 
