@@ -258,3 +258,32 @@ def test_loss_objects_are_the_named_losses(paper_truth):
         calibrate_batch(tracks, loss=cj.Huber(), loss_c=2.0)
     with pytest.raises(cj.CamobsInputError, match="loss must be one of linear, huber, cauchy, got 'l1'"):
         calibrate_batch(tracks, loss="l1")
+
+
+def test_one_integrator_and_one_projection():
+    """The quaternion RK4 of ``_kinematics`` (both models' rotations) against the exact
+    rotation of a constant rate, in structure-of-arrays form and per interval alike;
+    ``project_components`` (the frame kernels' pinhole) against the camera model's
+    ``Pinhole``, its derivative factors against autodiff."""
+    from camobs_jax._camera import Pinhole, project, project_components
+    from camobs_jax._kinematics import chain_rotations, quaternion_increments, rotate_vectors
+
+    w = jnp.array([[0.3, -0.2], [0.1, 0.5], [-0.4, 0.2]])          # (3, I): two intervals' constant rates
+    h = jnp.array([0.02, 0.05])
+    rates = jnp.broadcast_to(w[:, None, :], (3, 5, 2))             # S = 2 steps of h each
+    q = quaternion_increments(rates, h)                            # (4, I)
+    rot = chain_rotations(q.T)
+    # Q' = -[ω]× Q: the first increment turns vectors by exp(-[ω]× 2h).
+    v = jnp.array([0.2, -0.7, 1.0])
+    exact = rotate_vectors(-w[:, 0] * 2 * h[0], v)
+    np.testing.assert_allclose(np.asarray(rot[1] @ v), np.asarray(exact), atol=1e-10)
+    one = quaternion_increments(rates[:, :, 1], h[1])               # one interval: the same numbers
+    np.testing.assert_allclose(np.asarray(one), np.asarray(q[:, 1]), atol=1e-15)
+
+    k = jnp.array([710.0, 705.0, 390.0, 290.0])
+    m = jnp.array([[0.1, -0.2, 1.0], [0.4, 0.3, 2.0], [-0.5, 0.1, 0.8]])
+    np.testing.assert_allclose(np.asarray(project(k, m)), np.asarray(Pinhole(k).project(m)), atol=1e-10)
+    (u, v_), (x, y), (fu, fv) = project_components(k, m.T)
+    jm = jax.vmap(Pinhole(k).ray_jacobian)(m)                       # (3, 2, 3)
+    np.testing.assert_allclose(np.asarray(jm[:, 0]), np.stack([fu, 0 * fu, -fu * x], -1), rtol=1e-12)
+    np.testing.assert_allclose(np.asarray(jm[:, 1]), np.stack([0 * fv, fv, -fv * y], -1), rtol=1e-12)

@@ -45,12 +45,12 @@ equations, :mod:`._lm` the Levenberg-Marquardt, :mod:`._losses` the robust losse
 covariance algebra, :mod:`._fit_frame` and :mod:`._fit_gyro` the two fits,
 :mod:`._optx` the optimistix reference fit, :mod:`._api` :func:`calibrate_batch`."""
 
+from .._interp import STENCIL, rates_at
 from ._api import SOLVERS, calibrate_batch
 from ._covariance import gauss_newton_covariance, marginal_bound
 from ._eliminate import Eliminated, apply_c, apply_ct, cct, eliminate, frame_coupling, huu_inverse_trace
 from ._frame import (
     DEFAULT_SUBSTEPS,
-    STENCIL,
     ReprojectionModel,
     frame_parts,
     initial_bearings,
@@ -65,7 +65,6 @@ from ._gyro_model import (
     GyroStream,
     Linearization,
     gyro_stream,
-    rates_at,
     remove_translation,
     stream_from_tracks,
 )

@@ -9,23 +9,22 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, ArrayLike, Bool, Float, Int
 
-from .._camera import CameraModel
+from .._camera import CameraModel, project, project_components
 from .._errors import CamobsInputError
 from .._imu import cayley
+from .._interp import frame_stage_rates
+from .._kinematics import chain_rotations, quaternion_increments
 from .._recording import Recording
 from ._gyro_model import GyroReprojectionModel
 from ._lm import levenberg_marquardt
 from ._normal import arrow_step
 
 DEFAULT_SUBSTEPS = 2
-# Samples per interpolating polynomial of the gyro rates (degree STENCIL - 1).
-STENCIL = 6
 
 
 # ---------------------------------------------------------------------------------
-# Rotations from sampled rates
-
-
+# Rotations from sampled rates (interpolated by :mod:`camobs_jax._interp`,
+# integrated by :mod:`camobs_jax._kinematics`)
 
 
 def interpolate_rates(
@@ -37,81 +36,7 @@ def interpolate_rates(
     n = ts.shape[0]
     if n < 2:
         raise CamobsInputError(f"need at least 2 gyro samples, got {n}")
-    return jnp.transpose(jnp.stack(_rates_soa(ts, omega, substeps)), (2, 1, 0))
-
-
-def _rates_soa(ts, omega, substeps: int):
-    """:func:`interpolate_rates` as 3 arrays (ωx, ωy, ωz), each (R, T-1) with the
-    intervals minor (vectorised along them; see :func:`_soa_blocks`)."""
-    n = ts.shape[0]
-    size = min(STENCIL, n)
-    om_t = jnp.transpose(omega)
-    if size == STENCIL:
-        # Interval k reads samples start_k + i, start_k = clip(k - 2, 0, n - 6): a slice
-        # of the samples padded by 2 at each end (static, where a gather under vmap is
-        # several times slower on the CPU).
-        def window(v, i):
-            return jnp.pad(v[..., i : i + n - 5], [(0, 0)] * (v.ndim - 1) + [(2, 2)], mode="edge")
-    else:
-        k = jnp.arange(n - 1)
-        start = jnp.clip(k - (size // 2 - 1), 0, n - size)
-
-        def window(v, i):
-            return v[..., start + i]
-
-    nodes = [window(ts, i) for i in range(size)]                     # size × (T-1,)
-    om = [window(om_t, i) for i in range(size)]                      # size × (3, T-1)
-    frac = jnp.arange(2 * substeps + 1) / (2 * substeps)
-    t_eval = ts[None, :-1] + (ts[1:] - ts[:-1])[None, :] * frac[:, None]   # (R, T-1)
-    out = [jnp.zeros_like(t_eval) for _ in range(3)]
-    for i in range(size):
-        w = jnp.ones_like(t_eval)
-        for m in range(size):
-            if m != i:
-                w = w * (t_eval - nodes[m][None, :]) * (1.0 / (nodes[i] - nodes[m]))[None, :]
-        out = [o + w * om[i][a][None, :] for a, o in enumerate(out)]
-    return out
-
-
-def _quat_rate_soa(q, w):
-    """``quaternion_rate`` on component arrays: q = (w, x, y, z), ω = (ωx, ωy, ωz)."""
-    qw, qx, qy, qz = q
-    a, b, c = -w[0], -w[1], -w[2]
-    return (0.5 * (-a * qx - b * qy - c * qz), 0.5 * (a * qw + b * qz - c * qy),
-            0.5 * (-a * qz + b * qw + c * qx), 0.5 * (a * qy - b * qx + c * qw))
-
-
-def _increments_soa(rates, h, substeps: int):
-    """Each interval's quaternion φ (4 arrays (T-1,)), φ' = ½ (0, -ω) ⊗ φ from φ = 1 by
-    RK4 with ``substeps`` steps, on the rates of :func:`_rates_soa`."""
-    one = jnp.ones_like(h)
-    q = (one, 0 * one, 0 * one, 0 * one)
-
-    def axpy(q, k, c):
-        return tuple(qi + c * ki for qi, ki in zip(q, k))
-
-    for j in range(substeps):
-        w0, wm, w1 = ([r[2 * j + i] for r in rates] for i in range(3))
-        k1 = _quat_rate_soa(q, w0)
-        k2 = _quat_rate_soa(axpy(q, k1, 0.5 * h), wm)
-        k3 = _quat_rate_soa(axpy(q, k2, 0.5 * h), wm)
-        k4 = _quat_rate_soa(axpy(q, k3, h), w1)
-        q = tuple(qi + h / 6 * (a + 2 * b + 2 * c + d) for qi, a, b, c, d in zip(q, k1, k2, k3, k4))
-        norm = jnp.sqrt(sum(qi**2 for qi in q))
-        q = tuple(qi / norm for qi in q)
-    return q
-
-
-def _quat_mul(p, q):
-    """Hamilton product p ⊗ q of quaternions [w, x, y, z] (broadcasting)."""
-    pw, px, py, pz = p[..., 0], p[..., 1], p[..., 2], p[..., 3]
-    qw, qx, qy, qz = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
-    return jnp.stack([
-        pw * qw - px * qx - py * qy - pz * qz,
-        pw * qx + px * qw + py * qz - pz * qy,
-        pw * qy - px * qz + py * qw + pz * qx,
-        pw * qz + px * qy - py * qx + pz * qw,
-    ], axis=-1)
+    return jnp.transpose(jnp.stack(frame_stage_rates(ts, omega, substeps)), (2, 1, 0))
 
 
 def rotations_from_rates(rates: Float[ArrayLike, "I R 3"], ts: Float[ArrayLike, " T"]) -> Float[Array, "T 3 3"]:
@@ -120,32 +45,12 @@ def rotations_from_rates(rates: Float[ArrayLike, "I R 3"], ts: Float[ArrayLike, 
 
 
 def _rotations_soa(rates: Float[ArrayLike, "3 R I"], ts: Float[ArrayLike, " T"]) -> Float[Array, "T 3 3"]:
-    """:func:`rotations_from_rates` on the rates of :func:`_rates_soa` (stacked)."""
+    """:func:`rotations_from_rates` on the rates of :func:`~camobs_jax._interp.frame_stage_rates`
+    (stacked): the increments in structure-of-arrays form (intervals minor: under
+    vmap, per-interval 4-vectors would leave XLA a minor dimension of 4), then
+    chained."""
     substeps = (rates.shape[1] - 1) // 2
-    hs = (ts[1:] - ts[:-1]) / substeps
-    # The increments in structure-of-arrays form (intervals minor): under vmap, the
-    # per-interval 4-vectors would leave XLA a minor dimension of 4.
-    phis = jnp.stack(_increments_soa(rates, hs, substeps), axis=-1)
-    # q_k = φ_{k-1} ⊗ ... ⊗ φ_0: later increments multiply on the left.
-    q0 = jnp.array([1.0, 0.0, 0.0, 0.0], dtype=rates.dtype)
-
-    def chain(q, phi):
-        q = _quat_mul(phi, q)
-        return q, q
-
-    _, qs = jax.lax.scan(chain, q0, phis)
-    qs = jnp.concatenate([q0[None], qs])
-    return _rotation_soa(qs)
-
-
-def _rotation_soa(qs):
-    """Rotation matrices (T, 3, 3) of unit quaternions (T, 4), component-wise."""
-    qs = qs / jnp.sqrt(jnp.sum(qs**2, axis=-1, keepdims=True))
-    w, x, y, z = qs[:, 0], qs[:, 1], qs[:, 2], qs[:, 3]
-    rows = [[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]]
-    return jnp.stack([jnp.stack(r, axis=-1) for r in rows], axis=-2)
+    return chain_rotations(quaternion_increments(rates, (ts[1:] - ts[:-1]) / substeps).T)
 
 
 def sampled_rotations(
@@ -185,7 +90,7 @@ class ReprojectionModel(eqx.Module):
     pixels: Float[Array, "T N 2"]
     mask: Bool[Array, "T N"]
     ref: Int[Array, " N"]
-    rates: Float[Array, "3 R I"]   # ω at the RK4 stage points, by axis (see _rates_soa)
+    rates: Float[Array, "3 R I"]   # ω at the RK4 stage points, by axis (see frame_stage_rates)
     rotations0: Float[Array, "T 3 3"]
     n_bias: int = eqx.field(static=True)
     n_rot: int = eqx.field(static=True, default=0)
@@ -194,7 +99,7 @@ class ReprojectionModel(eqx.Module):
     def from_tracks(cls, tracks: Recording, n_bias: int = 0, substeps: int = DEFAULT_SUBSTEPS, n_rot: int = 0):
         if tracks.ts.shape[0] < 2:
             raise CamobsInputError(f"need at least 2 gyro samples, got {tracks.ts.shape[0]}")
-        rates = jnp.stack(_rates_soa(tracks.ts, tracks.omega, substeps))
+        rates = jnp.stack(frame_stage_rates(tracks.ts, tracks.omega, substeps))
         rot = _rotations_soa(rates, tracks.ts)
         return cls(tracks.ts, tracks.omega, tracks.pixels, tracks.mask, reference_frames(tracks.mask),
                    rates, rot, n_bias, n_rot)
@@ -249,10 +154,7 @@ class ReprojectionModel(eqx.Module):
         m0 = jnp.concatenate([bearings, jnp.ones_like(bearings[:, :1])], axis=1)
         # Direction at the reference frame back to frame 0, then forward to every frame.
         d0 = jnp.einsum("nji,nj->ni", rot[self.ref], m0)
-        m = jnp.einsum("tij,nj->tni", rot, d0)
-        u = k[0] * m[..., 0] / m[..., 2] + k[2]
-        v = k[1] * m[..., 1] / m[..., 2] + k[3]
-        return jnp.stack([u, v], axis=-1)
+        return project(k, jnp.einsum("tij,nj->tni", rot, d0))
 
     def residuals(self, x: Float[ArrayLike, " P"]) -> Float[Array, " R"]:
         """Observed minus predicted pixels, 0 where a track is missing."""
@@ -324,14 +226,12 @@ def frame_parts(model: ReprojectionModel, x: Float[ArrayLike, " P"]):
     g0 = rot[model.ref]
     d = jnp.einsum("nji,nj->ni", g0, jnp.concatenate([ab, jnp.ones_like(ab[:, :1])], axis=1))
     m = jnp.einsum("tij,nj->tni", rot, d)
-    iz = 1.0 / m[..., 2]
-    xn, yn = m[..., 0] * iz, m[..., 1] * iz
-    pred = jnp.stack([k[0] * xn + k[2], k[1] * yn + k[3]], axis=-1)
-    e = jnp.where(model.mask[..., None], model.pixels - pred, 0.0)
+    (pu, pv), (xn, yn), (fu, fv) = project_components(k, (m[..., 0], m[..., 1], m[..., 2]))
+    e = jnp.where(model.mask[..., None], model.pixels - jnp.stack([pu, pv], axis=-1), 0.0)
     # ∂m/∂(a, b) = Q_t Q_refᵀ[:, :2]; then the projection's derivative.
     gt = jnp.einsum("tij,nkj->tnik", rot, g0[:, :2, :])
-    du = k[0] * iz[..., None] * (gt[..., 0, :] - xn[..., None] * gt[..., 2, :])
-    dv = k[1] * iz[..., None] * (gt[..., 1, :] - yn[..., None] * gt[..., 2, :])
+    du = fu[..., None] * (gt[..., 0, :] - xn[..., None] * gt[..., 2, :])
+    dv = fv[..., None] * (gt[..., 1, :] - yn[..., None] * gt[..., 2, :])
     one, zero = jnp.ones_like(xn), jnp.zeros_like(xn)
     loc = jnp.stack([jnp.concatenate([jnp.stack([xn, zero, one, zero], axis=-1), du], axis=-1),
                      jnp.concatenate([jnp.stack([zero, yn, zero, one], axis=-1), dv], axis=-1)], axis=2)
@@ -357,12 +257,10 @@ def _soa_blocks(rel, px, mask_w, x, n: int):
     a, b = ab[:, :1], ab[:, 1:]
     ga, gb = rel[0], rel[1]
     m = [a * ga[i] + b * gb[i] + rel[2, i] for i in range(3)]
-    iz = 1.0 / m[2]
-    xn, yn = m[0] * iz, m[1] * iz
+    (pu, pv), (xn, yn), (fu, fv) = project_components(k, m)
     w = mask_w
-    eu = jnp.where(w > 0, px[0] - (k[0] * xn + k[2]), 0.0)
-    ev = jnp.where(w > 0, px[1] - (k[1] * yn + k[3]), 0.0)
-    fu, fv = k[0] * iz, k[1] * iz
+    eu = jnp.where(w > 0, px[0] - pu, 0.0)
+    ev = jnp.where(w > 0, px[1] - pv, 0.0)
     ua, ub = fu * (ga[0] - xn * ga[2]), fu * (gb[0] - xn * gb[2])
     va, vb = fv * (ga[1] - yn * ga[2]), fv * (gb[1] - yn * gb[2])
 

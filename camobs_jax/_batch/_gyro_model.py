@@ -69,12 +69,9 @@ from jaxtyping import Array, Bool, Float, Int
 from .._camera import CameraModel, Pinhole
 from .._errors import CamobsInputError
 from .._imu import cayley
-from .._interp import lagrange_weights
-from .._kinematics import rotate_vectors, rotation_from_quaternion
+from .._interp import STENCIL, rates_at, stage_weights
+from .._kinematics import chain_rotations, quaternion_increments, quaternion_multiply, rotate_vectors
 from .._recording import Recording, is_traced
-
-STENCIL = 6
-
 
 # ---------------------------------------------------------------------------------
 # The gyro stream
@@ -157,106 +154,6 @@ def default_substeps(n_frames: int, n_samples: int) -> int:
     return max(2, math.ceil(n_samples / max(n_frames - 1, 1) / 2))
 
 
-def rates_at(gt: Float[Array, " G"], rates: Float[Array, "G 3"], t: Float[Array, "*M"]) -> Float[Array, "*M 3"]:
-    """The rates at times ``t`` (any shape) by the Lagrange polynomial through the
-    ``STENCIL`` samples around each (as :func:`stage_weights`)."""
-    n_s = gt.shape[0]
-    size = min(STENCIL, n_s)
-    t = jnp.clip(t, gt[0], gt[-1])   # held at the ends, as stage_weights
-    st = jnp.clip(jnp.searchsorted(gt, t, side="right") - size // 2, 0, n_s - size)
-    idx = st[..., None] + jnp.arange(size).reshape((1,) * st.ndim + (size,))
-    flat_nodes, flat_t = gt[idx].reshape(-1, size), t.reshape(-1)
-    lw = jax.vmap(lagrange_weights)(flat_nodes, flat_t).reshape(idx.shape)
-    return jnp.einsum("...s,...sa->...a", lw, rates[idx])
-
-
-# ---------------------------------------------------------------------------------
-# Rotations
-
-
-
-
-def stage_weights(ts, gt, delta, substeps: int, window: int):
-    """For each frame interval: the window start ``w0`` (T-1,) and the weights
-    (T-1, 2S+1, W) that give the rates at its RK4 stage times t_k + δ + j h_k/(2S)
-    from the window's samples. Differentiable in δ."""
-    n_s = gt.shape[0]
-    size = min(STENCIL, n_s)
-    frac = jnp.arange(2 * substeps + 1) / (2 * substeps)
-    tau = ts[:-1, None] + delta + (ts[1:] - ts[:-1])[:, None] * frac[None, :]
-    # Beyond the stream the rate is held at its end sample: a degree-5 polynomial
-    # extrapolated even ten samples out multiplies the gyro's noise by ~1e3.
-    tau = jnp.clip(tau, gt[0], gt[-1])
-    ss = jnp.searchsorted(gt, tau, side="right")
-    st = jnp.clip(ss - size // 2, 0, n_s - size)
-    nodes = gt[st[..., None] + jnp.arange(size)[None, None, :]]
-    lw = jax.vmap(jax.vmap(lagrange_weights))(nodes, tau)  # (T-1, 2S+1, size)
-    w0 = jnp.clip(st[:, 0], 0, n_s - window)
-    off = st - w0[:, None]
-    onehot = (off[..., None, None] + jnp.arange(size)[None, None, :, None]) == jnp.arange(window)[None, None, None, :]  # (T-1,2S+1,size,W)
-    wts = jnp.einsum("kjs,kjsw->kjw", lw, onehot.astype(lw.dtype))
-    return w0, wts
-
-
-# q̇ = ½ (0, -ω) ⊗ q = A(ω) q with A(ω) = -½ Σ_a ω_a E_a (left multiplication by a
-# pure quaternion, the convention of ``quaternion_rate``).
-_E = np.zeros((3, 4, 4))
-for _a, _entries in enumerate((((0, 1, -1), (1, 0, 1), (2, 3, -1), (3, 2, 1)),
-                               ((0, 2, -1), (1, 3, 1), (2, 0, 1), (3, 1, -1)),
-                               ((0, 3, -1), (1, 2, -1), (2, 1, 1), (3, 0, 1)))):
-    for _i, _j, _v in _entries:
-        _E[_a, _i, _j] = _v
-
-
-def interval_increment(stage: Float[Array, "R 3"], h) -> Float[Array, "4"]:
-    """Quaternion of one interval's rotation increment from its stage rates: RK4 with
-    S steps of length h on the linear ODE q̇ = A(ω) q from q = 1 (as the batch fit's
-    quaternion RK4, normalised). Each RK4 step of a linear ODE is a 4×4 matrix,
-    R = I + h/6 (A₀ + 2A_m P₁ + 2A_m P₂ + A₁ P₃), P₁ = I + h/2 A₀, P₂ = I + h/2 A_m P₁,
-    P₃ = I + h A_m P₂, so the increment is their product applied to q = 1."""
-    substeps = (stage.shape[0] - 1) // 2
-    # 4×4 products as multiply-sums: batched dots of this shape under vmap and jacfwd
-    # crash XLA's CPU algebraic simplifier (jaxlib 0.10.2), and they are tiny anyway.
-    amat = -0.5 * jnp.sum(stage[:, :, None, None] * jnp.asarray(_E, stage.dtype)[None], axis=1)  # (2S+1, 4, 4)
-    a0, am, a1 = amat[0:-1:2], amat[1::2], amat[2::2]  # (S, 4, 4) each
-    eye = jnp.eye(4, dtype=stage.dtype)[None]
-    p1 = eye + 0.5 * h * a0
-    p2 = eye + 0.5 * h * _mm4(am, p1)
-    p3 = eye + h * _mm4(am, p2)
-    steps = eye + h / 6 * (a0 + 2 * _mm4(am, p1) + 2 * _mm4(am, p2) + _mm4(a1, p3))  # (S, 4, 4)
-    q = steps[0][:, 0]
-    for j in range(1, substeps):
-        q = jnp.sum(steps[j] * q[None, :], axis=-1)
-    return q / jnp.sqrt(jnp.sum(q**2))
-
-
-def _mm4(a, b):
-    return jnp.sum(a[..., :, :, None] * b[..., None, :, :], axis=-2)
-
-
-def _quat_mul(p, q):
-    pw, px, py, pz = p[0], p[1], p[2], p[3]
-    qw, qx, qy, qz = q[0], q[1], q[2], q[3]
-    return jnp.stack([
-        pw * qw - px * qx - py * qy - pz * qz,
-        pw * qx + px * qw + py * qz - pz * qy,
-        pw * qy - px * qz + py * qw + pz * qx,
-        pw * qz + px * qy - py * qx + pz * qw,
-    ])
-
-
-def chain(phis: Float[Array, "I 4"]) -> Float[Array, "T 3 3"]:
-    """Q_0 = I, Q_{k+1} = Φ_k Q_k."""
-    q0 = jnp.array([1.0, 0.0, 0.0, 0.0], dtype=phis.dtype)
-
-    def step(q, phi):
-        q = _quat_mul(phi, q)
-        return q, q
-
-    _, qs = jax.lax.scan(step, q0, phis)
-    return jax.vmap(rotation_from_quaternion)(jnp.concatenate([q0[None], qs]))
-
-
 # ---------------------------------------------------------------------------------
 # The model
 
@@ -283,19 +180,27 @@ class GyroReprojectionModel(eqx.Module):
     ``n_rot`` = 3 (a 3-axis gyro only) the body rates are C(φ) (u - b), C the Cayley
     rotation of :mod:`camobs_jax._imu`: the gyro's frame refined."""
 
+    # The observations.
     ts: Float[Array, " T"]
+    """Frame times (s, the frames' top rows on the camera clock)."""
     pixels: Float[Array, "T N 2"]
     mask: Bool[Array, "T N"]
+    """The tracks' pixels (px) and where each is observed."""
     ref: Int[Array, " N"]
+    """Each track's first observed frame r_n."""
+    # The gyro stream and its discretisation (RK4 steps per frame, the window of
+    # samples an interval reads, the band of intervals whose windows overlap).
     gyro: GyroStream
-    chart: Float[Array, "N 3 3"]
-    rotations0: Float[Array, "T 3 3"]
-    offset0: Float[Array, ""]
-    n_bias: int = eqx.field(static=True)
-    estimate_offset: bool = eqx.field(static=True)
     substeps: int = eqx.field(static=True)
     window: int = eqx.field(static=True)
     band: int = eqx.field(static=True)
+    # The starting point: the chart of the bearings, its rotations and offset.
+    chart: Float[Array, "N 3 3"]
+    rotations0: Float[Array, "T 3 3"]
+    offset0: Float[Array, ""]
+    # What is estimated besides the intrinsics and bearings, and the lens.
+    n_bias: int = eqx.field(static=True)
+    estimate_offset: bool = eqx.field(static=True)
     n_rot: int = eqx.field(static=True, default=0)
     lens: type[CameraModel] = eqx.field(static=True, default=Pinhole)
     estimate_readout: bool = eqx.field(static=True, default=False)
@@ -315,8 +220,10 @@ class GyroReprojectionModel(eqx.Module):
         s = default_substeps(n_t, n_s) if substeps is None else int(substeps)
         ref = jnp.argmax(mask, axis=0)
         offset0 = jnp.asarray(offset0, float)
-        self = cls(ts, pixels, mask, ref, gyro, jnp.zeros((pixels.shape[-2], 3, 3)), jnp.zeros((n_t, 3, 3)),
-                   offset0, n_bias, estimate_offset, s, window, band, n_rot, lens, estimate_readout, float(height))
+        self = cls(ts=ts, pixels=pixels, mask=mask, ref=ref, gyro=gyro, substeps=s, window=window, band=band,
+                   chart=jnp.zeros((pixels.shape[-2], 3, 3)), rotations0=jnp.zeros((n_t, 3, 3)), offset0=offset0,
+                   n_bias=n_bias, estimate_offset=estimate_offset, n_rot=n_rot, lens=lens,
+                   estimate_readout=estimate_readout, height=float(height))
         bias = jnp.zeros(3) if bias0 is None else jnp.zeros(3).at[:3].set(jnp.asarray(bias0, float)[:3])
         rot = self.rotations(self.measured_u(), bias, offset0)
         return eqx.tree_at(lambda mm: (mm.chart, mm.rotations0), self, (rot[ref], rot))
@@ -417,11 +324,11 @@ class GyroReprojectionModel(eqx.Module):
         win = rates[w0[:, None] + jnp.arange(self.window)[None, :]]
         stage = jnp.einsum("kjw,kwa->kja", wts, win)
         h = (self.ts[1:] - self.ts[:-1]) / self.substeps
-        return jax.vmap(interval_increment)(stage, h), stage, h, w0, wts
+        return quaternion_increments(jnp.transpose(stage, (2, 1, 0)), h).T, stage, h, w0, wts
 
     def rotations(self, u, bias, offset, phi=None) -> Float[Array, "T 3 3"]:
         phis = self.increments(self.body_rates(u, bias, phi), offset)[0]
-        return chain(phis)
+        return chain_rotations(phis)
 
     def directions(self, ab) -> Float[Array, "N 3"]:
         m0 = jnp.concatenate([ab, jnp.ones_like(ab[:, :1])], axis=1)
@@ -538,7 +445,7 @@ class GyroReprojectionModel(eqx.Module):
         phi = self.imu_phi(x)
         rates = self.body_rates(u, bias, phi)
         phis, stage, h, w0, wts = self.increments(rates, offset)
-        rot = chain(phis)
+        rot = chain_rotations(phis)
         d = self.directions(ab)
         pred = self._pixels_at(x, rot, u)
         mask = self.mask[..., None]
@@ -555,9 +462,9 @@ class GyroReprojectionModel(eqx.Module):
 
         def xi_jac(st, hh):
             # Φ(q + dq) = Φ(q) R(1, ξ/2) with q ⊗ (1, ξ/2) = q + dq: ξ = 2 vec(q* ⊗ dq).
-            q = interval_increment(st, hh)
-            dq = jax.jacfwd(lambda s: interval_increment(s, hh))(st)  # (4, 2S+1, 3)
-            prod = _quat_mul(q * jnp.array([1.0, -1.0, -1.0, -1.0]), dq)  # (4, 2S+1, 3)
+            q = quaternion_increments(st.T, hh)
+            dq = jax.jacfwd(lambda s: quaternion_increments(s.T, hh))(st)  # (4, 2S+1, 3)
+            prod = quaternion_multiply(q * jnp.array([1.0, -1.0, -1.0, -1.0]), dq)  # (4, 2S+1, 3)
             return 2.0 * jnp.moveaxis(prod[1:], 0, -1)  # (2S+1, 3 rate axis, 3 ξ)
 
         xj = jax.vmap(xi_jac)(stage, h)  # (T-1, 2S+1, 3(rate axis), 3(ξ))

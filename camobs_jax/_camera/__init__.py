@@ -8,6 +8,7 @@ from ._intrinsics import (
     intrinsic_matrix,
     intrinsics_from_theta,
     project,
+    project_components,
     theta_from_intrinsics,
 )
 from ._models import (
@@ -21,6 +22,6 @@ from ._models import (
 
 __all__ = [
     "INTRINSIC_NAMES", "THETA_NAMES", "back_project", "intrinsic_matrix", "intrinsics_from_theta", "project",
-    "theta_from_intrinsics", "DISTORTION_MODELS", "CameraModel", "KannalaBrandt", "Pinhole", "RadialTangential",
-    "camera_model",
+    "project_components", "theta_from_intrinsics", "DISTORTION_MODELS", "CameraModel", "KannalaBrandt", "Pinhole",
+    "RadialTangential", "camera_model",
 ]

@@ -18,13 +18,27 @@ def intrinsic_matrix(k: Float[ArrayLike, "4"]) -> Float[Array, "3 3"]:
     return jnp.array([[fx, zero, u0], [zero, fy, v0], [zero, zero, one]])
 
 
+def project_components(k: Float[ArrayLike, "4 ..."], m):
+    """Eq 6 on a ray given by its components ``m = (X, Y, Z)`` (arrays of one shape,
+    e.g. tracks × frames with the frames minor: the structure-of-arrays form of the
+    batch fit's kernels, where per-observation 3-vectors would leave XLA a minor
+    dimension of 3 under vmap). Returns the pixel ``(u, v)``, the normalised
+    coordinates ``(x, y) = (X/Z, Y/Z)`` (∂p/∂k = [[x, 0, 1, 0], [0, y, 0, 1]]) and
+    ``(fx/Z, fy/Z)`` (∂u/∂m = fx/Z (1, 0, -x), ∂v/∂m = fy/Z (0, 1, -y))."""
+    iz = 1.0 / m[2]
+    x, y = m[0] * iz, m[1] * iz
+    return (k[0] * x + k[2], k[1] * y + k[3]), (x, y), (k[0] * iz, k[1] * iz)
+
+
 def project(k: Float[ArrayLike, "*#batch 4"], m: Float[ArrayLike, "*#batch 3"]) -> Float[Array, "*batch 2"]:
     """Pinhole projection p = A m / Z (eq 6); returns the inhomogeneous (px, py).
 
-    Written out (A m / Z = (fx X/Z + u0, fy Y/Z + v0)) so that it broadcasts over any
-    leading axes of ``k`` and ``m`` (give them the same rank)."""
-    z = m[..., 2]
-    return jnp.stack([k[..., 0] * m[..., 0] / z + k[..., 2], k[..., 1] * m[..., 1] / z + k[..., 3]], axis=-1)
+    Written out (A m / Z = (fx X/Z + u0, fy Y/Z + v0), :func:`project_components`) so
+    that it broadcasts over any leading axes of ``k`` and ``m`` (give them the same
+    rank)."""
+    k, m = jnp.asarray(k), jnp.asarray(m)
+    (u, v), _, _ = project_components(jnp.moveaxis(k, -1, 0), jnp.moveaxis(m, -1, 0))
+    return jnp.stack([u, v], axis=-1)
 
 
 def back_project(k: Float[ArrayLike, "4"], p: Float[ArrayLike, "2"]) -> Float[Array, "3"]:
