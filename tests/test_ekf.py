@@ -600,6 +600,17 @@ def test_gradient_through_the_two_passes(truth, guess):
     np.testing.assert_allclose(g_fwd, g_rev, rtol=1e-10)
     np.testing.assert_allclose(g_rev, fd, rtol=1e-5)
 
+    def walk_fx(log_w):   # a traced walk: its term behind a lax.cond
+        ekf = cj.PixelEKF(pixel_std=SIGMA, intrinsics_walk=jnp.exp(log_w) * jnp.ones(4), relinearise_at=1.0)
+        return cj.solve_observer(ekf, meas, guess, method="scan", substeps=1,
+                                 interpolation="quadratic").intrinsics[-1, 0]
+
+    x = jnp.log(0.5)
+    fd = (walk_fx(x + h) - walk_fx(x - h)) / (2 * h)
+    g_rev = jax.grad(walk_fx)(x)
+    assert abs(float(fd)) > 1e-4
+    np.testing.assert_allclose(g_rev, fd, rtol=1e-5)
+
 
 # ---------------------------------------------------------------------------------
 # Selection by config and by `estimate`

@@ -488,13 +488,18 @@ class PixelEKF(AbstractEstimator):
         # the pixels would not follow, and the gate would drop every track on a ramp.)
         noise = jnp.pad(gqg, ((0, m - 2 * n), (0, m - 2 * n)))
         if self.walk_term:   # exactly zero without a walk, and a third of the prediction's cost
-            pix, k = state.mean[: 2 * n].reshape(n, 2), state.mean[2 * n : 2 * n + 4]
-            one, zero = jnp.ones(n, p.dtype), jnp.zeros(n, p.dtype)
-            xn, yn = (pix[:, 0] - k[2]) / k[0], (pix[:, 1] - k[3]) / k[1]
-            bp = jnp.stack([jnp.stack([xn, zero, one, zero], -1), jnp.stack([zero, yn, zero, one], -1)], 1) * act
-            b = jnp.concatenate([bp.reshape(2 * n, 4), jnp.eye(4, dtype=p.dtype),
-                                 jnp.zeros((m - 2 * n - 4, 4), p.dtype)])
-            noise = noise + sum(q_rw[c] * b[:, c : c + 1] * b[None, :, c] for c in range(4))
+            def walk(noise):
+                pix, k = state.mean[: 2 * n].reshape(n, 2), state.mean[2 * n : 2 * n + 4]
+                one, zero = jnp.ones(n, p.dtype), jnp.zeros(n, p.dtype)
+                xn, yn = (pix[:, 0] - k[2]) / k[0], (pix[:, 1] - k[3]) / k[1]
+                bp = jnp.stack([jnp.stack([xn, zero, one, zero], -1), jnp.stack([zero, yn, zero, one], -1)], 1) * act
+                b = jnp.concatenate([bp.reshape(2 * n, 4), jnp.eye(4, dtype=p.dtype),
+                                     jnp.zeros((m - 2 * n - 4, 4), p.dtype)])
+                return noise + sum(q_rw[c] * b[:, c : c + 1] * b[None, :, c] for c in range(4))
+
+            # A traced walk (a sweep axis, a gradient) that is zero at run time skips the term
+            # too (a real branch where its value is not batched under vmap; a select where it is).
+            noise = jax.lax.cond(jnp.any(q_rw[:4] != 0), walk, lambda x: x, noise)
         if self.estimate_bias:   # the bias walk, on the bias rows
             noise = noise + jnp.diag(jnp.concatenate([jnp.zeros(2 * n + 4, p.dtype), q_rw[4:]]))
         # P Fᵀ is taken as (F P)ᵀ, so Ṗ is symmetric to the last bit (x + y = y + x,
