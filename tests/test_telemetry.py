@@ -98,6 +98,23 @@ def test_gopro_clip_tracked_from_its_own_telemetry_and_synced(tmp_path):
     ev = axis_evidence(rec, s.offset)
     assert ev.t[0, 1] < -100, ev.t
     assert np.all(np.abs(ev.t[:, [0, 2]]) < 30), ev.t   # camera x and z: no axis named
+    # The pipeline on the first 2 s (the drone hovers: no turn to calibrate from): the
+    # lens-and-shutter fit runs, is not called successful, names what it cannot
+    # identify, and exports nothing.
+    from camobs_jax._tracks import save_tracks
+
+    ts = np.asarray(rec.ts)
+    keep = ts <= 2.0
+    first = cj.recording_from_arrays(ts[keep], np.asarray(rec.omega)[keep], np.asarray(rec.pixels_nan())[keep],
+                                     rec.image_size, gyro_t=np.asarray(rec.gyro_t), gyro=np.asarray(rec.gyro))
+    save_tracks(tmp_path / "first.npz", first, meta=meta)
+    rc = main(["estimate", str(tmp_path / "first.npz"), "--distortion", "kb4", "--rolling-shutter",
+               "--out", str(tmp_path / "first.json"), "--export", f"opencv:{tmp_path / 'first.yaml'}"])
+    res = json.loads((tmp_path / "first.json").read_text())
+    assert rc == 1 and res["status"] != "successful"
+    unidentified = [n for n, row in res["identification"].items() if not row["identified"]]
+    assert "fx" in unidentified and "fy" in unidentified, res["identification"]
+    assert "not identified" in res["message"] and not (tmp_path / "first.yaml").exists()
 
 
 def test_track_without_a_motion_track_says_so(tmp_path, capsys):
