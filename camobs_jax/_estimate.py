@@ -702,6 +702,13 @@ def _judge(est: Estimate, fitted: _Fitted | None, image_size, *, fps=None, imu=N
             f"{n} = {table[n]['value']:.4g} ± {table[n]['std']:.3g}" for n in missing)
             + f" (std above {100 * IDENTIFIED_FRACTION:g} % of the value); record more motion about the axes "
               "that carry them (pan for fx, tilt for fy)")
+    if ad is not None and not ad.successful:
+        # A std assumes the model explains the data; this fit's does not, so no row is
+        # identified by it (the status already says model_mismatch).
+        for row in table.values():
+            if row["identified"]:
+                row["identified"] = False
+                row["why"] = "the fit does not explain the tracks (model_mismatch): its std assumes it does"
     plausible = plausibility(k, image_size)
     if plausible == "implausible":
         notes.append(implausible_reason(k, image_size))

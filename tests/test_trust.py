@@ -99,6 +99,8 @@ def test_pan_tilt_gyro_in_other_axes(pan_tilt, name, transform):
     first = res.details["likely_causes"][0]
     assert first["name"] == "gyro axes or signs" and first["detail"].startswith(name), first
     assert "--imu-rotation auto" in res.message
+    # A fit that does not explain its tracks identifies nothing, however small its std.
+    assert not any(row["identified"] for row in res.details["identification"].values())
     auto = cj.estimate(rec, imu_rotation="auto")
     assert auto.successful, auto.message
     assert np.all(np.abs(auto.intrinsics - K) < 3 * auto.std)
