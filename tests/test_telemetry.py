@@ -98,11 +98,22 @@ def test_gopro_clip_tracked_from_its_own_telemetry_and_synced(tmp_path):
     ev = axis_evidence(rec, s.offset)
     assert ev.t[0, 1] < -100, ev.t
     assert np.all(np.abs(ev.t[:, [0, 2]]) < 30), ev.t   # camera x and z: no axis named
-    # The pipeline on the first 2 s (the drone hovers: no turn to calibrate from): the
-    # lens-and-shutter fit runs, is not called successful, names what it cannot
-    # identify, and exports nothing.
-    from camobs_jax._tracks import save_tracks
 
+
+@pytest.mark.slow
+def test_gopro_pipeline_on_the_first_seconds(tmp_path):
+    """The pipeline on the clip's first 2 s (the drone hovers: no turn to calibrate
+    from): the lens-and-shutter fit runs, is not called successful, names what it
+    cannot identify, and exports nothing. Slow: tracking the clip and this fit with
+    the whole 12 s gyro log peaked at 14 GB in one test worker."""
+    pytest.importorskip("telemetry_parser")
+    from camobs_jax._tracks import save_tracks, tracks_metadata
+    from camobs_jax.cli import main
+
+    out = tmp_path / "karma.npz"
+    assert main(["track", str(KARMA), "--out", str(out), "--no-progress", "--max-tracks", "100"]) == 0
+    meta = tracks_metadata(out)
+    rec = cj.load_tracks(out)
     ts = np.asarray(rec.ts)
     keep = ts <= 2.0
     first = cj.recording_from_arrays(ts[keep], np.asarray(rec.omega)[keep], np.asarray(rec.pixels_nan())[keep],
