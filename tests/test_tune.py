@@ -195,8 +195,8 @@ def test_cli_tune_bad_spec_exits_2(tmp_path, capsys):
     assert not (tmp_path / "o").exists()
 
 
-def test_readme_lists_every_tune_key():
-    readme = (ROOT / "README.md").read_text()
-    section = readme.split("## `camobs-jax tune", 1)[1].split("\n## ", 1)[0].split("| key | meaning", 1)[1]
+def test_the_tune_page_lists_every_tune_key():
+    page = (ROOT / "docs" / "tutorials" / "tune.md").read_text()
+    section = page.split("| key | meaning", 1)[1]
     keys = re.findall(r"^\| `([a-z_.]+)` \|", section, flags=re.M)
     assert keys == list(_tune.TUNE_KEYS), keys
