@@ -134,6 +134,7 @@ def main(argv=None):
     ap.add_argument("--tracks", type=int, default=100, help="--max-output-tracks of track (default 100)")
     ap.add_argument("--reuse", action="store_true", help="keep the tracks and fits already in --work")
     ap.add_argument("--pieces", type=float, default=1.0, help="--max-track-duration of the pan's fit (s)")
+    ap.add_argument("--skip-pan", action="store_true", help="leave out the pan's own fit (10 GB and ~15 min here)")
     args = ap.parse_args(argv)
     os.makedirs(args.work, exist_ok=True)
     tracks = os.path.join(args.work, "tracks.npz")
@@ -155,9 +156,10 @@ def main(argv=None):
     parts = {"whole": (tracks, ())}
     dur = float(rec.ts[-1])
     pieces = ("--max-track-duration", str(args.pieces))
-    for name, (lo, hi), extra in (("first 6 s", (0.0, 6.0), ()), ("last 6 s", (dur - 6.0, dur), ()),
-                                  (f"the pan: last 2 s, tracks in {args.pieces:g} s pieces", (dur - 2.0, dur),
-                                   pieces)):
+    halves = [("first 6 s", (0.0, 6.0), ()), ("last 6 s", (dur - 6.0, dur), ())]
+    if not args.skip_pan:
+        halves.append((f"the pan: last 2 s, tracks in {args.pieces:g} s pieces", (dur - 2.0, dur), pieces))
+    for name, (lo, hi), extra in halves:
         path = os.path.join(args.work, f"{name.split()[0].rstrip(':')}.npz")
         if not (args.reuse and os.path.exists(path)):
             cj.save_tracks(path, half(rec, lo, hi), meta=meta)

@@ -182,3 +182,25 @@ def test_estimate_cli_gyro_noise_time_offset_and_bias(tmp_path):
         cj.estimate(rec, "linear", gyro_std=0.003)
     with pytest.raises(CamobsInputError, match="--gyro-std must be a finite number >= 0"):
         cj.estimate(rec, "batch", gyro_std=-1.0)
+
+
+def test_a_long_gyro_log_is_cut_to_the_frames():
+    """A 2 s clip with a 12 s log: the stream keeps the frames' span ± the margin (and
+    a stencil more each side), so the model's static window and substeps, sized from
+    samples per frame interval, do not grow with the log (the GoPro clip's first 2 s
+    took 15 GB before)."""
+    from camobs_jax._batch import gyro_stream
+    from camobs_jax._batch._gyro_model import STENCIL, default_substeps, window_size
+
+    gt = np.arange(0.0, 12.0, 1 / 400)
+    g = np.stack([np.sin(gt), np.cos(gt), 0 * gt], axis=1)
+    ts = np.arange(61) / 30.0 + 5.0
+    full = gyro_stream(gt, g, ts)
+    cut = gyro_stream(gt, g, ts, margin=0.25)
+    assert full.t.shape[0] == gt.shape[0]
+    kept = np.asarray(cut.t)
+    assert kept[STENCIL] <= ts[0] - 0.25 and kept[-STENCIL - 1] >= ts[-1] + 0.25
+    assert kept[0] >= ts[0] - 0.25 - (STENCIL + 1) / 400 and kept[-1] <= ts[-1] + 0.25 + (STENCIL + 1) / 400
+    np.testing.assert_array_equal(np.asarray(cut.omega), g[np.isin(gt, kept)])
+    assert window_size(len(ts), kept.shape[0]) < window_size(len(ts), gt.shape[0]) / 3
+    assert default_substeps(len(ts), kept.shape[0]) < default_substeps(len(ts), gt.shape[0]) / 3

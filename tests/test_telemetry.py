@@ -104,8 +104,9 @@ def test_gopro_clip_tracked_from_its_own_telemetry_and_synced(tmp_path):
 def test_gopro_pipeline_on_the_first_seconds(tmp_path):
     """The pipeline on the clip's first 2 s (the drone hovers: no turn to calibrate
     from): the lens-and-shutter fit runs, is not called successful, names what it
-    cannot identify, and exports nothing. Slow: tracking the clip and this fit with
-    the whole 12 s gyro log peaked at 14 GB in one test worker."""
+    cannot identify, and exports nothing. Slow: tracking the clip and a lens-and-shutter
+    fit, ~3 min on 2 cores (15 GB before the gyro log was cut to the frames' span,
+    tests/test_batch_gyro.py::test_a_long_gyro_log_is_cut_to_the_frames)."""
     pytest.importorskip("telemetry_parser")
     from camobs_jax._tracks import save_tracks, tracks_metadata
     from camobs_jax.cli import main

@@ -15,7 +15,7 @@ from .._results import raise_if_failed
 from ._fit_frame import _build_model, _fit
 from ._fit_gyro import _build_general, _fit_general
 from ._frame import DEFAULT_SUBSTEPS
-from ._gyro_model import gyro_stream, stream_from_tracks
+from ._gyro_model import GYRO_MARGIN, gyro_stream, stream_from_tracks
 from ._losses import Loss, as_loss
 from ._optx import _fit_optimistix
 from ._result import BatchResult
@@ -237,7 +237,13 @@ def calibrate_batch(
             return _thrown(_fit_optimistix(model, k0, tracks.image_size, max_steps, rtol, atol, pixel_std), throw)
         res = _fit(model, k0, tracks.image_size, max_steps, rtol, atol, pixel_std, **robust)
         return _thrown(_in_imu_frame(res, r0, n_bias), throw)
-    stream = stream_from_tracks(tracks) if gyro_t is None else gyro_stream(gyro_t, gyro, tracks.ts)
+    if gyro_t is None:
+        stream = stream_from_tracks(tracks)
+    else:
+        # The log beyond the frames (plus the offset's room) only inflates the model's
+        # static window and substeps (sized from samples per frame interval).
+        off0 = 0.0 if is_traced(initial_time_offset) else abs(float(initial_time_offset))
+        stream = gyro_stream(gyro_t, gyro, tracks.ts, margin=GYRO_MARGIN + off0)
     n_bias = stream.n_axes if estimate_gyro_bias else 0
     model = _build_general(tracks, stream, n_bias, estimate_time_offset, substeps, initial_time_offset, n_rot,
                            lens, estimate_readout)

@@ -95,10 +95,16 @@ def stream_from_tracks(tracks: Recording) -> GyroStream:
     return GyroStream(tracks.ts, tracks.omega, 3 if tracks.has_omega_z else 2)
 
 
-def gyro_stream(gyro_t, gyro, ts=None) -> GyroStream:
+# Gyro log kept beyond the frames' span (s, each side, plus the start's |offset|).
+GYRO_MARGIN = 0.25
+
+
+def gyro_stream(gyro_t, gyro, ts=None, margin: float | None = None) -> GyroStream:
     """A validated raw gyro stream: ``gyro_t`` (G,) strictly increasing s, ``gyro``
     (G, 2) (ωx, ωy; ωz ≡ 0) or (G, 3), finite; with ``ts`` the frame times, the stream
-    must cover them. Raises :class:`CamobsInputError` naming the problem."""
+    must cover them, and with ``margin`` (s) it is cut to the frames' span ± margin
+    (and ``STENCIL`` samples more each side: the interpolation inside is unchanged).
+    Raises :class:`CamobsInputError` naming the problem."""
     if is_traced(gyro_t, gyro):
         gyro_t, gyro = jnp.asarray(gyro_t, float), jnp.asarray(gyro, float)
         n_axes = gyro.shape[-1]
@@ -130,6 +136,10 @@ def gyro_stream(gyro_t, gyro, ts=None) -> GyroStream:
         if gt[0] > ts[0] + 1e-9 or gt[-1] < ts[-1] - 1e-9:
             raise CamobsInputError(
                 f"the gyro log (t = {gt[0]:g}..{gt[-1]:g} s) does not cover the frames (t = {ts[0]:g}..{ts[-1]:g} s)")
+    if margin is not None and ts is not None and not is_traced(ts):
+        lo = max(int(np.searchsorted(gt, ts[0] - margin, side="left")) - STENCIL, 0)
+        hi = min(int(np.searchsorted(gt, ts[-1] + margin, side="right")) + STENCIL, gt.shape[0])
+        gt, g = gt[lo:hi], g[lo:hi]
     n_axes = g.shape[1]
     if n_axes == 2:
         g = np.concatenate([g, np.zeros((g.shape[0], 1))], axis=1)
