@@ -186,7 +186,7 @@ def reading_candidates(rec: Recording, fps: float | None = None) -> list[tuple[s
         out.append((f"t in {name}", f"convert t to seconds (t x {s:g})", with_gyro(rec, rec.omega, ts)))
     out.append(("gyro in deg/s", "convert the gyro to rad/s (x pi/180)", with_gyro(rec, rec.omega * DEG)))
     if rec.gyro_t is not None:
-        from ._tracking import interpolate_gyro
+        from ._gyro_log import interpolate_gyro
 
         dt = float(np.median(np.diff(np.asarray(rec.ts))))
         own = 1.0 / dt if fps is None else float(fps)

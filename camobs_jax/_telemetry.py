@@ -14,7 +14,7 @@
   unit, ``orientation``, ``vendor``, ``lens_info``, ...) then a ``t,gx,gy,gz,...``
   table, raw ticks and units.
 - **CSV**: ``t,omega_x,omega_y,omega_z`` in s and rad/s, the camera frame
-  (:func:`camobs_jax._tracking.read_gyro_csv`).
+  (:func:`camobs_jax._gyro_log.read_gyro_csv`).
 
 :func:`read_motion` picks the reader from the file's suffix and returns a
 :class:`MotionLog`."""
@@ -29,6 +29,7 @@ import sys
 import numpy as np
 
 from ._errors import CamobsInputError
+from ._gyro_log import read_gyro_csv
 from ._recording import omega_limit_problem
 
 TELEMETRY_HINT = ("reading a camera's own motion track needs telemetry-parser: pip install 'camobs-jax[telemetry]'"
@@ -79,8 +80,6 @@ def read_motion(path) -> MotionLog:
     ext = os.path.splitext(path)[1].lower()
     try:
         if ext in CSV_SUFFIXES:
-            from ._tracking import read_gyro_csv
-
             t, omega = read_gyro_csv(path)
             return MotionLog(t, omega, "csv", path, "as written (the camera frame: x right, y down, z forward)")
         if ext in GCSV_SUFFIXES:

@@ -1,6 +1,6 @@
 """Demo: from a video file and a gyro log to intrinsics, beside OpenCV (issue 9, items 6-7).
 
-1. **Render** (``camobs_jax._video.render_demo``): a 640×480, 30 fps FFV1 video of a
+1. **Render** (``camobs_jax.video.render_demo``): a 640×480, 30 fps FFV1 video of a
    rotating camera, the warp A R(t) A⁻¹ of scikit-image's ``astronaut`` photograph
    (the tests' clips use ``chelsea`` and a mosaic), sensor noise 1 grey level, with
    an 80 px textured square moving on its own (tracks on it are outliers); a 200 Hz
@@ -38,7 +38,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import camobs_jax as cj
-from camobs_jax import _video
+import camobs_jax.video as cjv
 from camobs_jax.cli import main as cli
 
 HERE = os.path.dirname(os.path.abspath(__file__))
@@ -66,7 +66,7 @@ def motion():
 
 
 def render(folder: str, seed: int):
-    return _video.render_demo(os.path.join(folder, "demo.avi"), K_TRUE, motion(), image=IMAGE,
+    return cjv.render_demo(os.path.join(folder, "demo.avi"), K_TRUE, motion(), image=IMAGE,
                               image_size=IMAGE_SIZE, fps=FPS, duration=DURATION, gyro_rate=GYRO_RATE,
                               gyro_noise_std=GYRO_NOISE, gyro_bias=GYRO_BIAS, clock_offset=CLOCK_OFFSET,
                               seed=seed)

@@ -1,11 +1,11 @@
 """Rendered and tracked clips for the trust tests (issue 16).
 
-Each function renders a recording with :func:`camobs_jax._video.render_demo` into a
+Each function renders a recording with :func:`camobs_jax.video.render_demo` into a
 folder the caller gives (nothing is cached here: a test passes ``tmp_path`` or a
 session-scoped ``tmp_path_factory`` folder, a script its own work folder), tracks
 it in-process with ``camobs-jax track VIDEO --gyro GYRO.csv --out TRACKS.npz``
 (:func:`camobs_jax.cli.main`), and returns a :class:`Clip`: the
-:class:`~camobs_jax._video.DemoTruth`, the tracks file and :class:`ClipStats`.
+:class:`~camobs_jax.video.DemoTruth`, the tracks file and :class:`ClipStats`.
 
 - :func:`moving_object_clip`: a rotating camera watching a scene in which a
   textured square moves on its own and carries at least 35 % of all tracked
@@ -49,7 +49,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import camobs_jax as cj
-from camobs_jax import _video
+import camobs_jax.video as cjv
 from camobs_jax.cli import main as cli
 
 GYRO_RATE = 200.0
@@ -100,10 +100,10 @@ class ClipStats:
 
 
 class Clip(NamedTuple):
-    """A rendered, tracked clip: ``truth`` (:class:`~camobs_jax._video.DemoTruth`),
+    """A rendered, tracked clip: ``truth`` (:class:`~camobs_jax.video.DemoTruth`),
     ``tracks`` (path of the tracks NPZ), ``stats`` (:class:`ClipStats`)."""
 
-    truth: _video.DemoTruth
+    truth: cjv.DemoTruth
     tracks: str
     stats: ClipStats
 
@@ -145,8 +145,8 @@ class MovingObjectScene:
         return cj.MultisineAngularVelocity(jnp.array(self.omega_amplitude), jnp.array(self.omega_frequency),
                                            jnp.array(self.omega_phase))
 
-    def scaled(self, image_size: tuple[int, int]) -> tuple[np.ndarray, _video.MovingObject, float]:
-        """The intrinsics, the :class:`~camobs_jax._video.MovingObject` and the
+    def scaled(self, image_size: tuple[int, int]) -> tuple[np.ndarray, cjv.MovingObject, float]:
+        """The intrinsics, the :class:`~camobs_jax.video.MovingObject` and the
         tracker's minimum spacing at ``image_size`` (same field of view; every
         length scaled by width / 1280 but the object's size at ``SMALL_SIZE``; the
         aspect ratio must be 16:9)."""
@@ -159,7 +159,7 @@ class MovingObjectScene:
         # Same field of view; the principal point keeps its offset from the centre, scaled.
         k = np.array([fx * s, fy * s, (w - 1) / 2 + s * (u0 - (rw - 1) / 2), (h - 1) / 2 + s * (v0 - (rh - 1) / 2)])
         size = self.object_size_small if tuple(image_size) == SMALL_SIZE else self.object_size * s
-        obj = _video.MovingObject(
+        obj = cjv.MovingObject(
             size=int(round(size)),
             centre=(self.object_centre[0] * s, self.object_centre[1] * s),
             amplitude=(self.object_amplitude[0] * s, self.object_amplitude[1] * s),
@@ -197,7 +197,7 @@ MOVING_OBJECT_SCENES = {
 }
 
 
-def _track(truth: _video.DemoTruth, folder: str, extra=()) -> str:
+def _track(truth: cjv.DemoTruth, folder: str, extra=()) -> str:
     tracks = os.path.join(folder, "tracks.npz")
     rc = cli(["track", truth.video_path, "--gyro", truth.gyro_path, "--out", tracks, "--no-progress", *extra])
     if rc != 0:
@@ -205,7 +205,7 @@ def _track(truth: _video.DemoTruth, folder: str, extra=()) -> str:
     return tracks
 
 
-def clip_stats(truth: _video.DemoTruth, tracks: str, render_s: float = float("nan"),
+def clip_stats(truth: cjv.DemoTruth, tracks: str, render_s: float = float("nan"),
                track_s: float = float("nan")) -> ClipStats:
     """:class:`ClipStats` of a tracks file against the truth it was rendered from."""
     with np.load(tracks) as data:
@@ -231,7 +231,7 @@ def moving_object_clip(folder, *, scene: str | MovingObjectScene = "crossing", s
     ``scene``: a name of :data:`MOVING_OBJECT_SCENES` or a
     :class:`MovingObjectScene`; ``image_size`` scales it (16:9, see
     :meth:`MovingObjectScene.scaled`); ``object_overrides`` replaces fields of the
-    scaled :class:`~camobs_jax._video.MovingObject` (``size``, ``image``,
+    scaled :class:`~camobs_jax.video.MovingObject` (``size``, ``image``,
     ``contrast``, ``amplitude``, ...). ``seed`` draws the sensor noise (1 grey level)
     and the gyro noise. Gyro: ``GYRO_RATE`` Hz, noise ``GYRO_NOISE`` rad/s, the
     scene's bias, ``CLOCK_OFFSET`` s. Tracking: the CLI's defaults except
@@ -247,7 +247,7 @@ def moving_object_clip(folder, *, scene: str | MovingObjectScene = "crossing", s
     folder = os.fspath(folder)
     os.makedirs(folder, exist_ok=True)
     t0 = time.perf_counter()
-    truth = _video.render_demo(os.path.join(folder, f"{sc.name}.avi"), k, sc.motion(), image=sc.image,
+    truth = cjv.render_demo(os.path.join(folder, f"{sc.name}.avi"), k, sc.motion(), image=sc.image,
                                image_size=tuple(image_size), fps=fps, duration=duration, moving_object=obj,
                                gyro_rate=GYRO_RATE, gyro_noise_std=GYRO_NOISE, gyro_bias=sc.gyro_bias,
                                clock_offset=CLOCK_OFFSET, seed=seed)
@@ -294,7 +294,7 @@ def bias_offset_clip(folder, *, seed: int = 0, duration: float = 4.0, fps: float
     folder = os.fspath(folder)
     os.makedirs(folder, exist_ok=True)
     t0 = time.perf_counter()
-    truth = _video.render_demo(os.path.join(folder, "bias_offset.avi"), BIAS_K, bias_motion(), image=image,
+    truth = cjv.render_demo(os.path.join(folder, "bias_offset.avi"), BIAS_K, bias_motion(), image=image,
                                image_size=BIAS_IMAGE_SIZE, fps=fps, duration=duration, moving_object=False,
                                gyro_rate=GYRO_RATE, gyro_noise_std=GYRO_NOISE, gyro_bias=BIAS,
                                clock_offset=CLOCK_OFFSET, seed=seed)
@@ -334,7 +334,7 @@ def lens_video_clip(folder, *, seed: int = 0, duration: float = 4.0, fps: float 
     folder = os.fspath(folder)
     os.makedirs(folder, exist_ok=True)
     t0 = time.perf_counter()
-    truth = _video.render_demo(os.path.join(folder, "lens.avi"), k, lens_motion(), image=image,
+    truth = cjv.render_demo(os.path.join(folder, "lens.avi"), k, lens_motion(), image=image,
                                image_size=tuple(image_size), fps=fps, duration=duration, moving_object=False,
                                gyro_rate=GYRO_RATE, gyro_noise_std=GYRO_NOISE, gyro_bias=LENS_BIAS,
                                clock_offset=CLOCK_OFFSET, seed=seed, camera=cam, readout=readout, margin=2.5)

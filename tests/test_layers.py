@@ -13,7 +13,7 @@ LAYERS = [
     ("model", {"_errors", "_limits", "_results", "_result_names", "_options", "_version", "_paper", "_camera", "_kinematics", "_regressor"}),
     ("points and recordings", {"_scene", "_recording", "_imu"}),
     ("scenario", {"_motion", "_simulate"}),
-    ("measurements", {"_measurements", "_tracks", "_video", "_tracking", "_telemetry"}),
+    ("measurements", {"_measurements", "_tracks", "_gyro_log", "_telemetry", "video"}),
     ("estimators", {"_gains", "_estimators"}),
     ("drivers and batch fits", {"_solvers", "_solve", "_scan", "_interp", "_batch", "_linear", "_crlb"}),
     ("jobs", {"_metrics", "_adequacy", "_diagnose", "_sync", "_estimate", "_export", "plotting", "_cache", "_aot",

@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 import camobs_jax as cj
-from camobs_jax import _limits, _tracking
+from camobs_jax import _gyro_log, _limits
 from camobs_jax._motion import ConstantIntrinsics
 from camobs_jax._recording import MAX_OMEGA
 from camobs_jax._simulate import Scenario
@@ -361,18 +361,18 @@ def _gyro_csv(tmp_path, rows):
 def test_gyro_csv_refuses_python_only_spellings(tmp_path, cell, message):
     path = _gyro_csv(tmp_path, ["0,0,0,0", f"0.005,0,{cell},0", "0.01,0,0,0"])
     with pytest.raises(cj.CamobsInputError, match=message) as info:
-        _tracking.read_gyro_csv(path)
+        _gyro_log.read_gyro_csv(path)
     assert str(path) in str(info.value)
 
 
 def test_gyro_csv_plain_numbers_and_non_physical_rates(tmp_path):
-    t, w = _tracking.read_gyro_csv(_gyro_csv(tmp_path, ["0,-1.5e-3,.5,5.", "0.005, +2E-1 ,0,-0"]))
+    t, w = _gyro_log.read_gyro_csv(_gyro_csv(tmp_path, ["0,-1.5e-3,.5,5.", "0.005, +2E-1 ,0,-0"]))
     np.testing.assert_array_equal(w, [[-1.5e-3, 0.5, 5.0], [0.2, 0.0, 0.0]])
     path = _gyro_csv(tmp_path, ["0,0,0,0", "0.005,30,45,0", "0.01,0,0,0"])   # |ω| = 54 rad/s
     with pytest.raises(cj.CamobsInputError, match=rf"{path}: row 3: \|omega\| = 54.08 rad/s at t = 0.005 s "
                                                   r"\(the only sample above 50 rad/s.*deg/s"):
-        _tracking.read_gyro_csv(path)
-    _tracking.read_gyro_csv(_gyro_csv(tmp_path, ["0,0,0,0", f"0.005,{MAX_OMEGA},0,0"]))   # the limit itself passes
+        _gyro_log.read_gyro_csv(path)
+    _gyro_log.read_gyro_csv(_gyro_csv(tmp_path, ["0,0,0,0", f"0.005,{MAX_OMEGA},0,0"]))   # the limit itself passes
 
 
 def test_raw_gyro_stream_refuses_non_physical_rates(tmp_path, recording):

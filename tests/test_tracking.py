@@ -14,8 +14,10 @@ import camobs_jax as cj
 cv2 = pytest.importorskip("cv2")
 pytest.importorskip("skimage")
 
-from camobs_jax import _tracking, _video  # noqa: E402
+import camobs_jax.video as cjv  # noqa: E402
+from camobs_jax import _gyro_log  # noqa: E402
 from camobs_jax._tracks import load_tracks, save_tracks, tracks_metadata  # noqa: E402
+from camobs_jax.video._files import _Frames  # noqa: E402
 
 # Neither the paper's camera nor the one of test_video_tracking.
 K_TRUE = np.array([620.0, 610.0, 325.0, 238.0])
@@ -37,19 +39,19 @@ def motion():
 @pytest.fixture(scope="module")
 def demo(tmp_path_factory):
     """The demo recording: moving object, gyro bias, 15 ms clock offset, noisy gyro."""
-    return _video.render_demo(tmp_path_factory.mktemp("demo") / "demo.avi", K_TRUE, motion(),
+    return cjv.render_demo(tmp_path_factory.mktemp("demo") / "demo.avi", K_TRUE, motion(),
                               duration=DURATION, fps=FPS, seed=5)
 
 
 @pytest.fixture(scope="module")
 def result(demo):
-    return _tracking.track_video(demo.video_path, demo.gyro_path, progress=False)
+    return cjv.track_video(demo.video_path, demo.gyro_path, progress=False)
 
 
 @pytest.fixture(scope="module")
 def clean(tmp_path_factory):
     """No moving object, no bias, no clock offset (gyro noise 0.001 rad/s at 200 Hz)."""
-    return _video.render_demo(tmp_path_factory.mktemp("clean") / "clean.avi", K_TRUE, motion(),
+    return cjv.render_demo(tmp_path_factory.mktemp("clean") / "clean.avi", K_TRUE, motion(),
                               duration=DURATION, fps=FPS, moving_object=False, gyro_bias=(0.0, 0.0, 0.0),
                               clock_offset=0.0, gyro_noise_std=0.001, seed=6)
 
@@ -59,15 +61,15 @@ def flicker(tmp_path_factory):
     """A PNG folder of the rotating scene in which a fixed box turns into fresh TV static
     every frame from BOX_FRAME on (an occluding, changing patch); gyro = true rates."""
     root = tmp_path_factory.mktemp("flicker")
-    video = _video.synthesize_video(K_TRUE, motion(), fps=FPS, duration=DURATION, image=_video.DEMO_IMAGE,
+    video = cjv.synthesize_video(K_TRUE, motion(), fps=FPS, duration=DURATION, image=cjv.DEMO_IMAGE,
                                     noise_std=1.0, seed=7)
     frames = video.frames.copy()
     rng = np.random.default_rng(8)
     box = (slice(*BOX_Y), slice(*BOX_X))
     for k in range(BOX_FRAME, len(frames)):
         frames[k][box] = rng.integers(0, 256, frames[k][box].shape, dtype=np.uint8)
-    _video.write_frames(root / "frames", frames, FPS)
-    _tracking.write_gyro_csv(root / "gyro.csv", video.ts, video.omega)
+    cjv.write_frames(root / "frames", frames, FPS)
+    _gyro_log.write_gyro_csv(root / "gyro.csv", video.ts, video.omega)
     return video, root / "frames", root / "gyro.csv"
 
 
@@ -95,7 +97,7 @@ def test_demo_files(demo):
     cap = cv2.VideoCapture(demo.video_path)
     assert cap.get(cv2.CAP_PROP_FPS) == FPS and int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) == N_FRAMES
     cap.release()
-    t, gyro = _tracking.read_gyro_csv(demo.gyro_path)
+    t, gyro = _gyro_log.read_gyro_csv(demo.gyro_path)
     np.testing.assert_allclose(np.diff(t), 1 / 200, atol=1e-12)
     assert t[0] <= demo.ts[0] - 0.2 and t[-1] >= demo.ts[-1] + 0.2
     om = motion()
@@ -111,7 +113,7 @@ def test_demo_files(demo):
 def test_lossless_codec_round_trip(tmp_path):
     """The demo's FFV1/AVI video decodes to exactly the frames written."""
     frames = np.random.default_rng(0).integers(0, 256, (12, 48, 64), dtype=np.uint8)
-    assert _video.write_frames(tmp_path / "x.avi", frames, 25.0) == 12
+    assert cjv.write_frames(tmp_path / "x.avi", frames, 25.0) == 12
     cap = cv2.VideoCapture(str(tmp_path / "x.avi"))
     back = []
     while True:
@@ -126,20 +128,20 @@ def test_lossless_codec_round_trip(tmp_path):
 def test_frame_times_from_the_container(tmp_path, suffix):
     """AVI stamps k / fps exactly, Matroska rounds them to whole ms: both give t = k / 25."""
     frames = np.random.default_rng(1).integers(0, 256, (12, 48, 64), dtype=np.uint8)
-    _video.write_frames(tmp_path / f"x{suffix}", frames, 25.0)
-    src = _tracking._Frames(cv2, str(tmp_path / f"x{suffix}"), None)
+    cjv.write_frames(tmp_path / f"x{suffix}", frames, 25.0)
+    src = _Frames(cv2, str(tmp_path / f"x{suffix}"), None)
     n = sum(1 for _ in src)
     t, source, rate = src.times(n)
     assert n == 12 and source == "container frame rate" and rate == 25.0
     np.testing.assert_allclose(t, np.arange(12) / 25.0, atol=1e-12)
-    src = _tracking._Frames(cv2, str(tmp_path / f"x{suffix}"), 10.0)
+    src = _Frames(cv2, str(tmp_path / f"x{suffix}"), 10.0)
     assert src.times(sum(1 for _ in src))[1] == "fps argument"
 
 
 def test_frame_time_rules():
     """Stamps that stray from the container rate (variable frame rate) are kept as
     they are; without stamps the container rate is used; with neither, fps is needed."""
-    src = object.__new__(_tracking._Frames)
+    src = object.__new__(_Frames)
     src.fps, src.source, src.container_fps = None, "clip.mp4", 30.0
     src.msec = [0.0, 33.3, 70.0, 100.0]
     t, source, rate = src.times(4)
@@ -233,7 +235,7 @@ def test_image_folder_gives_the_same_tracks(demo, result, tmp_path):
         cv2.imwrite(str(tmp_path / f"img{n}.png"), cv2.cvtColor(f, cv2.COLOR_BGR2GRAY))  # natural order
         n += 1
     (tmp_path / "notes.txt").write_text("not an image")
-    res = _tracking.track_video(tmp_path, demo.gyro_path, fps=FPS, progress=False)
+    res = cjv.track_video(tmp_path, demo.gyro_path, fps=FPS, progress=False)
     assert res.stats.time_source == "fps argument"
     np.testing.assert_allclose(res.t, result.t, atol=1e-12)
     np.testing.assert_array_equal(res.pixels, result.pixels)
@@ -244,12 +246,12 @@ def test_tracks_file_round_trip(demo, result, tmp_path):
     """The written NPZ is the recorded-tracks format plus the raw gyro stream; it loads
     with load_tracks, as do files without the gyro arrays."""
     path = tmp_path / "TRACKS.NPZ"
-    _tracking.write_tracks_npz(path, result)
+    cjv.write_tracks_npz(path, result)
     with np.load(path) as data:
         assert set(data.files) == {"t", "omega", "pixels", "image_size", "gyro_t", "gyro", "meta"}
         np.testing.assert_array_equal(data["pixels"], result.pixels)
         np.testing.assert_array_equal(data["image_size"], [640, 480])
-        raw_t, raw = _tracking.read_gyro_csv(demo.gyro_path)
+        raw_t, raw = _gyro_log.read_gyro_csv(demo.gyro_path)
         np.testing.assert_array_equal(data["gyro_t"], raw_t)
         np.testing.assert_array_equal(data["gyro"], raw)
         assert data["omega"].shape == (N_FRAMES, 3)
@@ -268,13 +270,13 @@ def test_tracks_file_round_trip(demo, result, tmp_path):
     with np.load(tmp_path / "again.npz") as data:
         np.testing.assert_array_equal(data["gyro_t"], result.gyro_t)
     with pytest.raises(cj.CamobsInputError, match="must end in .npz"):
-        _tracking.write_tracks_npz(tmp_path / "tracks.npy", result)
+        cjv.write_tracks_npz(tmp_path / "tracks.npy", result)
 
 
 def test_omega_is_the_gyro_at_the_frame_times(clean):
     """Clean clip (no offset, no bias): ω at the frame times is the true rate up to the
     gyro's white noise."""
-    res = _tracking.track_video(clean.video_path, clean.gyro_path, progress=False, max_tracks=20)
+    res = cjv.track_video(clean.video_path, clean.gyro_path, progress=False, max_tracks=20)
     err = res.omega - clean.omega
     assert np.abs(err).max() < 5 * clean.gyro_noise_std
     assert abs(err.std() / clean.gyro_noise_std - 1) < 0.3
@@ -283,10 +285,10 @@ def test_omega_is_the_gyro_at_the_frame_times(clean):
 def test_calibrate_batch_on_clean_clip(clean, tmp_path):
     """Video file -> track_video -> NPZ -> load_tracks -> calibrate_batch: fx, fy within 1 %.
     The 24 longest tracks keep the dense fit fast."""
-    res = _tracking.track_video(clean.video_path, clean.gyro_path, progress=False, max_output_tracks=24)
+    res = cjv.track_video(clean.video_path, clean.gyro_path, progress=False, max_output_tracks=24)
     assert res.n_points == 24 and res.stats.n_over_cap > 0
     path = tmp_path / "clean.npz"
-    _tracking.write_tracks_npz(path, res)
+    cjv.write_tracks_npz(path, res)
     fit = cj.calibrate_batch(load_tracks(path))
     assert bool(fit.successful)
     est = np.asarray(fit.intrinsics)
@@ -306,7 +308,7 @@ def test_offset_and_bias_recovered_from_a_tracked_clip(tmp_path_factory, tmp_pat
 
     from camobs_jax.cli import main
 
-    demo = _video.render_demo(tmp_path_factory.mktemp("offset") / "offset.avi", K_TRUE, motion(),
+    demo = cjv.render_demo(tmp_path_factory.mktemp("offset") / "offset.avi", K_TRUE, motion(),
                               duration=DURATION, fps=FPS, moving_object=False, gyro_noise_std=0.001, seed=9)
     tracks = str(tmp_path / "tracks.npz")
     assert main(["track", demo.video_path, "--gyro", demo.gyro_path, "--out", tracks, "--no-progress",
@@ -343,7 +345,7 @@ def test_forward_backward_check_drops_occluded_tracks(flicker):
     check (or an LK failure); corners detected on the static die at once and are
     dropped as short. With the check disabled the same tracks run on into the noise."""
     video, folder, gyro = flicker
-    res = _tracking.track_video(folder, gyro, fps=FPS, progress=False)
+    res = cjv.track_video(folder, gyro, fps=FPS, progress=False)
     px = res.pixels
     hit = in_box(px[BOX_FRAME - 1])
     end = res.track_start + res.track_length - 1
@@ -358,7 +360,7 @@ def test_forward_backward_check_drops_occluded_tracks(flicker):
     err = static_errors(video, res)
     assert np.nanpercentile(err, 99) < 1.0
 
-    off = _tracking.track_video(folder, gyro, fps=FPS, progress=False, fb_threshold=np.inf)
+    off = cjv.track_video(folder, gyro, fps=FPS, progress=False, fb_threshold=np.inf)
     assert off.stats.ended["forward_backward"] == 0
     assert np.sum(in_box(off.pixels[BOX_FRAME:], shrink=10.0)) > 50
     err_off = static_errors(video, off)
@@ -382,7 +384,7 @@ def test_forward_backward_check_drops_occluded_tracks(flicker):
 def interpolation_weights(gyro_t, t):
     """(T, G): ω(t) = weights @ samples, from interpolating unit impulses."""
     g = len(gyro_t)
-    return np.stack([_tracking.interpolate_gyro(gyro_t, np.repeat(np.eye(g)[:, [j]], 3, axis=1), t)[:, 0]
+    return np.stack([_gyro_log.interpolate_gyro(gyro_t, np.repeat(np.eye(g)[:, [j]], 3, axis=1), t)[:, 0]
                      for j in range(g)], axis=1)
 
 
@@ -395,9 +397,9 @@ def test_gyro_interpolation_beats_linear_on_a_sparse_gyro():
     gt = np.arange(0, 3.01, 0.05) + rng.uniform(-0.01, 0.01, 61)
     t = np.arange(0.02, 2.95, 1 / 30)
     poly = lambda x: np.stack([1 + x - 2 * x**3 + 0.3 * x**5, x**2, -x**4], axis=1)  # noqa: E731
-    np.testing.assert_allclose(_tracking.interpolate_gyro(gt, poly(gt), t), poly(t), rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(_gyro_log.interpolate_gyro(gt, poly(gt), t), poly(t), rtol=1e-9, atol=1e-9)
     sig = lambda x: np.stack([0.5 * np.sin(2 * np.pi * x), 0.3 * np.cos(2 * np.pi * 1.3 * x), 0 * x], 1)  # noqa: E731
-    quintic = np.abs(_tracking.interpolate_gyro(gt, sig(gt), t) - sig(t)).max()
+    quintic = np.abs(_gyro_log.interpolate_gyro(gt, sig(gt), t) - sig(t)).max()
     linear = np.abs(np.stack([np.interp(t, gt, sig(gt)[:, a]) for a in range(3)], 1) - sig(t)).max()
     print(f"\nsparse gyro: max error quintic {quintic:.2e}, linear {linear:.2e} rad/s")
     assert quintic < linear / 20
@@ -432,13 +434,13 @@ def write_csv(path, text):
 def test_bad_gyro_csv(tmp_path, text, message):
     path = write_csv(tmp_path / "gyro.csv", text)
     with pytest.raises(cj.CamobsInputError, match=message) as err:
-        _tracking.read_gyro_csv(path)
+        _gyro_log.read_gyro_csv(path)
     assert str(path) in str(err.value)
 
 
 def test_gyro_columns_in_any_order_extra_columns_ignored(tmp_path):
     path = write_csv(tmp_path / "g.csv", "temp,omega_z,t,omega_y,omega_x\n20,3,0,2,1\n21,6,1,5,4\n\n")
-    t, w = _tracking.read_gyro_csv(path)
+    t, w = _gyro_log.read_gyro_csv(path)
     np.testing.assert_array_equal(t, [0, 1])
     np.testing.assert_array_equal(w, [[1, 2, 3], [4, 5, 6]])
 
@@ -446,28 +448,28 @@ def test_gyro_columns_in_any_order_extra_columns_ignored(tmp_path):
 def test_gyro_log_must_cover_the_video(clean, tmp_path, monkeypatch):
     """A log starting after the first frame fails before any tracking; one ending a
     fraction of a frame before the last frame fails after it, exactly."""
-    t, w = _tracking.read_gyro_csv(clean.gyro_path)
+    t, w = _gyro_log.read_gyro_csv(clean.gyro_path)
     late = tmp_path / "late.csv"
-    _tracking.write_gyro_csv(late, t[t > 0.1], w[t > 0.1])
+    _gyro_log.write_gyro_csv(late, t[t > 0.1], w[t > 0.1])
     short = tmp_path / "short.csv"
     cut = clean.ts[-1] - 0.5 / FPS
-    _tracking.write_gyro_csv(short, t[t < cut], w[t < cut])
+    _gyro_log.write_gyro_csv(short, t[t < cut], w[t < cut])
 
     def no_tracking(self, frame):
         raise AssertionError("tracking started")
 
     with monkeypatch.context() as m:
-        m.setattr(_video.LKTracker, "update", no_tracking)
+        m.setattr(cjv.LKTracker, "update", no_tracking)
         with pytest.raises(cj.CamobsInputError, match=r"late.csv: the gyro log does not cover the video"):
-            _tracking.track_video(clean.video_path, late, progress=False)
+            cjv.track_video(clean.video_path, late, progress=False)
     with pytest.raises(cj.CamobsInputError, match=r"short.csv: the gyro log does not cover the video.*"
                        r"the frames 0 .. 2.5 s"):
-        _tracking.track_video(clean.video_path, short, progress=False)
+        cjv.track_video(clean.video_path, short, progress=False)
     gap = tmp_path / "gap.csv"
     drop = (t > 1.0) & (t < 1.2)  # 40 samples lost
-    _tracking.write_gyro_csv(gap, t[~drop], w[~drop])
+    _gyro_log.write_gyro_csv(gap, t[~drop], w[~drop])
     with pytest.raises(cj.CamobsInputError, match=r"gap.csv: the gyro log has a gap of 0.2 s between t = 1 and 1.2 s"):
-        _tracking.track_video(clean.video_path, gap, progress=False)
+        cjv.track_video(clean.video_path, gap, progress=False)
 
 
 # ---------------------------------------------------------------------------------
@@ -477,7 +479,7 @@ def test_gyro_log_must_cover_the_video(clean, tmp_path, monkeypatch):
 @pytest.fixture
 def gyro_csv(tmp_path):
     path = tmp_path / "gyro.csv"
-    _tracking.write_gyro_csv(path, np.linspace(-1, 10, 200), np.zeros((200, 3)))
+    _gyro_log.write_gyro_csv(path, np.linspace(-1, 10, 200), np.zeros((200, 3)))
     return path
 
 
@@ -485,9 +487,9 @@ def test_unreadable_or_missing_video(tmp_path, gyro_csv):
     bad = tmp_path / "clip.avi"
     bad.write_text("this is not a video")
     with pytest.raises(cj.CamobsInputError, match=r"clip.avi: not a video OpenCV can decode"):
-        _tracking.track_video(bad, gyro_csv, progress=False)
+        cjv.track_video(bad, gyro_csv, progress=False)
     with pytest.raises(cj.CamobsInputError, match=r"video not found: .*nothere.mp4"):
-        _tracking.track_video(tmp_path / "nothere.mp4", gyro_csv, progress=False)
+        cjv.track_video(tmp_path / "nothere.mp4", gyro_csv, progress=False)
 
 
 def test_bad_image_folders(tmp_path, gyro_csv):
@@ -495,37 +497,37 @@ def test_bad_image_folders(tmp_path, gyro_csv):
     empty.mkdir()
     (empty / "readme.txt").write_text("no frames here")
     with pytest.raises(cj.CamobsInputError, match=r"empty: empty folder: no images"):
-        _tracking.track_video(empty, gyro_csv, fps=30, progress=False)
+        cjv.track_video(empty, gyro_csv, fps=30, progress=False)
     few = tmp_path / "few"
-    _video.write_frames(few, np.random.default_rng(0).integers(0, 256, (5, 64, 64), dtype=np.uint8), 30)
+    cjv.write_frames(few, np.random.default_rng(0).integers(0, 256, (5, 64, 64), dtype=np.uint8), 30)
     with pytest.raises(cj.CamobsInputError, match=r"few is a folder of images: give its frame rate"):
-        _tracking.track_video(few, gyro_csv, progress=False)
+        cjv.track_video(few, gyro_csv, progress=False)
     with pytest.raises(cj.CamobsInputError, match=r"too few frames: 5, need at least 10"):
-        _tracking.track_video(few, gyro_csv, fps=30, progress=False)
+        cjv.track_video(few, gyro_csv, fps=30, progress=False)
     flat = tmp_path / "flat"
-    _video.write_frames(flat, np.full((12, 64, 64), 128, np.uint8), 30)
+    cjv.write_frames(flat, np.full((12, 64, 64), 128, np.uint8), 30)
     with pytest.raises(cj.CamobsInputError, match=r"flat: no trackable corners in any of its 12 frames"):
-        _tracking.track_video(flat, gyro_csv, fps=30, progress=False)
+        cjv.track_video(flat, gyro_csv, fps=30, progress=False)
     with pytest.raises(cj.CamobsInputError, match=r"fps must be a positive"):
-        _tracking.track_video(flat, gyro_csv, fps=0.0, progress=False)
+        cjv.track_video(flat, gyro_csv, fps=0.0, progress=False)
     (flat / "frame_00005.png").write_text("a broken image")
     with pytest.raises(cj.CamobsInputError, match=r"frame_00005.png: not an image OpenCV can read"):
-        _tracking.track_video(flat, gyro_csv, fps=30, progress=False)
+        cjv.track_video(flat, gyro_csv, fps=30, progress=False)
     cv2.imwrite(str(flat / "frame_00005.png"), np.full((32, 64), 128, np.uint8))
     with pytest.raises(cj.CamobsInputError, match=r"flat: frame 5 is 64x32 px, the previous ones 64x64"):
-        _tracking.track_video(flat, gyro_csv, fps=30, progress=False)
+        cjv.track_video(flat, gyro_csv, fps=30, progress=False)
 
 
 def test_without_opencv_says_how_to_install(monkeypatch, tmp_path, gyro_csv):
     monkeypatch.setitem(sys.modules, "cv2", None)  # `import cv2` now raises ImportError
     with pytest.raises(ImportError, match=r"pip install camobs-jax\[video\]"):
-        _tracking.track_video(tmp_path, gyro_csv, fps=30, progress=False)
+        cjv.track_video(tmp_path, gyro_csv, fps=30, progress=False)
 
 
 def test_progress_bar(flicker, capsys):
     pytest.importorskip("tqdm")
     _, folder, gyro = flicker
-    _tracking.track_video(folder, gyro, fps=FPS, progress=True)
+    cjv.track_video(folder, gyro, fps=FPS, progress=True)
     assert f"{N_FRAMES}/{N_FRAMES}" in capsys.readouterr().err
-    _tracking.track_video(folder, gyro, fps=FPS, progress=False)
+    cjv.track_video(folder, gyro, fps=FPS, progress=False)
     assert capsys.readouterr().err == ""

@@ -157,7 +157,7 @@ def test_a_wrong_frame_rate_names_the_right_one():
     """Frames at 30 fps stamped as 60 fps (``track --fps 60`` on a 30 fps video), with
     the 200 Hz raw gyro: the frames read the gyro at the wrong times; the diagnosis
     finds that 30 fps explains the tracks."""
-    from camobs_jax._tracking import interpolate_gyro
+    from camobs_jax._gyro_log import interpolate_gyro
 
     rec = recording()
     gt = np.arange(-0.2, 10.3, 1 / 200)

@@ -13,7 +13,8 @@ import camobs_jax as cj
 cv2 = pytest.importorskip("cv2")
 pytest.importorskip("skimage")
 
-from camobs_jax import _video  # noqa: E402
+import camobs_jax.video as cjv  # noqa: E402
+from camobs_jax._simulate import frame_rotations  # noqa: E402
 from camobs_jax._tracks import load_tracks, save_tracks  # noqa: E402
 
 # Deliberately not the paper's camera (eq 26): another size, focal ratio and principal point.
@@ -32,13 +33,13 @@ def pan_tilt_profile():
 
 @pytest.fixture(scope="module")
 def video():
-    return _video.synthesize_video(K_TRUE, pan_tilt_profile(), image_size=IMAGE_SIZE, fps=30.0,
+    return cjv.synthesize_video(K_TRUE, pan_tilt_profile(), image_size=IMAGE_SIZE, fps=30.0,
                                    duration=4.0, noise_std=1.0, seed=3)
 
 
 @pytest.fixture(scope="module")
 def tracks(video):
-    return _video.track_features(video.frames, max_tracks=60)
+    return cjv.track_features(video.frames, max_tracks=60)
 
 
 def track_errors(video, pixels):
@@ -56,9 +57,9 @@ def test_rotation_homography_matches_simulated_projection():
     sc = cj.Scenario(cj.ConstantIntrinsics(jnp.asarray(K_TRUE)), pan_tilt_profile(), jnp.asarray(pts),
                      IMAGE_SIZE, 30.0, 2.0)
     truth = cj.simulate_truth(sc)
-    rot = np.asarray(_video.frame_rotations(sc.omega, sc.frame_times()))
-    hom = _video.rotation_homography(K_TRUE, rot)
-    mapped = _video.apply_homography(hom, np.broadcast_to(np.asarray(truth.pixels[0]), truth.pixels.shape))
+    rot = np.asarray(frame_rotations(sc.omega, sc.frame_times()))
+    hom = cjv.rotation_homography(K_TRUE, rot)
+    mapped = cjv.apply_homography(hom, np.broadcast_to(np.asarray(truth.pixels[0]), truth.pixels.shape))
     assert np.max(np.abs(mapped - np.asarray(truth.pixels))) < 1e-8
     # ... and the motion is large enough to matter (tens of px).
     assert np.max(np.abs(mapped - mapped[:1])) > 30
@@ -108,7 +109,7 @@ def test_tracks_file_format(video, tracks, tmp_path):
     """The NPZ written for ``camobs-jax estimate``: t, omega (T, 3) rad/s, pixels with
     NaN where missing, image_size [w, h]; it loads back unchanged."""
     path = tmp_path / "tracks.npz"
-    tr = _video.tracks_from_video(video, tracks)
+    tr = cjv.tracks_from_video(video, tracks)
     save_tracks(path, tr)
     data = np.load(path)
     assert set(data.files) == {"t", "omega", "pixels", "image_size"}
@@ -121,24 +122,24 @@ def test_tracks_file_format(video, tracks, tmp_path):
     back = load_tracks(path)
     assert back.n_points == kept.sum() and back.has_omega_z and back.image_size == IMAGE_SIZE
     np.testing.assert_array_equal(np.asarray(back.mask), np.isfinite(tracks[:, kept, 0]))
-    pan_tilt = _video.tracks_from_video(video, tracks, with_omega_z=False)
+    pan_tilt = cjv.tracks_from_video(video, tracks, with_omega_z=False)
     assert not pan_tilt.has_omega_z and np.all(np.asarray(pan_tilt.omega[:, 2]) == 0)
 
 
 def test_bad_video_input():
     with pytest.raises(cj.CamobsInputError, match="uint8"):
-        _video.track_features(np.zeros((3, 40, 40)))
+        cjv.track_features(np.zeros((3, 40, 40)))
     with pytest.raises(cj.CamobsInputError, match="shape"):
-        _video.track_features(np.zeros((40, 40), np.uint8))
+        cjv.track_features(np.zeros((40, 40), np.uint8))
     with pytest.raises(cj.CamobsInputError, match="intrinsics"):
-        _video.synthesize_video(np.array([600.0, -1.0, 320.0, 240.0]), pan_tilt_profile())
+        cjv.synthesize_video(np.array([600.0, -1.0, 320.0, 240.0]), pan_tilt_profile())
 
 
 def _estimate_on_points(video, pixels, tmp_path, capsys):
     from camobs_jax import cli
 
     path, out = tmp_path / "tracks.npz", tmp_path / "result.json"
-    save_tracks(path, _video.tracks_from_video(video, pixels))
+    save_tracks(path, cjv.tracks_from_video(video, pixels))
     rc = cli.main(["estimate", str(path), "--method", "batch", "--out", str(out)])
     assert rc == 0, capsys.readouterr().err
     res = json.loads(out.read_text())

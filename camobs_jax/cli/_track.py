@@ -51,7 +51,7 @@ def _main(args) -> int:
     if args.fps is not None and not args.fps > 0:
         raise CamobsInputError(f"--fps must be > 0, got {args.fps}")
     try:
-        from .._tracking import track_video, write_tracks_npz
+        from ..video import track_video, write_tracks_npz
     except ImportError as err:   # OpenCV is an optional extra
         raise CamobsInputError(str(err)) from None
     try:
