@@ -20,7 +20,10 @@ from . import _paper
 from ._errors import CamobsInputError
 from ._estimators import DEFAULT_KIND, KINDS, EstimatorOptions, Intrinsics
 from ._limits import check_budget, simulate_bytes
+from ._measurements import GaussianNoise, NoNoise, PaperGlobalNoise, StepNoise
+from ._motion import MultisineAngularVelocity, PaperAngularVelocity, SampledAngularVelocity
 from ._options import Options, Variants, as_doc, fail, option, parse_options, table, variants
+from ._simulate import random_scene
 
 # --- [camera] ---
 
@@ -141,6 +144,9 @@ class PaperMotion(_Motion):
     TAG = "paper"
     amplitude: float = option(1.0, lo=0, lo_open=True, doc="scale on eq 27")
 
+    def build(self) -> PaperAngularVelocity:
+        return PaperAngularVelocity(self.amplitude)
+
 
 @no_type_check   # validated by parse_options; sweeps put traced values in option tables
 @table
@@ -152,6 +158,16 @@ class MultisineMotion(_Motion):
     amplitude: np.ndarray = option(shape=("2|3", "J"), unit="rad/s", doc="2 x J or 3 x J amplitudes")
     frequency: np.ndarray = option(shape=("2|3", "J"), traced=False, unit="Hz", doc="same shape")
     phase: np.ndarray | None = option(None, shape=("2|3", "J"), traced=False, unit="rad", doc="same shape (0)")
+
+    def build(self) -> MultisineAngularVelocity:
+        """ωz = 0 where the table gives 2 rows (padded to 3)."""
+        import jax.numpy as jnp
+
+        amp = jnp.asarray(self.amplitude, float)
+        freq = jnp.asarray(self.frequency, float)
+        phase = jnp.zeros_like(amp) if self.phase is None else jnp.asarray(self.phase, float)
+        pad = ((0, 3 - amp.shape[0]), (0, 0))
+        return MultisineAngularVelocity(jnp.pad(amp, pad), jnp.pad(freq, pad), jnp.pad(phase, pad))
 
     def check(self, where):
         if np.shape(self.amplitude)[0] not in (2, 3):
@@ -170,6 +186,9 @@ class SampledMotion(_Motion):
     TAG = "samples"
     t: np.ndarray = option(shape=("S",), traced=False, unit="s", doc="sample times")
     omega: np.ndarray = option(shape=("S", "2|3"), unit="rad/s", doc="S x 2 or S x 3 rates")
+
+    def build(self) -> SampledAngularVelocity:
+        return SampledAngularVelocity(self.t, self.omega)
 
     def check(self, where):
         if np.shape(self.omega) != (np.shape(self.t)[0], np.shape(self.omega)[1]) or np.shape(self.omega)[1] not in (2, 3):
@@ -193,6 +212,12 @@ class ExplicitScene(Options):
     def n_points(self) -> int:
         return int(np.shape(self.points)[0])
 
+    def build(self, scene_key, scenario):
+        """The points, and that they are valid (always: they were given)."""
+        import jax.numpy as jnp
+
+        return jnp.asarray(self.points, float), jnp.asarray(True)
+
     def check(self, where):
         if self.n_points < 4:
             fail(where, "points", f"Assumption 1 violated: need N >= 4 feature points, got N = {self.n_points}")
@@ -210,6 +235,12 @@ class RandomScene(Options):
     region: float = option(0.4, lo=0, lo_open=True, hi=1, doc="fraction of the image the t = 0 pixels cover")
     depth: np.ndarray = option([2.0, 5.0], shape=(2,), lo=0, lo_open=True, traced=False, unit="m",
                                doc="depth range")
+
+    def build(self, scene_key, scenario):
+        """Random points for ``scenario`` and whether a scene satisfying Assumption 1 and
+        staying in view was found."""
+        return random_scene(scene_key, scenario, self.n_points, region=self.region,
+                            depth_range=(self.depth[0], self.depth[1]))
 
     def check(self, where):
         if not self.depth[1] >= self.depth[0]:
@@ -241,6 +272,9 @@ class _Noise(Options):
 class NoNoiseOptions(_Noise):
     TAG = "off"
 
+    def build(self) -> NoNoise:
+        return NoNoise()
+
 
 @no_type_check   # validated by parse_options; sweeps put traced values in option tables
 @table
@@ -252,6 +286,9 @@ class PaperNoiseOptions(_Noise):
     filter_hz: float = option(_paper.EXP1_FILTER_HZ, lo=0, traced=False, unit="Hz",
                               doc="causal 2nd-order low-pass on pixels and gyro alike; 0 = off")
 
+    def build(self) -> PaperGlobalNoise:
+        return PaperGlobalNoise(self.variance)
+
 
 @no_type_check   # validated by parse_options; sweeps put traced values in option tables
 @table
@@ -262,6 +299,9 @@ class StepNoiseOptions(_Noise):
     std: float = option(_paper.EXP2_STD, lo=0, unit="px", doc="std of the disturbed frame")
     time: float = option(_paper.EXP2_TIME, traced=False, unit="s", doc="time of the disturbed frame")
 
+    def build(self) -> StepNoise:
+        return StepNoise(self.time, self.std)
+
 
 @no_type_check   # validated by parse_options; sweeps put traced values in option tables
 @table
@@ -270,6 +310,9 @@ class GaussianNoiseOptions(_Noise):
 
     TAG = "gaussian"
     std: float = option(lo=0, unit="px", doc="pixel-noise std")
+
+    def build(self) -> GaussianNoise:
+        return GaussianNoise(self.std)
 
 
 NOISES = Variants("kind", (NoNoiseOptions, PaperNoiseOptions, StepNoiseOptions, GaussianNoiseOptions), default="off")

@@ -12,6 +12,12 @@ declarations alone this module
   them, by dotted key, with a traced value (:func:`with_values`): what sweeps vmap over;
 - writes an instance back as a TOML-like document (:func:`as_doc`).
 
+An estimator declares each of its fields once, with :func:`param` (bounds, unit and
+doc as field metadata); its option table takes those keys with :func:`keys_of` (or
+one key under another name with :func:`key_like`) instead of declaring them again,
+and :func:`check_bounds` is the one check of a declared value, on the host (an error
+naming the key and its bound) and under ``jit`` (a boolean, no Python branch).
+
 Why plain dataclasses and not pydantic or msgspec: the checks here are few and
 mostly cross-field (a gain list of 2N-2 values, a ramp that stops after it starts),
 the messages must name the TOML table and key, traced values must pass through
@@ -22,7 +28,7 @@ from __future__ import annotations
 import dataclasses
 import re
 import typing
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from typing import Any, ClassVar
 
 import numpy as np
@@ -98,11 +104,120 @@ def variants(spec: Variants, default: Any = MISSING, *, doc: str = "") -> Any:
     return dataclasses.field(default=default, metadata=meta)
 
 
+# --- estimator fields: declared once, on the estimator, and read by its option table ---
+
+def param(default: Any = MISSING, *, shape: tuple = (), static: bool = False, key: bool | dict = True,
+          doc: str = "", lo=None, lo_open: bool = False, hi=None, hi_open: bool = False, unit: str = "",
+          why: str = "", converter: Callable | None = None) -> Any:
+    """Declare one field of an estimator (an ``eqx.Module``) with its bounds, unit and doc
+    as metadata: the estimator checks it with :func:`check_bounds` (on construction and
+    under ``jit``) and its shape against ``shape`` (a shape, or a tuple of the shapes it
+    may have; a name such as ``"N"`` or ``"2N-2"`` is a count of tracks). Arrays are
+    converted to float64 arrays (``converter``); ``static`` fields (counts, switches,
+    times that decide code paths) are Python values.
+
+    ``key``: whether the field is a key of the estimator's option table (:func:`keys_of`),
+    and how that key differs from the field (a dict of ``default``, ``shape``, ``doc``);
+    the key takes the first of the shapes."""
+    import equinox as eqx
+
+    shapes = shape if shape and isinstance(shape[0], tuple) else (shape,)
+    meta = dict(doc=doc, lo=lo, lo_open=lo_open, hi=hi, hi_open=hi_open, unit=unit, why=why,
+                shapes=None if static else shapes, key=key)
+    if static:
+        return eqx.field(static=True, default=default, metadata=dict(param=meta))
+    if converter is None:
+        import jax.numpy as jnp
+
+        def converter(x):
+            return jnp.asarray(x, dtype=float)
+
+    return eqx.field(default=default, converter=converter, metadata=dict(param=meta))
+
+
+@dataclasses.dataclass(frozen=True)
+class _Keys:
+    """A marker in an option table's body: keys of ``estimator`` go here (see :func:`table`)."""
+
+    estimator: type
+    names: tuple[str, ...] = ()          # () : every key not yet in the table
+    like: str | None = None              # one key declared like this field, under the marker's name
+    overrides: tuple = ()
+
+
+def keys_of(estimator: type, *names: str) -> Any:
+    """In an option table's body: the keys of ``estimator`` declared by :func:`param`
+    (``names``, or every key the table does not have yet), here, in the estimator's order."""
+    return _Keys(estimator, names)
+
+
+def key_like(estimator: type, name: str, **overrides) -> Any:
+    """In an option table's body: a key declared like ``estimator``'s field ``name`` (its
+    bounds and unit) with ``overrides`` (``default``, ``shape``, ``doc``), under the name
+    it is assigned to (e.g. a per-track form of a scalar field)."""
+    return _Keys(estimator, (name,), like=name, overrides=tuple(overrides.items()))
+
+
+def _key_field(estimator: type, name: str, overrides: dict, mark: bool):
+    """(type hint, dataclass field) of the option key made from ``estimator``'s field ``name``."""
+    f = estimator.__dataclass_fields__[name]
+    meta = f.metadata["param"]
+    spec = {} if meta["key"] is True else dict(meta["key"])
+    spec.update(overrides)
+    default = spec.get("default", f.default)
+    if meta["shapes"] is None:                                # static: a Python value
+        base = type(f.default)
+        shape = None
+    else:
+        shape = spec.get("shape", meta["shapes"][0])
+        base = float if shape == () else np.ndarray
+        shape = None if shape == () else shape
+    if isinstance(default, tuple):
+        default = list(default)
+    field = option(default, doc=spec.get("doc", meta["doc"]), lo=meta["lo"], lo_open=meta["lo_open"],
+                   hi=meta["hi"], hi_open=meta["hi_open"], shape=shape, traced=meta["shapes"] is not None,
+                   unit=meta["unit"], why=meta["why"])
+    if mark:   # the estimator's field of the same name: ``EstimatorOptions.estimator_values``
+        field.metadata = dict(field.metadata, of=estimator)
+    return (base | None if default is None else base), field
+
+
+def _resolve_keys(cls) -> None:
+    """Replace the :class:`_Keys` markers of ``cls``'s body by annotated fields, in place,
+    keeping the body's order (``__dict__`` keeps definition order, annotations do not
+    record where a marker stands)."""
+    own = dict(cls.__dict__.get("__annotations__", {}))
+    markers = [(n, v) for n, v in cls.__dict__.items() if isinstance(v, _Keys)]
+    if not markers:
+        return
+    ann = {}
+    for attr, value in list(cls.__dict__.items()):
+        if not isinstance(value, _Keys):
+            if attr in own:
+                ann[attr] = own[attr]
+            continue
+        delattr(cls, attr)
+        if value.like is not None:
+            pairs = [(attr, value.like)]
+        else:
+            taken = set(own) | set(ann) | {n for _, m in markers if m.like is None for n in m.names}
+            keys = [f.name for f in dataclasses.fields(value.estimator)
+                    if f.metadata.get("param", {}).get("key", False) is not False]
+            pairs = [(n, n) for n in (value.names or [k for k in keys if k not in taken])]
+        for new, name in pairs:
+            ann[new], field = _key_field(value.estimator, name, dict(value.overrides), mark=value.like is None)
+            setattr(cls, new, field)
+    ann.update({n: a for n, a in own.items() if n not in ann})
+    cls.__annotations__ = ann
+
+
 def table(cls):
     """Class decorator for an option table: a frozen dataclass registered as a JAX
     pytree whose leaves are its numeric and array values (so configs pass through
     ``jit``/``vmap``); keys declared ``traced=False`` with scalar or string values are
-    static (they decide shapes and code paths)."""
+    static (they decide shapes and code paths). Markers of :func:`keys_of` and
+    :func:`key_like` in the class body become fields where they stand."""
+    _resolve_keys(cls)
     cls = dataclasses.dataclass(frozen=True, kw_only=True)(cls)
     hints = _hints(cls)
     data, meta = [], []
@@ -156,6 +271,12 @@ class Options:
         """Keys that have no effect with the other values (not sweepable then)."""
         return set()
 
+    def build(self, *args):
+        """What the table describes (a motion, a noise model, a scene's points, an
+        estimator): each kind of a variant table implements it."""
+        raise NotImplementedError(f"{type(self).__name__} ({self.TAG!r}) has no build(): not a kind the pipeline "
+                                  "knows")
+
 
 def _join(where: str, key: str) -> str:
     return f"{where}.{key}" if where else key
@@ -207,13 +328,54 @@ def _number(value, where, key, meta, integer: bool):
 
 
 def _bounds(a, where, key, meta, what="must be"):
+    check_bounds(a, meta, f"[{where}] {key}:" if where else f"{key}:", what=what)
+
+
+def _bound_tests(meta):
+    """(test(xp, a) -> bool array, what it requires) for the bounds declared in ``meta``."""
     lo, hi = meta.get("lo"), meta.get("hi")
     unit = f" {meta['unit']}" if meta.get("unit") else ""
+    out = [(lambda xp, a: xp.isfinite(a), "finite")]
+    if lo is not None:
+        out.append((lambda xp, a: a > lo, f"> {lo:g}{unit}") if meta.get("lo_open")
+                   else (lambda xp, a: a >= lo, f">= {lo:g}{unit}"))
+    if hi is not None:
+        out.append((lambda xp, a: a < hi, f"< {hi:g}{unit}") if meta.get("hi_open")
+                   else (lambda xp, a: a <= hi, f"<= {hi:g}{unit}"))
+    return out
+
+
+def check_bounds(value, meta: Mapping, label: str, *, what: str = "must be"):
+    """The one check of a declared value (an :func:`option` or :func:`param`): finite and
+    within ``meta``'s bounds. A concrete value that is not raises ``CamobsInputError``
+    ``"{label} must be > 0 px, got 0 (why)"``; a traced one gives the boolean (a scalar
+    array), with no Python branch on it, for ``RESULTS.invalid_input``. Concrete: True."""
+    import jax
+
+    if isinstance(value, jax.core.Tracer):
+        import jax.numpy as jnp
+
+        a = jnp.asarray(value)
+        return jnp.all(jnp.stack([jnp.all(test(jnp, a)) for test, _ in _bound_tests(meta)]))
+    a = np.asarray(value, float)
     why = f" ({meta['why']})" if meta.get("why") else ""
-    if lo is not None and np.any(a <= lo if meta.get("lo_open") else a < lo):
-        fail(where, key, f"{what} {'>' if meta.get('lo_open') else '>='} {lo:g}{unit}, got {_show(a)}{why}")
-    if hi is not None and np.any(a >= hi if meta.get("hi_open") else a > hi):
-        fail(where, key, f"{what} {'<' if meta.get('hi_open') else '<='} {hi:g}{unit}, got {_show(a)}{why}")
+    for test, bound in _bound_tests(meta):
+        if not np.all(test(np, a)):
+            raise CamobsInputError(f"{label} {what} {bound}, got {_show(a)}{why if bound != 'finite' else ''}")
+    return True
+
+
+def require(ok, message) -> Any:
+    """A check beyond bounds (symmetry, definiteness ...) for both paths: a concrete false
+    ``ok`` raises ``CamobsInputError(message())`` (``message``: a string or a function
+    giving it, evaluated only then); a traced ``ok`` is returned as it is. Concrete: True."""
+    import jax
+
+    if isinstance(ok, jax.core.Tracer):
+        return ok
+    if not bool(np.all(np.asarray(ok))):
+        raise CamobsInputError(message() if callable(message) else message)
+    return True
 
 
 def _show(a):

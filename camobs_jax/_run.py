@@ -14,47 +14,20 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._config import (
-    ExplicitScene,
-    GaussianNoiseOptions,
-    MultisineMotion,
-    PaperMotion,
-    PaperNoiseOptions,
-    RunConfig,
-    SampledMotion,
-    StepNoiseOptions,
-)
+from ._config import RunConfig
 from ._errors import CamobsInputError
-from ._measurements import GaussianNoise, LowPassFilter, NoNoise, PaperGlobalNoise, StepNoise, measure
+from ._measurements import LowPassFilter, measure
 from ._metrics import MetricSpec, TrajectoryMetrics, solution_metrics
-from ._motion import (
-    ConstantIntrinsics,
-    MultisineAngularVelocity,
-    PaperAngularVelocity,
-    RampIntrinsics,
-    SampledAngularVelocity,
-    ZoomIntrinsics,
-)
+from ._motion import ConstantIntrinsics, RampIntrinsics, ZoomIntrinsics
 from ._recording import Recording
 from ._results import RESULTS
-from ._simulate import Scenario, Truth, check_scenario, random_scene, simulate_truth
+from ._simulate import Scenario, Truth, check_scenario, simulate_truth
 from ._solve import ObserverSolution, solve_observer
 
 
 def build_omega(cfg: RunConfig):
     """ω(t) of ``[motion]`` (eq 27, a multisine, or samples)."""
-    m = cfg.motion
-    if isinstance(m, PaperMotion):
-        return PaperAngularVelocity(m.amplitude)
-    if isinstance(m, MultisineMotion):
-        amp = jnp.asarray(m.amplitude, float)
-        freq = jnp.asarray(m.frequency, float)
-        phase = jnp.zeros_like(amp) if m.phase is None else jnp.asarray(m.phase, float)
-        pad = ((0, 3 - amp.shape[0]), (0, 0))
-        return MultisineAngularVelocity(jnp.pad(amp, pad), jnp.pad(freq, pad), jnp.pad(phase, pad))
-    if isinstance(m, SampledMotion):
-        return SampledAngularVelocity(m.t, m.omega)
-    raise TypeError(f"unknown motion {type(m).__name__}")  # pragma: no cover - MOTIONS lists them
+    return cfg.motion.build()
 
 
 def build_intrinsics_schedule(cfg: RunConfig):
@@ -86,28 +59,15 @@ def build_scenario(cfg: RunConfig, scene_key) -> tuple[Scenario, jax.Array]:
     """The scenario and whether its scene is valid (always, for explicit points; for a
     random scene, whether one satisfying Assumption 1 and staying in view was found)."""
     omega, sched = build_omega(cfg), build_intrinsics_schedule(cfg)
-    sc = cfg.scene
-    if isinstance(sc, ExplicitScene):
-        pts = jnp.asarray(sc.points, float)
-        return Scenario(sched, omega, pts, cfg.image_size, cfg.motion.fps, cfg.motion.duration,
-                        **_lens(cfg)), jnp.asarray(True)
-    base = Scenario(sched, omega, jnp.zeros((sc.n_points, 3)), cfg.image_size, cfg.motion.fps,
-                    cfg.motion.duration, **_lens(cfg))
-    pts, ok = random_scene(scene_key, base, sc.n_points, region=sc.region,
-                           depth_range=(sc.depth[0], sc.depth[1]))
-    return eqx.tree_at(lambda s: s.points, base, pts), ok
+    scenario = Scenario(sched, omega, jnp.zeros((cfg.n_points, 3)), cfg.image_size, cfg.motion.fps,
+                        cfg.motion.duration, **_lens(cfg))
+    pts, ok = cfg.scene.build(scene_key, scenario)
+    return eqx.tree_at(lambda s: s.points, scenario, pts), ok
 
 
 def build_noise(cfg: RunConfig):
-    """The pixel-noise model of ``[noise]``."""
-    nz = cfg.noise
-    if isinstance(nz, PaperNoiseOptions):
-        return PaperGlobalNoise(nz.variance)
-    if isinstance(nz, GaussianNoiseOptions):
-        return GaussianNoise(nz.std)
-    if isinstance(nz, StepNoiseOptions):
-        return StepNoise(nz.time, nz.std)
-    return NoNoise()
+    """The pixel-noise model of ``[noise]`` (a kind without ``build`` raises)."""
+    return cfg.noise.build()
 
 
 def build_measurements(cfg: RunConfig, truth: Truth, noise_key) -> Recording:
@@ -120,7 +80,7 @@ def build_measurements(cfg: RunConfig, truth: Truth, noise_key) -> Recording:
 
 def build_estimator(cfg: RunConfig, rec: Recording):
     """The ``[observer]`` estimator designed for ``rec`` (its kind's ``design``)."""
-    return cfg.observer.design(rec)
+    return cfg.observer.build(rec)
 
 
 def config_keys(cfg: RunConfig):

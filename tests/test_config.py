@@ -67,7 +67,7 @@ def test_observer_rejects_bad_gains():
     guess = jnp.array([500.0, 510.0, 400.0, 300.0])
     cases = [
         (cj.Fang2011Observer.diagonal(jnp.full(5, 20.0), jnp.ones(6)), "2N-2 = 6"),
-        (cj.Fang2011Observer.diagonal(jnp.full(6, -1.0), jnp.ones(6)), "must be positive"),
+        (cj.Fang2011Observer.diagonal(jnp.full(6, -1.0), jnp.ones(6)), "k_output must be > 0"),
         (cj.Fang2011Observer.diagonal(jnp.full(6, 1.0), jnp.array([1, 1, 1, 0, 1, 1.0])), "positive definite"),
         (cj.Fang2011Observer(jnp.full(6, 1.0), jnp.triu(jnp.ones((6, 6)))), "symmetric"),
     ]

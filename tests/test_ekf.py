@@ -541,14 +541,14 @@ def test_bad_options_fail_clearly(truth, guess):
                       (dict(pixel_std=0.3, bias_prior_std=(0.01, float("inf"), 0.01)), "bias_prior_std must be finite"),
                       (dict(pixel_std=0.3, bias_walk=(-1.0, 0.0, 0.0)), "bias_walk must be >= 0"),
                       (dict(pixel_std=0.3, start_offset=-1.0), "start_offset must be >= 0"),
-                      (dict(pixel_std=0.3, relinearise_at=-1.0), "relinearise_at must be a time >= 0")]:
+                      (dict(pixel_std=0.3, relinearise_at=-1.0), "relinearise_at must be >= 0 s")]:
         with pytest.raises(cj.CamobsInputError, match=match):
             cj.PixelEKF(**kw)
     meas = cj.measure(truth)
     for kw, match in [(dict(pixel_std=jnp.array([0.3, 0.3])), "pixel_std must be a number"),
-                      (dict(pixel_std=jnp.full((3, 2), 0.3)), r"one \(x, y\) pair per track \(4 x 2; \[observer\] pixel_std_per_track\)"),
+                      (dict(pixel_std=jnp.full((3, 2), 0.3)), r"pixel_std must be a number or 4 x 2 values \(N = 4\)"),
                       (dict(pixel_std=0.3, intrinsics_prior_std=(200.0, 200.0, 50.0)), "intrinsics_prior_std must be 4"),
-                      (dict(pixel_std=0.3, bias_walk=(0.0, 0.0)), "bias_walk must be 3")]:
+                      (dict(pixel_std=0.3, bias_walk=(0.0, 0.0)), "bias_walk must be a number or 3 values")]:
         with pytest.raises(cj.CamobsInputError, match=match):
             cj.solve_observer(cj.PixelEKF(**kw), meas, guess, method="scan")
 

@@ -254,14 +254,14 @@ def test_gate_options_are_validated_and_reach_the_estimators():
     for kw, match in [(dict(gate_probability=1.0), "gate_probability must be < 1"),
                       (dict(gate_probability=-0.5), "gate_probability must be >= 0"),
                       (dict(gate_probability=float("nan")), "gate_probability must be finite"),
-                      (dict(drop_after=-1), "drop_after must be an integer >= 0")]:
+                      (dict(drop_after=-1), "drop_after must be >= 0")]:
         with pytest.raises(cj.CamobsInputError, match=match):
             cj.PixelEKF(pixel_std=SIGMA, **kw)
     obs = cj.Fang2011Observer.diagonal(jnp.full(6, 20.0), jnp.full(6, 1e-3))
-    for gate, match in [(0.0, "gate_px must be a finite number > 0"), (float("inf"), "gate_px must be a finite")]:
+    for gate, match in [(0.0, "gate_px must be > 0"), (float("inf"), "gate_px must be finite")]:
         with pytest.raises(cj.CamobsInputError, match=match):
             cj.GatedFang2011Observer(obs, gate)
-    with pytest.raises(cj.CamobsInputError, match="drop_after must be an integer >= 0"):
+    with pytest.raises(cj.CamobsInputError, match="drop_after must be >= 0"):
         cj.GatedFang2011Observer(obs, 1.0, -3)
     # defaults, and the config's values reach the filter
     opts = _config({"kind": "ekf"}).observer

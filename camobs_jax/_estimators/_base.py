@@ -6,20 +6,83 @@ have a discrete step at every frame time after the first (``update``): a
 continuous-discrete filter. Frame 0 is consumed by ``init``."""
 
 import abc
+import dataclasses
 from typing import ClassVar, no_type_check
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array, ArrayLike, Bool, Float, PyTree
 
 from .. import _paper
-from .._options import Options, option, table
+from .._errors import CamobsInputError
+from .._options import Options, check_bounds, option, param, require, table
 
 INTERPOLATIONS = ("linear", "cubic", "quadratic")
 
 
 # A gated track that fails this many tested frames in a row is dropped (a sixth of a second at 30 fps).
 DEFAULT_DROP_AFTER = 5
+
+
+def drop_after_field(doc: str):
+    """The ``drop_after`` field of a gated estimator (its doc says what is gated)."""
+    return param(DEFAULT_DROP_AFTER, static=True, lo=0, why="0: never drop", doc=doc)
+
+
+def declared_ok(estimator) -> Bool[Array, ""]:
+    """Every field of ``estimator`` declared with :func:`~camobs_jax._options.param`
+    within its bounds (:func:`~camobs_jax._options.check_bounds`: a concrete value that
+    is not raises, naming the field and the bound; traced values give the boolean)."""
+    name = type(estimator).__name__
+    ok = True
+    for f in dataclasses.fields(estimator):
+        meta = f.metadata.get("param")
+        value = getattr(estimator, f.name)
+        if meta is None or value is None or isinstance(f.default, bool):
+            continue
+        if isinstance(f.default, int) and (not isinstance(value, int) or isinstance(value, bool)):
+            raise CamobsInputError(f"{name} {f.name} must be an integer, got {value!r}")
+        ok = ok & check_bounds(value, meta, f"{name} {f.name}")
+    return jnp.asarray(ok)
+
+
+def _dims(shape: tuple, n_points: int) -> tuple:
+    counts = {"N": n_points, "2N-2": 2 * n_points - 2}
+    return tuple(counts.get(d, d) for d in shape)
+
+
+def _shape_text(shape: tuple, n_points: int) -> str:
+    if shape == ():
+        return "a number"
+    dims = _dims(shape, n_points)
+    named = [f"{d} = {v}" for d, v in zip(shape, dims) if isinstance(d, str)]
+    return " x ".join(map(str, dims)) + " values" + (f" ({', '.join(named)})" if named else "")
+
+
+def check_shapes(estimator, n_points: int) -> None:
+    """Every concrete field declared with ``param`` has one of its shapes for N =
+    ``n_points`` tracks (traced values are shaped by their tracing: not checked here)."""
+    for f in dataclasses.fields(estimator):
+        meta = f.metadata.get("param")
+        value = getattr(estimator, f.name)
+        if meta is None or meta["shapes"] is None or value is None or isinstance(value, jax.core.Tracer):
+            continue
+        if np.shape(value) not in [_dims(s, n_points) for s in meta["shapes"]]:
+            want = " or ".join(_shape_text(s, n_points) for s in meta["shapes"])
+            raise CamobsInputError(f"{type(estimator).__name__} {f.name} must be {want}, got shape {np.shape(value)}")
+
+
+def require_spd(matrix: Float[Array, "M M"], label: str) -> Bool[Array, ""]:
+    """``matrix`` symmetric (to 1e-10) and positive definite, for both paths
+    (:func:`~camobs_jax._options.require`); non-finite entries fail ``declared_ok`` first."""
+    transpose = jnp.swapaxes(matrix, -1, -2)
+    half = 0.5 * (matrix + transpose)
+    smallest = jnp.min(jnp.linalg.eigvalsh(jnp.where(jnp.isfinite(half), half, 0.0)))
+    return jnp.asarray(require(jnp.allclose(matrix, transpose, rtol=1e-10, atol=1e-300), f"{label} must be symmetric")
+                       & require(smallest > 0, lambda: f"{label} must be positive definite (smallest eigenvalue "
+                                                       f"{float(smallest):.3e})"))
 
 
 def count_gate_failures(tested: Bool[Array, " N"], passed: Bool[Array, " N"], fails: Float[Array, " N"],
@@ -117,11 +180,21 @@ class AbstractEstimator(eqx.Module):
         """The estimate as the paper's state X̂ = (ŷ, θ̂) of eq 13 (D = 2N + 4)."""
 
     def check(self, n_points: int) -> None:
-        """Raise on invalid (concrete) gains; a no-op for traced values."""
+        """Raise on invalid concrete values (:meth:`valid`) and shapes for N = ``n_points``
+        tracks (:func:`check_shapes`); traced values pass here."""
+        check_shapes(self, n_points)
+        self.valid()
 
     def valid(self) -> Bool[Array, ""]:
-        """The checks of :meth:`check` that also run on traced values (e.g. a gain
-        built from a swept value): false makes the result ``RESULTS.invalid_input``."""
+        """The estimator's checks, one function for both paths: the fields declared with
+        ``param`` within their bounds (:func:`declared_ok`) and :meth:`requirements`. A
+        concrete value that fails raises ``CamobsInputError`` naming it; on traced values
+        (e.g. a gain built from a swept value) false makes the result
+        ``RESULTS.invalid_input``."""
+        return declared_ok(self) & self.requirements()
+
+    def requirements(self) -> Bool[Array, ""]:
+        """Checks beyond the declared bounds, written with ``require`` (both paths)."""
         return jnp.asarray(True)
 
 
@@ -173,6 +246,16 @@ class EstimatorOptions(Options):
     def design(self, rec) -> AbstractEstimator:
         """The estimator for recording ``rec`` (gains may use its first frame and gyro)."""
         raise NotImplementedError
+
+    def build(self, rec) -> AbstractEstimator:
+        """What this table describes, as every option table has it: the estimator
+        :meth:`design` makes for recording ``rec``."""
+        return self.design(rec)
+
+    def estimator_values(self) -> dict:
+        """The keys this table takes from its estimator (``keys_of``), by the estimator's
+        field names: what :meth:`design` passes through unchanged."""
+        return {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if "of" in f.metadata}
 
     def check_points(self, n_points: int, where: str) -> None:
         """Checks that need the number of points (e.g. 2N-2 output gains)."""

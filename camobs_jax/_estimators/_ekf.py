@@ -110,18 +110,12 @@ from jaxtyping import Array, ArrayLike, Bool, Float
 from .. import _paper
 from .._camera import DISTORTION_MODELS, CameraModel, Pinhole, theta_from_intrinsics
 from .._errors import CamobsInputError
-from .._options import fail, option, table
-from ._base import (
-    DEFAULT_DROP_AFTER,
-    INTERPOLATIONS,
-    AbstractEstimator,
-    EstimatorOptions,
-    count_gate_failures,
-)
+from .._options import fail, key_like, keys_of, option, param, require, table
+from ._base import INTERPOLATIONS, AbstractEstimator, EstimatorOptions, count_gate_failures, drop_after_field
 
 DEFAULT_PIXEL_STD = float(np.sqrt(_paper.EXP1_VARIANCE))   # 0.316 px, experiment 1's noise
 DEFAULT_INTRINSICS_PRIOR_STD = (200.0, 200.0, 50.0, 50.0)
-DEFAULT_BIAS_PRIOR_STD = (0.01, 0.01, 0.01)
+DEFAULT_BIAS_PRIOR_STD = 0.01   # rad/s, each axis
 DEFAULT_SAMPLE_PERIOD = 1.0 / 30.0
 # The innovation gate: χ²(2) probability of a consistent track passing (drop_after: _base).
 DEFAULT_GATE_PROBABILITY = 0.999
@@ -197,6 +191,10 @@ def _optional_f64(x):
     return None if x is None else _f64(x)
 
 
+def _shown(x):
+    return f"shape {x.shape}" if isinstance(x, jax.core.Tracer) else np.asarray(x).tolist()
+
+
 class EKFState(eqx.Module):
     """``mean`` (2N+4[+3],): pixels (point-major), fx, fy, u0, v0[, bias];
     ``cov`` its covariance; ``active`` (N,) 1.0 once a track has joined; ``fails``
@@ -247,23 +245,40 @@ class PixelEKF(AbstractEstimator):
     on the paper scene 10 substeps moved the estimates by < 2e-5 of their std
     (measured), at a tenth of the cost."""
 
-    pixel_std: Float[Array, ""] | Float[Array, "N 2"] = eqx.field(converter=_f64)
-    gyro_std: Float[Array, ""] = eqx.field(converter=_f64, default=0.0)
-    start_offset: Float[Array, ""] = eqx.field(converter=_f64, default=0.0)
-    sample_period: Float[Array, ""] = eqx.field(converter=_f64, default=DEFAULT_SAMPLE_PERIOD)
-    intrinsics_prior_std: Float[Array, "4"] = eqx.field(converter=_f64, default=DEFAULT_INTRINSICS_PRIOR_STD)
-    intrinsics_walk: Float[Array, "4"] = eqx.field(converter=_f64, default=(0.0, 0.0, 0.0, 0.0))
-    bias_prior_std: Float[Array, "3"] = eqx.field(converter=_f64, default=DEFAULT_BIAS_PRIOR_STD)
-    bias_walk: Float[Array, "3"] = eqx.field(converter=_f64, default=(0.0, 0.0, 0.0))
-    gate_probability: Float[Array, ""] = eqx.field(converter=_f64, default=DEFAULT_GATE_PROBABILITY)
-    drop_after: int = eqx.field(static=True, default=DEFAULT_DROP_AFTER)
-    estimate_bias: bool = eqx.field(static=True, default=False)
+    # The options, each declared once (bounds, unit and doc as metadata: ``param``); the
+    # ``[observer] kind = "ekf"`` table takes its keys from here (``EKFOptions``).
+    pixel_std: Float[Array, ""] | Float[Array, "N 2"] = param(
+        DEFAULT_PIXEL_STD, shape=((), ("N", 2)), lo=0, lo_open=True, unit="px",
+        doc="measurement noise σ_p per pixel coordinate (default: experiment 1's)")
+    gyro_std: Float[Array, ""] = param(0.0, lo=0, unit="rad/s", doc="gyro noise σ_g per sample (0: exact gyro)")
+    start_offset: Float[Array, ""] = param(0.0, lo=0, unit="px", key=False,
+                                           doc="the known error of the starting pixels")
+    sample_period: Float[Array, ""] = param(DEFAULT_SAMPLE_PERIOD, lo=0, lo_open=True, unit="s", key=False,
+                                            doc="the gyro sample period h")
+    intrinsics_prior_std: Float[Array, "4"] = param(DEFAULT_INTRINSICS_PRIOR_STD, shape=(4,), lo=0, lo_open=True,
+                                                    unit="px", doc="prior std of (fx, fy, u0, v0) around `initial`")
+    intrinsics_walk: Float[Array, "4"] = param((0.0, 0.0, 0.0, 0.0), shape=(4,), lo=0, unit="px/√s",
+                                               doc="random walk on (fx, fy, u0, v0) (e.g. for the eq 29 ramp)")
+    estimate_bias: bool = param(False, static=True, doc="add a constant 3-axis gyro bias to the state")
+    bias_prior_std: Float[Array, ""] | Float[Array, "3"] = param(
+        DEFAULT_BIAS_PRIOR_STD, shape=((), (3,)), lo=0, lo_open=True, unit="rad/s",
+        doc="prior std of each bias axis (with estimate_bias)")
+    bias_walk: Float[Array, ""] | Float[Array, "3"] = param(0.0, shape=((), (3,)), lo=0, unit="rad/s/√s",
+                                                            doc="random walk on the bias (with estimate_bias)")
+    gate_probability: Float[Array, ""] = param(
+        DEFAULT_GATE_PROBABILITY, lo=0, hi=1, hi_open=True, why="0: no gate",
+        doc="per-track innovation gate: a track passes when its Mahalanobis d² <= the χ²(2 dof) quantile of this "
+            "probability (0: no gate)")
+    drop_after: int = drop_after_field("drop a track for good after this many failed gate tests in a row (0: never)")
     # Whether the gyro measures ωz (it then gets Q_ω noise too); None: it does when
     # the rates given to ``vector_field`` have 3 components.
     measures_omega_z: bool | None = eqx.field(static=True, default=None)
     # Two passes, the second linearised about the first's intrinsics at this time (s
     # after the first frame; 0: one pass, the plain EKF). See the module docstring.
-    relinearise_at: float = eqx.field(static=True, default=0.0)
+    relinearise_at: float = param(0.0, static=True, lo=0, unit="s", why="0: one pass",
+                                  key=dict(default=DEFAULT_RELINEARISE_AT),
+                                  doc="run twice; the second pass linearises the prediction up to this time about "
+                                      "the first pass's intrinsics then (0: one pass)")
     # Set by the drivers for the second pass: the intrinsics that the prediction is
     # linearised about, up to time ``reference_until`` (-inf: never).
     # (A finite placeholder, not NaN: JAX_DEBUG_NANS must stay usable; -inf switches it off.)
@@ -290,83 +305,31 @@ class PixelEKF(AbstractEstimator):
         if not (isinstance(self.lens, type) and issubclass(self.lens, CameraModel)):
             names = ", ".join(c.__name__ for c in DISTORTION_MODELS.values())
             raise CamobsInputError(f"PixelEKF lens must be a camera model class ({names}), got {self.lens!r}")
-        self._check_values()
+        self.valid()   # concrete values are checked here (any leading batch shape), traced ones in the drivers
 
     @property
     def coefficients(self) -> Float[Array, " D"]:
         """The lens's fixed distortion coefficients (zeros where not given)."""
         return jnp.zeros(self.lens.n_distortion()) if self.distortion is None else self.distortion
 
-    # -- validation --------------------------------------------------------------
+    # -- validation: the declared bounds (``AbstractEstimator.valid``) and these ----
 
-    def _leaves(self):
-        return dict(pixel_std=self.pixel_std, gyro_std=self.gyro_std, start_offset=self.start_offset,
-                    sample_period=self.sample_period,
-                    intrinsics_prior_std=self.intrinsics_prior_std, intrinsics_walk=self.intrinsics_walk,
-                    bias_prior_std=self.bias_prior_std, bias_walk=self.bias_walk,
-                    gate_probability=self.gate_probability)
-
-    def _concrete(self):
-        return not any(isinstance(v, jax.core.Tracer) for v in self._leaves().values())
-
-    def _check_values(self):
-        """Elementwise checks (any leading batch shape is allowed here)."""
-        if not self._concrete():
-            return
-        positive = ("pixel_std", "sample_period", "intrinsics_prior_std", "bias_prior_std")
-        for name, v in self._leaves().items():
-            a = np.asarray(v, float)
-            if not np.all(np.isfinite(a)):
-                raise CamobsInputError(f"PixelEKF {name} must be finite, got {a.tolist()}")
-            if name in positive and np.any(a <= 0):
-                raise CamobsInputError(f"PixelEKF {name} must be > 0, got {a.tolist()}")
-            if name not in positive and np.any(a < 0):
-                raise CamobsInputError(f"PixelEKF {name} must be >= 0, got {a.tolist()}")
-        if np.any(np.asarray(self.gate_probability) >= 1):
-            raise CamobsInputError(f"PixelEKF gate_probability must be < 1 (0: no gate), "
-                                   f"got {np.asarray(self.gate_probability).tolist()}")
-        n_d = self.lens.n_distortion()
-        if self.distortion is not None and not isinstance(self.distortion, jax.core.Tracer):
-            d = np.asarray(self.distortion, float)
-            if d.shape[-1:] != (n_d,) or not np.all(np.isfinite(d)):
-                raise CamobsInputError(f"PixelEKF distortion must be the {n_d} finite coefficients of the "
-                                       f"{self.lens.__name__} lens ({', '.join(self.lens.coefficient_names) or 'none'}), "
-                                       f"got {d.tolist()}")
-        if not (np.isfinite(self.relinearise_at) and self.relinearise_at >= 0):
-            raise CamobsInputError(f"PixelEKF relinearise_at must be a time >= 0 s (0: one pass), "
-                                   f"got {self.relinearise_at!r}")
-        if not isinstance(self.drop_after, int) or isinstance(self.drop_after, bool) or self.drop_after < 0:
-            raise CamobsInputError(f"PixelEKF drop_after must be an integer >= 0 (0: never drop), "
-                                   f"got {self.drop_after!r}")
+    def requirements(self):
+        lens = True
+        if self.distortion is not None:
+            n_d, d = self.lens.n_distortion(), self.distortion
+            lens = require(d.shape[-1:] == (n_d,) and jnp.all(jnp.isfinite(d)),
+                           lambda: f"PixelEKF distortion must be the {n_d} finite coefficients of the "
+                                   f"{self.lens.__name__} lens ({', '.join(self.lens.coefficient_names) or 'none'}), "
+                                   f"got {_shown(d)}")
+        # a walk put in by tree_at past ``__post_init__`` (not an input error: a flag)
+        walk = jnp.asarray(self.walk_term) | jnp.all(self.intrinsics_walk == 0)
+        return lens & walk
 
     def check(self, n_points: int) -> None:
-        if not self._concrete():
-            return
-        self._check_values()
-        shapes = dict(pixel_std=(), gyro_std=(), start_offset=(), sample_period=(), intrinsics_prior_std=(4,),
-                      intrinsics_walk=(4,), bias_prior_std=(3,), bias_walk=(3,), gate_probability=())
-        if np.shape(self.pixel_std) not in ((), (n_points, 2)):
-            raise CamobsInputError(f"PixelEKF pixel_std must be a number or one (x, y) pair per track "
-                                   f"({n_points} x 2; [observer] pixel_std_per_track), got shape "
-                                   f"{np.shape(self.pixel_std)}")
-        for name, v in self._leaves().items():
-            if name != "pixel_std" and np.shape(v) != shapes[name]:
-                what = "a number" if shapes[name] == () else f"{shapes[name][0]} values"
-                raise CamobsInputError(f"PixelEKF {name} must be {what}, got shape {np.shape(v)}")
+        super().check(n_points)
         if n_points < 1:
             raise CamobsInputError(f"PixelEKF needs at least one track, got {n_points}")
-
-    def valid(self):
-        leaves = self._leaves()
-        finite = jnp.all(jnp.stack([jnp.all(jnp.isfinite(v)) for v in leaves.values()]))
-        positive = jnp.all(jnp.stack([jnp.all(leaves[k] > 0) for k in
-                                      ("pixel_std", "sample_period", "intrinsics_prior_std", "bias_prior_std")]))
-        nonneg = jnp.all(jnp.stack([jnp.all(leaves[k] >= 0) for k in ("gyro_std", "intrinsics_walk", "bias_walk",
-                                                                       "start_offset")]))
-        gate = (self.gate_probability >= 0) & (self.gate_probability < 1)
-        walk = jnp.asarray(self.walk_term) | jnp.all(self.intrinsics_walk == 0)   # a walk put in by tree_at
-        lens = jnp.all(jnp.isfinite(self.coefficients))
-        return finite & positive & nonneg & gate & walk & lens
 
     # -- state layout ------------------------------------------------------------
 
@@ -407,7 +370,7 @@ class PixelEKF(AbstractEstimator):
         parts, var = [pix, intrinsics0], [var0.reshape(-1), self.intrinsics_prior_std**2]
         if self.estimate_bias:
             parts.append(jnp.zeros(3, pix.dtype))
-            var.append(self.bias_prior_std**2)
+            var.append(jnp.broadcast_to(self.bias_prior_std**2, (3,)))
         zeros = jnp.zeros(n, pix.dtype)
         return EKFState(jnp.concatenate(parts), jnp.diag(jnp.concatenate(var)), mask0.astype(pix.dtype), zeros, zeros)
 
@@ -457,7 +420,7 @@ class PixelEKF(AbstractEstimator):
         q_omega = q * jnp.array([1.0, 1.0, 1.0 if n_axes == 3 else 0.0], dtype)
         rw = [self.intrinsics_walk**2]
         if self.estimate_bias:
-            rw.append(self.bias_walk**2)
+            rw.append(jnp.broadcast_to(self.bias_walk**2, (3,)))
         return q_omega, jnp.concatenate(rw)
 
     def vector_field(self, t, state: EKFState, pixels, omega, mask) -> EKFState:
@@ -603,28 +566,12 @@ class EKFOptions(EstimatorOptions):
     substeps: int = option(1, lo=1, traced=False, doc="RK4 steps per frame interval (the EKF's ODE is smooth)")
     interpolation: str = option("quadratic", choices=INTERPOLATIONS, traced=False,
                                 doc="samples between frames; quadratic: no gyro-interpolation bias")
-    pixel_std: float = option(DEFAULT_PIXEL_STD, lo=0, lo_open=True, unit="px",
-                              doc="measurement noise σ_p per pixel coordinate (default: experiment 1's)")
-    pixel_std_per_track: np.ndarray | None = option(None, shape=("N", 2), lo=0, lo_open=True, unit="px",
-                                                    doc="σ_p per track and axis, one [x, y] pair per track "
-                                                        "(replaces pixel_std; e.g. experiment 1's noise pattern)")
-    gyro_std: float = option(0.0, lo=0, unit="rad/s", doc="gyro noise σ_g per sample (0: exact gyro)")
-    intrinsics_prior_std: np.ndarray = option(list(DEFAULT_INTRINSICS_PRIOR_STD), shape=(4,), lo=0, lo_open=True,
-                                              unit="px", doc="prior std of (fx, fy, u0, v0) around `initial`")
-    intrinsics_walk: np.ndarray = option([0.0, 0.0, 0.0, 0.0], shape=(4,), lo=0, unit="px/√s",
-                                         doc="random walk on (fx, fy, u0, v0) (e.g. for the eq 29 ramp)")
-    estimate_bias: bool = option(False, traced=False, doc="add a constant 3-axis gyro bias to the state")
-    bias_prior_std: float = option(DEFAULT_BIAS_PRIOR_STD[0], lo=0, lo_open=True, unit="rad/s",
-                                   doc="prior std of each bias axis (with estimate_bias)")
-    bias_walk: float = option(0.0, lo=0, unit="rad/s/√s", doc="random walk on the bias (with estimate_bias)")
-    gate_probability: float = option(DEFAULT_GATE_PROBABILITY, lo=0, hi=1, hi_open=True,
-                                     doc="per-track innovation gate: a track passes when its Mahalanobis d² <= "
-                                         "the χ²(2 dof) quantile of this probability (0: no gate)")
-    drop_after: int = option(DEFAULT_DROP_AFTER, lo=0, traced=False,
-                             doc="drop a track for good after this many failed gate tests in a row (0: never)")
-    relinearise_at: float = option(DEFAULT_RELINEARISE_AT, lo=0, traced=False, unit="s",
-                                   doc="run twice; the second pass linearises the prediction up to this time about "
-                                       "the first pass's intrinsics then (0: one pass)")
+    # The filter's keys are PixelEKF's fields (declared there once), in its order:
+    _noise = keys_of(PixelEKF, "pixel_std")
+    pixel_std_per_track = key_like(PixelEKF, "pixel_std", default=None, shape=("N", 2),
+                                   doc="σ_p per track and axis, one [x, y] pair per track (replaces pixel_std; e.g. "
+                                       "experiment 1's noise pattern)")
+    _filter = keys_of(PixelEKF)    # gyro_std ... relinearise_at
     distortion: str = option("none", choices=tuple(DISTORTION_MODELS), traced=False,
                              doc="the filter's lens, with fixed coefficients distortion_k: none (eq 11, the "
                                  "paper's pinhole), kb4 or radtan")
@@ -660,13 +607,9 @@ class EKFOptions(EstimatorOptions):
     def design(self, rec) -> PixelEKF:
         ts = rec.ts
         period = (ts[-1] - ts[0]) / (ts.shape[-1] - 1)
-        return PixelEKF(pixel_std=self._pixel_std(), gyro_std=self.gyro_std, sample_period=period,
+        return PixelEKF(**dict(self.estimator_values(), pixel_std=self._pixel_std()), sample_period=period,
                         start_offset=jnp.abs(jnp.asarray(self.start_offset, float)),
-                        intrinsics_prior_std=self.intrinsics_prior_std, intrinsics_walk=self.intrinsics_walk,
-                        bias_prior_std=jnp.full(3, self.bias_prior_std), bias_walk=jnp.full(3, self.bias_walk),
-                        gate_probability=self.gate_probability, drop_after=self.drop_after,
-                        estimate_bias=self.estimate_bias, measures_omega_z=rec.has_omega_z,
-                        relinearise_at=float(self.relinearise_at), lens=DISTORTION_MODELS[self.distortion],
+                        measures_omega_z=rec.has_omega_z, lens=DISTORTION_MODELS[self.distortion],
                         distortion=None if self.distortion == "none" else self.distortion_k)
 
     def tunable(self, rec):

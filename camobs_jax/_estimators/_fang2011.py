@@ -7,7 +7,6 @@ import dataclasses
 from typing import ClassVar, no_type_check
 
 import equinox as eqx
-import jax
 import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, ArrayLike, Bool, Float
@@ -15,9 +14,17 @@ from jaxtyping import Array, ArrayLike, Bool, Float
 from .. import _gains
 from .._camera import theta_from_intrinsics
 from .._errors import CamobsInputError
-from .._options import Options, Variants, fail, option, table, variants
+from .._options import Options, Variants, fail, keys_of, option, param, table, variants
 from .._regressor import output_from_pixels, regressor
-from ._base import DEFAULT_DROP_AFTER, AbstractEstimator, EstimatorOptions, Intrinsics, count_gate_failures
+from ._base import (
+    AbstractEstimator,
+    EstimatorOptions,
+    Intrinsics,
+    count_gate_failures,
+    declared_ok,
+    drop_after_field,
+    require_spd,
+)
 
 
 def _row_mask(mask: Bool[ArrayLike, " N"]) -> Float[Array, " 2*N-2"]:
@@ -53,8 +60,10 @@ class Fang2011Observer(AbstractEstimator):
     is the K e and Λ Wᵀ e terms.
     """
 
-    k_output: Float[Array, " M"]
-    gain: Float[Array, "6 6"]
+    k_output: Float[Array, " M"] = param(shape=("2N-2",), lo=0, lo_open=True, unit="1/s",
+                                         doc="output gains, K = diag(k_output)",
+                                         key=dict(default=None, doc="K = diag(k_output), 2N-2 values (instead of k)"))
+    gain: Float[Array, "6 6"] = param(shape=(6, 6), key=False, doc="parameter gain Λ, symmetric positive definite")
 
     @classmethod
     def diagonal(cls, k_output, k_param) -> "Fang2011Observer":
@@ -64,35 +73,8 @@ class Fang2011Observer(AbstractEstimator):
             raise CamobsInputError(f"k_param needs 6 values, got shape {k_param.shape}")
         return cls(jnp.asarray(k_output, float), jnp.vectorize(jnp.diag, signature="(n)->(n,n)")(k_param))
 
-    def check(self, n_points: int) -> None:
-        if isinstance(self.k_output, jax.core.Tracer) or isinstance(self.gain, jax.core.Tracer):
-            return
-        k = np.asarray(self.k_output)
-        lam = np.asarray(self.gain)
-        if k.shape != (2 * n_points - 2,):
-            raise CamobsInputError(
-                f"k_output needs 2N-2 = {2 * n_points - 2} values for N = {n_points} points, "
-                f"got {k.shape[0] if k.ndim == 1 else k.shape}"
-            )
-        if not np.all(np.isfinite(k)) or np.any(k <= 0):
-            raise CamobsInputError(f"output gains K must be positive, got {k.tolist()}")
-        if lam.shape != (6, 6):
-            raise CamobsInputError(f"parameter gain Λ must be 6x6, got {lam.shape}")
-        if not np.all(np.isfinite(lam)):
-            raise CamobsInputError("parameter gain Λ has non-finite entries")
-        if not np.allclose(lam, lam.T, rtol=1e-10, atol=1e-300):
-            raise CamobsInputError("parameter gain Λ must be symmetric")
-        eig = np.linalg.eigvalsh(lam)
-        if eig.min() <= 0:
-            raise CamobsInputError(
-                f"parameter gain Λ must be positive definite (smallest eigenvalue {eig.min():.3e})"
-            )
-
-    def valid(self):
-        lam = 0.5 * (self.gain + self.gain.T)
-        return (jnp.all(jnp.isfinite(self.k_output)) & jnp.all(self.k_output > 0) & jnp.all(jnp.isfinite(self.gain))
-                & jnp.allclose(self.gain, self.gain.T, rtol=1e-10, atol=0)
-                & (jnp.min(jnp.linalg.eigvalsh(jnp.where(jnp.isfinite(lam), lam, 0.0))) > 0))
+    def requirements(self):
+        return require_spd(self.gain, "Fang2011Observer gain Λ")
 
     def init(self, pixels0, mask0, intrinsics0):
         """ŷ from the first frame's pixels, θ̂ from the guess (eq 13)."""
@@ -174,19 +156,16 @@ class GatedFang2011Observer(AbstractEstimator):
     transient from the initial guess (e_y ≈ W e_θ / k on the slow manifold)."""
 
     observer: Fang2011Observer
-    gate_px: Float[Array, ""] = eqx.field(converter=lambda x: jnp.asarray(x, float))
-    drop_after: int = eqx.field(static=True, default=DEFAULT_DROP_AFTER)
+    gate_px: Float[Array, ""] = param(lo=0, lo_open=True, unit="px", key=dict(default=None),
+                                      doc="per-track gate on the output error ‖e_i‖ (referenced to the median "
+                                          "track): a track above it is left out of the correction (unset: no gate)")
+    drop_after: int = drop_after_field("with gate_px: drop a track for good after this many failed frames in a row "
+                                       "(0: never)")
 
     has_update: ClassVar[bool] = True
 
     def __check_init__(self):
-        if isinstance(self.gate_px, jax.core.Tracer):
-            return
-        g = np.asarray(self.gate_px)
-        if not np.all(np.isfinite(g)) or np.any(g <= 0):
-            raise CamobsInputError(f"gate_px must be a finite number > 0 px, got {g.tolist()}")
-        if not isinstance(self.drop_after, int) or isinstance(self.drop_after, bool) or self.drop_after < 0:
-            raise CamobsInputError(f"drop_after must be an integer >= 0 (0: never drop), got {self.drop_after!r}")
+        declared_ok(self)   # concrete values are checked here, traced ones in the drivers
 
     @property
     def k_output(self) -> Float[Array, " M"]:
@@ -198,11 +177,10 @@ class GatedFang2011Observer(AbstractEstimator):
 
     def check(self, n_points: int) -> None:
         self.observer.check(n_points)
-        if not isinstance(self.gate_px, jax.core.Tracer) and np.shape(self.gate_px) != ():
-            raise CamobsInputError(f"gate_px must be a number, got shape {np.shape(self.gate_px)}")
+        super().check(n_points)
 
-    def valid(self):
-        return self.observer.valid() & jnp.all(jnp.isfinite(self.gate_px)) & jnp.all(self.gate_px > 0)
+    def requirements(self):
+        return self.observer.valid()
 
     def init(self, pixels0, mask0, intrinsics0) -> GatedState:
         n = pixels0.shape[0]
@@ -256,8 +234,7 @@ class _Gains(Options):
     """What every gain design shares: the output gain K = k·I, or diag(k_output)."""
 
     k: float = option(_gains.RECOMMENDED_K_OUTPUT, lo=0, lo_open=True, unit="1/s", doc="output gain, K = k·I")
-    k_output: np.ndarray | None = option(None, shape=("2N-2",), lo=0, lo_open=True, unit="1/s",
-                                         doc="K = diag(k_output), 2N-2 values (instead of k)")
+    _observer = keys_of(Fang2011Observer)    # k_output
 
     @classmethod
     def check_table(cls, table, where):
@@ -362,12 +339,7 @@ class Fang2011Options(EstimatorOptions):
                                       aliases=(("paper", "example"),)),
                              default=RecommendedGains())
     gain_scale: float = option(1.0, lo=0, lo_open=True, doc="multiplies Λ")
-    gate_px: float | None = option(None, lo=0, lo_open=True, unit="px",
-                                   doc="per-track gate on the output error ‖e_i‖ (referenced to the median track): "
-                                       "a track above it is left out of the correction (unset: no gate)")
-    drop_after: int = option(DEFAULT_DROP_AFTER, lo=0, traced=False,
-                             doc="with gate_px: drop a track for good after this many failed frames in a row "
-                                 "(0: never)")
+    _gate = keys_of(GatedFang2011Observer)    # gate_px, drop_after
 
     def inactive(self):
         return {"drop_after"} if self.gate_px is None else set()
@@ -389,7 +361,7 @@ class Fang2011Options(EstimatorOptions):
         obs = self._observer(rec)
         if self.gate_px is None:
             return obs
-        return GatedFang2011Observer(obs, self.gate_px, self.drop_after)
+        return GatedFang2011Observer(obs, **self.estimator_values())
 
     def tunable(self, rec):
         """log K (2N-2 values) and Λ = C Cᵀ through its Cholesky factor C, unconstrained:

@@ -13,17 +13,14 @@ conditioning (~1e8 here) instead of a fixed Λ having to (eq 16-18)."""
 import dataclasses
 from typing import no_type_check
 
-import jax
 import jax.numpy as jnp
-import numpy as np
 from jaxtyping import Array, Float
 
 from .. import _gains
 from .._camera import theta_from_intrinsics
-from .._errors import CamobsInputError
-from .._options import option, table
+from .._options import keys_of, option, param, table
 from .._regressor import output_from_pixels, regressor
-from ._base import AbstractEstimator, EstimatorOptions, Intrinsics
+from ._base import AbstractEstimator, EstimatorOptions, Intrinsics, require_spd
 
 
 class FilteredLeastSquares(AbstractEstimator):
@@ -35,28 +32,13 @@ class FilteredLeastSquares(AbstractEstimator):
     is left out of the update while it is missing (its rows get zero weight); the
     reference point 1 must stay observed."""
 
-    k_filter: Float[Array, ""]
-    p0: Float[Array, "6 6"]
-    forgetting: Float[Array, ""]
+    k_filter: Float[Array, ""] = param(lo=0, lo_open=True, unit="1/s", doc="filter corner k of y_f' = k (y - y_f)",
+                                       key=dict(default=_gains.LEAST_SQUARES_K_FILTER))
+    p0: Float[Array, "6 6"] = param(shape=(6, 6), key=False, doc="initial gain P0, symmetric positive definite")
+    forgetting: Float[Array, ""] = param(0.0, lo=0, unit="1/s", doc="forgetting rate β (0: plain least squares)")
 
-    def check(self, n_points: int) -> None:
-        leaves = (self.k_filter, self.p0, self.forgetting)
-        if any(isinstance(x, jax.core.Tracer) for x in leaves):
-            return
-        k, p0, beta = (np.asarray(x, float) for x in leaves)
-        if k.shape != () or not np.isfinite(k) or k <= 0:
-            raise CamobsInputError(f"k_filter must be a positive number, got {k}")
-        if beta.shape != () or not np.isfinite(beta) or beta < 0:
-            raise CamobsInputError(f"forgetting must be >= 0, got {beta}")
-        if p0.shape != (6, 6) or not np.all(np.isfinite(p0)) or not np.allclose(p0, p0.T, rtol=1e-10, atol=0):
-            raise CamobsInputError("p0 must be a finite symmetric 6x6 matrix")
-        if np.linalg.eigvalsh(p0).min() <= 0:
-            raise CamobsInputError("p0 must be positive definite")
-
-    def valid(self):
-        p0 = 0.5 * (self.p0 + self.p0.T)
-        return ((self.k_filter > 0) & (self.forgetting >= 0) & jnp.all(jnp.isfinite(self.p0))
-                & (jnp.min(jnp.linalg.eigvalsh(jnp.where(jnp.isfinite(p0), p0, 0.0))) > 0))
+    def requirements(self):
+        return require_spd(self.p0, "FilteredLeastSquares p0")
 
     def init(self, pixels0, mask0, intrinsics0):
         y0 = output_from_pixels(pixels0)
@@ -89,11 +71,10 @@ class FilteredLSOptions(EstimatorOptions):
     like ``prior_seconds`` of data)."""
 
     TAG = "filtered-ls"
-    k_filter: float = option(_gains.LEAST_SQUARES_K_FILTER, lo=0, lo_open=True, unit="1/s",
-                             doc="filter corner k of y_f' = k (y - y_f)")
+    _filter = keys_of(FilteredLeastSquares, "k_filter")
     prior_seconds: float = option(_gains.LEAST_SQUARES_PRIOR_SECONDS, lo=0, lo_open=True, unit="s",
                                   doc="weight of the initial guess, in seconds of data")
-    forgetting: float = option(0.0, lo=0, unit="1/s", doc="forgetting rate β (0: plain least squares)")
+    _forgetting = keys_of(FilteredLeastSquares)    # forgetting
 
     def design(self, rec) -> FilteredLeastSquares:
         k = jnp.asarray(self.k_filter, float)
