@@ -304,10 +304,17 @@ class _Fitted:
 
 def _batch(rec, *, bias, initial, gyro_std=None, time_offset=False, loss=DEFAULT_BATCH_LOSS, imu=None,
            refine_imu=False, pixel_std=None, distortion="none", rolling_shutter=False, initial_distortion=None,
-           sync=None):
+           sync=None, square_pixels=False, fix=(), initial_readout=None):
     from ._imu import describe
 
     options = {}
+    if square_pixels:
+        options["square_pixels"] = True
+    if fix:
+        options["fix"] = tuple(fix)
+    if initial_readout is not None:
+        options["initial_readout"] = float(initial_readout)
+    shutter = rolling_shutter or "readout" in fix
     if gyro_std is not None:
         options["gyro_std"] = gyro_std if isinstance(gyro_std, str) else float(gyro_std)
     if distortion != "none":
@@ -316,7 +323,7 @@ def _batch(rec, *, bias, initial, gyro_std=None, time_offset=False, loss=DEFAULT
         options["initial_distortion"] = initial_distortion
     if rolling_shutter:
         options["estimate_readout"] = True
-    raw = (time_offset or rolling_shutter) and rec.gyro_t is not None
+    raw = (time_offset or shutter) and rec.gyro_t is not None
     n_axes = 3 if rec.has_omega_z else 2
     if time_offset:
         options["estimate_time_offset"] = True
@@ -378,12 +385,16 @@ def _batch(rec, *, bias, initial, gyro_std=None, time_offset=False, loss=DEFAULT
     n_params = 4 + 2 * n + (n_axes if bias else 0) + (3 if refine_imu else 0) + int(bool(time_offset))
     if distortion != "none":
         details["distortion"] = _distortion_details(res, n_params, distortion, rec)
-        n_params += len(details["distortion"]["coefficients"])
-    if rolling_shutter:
+        if "distortion" not in fix:
+            n_params += len(details["distortion"]["coefficients"])
+    if shutter:
         details["readout"] = float(res.readout)
         details["readout_std"] = float(res.readout_std)
         details["readout_direction"] = "top to bottom"
-        n_params += 1
+        n_params += int(rolling_shutter)
+    if square_pixels or fix:
+        details["constraints"] = {"square_pixels": bool(square_pixels), "fixed": list(fix)}
+        n_params -= int(bool(square_pixels)) + 2 * int("principal_point" in fix)
     from ._imu import rotate_gyro
 
     fitted_rec = rec if np.allclose(r_ci, np.eye(3)) else rotate_gyro(rec, r_ci)
@@ -398,11 +409,39 @@ def _batch(rec, *, bias, initial, gyro_std=None, time_offset=False, loss=DEFAULT
         modelled.add("gyro_noise")
     if distortion != "none":
         modelled.add("distortion")
-    if rolling_shutter:
+    if shutter:
         modelled.add("rolling_shutter")
     fitted = _Fitted(fitted_rec, np.asarray(res.residuals), n_params, np.asarray(res.rejected_tracks),
                      loss != "linear", cam_bias, frozenset(modelled), pixel_std)
     return Estimate("batch", k, np.asarray(res.std), status, details), fitted
+
+
+def _check_fix(fix, method, distortion, initial_distortion, rolling_shutter, initial_readout, square_pixels):
+    """``--fix`` / ``--square-pixels`` as ``estimate`` takes them: batch only, names
+    among ``FIXABLE``, each held value given (the flags' words in the errors)."""
+    from ._batch._constraints import FIXABLE
+
+    fix = tuple(p for p in fix.split(",") if p) if isinstance(fix, str) else tuple(fix)
+    if (fix or square_pixels) and method != "batch":
+        raise CamobsInputError("--fix and --square-pixels constrain --method batch only")
+    bad = [p for p in fix if p not in FIXABLE]
+    if bad:
+        from ._errors import did_you_mean
+
+        raise CamobsInputError(f"--fix: unknown parameter {bad[0]!r}{did_you_mean(bad[0], FIXABLE)}; choose among "
+                               f"{', '.join(FIXABLE)}")
+    if "distortion" in fix and (distortion == "none" or initial_distortion is None):
+        raise CamobsInputError("--fix distortion holds a lens's coefficients: give them (--prior FILE, a lens "
+                               "profile or OpenCV YAML)")
+    if "readout" in fix:
+        if rolling_shutter:
+            raise CamobsInputError("--fix readout holds the readout that --rolling-shutter would estimate: give one")
+        if initial_readout is None or not (np.isfinite(initial_readout) and initial_readout > 0):
+            raise CamobsInputError("--fix readout holds a rolling shutter's readout: give it (--prior FILE with a "
+                                   "frame_readout_time, or --readout S)")
+    elif initial_readout is not None and not rolling_shutter:
+        raise CamobsInputError("a readout time is used by --rolling-shutter (as its start) or --fix readout")
+    return tuple(sorted(set(fix)))
 
 
 # The coarse offset starts the fit only when its peak stands out by this much of
@@ -623,6 +662,7 @@ def identification(k, std, image_size, details=None) -> dict:
         ok = s is not None and np.isfinite(s) and s <= IDENTIFIED_FRACTION * abs(k[i])
         out[name] = {"value": float(k[i]), "std": s, "identified": bool(ok)}
     details = details or {}
+    _mark_constraints(out, details)
     if "gyro_bias" in details:
         for i, (v, s) in enumerate(zip(details["gyro_bias"], details["gyro_bias_std"])):
             out[f"gyro_bias_{'xyz'[i]}"] = {"value": v, "std": s,
@@ -643,7 +683,29 @@ def identification(k, std, image_size, details=None) -> dict:
         for i, s in enumerate(details["imu_rotation_std"]):
             out[f"imu_rotation_{'xyz'[i]}"] = {"value": 0.0, "std": s, "identified": bool(
                 s is not None and np.isfinite(s) and s <= NUISANCE_STD["imu_rotation"])}
+    _mark_constraints(out, details)
     return out
+
+
+def _mark_constraints(table: dict, details: dict) -> None:
+    """Rows the fit did not estimate (``estimate --fix``) say so: ``held`` (its value
+    is the start's, its std 0), not identified by the data; under ``--square-pixels``
+    fy is fx's row (``tied``)."""
+    c = details.get("constraints")
+    if not c:
+        return
+    held = set()
+    if "principal_point" in c["fixed"]:
+        held |= {"u0", "v0"}
+    if "readout" in c["fixed"]:
+        held.add("readout")
+    if "distortion" in c["fixed"] and "distortion" in details:
+        held |= set(details["distortion"]["names"])
+    for name in held & set(table):
+        table[name].update(identified=False, held=True, why="held at its start (--fix): not estimated")
+    if c["square_pixels"] and "fy" in table and "fx" in table:
+        table["fy"].update(identified=table["fx"]["identified"], tied="fx",
+                           why="fy = fx (--square-pixels): one focal length")
 
 
 def readout_problem(details: dict, ts) -> str:
@@ -694,7 +756,7 @@ def _judge(est: Estimate, fitted: _Fitted | None, image_size, *, fps=None, imu=N
                          + " | ".join(c.line() for c in causes))
     table = identification(k, est.std, image_size, est.details)
     est.details["identification"] = table
-    missing = [n for n in INTRINSIC_NAMES if not table[n]["identified"]]
+    missing = [n for n in INTRINSIC_NAMES if not table[n]["identified"] and not table[n].get("held")]
     ident = "successful"
     if est.std is not None and missing:
         ident = "not_identified"
@@ -777,7 +839,8 @@ def estimate(rec: Recording, method: str = "batch", *, initial=None, bias: bool 
              gyro_std: float | str | None = None, time_offset: bool | None = None, loss: str | None = None,
              imu_rotation="identity", fps: float | None = None, distortion: str = "none",
              rolling_shutter: bool = False, initial_distortion=None,
-             max_track_duration: float | None = None) -> Estimate:
+             max_track_duration: float | None = None, square_pixels: bool = False, fix=(),
+             initial_readout: float | None = None) -> Estimate:
     """Estimate [fx, fy, u0, v0] from a validated recording, and judge it.
 
     ``method``: ``batch`` (maximum likelihood, ``calibrate_batch``; ``bias`` a
@@ -794,7 +857,12 @@ def estimate(rec: Recording, method: str = "batch", *, initial=None, bias: bool 
     ``distortion`` (``none``, the paper's pinhole; ``kb4``; ``radtan``) and
     ``rolling_shutter`` (a readout time) add the lens and the shutter to the batch fit
     (:mod:`camobs_jax._camera`, ``calibrate_batch``); ``initial_distortion`` starts the
-    coefficients there (default zeros; ``estimate --prior``).
+    coefficients there (default zeros; ``estimate --prior``). ``square_pixels``
+    (fy = fx) and ``fix`` (held at their start: ``principal_point``, at ``initial``'s
+    or the image centre; ``distortion``, at ``initial_distortion``; ``readout``, at
+    ``initial_readout`` s) constrain the batch fit (``calibrate_batch``): a pan-only
+    recording identifies the focal length under square pixels; a lens profile's
+    coefficients and readout can be held while the rest is fitted.
 
     Real data get real defaults: ``bias`` and ``time_offset`` None mean "on when the
     recording carries a raw gyro stream" (``gyro_t``), for the methods that model them.
@@ -850,6 +918,7 @@ def estimate(rec: Recording, method: str = "batch", *, initial=None, bias: bool 
         raise CamobsInputError("initial distortion coefficients need a lens model to fit (--distortion kb4|radtan)")
     if rolling_shutter and gyro_std not in (None, 0, 0.0):
         raise CamobsInputError("--rolling-shutter is fitted with the gyro taken as exact: drop --gyro-std")
+    fix = _check_fix(fix, method, distortion, initial_distortion, rolling_shutter, initial_readout, square_pixels)
     if initial is not None:
         initial = np.asarray(initial, float)
         if initial.shape != (4,) or not np.all(np.isfinite(initial)) or np.any(initial[:2] <= 0):
@@ -878,7 +947,8 @@ def estimate(rec: Recording, method: str = "batch", *, initial=None, bias: bool 
         bias = raw and has_bias
     if time_offset is None:
         time_offset = raw and method == "batch"
-    sync = _coarse_sync(rec) if (raw and (time_offset or rolling_shutter) and method == "batch") else None
+    shutter = rolling_shutter or "readout" in fix
+    sync = _coarse_sync(rec) if (raw and (time_offset or shutter) and method == "batch") else None
     search_rec = _aligned(rec, sync["offset"]) if sync is not None and sync.get("used") else None
     cam_rec, r, refine, imu_details, note, imu_status = _resolve_imu(
         rec, imu_rotation, method, search_rec, None if search_rec is None else sync["offset"])
@@ -887,7 +957,8 @@ def estimate(rec: Recording, method: str = "batch", *, initial=None, bias: bool 
         est, fitted = _batch(rec, bias=bias, initial=initial, gyro_std=gyro_std, time_offset=time_offset,
                              loss=DEFAULT_BATCH_LOSS if loss is None else loss, imu=r, refine_imu=refine,
                              pixel_std=pixel_std, distortion=distortion, rolling_shutter=rolling_shutter, sync=sync,
-                             initial_distortion=initial_distortion)
+                             initial_distortion=initial_distortion, square_pixels=square_pixels, fix=fix,
+                             initial_readout=initial_readout)
     elif method == "linear":
         est, fitted = _linear(cam_rec, bandwidth=bandwidth)
     else:

@@ -407,6 +407,7 @@ class Prior:
     size: tuple[int, int]
     source: str
     format: str
+    readout: float | None = None   # s, top to bottom (Gyroflow's frame_readout_time / 1000)
 
     def scaled_to(self, size) -> Prior:
         """The same lens at another image size of the same aspect ratio: focal lengths and
@@ -425,7 +426,7 @@ class Prior:
     def to_dict(self) -> dict:
         return {"file": os.path.abspath(self.source), "format": self.format, "model": self.model,
                 "intrinsics": self.intrinsics.tolist(), "coefficients": self.coefficients.tolist(),
-                "image_size": list(self.size)}
+                "image_size": list(self.size), "readout": self.readout}
 
 
 def _standard_model(d: np.ndarray, where: str) -> tuple[str, np.ndarray]:
@@ -514,17 +515,31 @@ def _read_gyroflow(doc: dict, path: str) -> Prior:
     crop = doc.get("crop")
     if crop:   # Gyroflow divides the focal lengths by a sensor crop
         k[0, 0], k[1, 1] = k[0, 0] / crop, k[1, 1] / crop
-    return _prior(k, model, coef, (int(dim["w"]), int(dim["h"])), path, "gyroflow")
+    readout = doc.get("frame_readout_time")
+    readout = None if readout is None else _readout_ms(readout, path)
+    return _prior(k, model, coef, (int(dim["w"]), int(dim["h"])), path, "gyroflow", readout)
 
 
-def _prior(k, model, coef, size, path, fmt) -> Prior:
+def _readout_ms(value, path) -> float | None:
+    """Gyroflow's ``frame_readout_time`` (ms) in s; 0 means "not known" there."""
+    try:
+        ms = float(value)
+    except (TypeError, ValueError):
+        raise CamobsInputError(f"{path}: frame_readout_time must be a number (ms), got {value!r}") from None
+    if not np.isfinite(ms) or ms < 0:
+        raise CamobsInputError(f"{path}: frame_readout_time must be a finite number >= 0 (ms), got {value!r}")
+    return ms / 1e3 if ms > 0 else None
+
+
+def _prior(k, model, coef, size, path, fmt, readout=None) -> Prior:
     if not np.all(np.isfinite(k)) or not np.all(np.isfinite(coef)):
         raise CamobsInputError(f"{path}: the camera matrix and coefficients must be finite")
     if k[0, 0] <= 0 or k[1, 1] <= 0 or size[0] <= 0 or size[1] <= 0:
         raise CamobsInputError(f"{path}: focal lengths and image size must be > 0")
     if abs(k[0, 1]) > 1e-9 * k[0, 0]:
         raise CamobsInputError(f"{path}: the camera matrix has a skew ({k[0, 1]:.4g}); the toolkit's has none")
-    return Prior(np.array([k[0, 0], k[1, 1], k[0, 2], k[1, 2]]), model, np.asarray(coef, float), size, path, fmt)
+    return Prior(np.array([k[0, 0], k[1, 1], k[0, 2], k[1, 2]]), model, np.asarray(coef, float), size, path, fmt,
+                 readout)
 
 
 def read_prior(path) -> Prior:
@@ -543,7 +558,8 @@ def read_prior(path) -> Prior:
         return _read_gyroflow(doc, path)
     if "fx" in doc and "image_size" in doc:
         cal = calibration_from_result(doc, force=True, where=path)
-        return _prior(cal.camera_matrix, cal.model, cal.coefficients, (cal.width, cal.height), path, "result")
+        return _prior(cal.camera_matrix, cal.model, cal.coefficients, (cal.width, cal.height), path, "result",
+                      cal.readout if cal.readout else None)
     raise CamobsInputError(f"{path}: a JSON file that is neither a Gyroflow lens profile (fisheye_params) nor a "
                            "RESULT.json (fx, image_size)")
 

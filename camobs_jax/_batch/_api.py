@@ -12,6 +12,7 @@ from .._errors import CamobsInputError
 from .._imu import rotate_gyro
 from .._recording import Recording, is_traced
 from .._results import raise_if_failed
+from ._constraints import check_fix
 from ._fit_frame import _build_model, _fit
 from ._fit_gyro import _build_general, _fit_general
 from ._frame import DEFAULT_SUBSTEPS
@@ -65,6 +66,8 @@ def calibrate_batch(
     initial_distortion: Float[ArrayLike, " D"] | list[float] | tuple | None = None,
     estimate_readout: bool = False,
     initial_readout: float = 0.0,
+    square_pixels: bool = False,
+    fix: tuple[str, ...] | list[str] | str = (),
     throw: bool = True,
 ) -> BatchResult:
     r"""Maximum-likelihood intrinsics from tracks and gyro by Levenberg-Marquardt on
@@ -136,6 +139,17 @@ def calibrate_batch(
       t_k + δ + ρ v/H (H the image height; the frame's time is its top row's, as
       Gyroflow's ``frame_readout_time``); ρ is estimated from ``initial_readout`` (s).
       With the gyro taken as exact only (no ``gyro_std``).
+    - ``square_pixels``: fy = fx (one focal length; OpenCV's
+      ``CALIB_FIX_ASPECT_RATIO`` at 1). A pan-only recording carries no fy
+      information (eq 11 under ω = (0, ω_y, 0)), so this is what lets it identify the
+      focal length, u0 and v0.
+    - ``fix``: parameters held at their start, among ``"principal_point"`` (at
+      ``initial_intrinsics``' u0, v0, or the image centre), ``"distortion"`` (at
+      ``initial_distortion``, e.g. a lens profile's) and ``"readout"`` (a rolling
+      shutter at ``initial_readout``, e.g. a profile's ``frame_readout_time``). Held
+      parameters have std 0. Constraints are linear maps on the shared parameters
+      (:mod:`camobs_jax._batch._constraints`); they take the gyro-stream model (the
+      same likelihood as the frame-rate one, tests/test_batch_gyro.py).
 
     Solvers: without these options (``gyro_std``, ``estimate_time_offset``,
     ``initial_time_offset``, ``gyro_t``), a Levenberg-Marquardt on the frame-rate
@@ -219,13 +233,20 @@ def calibrate_batch(
     if estimate_readout and noisy:
         raise CamobsInputError("estimate_readout (a rolling shutter) is fitted with the gyro taken as exact: "
                                "leave gyro_std unset (None or 0)")
-    lensed = distortion != "none" or estimate_readout
-    frame_rate = not (noisy or estimate_time_offset or gyro_t is not None or offset_given or lensed)
+    if not isinstance(square_pixels, bool):
+        raise CamobsInputError(f"square_pixels must be True or False, got {square_pixels!r}")
+    fix = check_fix(fix, distortion, initial_distortion, initial_readout)
+    if "readout" in fix and noisy:
+        raise CamobsInputError("fix=readout (a rolling shutter) is fitted with the gyro taken as exact: "
+                               "leave gyro_std unset (None or 0)")
+    constrained = square_pixels or bool(fix)
+    lensed = distortion != "none" or estimate_readout or "readout" in fix
+    frame_rate = not (noisy or estimate_time_offset or gyro_t is not None or offset_given or lensed or constrained)
     if solver == "optimistix" and (loss_fn.robust or not frame_rate or n_rot):
         raise CamobsInputError(
             'solver="optimistix" (the reference solver) takes the frame-rate model with loss="linear" only: '
-            "no robust loss, gyro_std, estimate_time_offset, initial_time_offset or raw gyro stream "
-            f"(got loss={loss!r}{'' if frame_rate else ' and a gyro-stream option'})")
+            "no robust loss, gyro_std, estimate_time_offset, initial_time_offset, raw gyro stream, square_pixels "
+            f"or fix (got loss={loss!r}{'' if frame_rate else ' and a gyro-stream option'})")
     # The frame-rate model's gyro columns (bias, rotation) run through its rotation
     # chain by forward mode, which XLA's CPU backend runs ~30x slower inside the LM's
     # loop than outside it (jaxlib 0.10.2): those fits take the gyro-stream model, the
@@ -246,11 +267,11 @@ def calibrate_batch(
         stream = gyro_stream(gyro_t, gyro, tracks.ts, margin=GYRO_MARGIN + off0)
     n_bias = stream.n_axes if estimate_gyro_bias else 0
     model = _build_general(tracks, stream, n_bias, estimate_time_offset, substeps, initial_time_offset, n_rot,
-                           lens, estimate_readout)
+                           lens, estimate_readout or "readout" in fix)
     sg0 = 1e-3 if estimate_gyro_std else (gyro_std if noisy else 0.0)
     res = _fit_general(model, k0, tracks.image_size, max_steps, pixel_std, sg0, noisy,
                        estimate_gyro_std, variance_steps, **robust, dist0=initial_distortion,
-                       readout0=initial_readout)
+                       readout0=initial_readout, square_pixels=square_pixels, fix=fix)
     return _thrown(_in_imu_frame(res, r0, n_bias), throw)
 
 

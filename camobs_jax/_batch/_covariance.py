@@ -8,6 +8,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 from jaxtyping import Array, ArrayLike, Float
 
+from ._constraints import expand_covariance, reduce
 from ._eliminate import Eliminated, huu_inverse_trace
 from ._losses import Loss
 from ._normal import _jacobi_inverse, _with_unit_diagonal
@@ -63,16 +64,23 @@ def _robust_covariance(loc_or_jac, e, rob: _Robust, loss: Loss, n_params, assemb
     return _sandwich(assemble(loc_or_jac, a), assemble(loc_or_jac, b), m / jnp.maximum(m - n_params, 1.0))
 
 
-def _covariance_pieces(el: Eliminated):
+def _covariance_pieces(el: Eliminated, tf=None):
     """From the reduced system at the solution of an LM run: Cov_θθ = S⁻¹ and the gyro
     redundancy r_g = wg·tr(Cov_uu), tr(Cov_uu) = tr(H_uu⁻¹) + tr(S⁻¹ Y_θᵀ Y_θ) (the
     share of the gyro readings the fit has used). Parameters without information
     (S's diagonal 0) get NaN rows and columns (:func:`_info_inverse`; they do not
-    enter r_g: their columns of Y_θ are 0)."""
-    cov = _jacobi_inverse(_with_unit_diagonal(el.schur))
+    enter r_g: their columns of Y_θ are 0). ``tf`` T: the parameters constrained to
+    T φ (:mod:`._constraints`): Cov_θθ = T (Tᵀ S T)⁻¹ Tᵀ."""
     y_theta = el.y[:, : el.schur.shape[0]]
-    tr_cov_uu = huu_inverse_trace(el) + jnp.sum(cov * (y_theta.T @ y_theta))
-    return _blank_uninformed(cov, el.schur), el.wg * tr_cov_uu
+    if tf is None:
+        cov = _jacobi_inverse(_with_unit_diagonal(el.schur))
+        tr_cov_uu = huu_inverse_trace(el) + jnp.sum(cov * (y_theta.T @ y_theta))
+        return _blank_uninformed(cov, el.schur), el.wg * tr_cov_uu
+    s_r = reduce(el.schur, tf)
+    cov_r = _jacobi_inverse(_with_unit_diagonal(s_r))
+    y_r = y_theta @ jnp.asarray(tf, y_theta.dtype)
+    tr_cov_uu = huu_inverse_trace(el) + jnp.sum(cov_r * (y_r.T @ y_r))
+    return expand_covariance(_blank_uninformed(cov_r, s_r), tf), el.wg * tr_cov_uu
 
 
 def marginal_bound(fisher, structural_zero, n_interest: int = 4, rtol: float = 1e-12, null_tol: float = 1e-6):

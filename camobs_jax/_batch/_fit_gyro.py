@@ -11,6 +11,7 @@ from .._camera import Pinhole
 from .._imu import cayley
 from .._recording import Recording
 from .._results import judge
+from ._constraints import basis, constrained_start, expand_covariance, full_basis, reduce
 from ._covariance import _bias_std, _covariance_pieces, _info_inverse, _robust_covariance, _rot_std
 from ._eliminate import cct, eliminate
 from ._frame import initial_bearings, rotation_guess
@@ -30,7 +31,7 @@ from ._robust import (
 )
 
 
-def _lm(model, x, u, w, wg, noisy: bool, max_steps: int, tol=1e-12, lam0: float = 1e-4, obs_w=None):
+def _lm(model, x, u, w, wg, noisy: bool, max_steps: int, tol=1e-12, lam0: float = 1e-4, obs_w=None, basis=None):
     """Levenberg-Marquardt (:func:`~._lm.levenberg_marquardt`) on -log L
     (:mod:`camobs_jax._batch._gyro_model`). Without gyro noise over θ alone (u = the
     readings), on the per-track normal equations (:func:`~._normal.arrow_step`). With
@@ -43,8 +44,10 @@ def _lm(model, x, u, w, wg, noisy: bool, max_steps: int, tol=1e-12, lam0: float 
     instead of raising λ without end). The state's ``z`` is (θ, u) and its
     ``system`` the reduced system at the solution (for the covariance); without
     gyro noise ``z`` is θ. ``obs_w`` (T, N) weights each observation's pixel rows
-    (robust IRLS; 0 drops it)."""
+    (robust IRLS; 0 drops it). ``basis`` T (G × F): the shared parameters move as
+    T φ (:mod:`._constraints`; None: all free)."""
     u_meas = model.measured_u()
+    tf = None if basis is None else full_basis(basis, model.n_points)   # the shared parameters as T φ
     p = x.shape[0]
     floor = 0.5 * w * 1e-18 * model.n_observations
     q = None if obs_w is None else jnp.sqrt(obs_w)[..., None]
@@ -58,7 +61,7 @@ def _lm(model, x, u, w, wg, noisy: bool, max_steps: int, tol=1e-12, lam0: float 
             blocks, gl = w * jnp.einsum("tnci,tncj->nij", loc, loc), w * jnp.einsum("tnci,tnc->ni", loc, e)
             return 0.5 * w * jnp.sum(e**2), (blocks, gl)
 
-        return levenberg_marquardt(linearize, arrow_step(model.n_rest), x, max_steps=max_steps, rtol=tol,
+        return levenberg_marquardt(linearize, arrow_step(model.n_rest, basis=basis), x, max_steps=max_steps, rtol=tol,
                                    floor=floor, lam0=lam0)
 
     def linearize(z):
@@ -73,8 +76,13 @@ def _lm(model, x, u, w, wg, noisy: bool, max_steps: int, tol=1e-12, lam0: float 
         # A rejected or never observed track's bearing has all-zero rows and
         # columns in S (weight 0): unit diagonal there, so the solve exists
         # (its step is 0); the raw S is kept for the covariance.
-        su = _with_unit_diagonal(el.schur)
-        dx = _jacobi_solve(su + lam * jnp.diag(jnp.diag(su)), el.rhs)
+        if tf is None:
+            su = _with_unit_diagonal(el.schur)
+            dx = _jacobi_solve(su + lam * jnp.diag(jnp.diag(su)), el.rhs)
+        else:
+            su = _with_unit_diagonal(reduce(el.schur, tf))
+            t_full = jnp.asarray(tf, su.dtype)
+            dx = t_full @ _jacobi_solve(su + lam * jnp.diag(jnp.diag(su)), t_full.T @ el.rhs)
         du = (el.y[:, p] - el.y[:, :p] @ dx).reshape(u.shape)
         return (dx, du), dx @ el.grad + du.reshape(-1) @ el.grad_u
 
@@ -84,11 +92,16 @@ def _lm(model, x, u, w, wg, noisy: bool, max_steps: int, tol=1e-12, lam0: float 
 @eqx.filter_jit
 def _fit_general(model, k0, image_size, max_steps: int, pixel_std, gyro_std, noisy: bool,
                  estimate_gyro_std: bool, outer_steps: int, loss: Loss = Linear(),
-                 rounds: int = DEFAULT_ROBUST_ROUNDS, reject: float = REJECT_MEDIAN, dist0=None, readout0=0.0):
-    k_start = rotation_guess(model, image_size) if k0 is None else k0
+                 rounds: int = DEFAULT_ROBUST_ROUNDS, reject: float = REJECT_MEDIAN, dist0=None, readout0=0.0,
+                 square_pixels: bool = False, fix: tuple[str, ...] = ()):
+    k_start = k_given = rotation_guess(model, image_size) if k0 is None else k0
     rejected0 = None
     if loss.robust:
         k_start, rejected0 = consensus_start(model.rotations0, model, image_size, k_start)
+    k_start = constrained_start(k_start, k_given, square_pixels, fix)
+    t = basis(model, square_pixels, fix)
+    tf = None if t is None else full_basis(t, model.n_points)
+    n_held = 0 if t is None else t.shape[0] - t.shape[1]
     dist0 = jnp.zeros(model.n_dist) if dist0 is None else jnp.asarray(dist0, float)
     x = model.pack(k_start, initial_bearings(k_start, model, model.lens(k_start, dist0)), dist=dist0,
                    readout=readout0)
@@ -101,7 +114,7 @@ def _fit_general(model, k0, image_size, max_steps: int, pixel_std, gyro_std, noi
     def fit(xx, wt, _rejected, final):
         # θ with the gyro as exact: the whole fit without gyro noise, the start with it.
         st = _lm(model, xx, u, 1.0, 1.0, False, max_steps, jnp.where(final, 1e-14, ROUND_RTOL), 1e-3,
-                 obs_w=wt if robust else None)
+                 obs_w=wt if robust else None, basis=t)
         return st.z, st.steps, st.code
 
     def bearing_parts(xx):
@@ -112,26 +125,29 @@ def _fit_general(model, k0, image_size, max_steps: int, pixel_std, gyro_std, noi
     x, rob, steps, conv = _irls(
         x, fit, lambda xx: model.residuals(xx).reshape(shape),
         lambda xx, rej: _refit_bearings(xx, rej, bearing_parts, n),
-        model.mask, loss, rounds, reject, pixel_std, model.n_params - 2 * n, rejected0)
+        model.mask, loss, rounds, reject, pixel_std, model.n_params - 2 * n - n_held, rejected0)
     inlier = (model.mask & ~rob.rejected[None, :]) if robust else model.mask
-    n_params = model.n_params - 2 * jnp.sum(~jnp.any(inlier, axis=0))
+    n_free = model.n_params - n_held
+    n_params = n_free - 2 * jnp.sum(~jnp.any(inlier, axis=0))
     m_in = 2 * jnp.sum(inlier)
     r = model.residuals(x)
     if robust:
         sigma2 = rob.scale**2
     else:
-        sigma2 = (jnp.sum(r**2) / jnp.maximum(m_obs - model.n_params, 1) if pixel_std is None
+        sigma2 = (jnp.sum(r**2) / jnp.maximum(m_obs - n_free, 1) if pixel_std is None
                   else jnp.asarray(pixel_std, float) ** 2)
     if not noisy:
         loc = model.local_jacobian(x)
 
         def normal(j, w):
-            return place_blocks(jnp.einsum("tnci,tn,tncj->nij", j, w, j), None, n, model.n_rest)
+            h = place_blocks(jnp.einsum("tnci,tn,tncj->nij", j, w, j), None, n, model.n_rest)
+            return h if tf is None else reduce(h, tf)
 
         if robust:
             cov = _robust_covariance(loc, r.reshape(shape), rob, loss, n_params, normal)
         else:
             cov = sigma2 * _info_inverse(normal(loc, model.mask.astype(loc.dtype)))
+        cov = cov if tf is None else expand_covariance(cov, tf)
         sg2 = jnp.zeros((), x.dtype)
     else:
         sg2 = jnp.asarray(gyro_std, float) ** 2
@@ -146,12 +162,12 @@ def _fit_general(model, k0, image_size, max_steps: int, pixel_std, gyro_std, noi
 
         def outer(carry, _):
             x, u, sigma2, sg2, steps, _, _, _ = carry
-            st = _lm(model, x, u, 1.0 / sigma2, 1.0 / sg2, True, max_steps, obs_w=wt)
+            st = _lm(model, x, u, 1.0 / sigma2, 1.0 / sg2, True, max_steps, obs_w=wt, basis=t)
             (xs, us), el = st.z, st.system
-            cov, r_g = _covariance_pieces(el)
+            cov, r_g = _covariance_pieces(el, tf)
             ssr_p = jnp.sum(model.residuals(xs, us) ** 2)
             ssr_g = jnp.sum((model.measured_u() - us) ** 2)
-            s2 = ssr_p / jnp.maximum(m_obs - (n_p + n_u - r_g), 1.0) if (pixel_std is None and not robust) \
+            s2 = ssr_p / jnp.maximum(m_obs - (n_p - n_held + n_u - r_g), 1.0) if (pixel_std is None and not robust) \
                 else sigma2
             g2 = ssr_g / jnp.maximum(n_u - r_g, 1.0) if estimate_gyro_std else sg2
             return (xs, us, s2, g2, steps + st.steps, st.code, cov,
@@ -166,7 +182,8 @@ def _fit_general(model, k0, image_size, max_steps: int, pixel_std, gyro_std, noi
         r = model.residuals(x, u)
         if robust:   # the weights at the final θ, u (the rejected set held)
             held = rob.rejected
-            rob = _robust_state(r.reshape(shape), model.mask, held, loss, reject, pixel_std, model.n_params - 2 * n)
+            rob = _robust_state(r.reshape(shape), model.mask, held, loss, reject, pixel_std,
+                                model.n_params - 2 * n - n_held)
             w = jnp.where(held[None, :] | ~model.mask, 0.0, loss.weights(rob.norm))
             rob = rob._replace(weights=w, rejected=held)
     ssr = jnp.sum(jnp.where(inlier[..., None], r.reshape(shape), 0.0) ** 2)

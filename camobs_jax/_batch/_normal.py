@@ -59,7 +59,7 @@ def place_blocks(blocks, gl, n: int, n_rest: int):
     return h, flat_rhs(gl)
 
 
-def arrow_solve(blocks, gl, lam, n_rest: int):
+def arrow_solve(blocks, gl, lam, n_rest: int, basis=None):
     """The damped Gauss-Newton step (H + λ·diag(H)) dx = g for H, g =
     :func:`place_blocks` (blocks, gl), without forming H: each bearing meets only its
     own track (an arrowhead matrix), so the bearings are eliminated track by track
@@ -67,13 +67,18 @@ def arrow_solve(blocks, gl, lam, n_rest: int):
     their Schur complement, Jacobi-scaled: O(N) instead of O(N³). Parameters with no
     information (a zero diagonal: a rejected or never observed track's bearing) get a
     unit diagonal, so their step is 0, as ``_with_unit_diagonal`` does for the dense
-    form. The damping adds λ·(diag + 1e-30·max diag), as the dense solves."""
+    form. The damping adds λ·(diag + 1e-30·max diag), as the dense solves.
+    ``basis`` T (G × F): the global parameters move as T φ (:mod:`._constraints`),
+    so the step is solved in φ and returned as T dφ."""
     size = blocks.shape[1]
     gi = np.array([0, 1, 2, 3] + list(range(6, size)))
     hgg = blocks[:, gi][:, :, gi].sum(0)
-    hgl = blocks[:, gi, 4:6]
+    hgl_full = hgl = blocks[:, gi, 4:6]
     hll = blocks[:, 4:6, 4:6]
     gg, gb = gl[:, gi].sum(0), gl[:, 4:6]
+    if basis is not None:
+        t = jnp.asarray(basis, hgg.dtype)
+        hgg, hgl, gg = t.T @ hgg @ t, jnp.einsum("gf,ngi->nfi", t, hgl), t.T @ gg
     dgg, dll = jnp.diagonal(hgg), jnp.diagonal(hll, axis1=1, axis2=2)
     dmax = jnp.maximum(jnp.max(dgg), jnp.max(dll))
     hgg = hgg + jnp.diag(jnp.where(dgg > 0, 0.0, 1.0) + lam * (dgg + 1e-30 * dmax))
@@ -85,11 +90,13 @@ def arrow_solve(blocks, gl, lam, n_rest: int):
     schur = hgg - jnp.einsum("ngj,nhj->gh", w, hgl)
     rhs = gg - jnp.einsum("ngj,nj->g", w, gb)
     dg = _jacobi_solve(schur, rhs)
-    db = jnp.einsum("nij,nj->ni", inv, gb - jnp.einsum("ngi,g->ni", hgl, dg))
+    if basis is not None:
+        dg = t @ dg
+    db = jnp.einsum("nij,nj->ni", inv, gb - jnp.einsum("ngi,g->ni", hgl_full, dg))
     return jnp.concatenate([dg[:4], db.reshape(-1), dg[4:]])
 
 
-def arrow_step(n_rest: int, live=None):
+def arrow_step(n_rest: int, live=None, basis=None):
     """``solve(system, λ) -> (dx, predicted)`` for :func:`~._lm.levenberg_marquardt`
     on per-track normal equations ``system = (blocks, gl)``: the step of
     :func:`arrow_solve` and its predicted decrease gᵀdx over the ``live`` parameters
@@ -97,7 +104,7 @@ def arrow_step(n_rest: int, live=None):
 
     def solve(system, lam):
         blocks, gl = system
-        dx = arrow_solve(blocks, gl, lam, n_rest)
+        dx = arrow_solve(blocks, gl, lam, n_rest, basis)
         return dx, (dx if live is None else jnp.where(live, dx, 0.0)) @ flat_rhs(gl)
 
     return solve

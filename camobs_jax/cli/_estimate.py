@@ -73,6 +73,16 @@ def register(subparsers) -> None:
     p.add_argument("--rolling-shutter", action="store_true",
                    help="batch: estimate a rolling shutter's readout time (rows exposed top to bottom; the frame "
                         "time is the top row's)")
+    p.add_argument("--square-pixels", action="store_true",
+                   help="batch: one focal length, fy = fx (OpenCV's CALIB_FIX_ASPECT_RATIO at 1): what lets a "
+                        "pan-only recording identify the focal length")
+    p.add_argument("--fix", default="", metavar="LIST",
+                   help="batch: hold parameters at their start, a comma list of principal_point (at --initial's or "
+                        "the image centre), distortion (the --prior's coefficients), readout (the --prior's "
+                        "frame_readout_time, or --readout)")
+    p.add_argument("--readout", type=float, default=None, metavar="S",
+                   help="batch: a rolling shutter's readout time in s, the start of --rolling-shutter or the value "
+                        "that --fix readout holds (default: the --prior's, where it has one)")
     p.add_argument("--max-track-duration", type=float, default=None, metavar="S",
                    help="batch: cut each track into pieces of at most S seconds, each with its own bearing, for a "
                         "camera that also moves slowly (a drone, a hand): the drift between pieces is then not "
@@ -130,14 +140,18 @@ def run(args) -> int:
     imu_rotation = args.imu_rotation
     if imu_rotation is None:   # telemetry's IMU axes are not the camera's: search them
         imu_rotation = "auto" if meta.get("gyro_source") == "telemetry" else "identity"
+    readout = args.readout
     if prior is not None:
         prior = prior.scaled_to(rec.image_size)
         initial, distortion, initial_distortion = prior_start(prior, args.distortion, args.method)
+        if readout is None and prior.readout is not None and (args.rolling_shutter or "readout" in args.fix):
+            readout = prior.readout
     res = estimate(rec, args.method, initial=initial, bias=args.bias, bandwidth=args.bandwidth,
                    pixel_std=args.pixel_std, gyro_std=args.gyro_std, time_offset=args.time_offset, loss=args.loss,
                    imu_rotation=imu_rotation, distortion=distortion,
                    rolling_shutter=args.rolling_shutter, initial_distortion=initial_distortion,
-                   max_track_duration=args.max_track_duration)
+                   max_track_duration=args.max_track_duration, square_pixels=args.square_pixels, fix=args.fix,
+                   initial_readout=readout)
     out = {"method": res.method}
     for i, name in enumerate(INTRINSIC_NAMES):
         out[name] = float(res.intrinsics[i])
