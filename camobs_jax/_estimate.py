@@ -417,31 +417,21 @@ def _batch(rec, *, bias, initial, gyro_std=None, time_offset=False, loss=DEFAULT
 
 
 def _check_fix(fix, method, distortion, initial_distortion, rolling_shutter, initial_readout, square_pixels):
-    """``--fix`` / ``--square-pixels`` as ``estimate`` takes them: batch only, names
-    among ``FIXABLE``, each held value given (the flags' words in the errors)."""
-    from ._batch._constraints import FIXABLE
+    """``fix`` / ``square_pixels`` as ``estimate`` takes them: batch only, the readout
+    either started (``rolling_shutter``) or held; the rest as ``calibrate_batch``
+    checks it (:func:`~camobs_jax._batch._constraints.check_fix`)."""
+    from ._batch._constraints import check_fix
 
-    fix = tuple(p for p in fix.split(",") if p) if isinstance(fix, str) else tuple(fix)
     if (fix or square_pixels) and method != "batch":
-        raise CamobsInputError("--fix and --square-pixels constrain --method batch only")
-    bad = [p for p in fix if p not in FIXABLE]
-    if bad:
-        from ._errors import did_you_mean
-
-        raise CamobsInputError(f"--fix: unknown parameter {bad[0]!r}{did_you_mean(bad[0], FIXABLE)}; choose among "
-                               f"{', '.join(FIXABLE)}")
-    if "distortion" in fix and (distortion == "none" or initial_distortion is None):
-        raise CamobsInputError("--fix distortion holds a lens's coefficients: give them (--prior FILE, a lens "
-                               "profile or OpenCV YAML)")
-    if "readout" in fix:
-        if rolling_shutter:
-            raise CamobsInputError("--fix readout holds the readout that --rolling-shutter would estimate: give one")
-        if initial_readout is None or not (np.isfinite(initial_readout) and initial_readout > 0):
-            raise CamobsInputError("--fix readout holds a rolling shutter's readout: give it (--prior FILE with a "
-                                   "frame_readout_time, or --readout S)")
-    elif initial_readout is not None and not rolling_shutter:
-        raise CamobsInputError("a readout time is used by --rolling-shutter (as its start) or --fix readout")
-    return tuple(sorted(set(fix)))
+        raise CamobsInputError("fix and square_pixels (--fix, --square-pixels) constrain the batch method only")
+    if initial_readout is not None and not (np.isfinite(initial_readout) and initial_readout > 0):
+        raise CamobsInputError(f"initial_readout (--readout) must be a finite number > 0 (s), got {initial_readout}")
+    fix = check_fix(fix, distortion, initial_distortion, 0.0 if initial_readout is None else initial_readout)
+    if "readout" in fix and rolling_shutter:
+        raise CamobsInputError("fix=readout holds the readout that rolling_shutter would estimate: give one")
+    if initial_readout is not None and not rolling_shutter and "readout" not in fix:
+        raise CamobsInputError("a readout time (--readout) is used by rolling_shutter (as its start) or fix=readout")
+    return fix
 
 
 # The coarse offset starts the fit only when its peak stands out by this much of

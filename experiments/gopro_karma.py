@@ -64,6 +64,45 @@ def estimate(tracks: str, out: str, extra=(), reuse: bool = False):
     return res
 
 
+MEDIUM = os.path.join(PROFILES, "GoPro_HERO5_Black_Medium_EIS-Y_2.7k_16by9_2704x1520-29.97fps.json")
+# The fits, each on the whole clip and its halves: the issue's command; with one focal
+# length (the pan carries no fy); and with the clip's own FOV mode's lens profile held.
+CONFIGS = {
+    "free": (),
+    "square pixels": ("--square-pixels",),
+    "medium lens held": ("--square-pixels", "--prior", MEDIUM, "--fix", "distortion"),
+}
+SUMMARY_KEYS = ("status", "rc", "fx", "fy", "u0", "v0", "fx_std", "fy_std", "u0_std", "v0_std", "readout",
+                "readout_std", "time_offset", "time_offset_std", "imu_rotation_description", "distortion",
+                "identification", "residual_rms", "message", "seconds", "camera_model", "tracks_split",
+                "constraints")
+
+
+def summary(res: dict) -> dict:
+    f = {k: res.get(k) for k in SUMMARY_KEYS}
+    search = res.get("imu_rotation_search") or {}
+    f["identified_camera_axes"] = search.get("identified_camera_axes")
+    f["identified"] = sorted(n for n, row in (res.get("identification") or {}).items() if row.get("identified"))
+    if res.get("readout") is not None and res.get("time_offset") is not None:
+        # The offset of the middle row, comparable with a by-eye alignment that has no shutter model.
+        f["mid_frame_offset"] = res["time_offset"] + 0.5 * res["readout"]
+    return f
+
+
+def halves_agreement(a: dict, b: dict) -> dict:
+    """(first - last) / combined std for every row both halves estimate, and which of
+    them both call identified: the must-show compares those."""
+    z, both = {}, sorted(set(a["identified"]) & set(b["identified"]))
+    ta, tb = a.get("identification") or {}, b.get("identification") or {}
+    for n in sorted(set(ta) & set(tb)):
+        sa, sb = ta[n].get("std"), tb[n].get("std")
+        if sa and sb and np.isfinite(sa) and np.isfinite(sb) and not ta[n].get("held"):
+            z[n] = (ta[n]["value"] - tb[n]["value"]) / float(np.hypot(sa, sb))
+    worst = max((abs(z[n]) for n in both if n in z), default=None)
+    return {"z": z, "identified_in_both": both, "max_abs_z_identified": worst,
+            "agree_within_3": None if worst is None else bool(worst <= 3.0)}
+
+
 def profiles(size):
     out = {}
     for name in sorted(os.listdir(PROFILES)):
@@ -164,24 +203,16 @@ def main(argv=None):
         if not (args.reuse and os.path.exists(path)):
             cj.save_tracks(path, half(rec, lo, hi), meta=meta)
         parts[name] = (path, extra)
-    for name, (path, extra) in parts.items():
-        res = estimate(path, os.path.join(args.work, f"{name.split()[0].rstrip(':')}.json"), extra, reuse=args.reuse)
-        out["fits"][name] = {k: res.get(k) for k in (
-            "status", "rc", "fx", "fy", "u0", "v0", "fx_std", "fy_std", "u0_std", "v0_std", "readout",
-            "readout_std", "time_offset", "time_offset_std", "imu_rotation_description", "distortion",
-            "identification", "residual_rms", "message", "seconds", "camera_model", "tracks_split")}
-        search = res.get("imu_rotation_search") or {}
-        out["fits"][name]["identified_camera_axes"] = search.get("identified_camera_axes")
-        if res.get("readout") is not None and res.get("time_offset") is not None:
-            # The offset of the middle row, comparable with a by-eye alignment that has no shutter model.
-            out["fits"][name]["mid_frame_offset"] = res["time_offset"] + 0.5 * res["readout"]
-    a, b = out["fits"]["first 6 s"], out["fits"]["last 6 s"]
-    agree = {}
-    for n in (*NAMES, "readout", "time_offset"):
-        sa, sb = a.get(f"{n}_std"), b.get(f"{n}_std")
-        if a.get(n) is not None and b.get(n) is not None and sa and sb:
-            agree[n] = (a[n] - b[n]) / float(np.hypot(sa, sb))
-    out["halves_z"] = agree
+    out["configurations"] = {c: " ".join(flags) or "(none)" for c, flags in CONFIGS.items()}
+    for config, flags in CONFIGS.items():
+        fits = out["fits"] if config == "free" else out.setdefault("constrained_fits", {}).setdefault(config, {})
+        for name, (path, extra) in parts.items():
+            tag = name.split()[0].rstrip(":") + ("" if config == "free" else "-" + config.split()[0])
+            res = estimate(path, os.path.join(args.work, f"{tag}.json"), (*extra, *flags), reuse=args.reuse)
+            fits[name] = summary(res)
+        fits_a, fits_b = fits["first 6 s"], fits["last 6 s"]
+        out.setdefault("halves", {})[config] = halves_agreement(fits_a, fits_b)
+    out["halves_z"] = out["halves"]["free"]["z"]
     out["opencv_rotating_camera"] = rotating_camera(rec)
     out["gyroflow_profiles_scaled"] = profiles(rec.image_size)
     out["limits"] = ["no ground truth: agreement between halves and with references is consistency, not accuracy",
@@ -192,11 +223,16 @@ def main(argv=None):
         json.dump(out, fh, indent=1, default=float)
     print(f"coarse sync: {1e3 * sync.offset:.2f} ms (correlation {sync.correlation:.4f}, width "
           f"{1e3 * sync.width:.1f} ms)")
-    for name, f in out["fits"].items():
-        print(f"{name:<10} {f['status']:<18} fx {f['fx']:.1f} fy {f['fy']:.1f} u0 {f['u0']:.1f} v0 {f['v0']:.1f} "
-              f"offset {1e3 * (f['time_offset'] or 0):.1f} ms  axes identified {f['identified_camera_axes']}  "
-              f"{f['imu_rotation_description']}")
-    print("halves z:", {k: round(v, 2) for k, v in agree.items()})
+    for config in CONFIGS:
+        fits = out["fits"] if config == "free" else out["constrained_fits"][config]
+        print(f"-- {config}: {out['configurations'][config]}")
+        for name, f in fits.items():
+            print(f"{name:<10} {f['status']:<18} fx {f['fx']:.1f} fy {f['fy']:.1f} u0 {f['u0']:.1f} "
+                  f"v0 {f['v0']:.1f} offset {1e3 * (f['time_offset'] or 0):.1f} ms  readout "
+                  f"{1e3 * (f['readout'] or 0):.1f} ms  identified {f['identified']}")
+        h = out["halves"][config]
+        print("   halves z:", {k: round(v, 2) for k, v in h["z"].items()}, "identified in both:",
+              h["identified_in_both"], "agree within 3:", h["agree_within_3"])
     print("OpenCV rotating camera:", {k: round(v, 1) if isinstance(v, float) else v
                                       for k, v in out["opencv_rotating_camera"].items()})
     for name, p in out["gyroflow_profiles_scaled"].items():

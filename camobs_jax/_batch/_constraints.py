@@ -16,7 +16,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 import numpy as np
 
-from .._errors import CamobsInputError
+from .._errors import CamobsInputError, did_you_mean
 
 # ``calibrate_batch(fix=...)``: what can be held at its start value.
 FIXABLE = ("principal_point", "distortion", "readout")
@@ -33,7 +33,7 @@ def check_fix(fix, distortion: str, initial_distortion, initial_readout) -> tupl
         raise CamobsInputError(f"fix must be names among {', '.join(FIXABLE)}, got {fix!r}") from None
     bad = [p for p in fix if p not in FIXABLE]
     if bad:
-        raise CamobsInputError(f"fix: unknown parameter(s) {', '.join(map(repr, bad))}; "
+        raise CamobsInputError(f"fix: unknown parameter {bad[0]!r}{did_you_mean(bad[0], FIXABLE)}; "
                                f"choose among {', '.join(FIXABLE)}")
     if "distortion" in fix and (distortion == "none" or initial_distortion is None):
         raise CamobsInputError("fix=distortion holds the lens coefficients at initial_distortion: give a "
