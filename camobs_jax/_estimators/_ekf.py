@@ -236,8 +236,10 @@ class PixelEKF(AbstractEstimator):
       t_r about the first pass's intrinsics at t_r (module docstring); 0 = one pass,
       the plain EKF (the default here; ``[observer] kind = "ekf"`` uses 1 s).
 
-    Every option is an array (vmappable, differentiable); values are checked when
-    concrete (at construction and in ``check``), never under tracing.
+    Every option is an array (vmappable, differentiable), declared once with its bounds
+    (``param``; ``EKFOptions`` takes its keys from here). ``valid`` checks them: a
+    concrete value out of bounds is an error at construction, a traced one makes the
+    drivers' result ``RESULTS.invalid_input``.
 
     Drivers: run it with ``interpolation="quadratic"`` (linear interpolation of the
     gyro biases fx by about fx·b²h²/12 = 0.17 px on the paper's motion, see

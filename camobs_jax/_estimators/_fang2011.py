@@ -228,12 +228,17 @@ def error_dynamics(
 
 # --- options: the [observer] table of kind = "fang2011" ---
 
+def _output_gain(default: float):
+    """The key ``k`` of a gain design (each has its own default)."""
+    return option(default, lo=0, lo_open=True, unit="1/s", doc="output gain, K = k·I")
+
+
 @no_type_check   # validated by parse_options; sweeps put traced values in option tables
 @table
 class _Gains(Options):
     """What every gain design shares: the output gain K = k·I, or diag(k_output)."""
 
-    k: float = option(_gains.RECOMMENDED_K_OUTPUT, lo=0, lo_open=True, unit="1/s", doc="output gain, K = k·I")
+    k: float = _output_gain(_gains.RECOMMENDED_K_OUTPUT)
     _observer = keys_of(Fang2011Observer)    # k_output
 
     @classmethod
@@ -275,7 +280,7 @@ class ExampleGains(_Gains):
     still accepted."""
 
     TAG = "example"
-    k: float = option(_gains.EXAMPLE_K_OUTPUT, lo=0, lo_open=True, unit="1/s", doc="output gain, K = k·I")
+    k: float = _output_gain(_gains.EXAMPLE_K_OUTPUT)
 
     def parameter_gain(self, rec, initial, k_output):
         return jnp.diag(jnp.asarray(_gains.EXAMPLE_K_PARAM))
@@ -288,7 +293,7 @@ class TunedDiagonalGains(_Gains):
     best diagonal gain found by ``experiments/tune_gains.py`` on the paper scene)."""
 
     TAG = "tuned-diagonal"
-    k: float = option(_gains.TUNED_DIAGONAL_K, lo=0, lo_open=True, unit="1/s", doc="output gain, K = k·I")
+    k: float = _output_gain(_gains.TUNED_DIAGONAL_K)
     c: float = option(_gains.TUNED_DIAGONAL_C, lo=0, lo_open=True, doc="Λ = c·diag(1/Ĝ_jj)")
 
     def parameter_gain(self, rec, initial, k_output):
