@@ -161,6 +161,27 @@ def test_each_declared_bound_is_one_check_on_the_host_and_traced(kind, recording
                 parse_config(dict(BASE, observer=table))
 
 
+def test_every_motion_and_scene_table_builds():
+    """Each ``[motion]`` profile builds its ω(t) (a 2-row multisine padded with ωz = 0);
+    each ``[scene]`` builds its points and whether they are valid."""
+    tables = {"paper": {}, "multisine": {"amplitude": [[0.05], [0.08]], "frequency": [[0.2], [0.1]]},
+              "samples": {"t": [0.0, 1.0], "omega": [[0.0, 0.1], [0.1, 0.0]]}}
+    built = {tag: parse_config(dict(BASE, motion={"profile": tag, **t})).motion.build() for tag, t in tables.items()}
+    assert {tag: type(b) for tag, b in built.items()} == {"paper": cj.PaperAngularVelocity,
+                                                          "multisine": cj.MultisineAngularVelocity,
+                                                          "samples": cj.SampledAngularVelocity}
+    t = 0.7
+    np.testing.assert_allclose(built["multisine"](t), [0.05 * np.sin(2 * np.pi * 0.2 * t),
+                                                       0.08 * np.sin(2 * np.pi * 0.1 * t), 0.0], rtol=1e-12)
+    from camobs_jax._run import build_scenario
+
+    cfg = parse_config(dict(BASE, scene={"n_points": 5, "seed": 3}))
+    scenario, ok = build_scenario(cfg, jax.random.PRNGKey(3))
+    assert bool(ok) and scenario.points.shape == (5, 3) and np.all(np.asarray(scenario.points)[:, 2] > 0)
+    scenario, ok = build_scenario(parse_config(BASE), jax.random.PRNGKey(0))
+    np.testing.assert_array_equal(scenario.points, PAPER_POINTS)
+
+
 def test_every_noise_table_builds_and_an_unknown_kind_is_refused():
     """``build_noise`` is each ``[noise]`` kind's ``build()``; a kind without one raises
     instead of running without noise."""
