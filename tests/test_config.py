@@ -37,7 +37,7 @@ BAD = [
     ("zero output gain", BASE.replace("k_output = [20.0, 20.0,", "k_output = [0.0, 20.0,"), "[observer] k_output: values must be > 0"),
     ("negative param gain", BASE.replace("k_param = [2e-8,", "k_param = [-2e-8,"), "[observer] k_param: values must be > 0"),
     ("short gain list", BASE.replace("k_output = [20.0, 20.0, 20.0, 20.0, 20.0, 20.0]",
-                                     "k_output = [20.0, 20.0, 20.0, 20.0, 20.0]"), "[observer] k_output: needs 2N-2 = 6"),
+                                     "k_output = [20.0, 20.0, 20.0, 20.0, 20.0]"), "[observer] k_output: must be 6 values (2N-2 = 6)"),
     ("unknown key", BASE.replace("fps = 30.0", "fps = 30.0\nspeed = 2.0"), "[motion] speed: unknown key"),
     ("unknown table", BASE + "\n[extra]\na = 1\n", "unknown table(s) or key(s) at the top level: extra"),
     ("bad noise kind", BASE.replace('kind = "off"', 'kind = "loud"'), "[noise] kind: must be one of"),

@@ -17,7 +17,7 @@ from jaxtyping import Array, ArrayLike, Bool, Float, PyTree
 
 from .. import _paper
 from .._errors import CamobsInputError
-from .._options import Options, check_bounds, option, param, require, table
+from .._options import Options, check_bounds, fail, option, param, require, table
 
 INTERPOLATIONS = ("linear", "cubic", "quadratic")
 
@@ -48,17 +48,28 @@ def declared_ok(estimator) -> Bool[Array, ""]:
     return jnp.asarray(ok)
 
 
-def _dims(shape: tuple, n_points: int) -> tuple:
-    counts = {"N": n_points, "2N-2": 2 * n_points - 2}
-    return tuple(counts.get(d, d) for d in shape)
+def _counts(n_points: int) -> dict:
+    """The names of a declared shape that count tracks (other names are free)."""
+    return {"N": n_points, "2N-2": 2 * n_points - 2}
 
 
-def _shape_text(shape: tuple, n_points: int) -> str:
-    if shape == ():
-        return "a number"
-    dims = _dims(shape, n_points)
-    named = [f"{d} = {v}" for d, v in zip(shape, dims) if isinstance(d, str)]
-    return " x ".join(map(str, dims)) + " values" + (f" ({', '.join(named)})" if named else "")
+def _fits(shape: tuple, declared: tuple, n_points: int) -> bool:
+    counts = _counts(n_points)
+    return len(shape) == len(declared) and all(
+        n == counts[d] if d in counts else isinstance(d, str) or n == d for d, n in zip(declared, shape))
+
+
+def _shape_text(shapes: tuple, n_points: int) -> str:
+    counts = _counts(n_points)
+
+    def one(shape):
+        if shape == ():
+            return "a number"
+        named = [f"{d} = {counts[d]}" for d in shape if d in counts]
+        return (" x ".join(str(counts.get(d, d)) for d in shape) + " values"
+                + (f" ({', '.join(named)})" if named else ""))
+
+    return " or ".join(one(s) for s in shapes)
 
 
 def check_shapes(estimator, n_points: int) -> None:
@@ -69,9 +80,21 @@ def check_shapes(estimator, n_points: int) -> None:
         value = getattr(estimator, f.name)
         if meta is None or meta["shapes"] is None or value is None or isinstance(value, jax.core.Tracer):
             continue
-        if np.shape(value) not in [_dims(s, n_points) for s in meta["shapes"]]:
-            want = " or ".join(_shape_text(s, n_points) for s in meta["shapes"])
-            raise CamobsInputError(f"{type(estimator).__name__} {f.name} must be {want}, got shape {np.shape(value)}")
+        if not any(_fits(np.shape(value), s, n_points) for s in meta["shapes"]):
+            raise CamobsInputError(f"{type(estimator).__name__} {f.name} must be "
+                                   f"{_shape_text(meta['shapes'], n_points)}, got shape {np.shape(value)}")
+
+
+def _counted_keys(opts):
+    """(key, declared shape, value) of every key of an option table (and its flattened
+    variants) whose shape counts tracks."""
+    for f in dataclasses.fields(opts):
+        value = getattr(opts, f.name)
+        spec = f.metadata.get("variants")
+        if spec is not None and spec.flatten:
+            yield from _counted_keys(value)
+        elif value is not None and set(f.metadata.get("shape") or ()) & set(_counts(0)):
+            yield f.name, f.metadata["shape"], value
 
 
 def require_spd(matrix: Float[Array, "M M"], label: str) -> Bool[Array, ""]:
@@ -258,7 +281,11 @@ class EstimatorOptions(Options):
         return {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if "of" in f.metadata}
 
     def check_points(self, n_points: int, where: str) -> None:
-        """Checks that need the number of points (e.g. 2N-2 output gains)."""
+        """The keys whose declared shape counts tracks (``"N"``, ``"2N-2"``: per-track
+        noise, 2N-2 output gains) against N = ``n_points`` points."""
+        for key, shape, value in _counted_keys(self):
+            if not _fits(np.shape(value), shape, n_points):
+                fail(where, key, f"must be {_shape_text((shape,), n_points)}, got shape {np.shape(value)}")
 
     # --- the tunable-parameters protocol (``camobs-jax tune``) ---
 

@@ -597,12 +597,6 @@ class EKFOptions(EstimatorOptions):
         out = out if self.distortion != "none" else out | {"distortion_k"}
         return out if self.pixel_std_per_track is None else out | {"pixel_std"}
 
-    def check_points(self, n_points: int, where: str) -> None:
-        per = self.pixel_std_per_track
-        if per is not None and np.shape(per) != (n_points, 2):
-            fail(where, "pixel_std_per_track", f"needs one [x, y] pair per track, {n_points} x 2 for "
-                                               f"N = {n_points} points, got shape {np.shape(per)}")
-
     def _pixel_std(self):
         return self.pixel_std if self.pixel_std_per_track is None else self.pixel_std_per_track
 

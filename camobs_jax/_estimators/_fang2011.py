@@ -349,12 +349,6 @@ class Fang2011Options(EstimatorOptions):
     def inactive(self):
         return {"drop_after"} if self.gate_px is None else set()
 
-    def check_points(self, n_points, where):
-        ko = self.gains.k_output
-        if ko is not None and np.shape(ko) != (2 * n_points - 2,):
-            fail(where, "k_output", f"needs 2N-2 = {2 * n_points - 2} values for N = {n_points} points, "
-                                    f"got {np.size(ko)}")
-
     def _observer(self, rec) -> Fang2011Observer:
         k_out = self.gains.output_gain(rec.n_points)
         lam = self.gains.parameter_gain(rec, self.initial.array(), k_out)
