@@ -1,3 +1,4 @@
+import gc
 import os
 import shutil
 import tempfile
@@ -42,6 +43,18 @@ assert equinox._config.EQX_ON_ERROR == os.environ["EQX_ON_ERROR"], "equinox was 
 def pytest_unconfigure(config):
     if _OWN_CACHE is not None and not hasattr(config, "workerinput"):
         shutil.rmtree(_OWN_CACHE, ignore_errors=True)
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _free_compiled_programs():
+    """After each test file, drop the programs JAX keeps compiled in this process:
+    a worker that runs many files otherwise holds every one of them (5-6 GB per worker
+    after half the suite, measured 2026-12-20), and two such workers beside a CLI
+    subprocess's fit crashed CI's 24 GB machine. A later file that needs a program
+    again loads it from the persistent cache above."""
+    yield
+    jax.clear_caches()
+    gc.collect()
 
 
 @pytest.fixture(scope="session")
