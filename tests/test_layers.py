@@ -16,7 +16,7 @@ PKG = pathlib.Path(__file__).resolve().parents[1] / "camobs_jax"
 
 # Lower layers may not import higher ones.
 LAYERS = [
-    ("model", {"_errors", "_limits", "_results", "_result_names", "_options", "_version", "_paper", "_camera", "_kinematics", "_regressor"}),
+    ("model", {"_errors", "_json", "_limits", "_results", "_result_names", "_options", "_version", "_paper", "_camera", "_kinematics", "_regressor"}),
     ("points and recordings", {"_scene", "_recording", "_imu"}),
     ("scenario", {"_motion", "_simulate"}),
     ("measurements", {"_measurements", "_tracks", "_gyro_log", "_telemetry", "video"}),

@@ -3,11 +3,9 @@ never one of the command's inputs), JSON output."""
 
 from __future__ import annotations
 
-import json
 import os
 
-import numpy as np
-
+from .. import _json
 from .._errors import CamobsInputError
 from .._version import __version__
 
@@ -68,20 +66,7 @@ def check_output_dir(path: str, what: str = "--out") -> str:
     return path
 
 
-def json_safe(obj):
-    if isinstance(obj, float) and not np.isfinite(obj):
-        return None
-    if isinstance(obj, dict):
-        return {k: json_safe(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [json_safe(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return json_safe(obj.tolist())
-    if isinstance(obj, np.generic):
-        return json_safe(obj.item())
-    return obj
-
-
 def write_json(path: str, obj: dict) -> None:
-    with open(path, "w") as fh:
-        json.dump(json_safe(dict(obj, camobs_jax_version=__version__)), fh, indent=2)
+    """A command's JSON output (``_json.write_json``: non-finite numbers as null,
+    written whole), stamped with the version that wrote it and in the order built."""
+    _json.write_json(path, dict(obj, camobs_jax_version=__version__), indent=2, sort_keys=False)

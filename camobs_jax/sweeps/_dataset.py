@@ -37,6 +37,7 @@ import numpy as np
 
 from .._camera import INTRINSIC_NAMES
 from .._errors import CamobsInputError
+from .._json import write_atomic, write_json
 from .._limits import read_npz
 from ._plan import plan_id
 
@@ -45,28 +46,7 @@ _CHUNK_DIR = "chunks"
 _PROBE = ".probe."      # the writability test's file (removed at once)
 
 
-# --- atomic, checked files ---
-
-def _atomic_write(path: pathlib.Path, write) -> None:
-    """Write through a temporary file in the same folder, then rename: a SIGKILL
-    leaves either the old state or the complete new file, never a torn one."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            write(f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-
-
-def write_json(path, obj) -> None:
-    _atomic_write(pathlib.Path(path), lambda f: f.write(json.dumps(obj, indent=1, sort_keys=True).encode()))
-
+# --- checked files (written whole: ``_json.write_atomic``) ---
 
 def read_json(path) -> dict:
     try:
@@ -95,9 +75,9 @@ def write_chunk(out_dir, chunk_id: int, arrays: dict, plan_id: str) -> None:
     buf = io.BytesIO()
     np.savez(buf, **arrays, chunk_id=np.int64(chunk_id), plan_id=np.str_(plan_id))
     data = buf.getvalue()
-    _atomic_write(path, lambda f: f.write(data))
+    write_atomic(path, lambda f: f.write(data))
     digest = hashlib.sha256(data).hexdigest()
-    _atomic_write(path.with_name(path.name + ".sha256"), lambda f: f.write(digest.encode()))
+    write_atomic(path.with_name(path.name + ".sha256"), lambda f: f.write(digest.encode()))
 
 
 # --- the folder: nothing outside it, nothing foreign in it ---
@@ -286,7 +266,7 @@ def save_arrays(out_dir, data: dict, plan: dict) -> None:
             "variables": {k: list(v.shape) for k, v in data.items()}}
     buf = io.BytesIO()
     np.savez(buf, **data)
-    _atomic_write(out_dir / "dataset.npz", lambda f: f.write(buf.getvalue()))
+    write_atomic(out_dir / "dataset.npz", lambda f: f.write(buf.getvalue()))
     write_json(out_dir / "dataset.json", meta)
     ds = to_xarray(data, plan)
     rows = summary(ds)
@@ -300,7 +280,7 @@ def save_arrays(out_dir, data: dict, plan: dict) -> None:
                 wr.writerow({k: _csv(v) for k, v in r.items()})
         f.write(s.getvalue().encode())
 
-    _atomic_write(out_dir / "summary.csv", write_csv)
+    write_atomic(out_dir / "summary.csv", write_csv)
 
 
 def load_sweep(out_dir):

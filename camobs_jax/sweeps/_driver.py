@@ -20,6 +20,7 @@ from jax.sharding import Mesh, NamedSharding
 from jax.sharding import PartitionSpec as P
 
 from .._errors import CamobsInputError
+from .._json import write_json
 from ._dataset import (
     assemble_arrays,
     check_folder,
@@ -28,7 +29,6 @@ from ._dataset import (
     save_arrays,
     to_xarray,
     write_chunk,
-    write_json,
 )
 from ._lock import SweepLock
 from ._plan import auto_chunk_size, chunk_items, make_plan, plan_id

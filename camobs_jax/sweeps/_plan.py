@@ -10,10 +10,11 @@ import json
 import jax
 import numpy as np
 
+from .._json import jsonable
 from .._limits import check_budget
 from .._metrics import METRIC_FIELDS
 from .._results import NAMES
-from ._spec import SweepSpec, jsonable
+from ._spec import SweepSpec
 
 PLAN_VERSION = 2
 # A chunk's entry in the plan: a Python list of 3 ints, and its JSON text (twice).

@@ -23,6 +23,7 @@ import numpy as np
 
 from .._config import RunConfig, parse_config, read_toml
 from .._errors import CamobsInputError, did_you_mean
+from .._json import jsonable
 from .._limits import check_budget
 from .._metrics import METRIC_FIELDS, MetricSpec
 from .._options import check_value, value_paths
@@ -118,18 +119,6 @@ class SweepSpec:
         for a, v in statics.items():
             doc = set_dotted(doc, a, v)
         return parse_config(doc)
-
-
-def jsonable(x):
-    if isinstance(x, dict):
-        return {str(k): jsonable(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [jsonable(v) for v in x]
-    if isinstance(x, np.ndarray):
-        return jsonable(x.tolist())
-    if isinstance(x, np.generic):
-        return x.item()
-    return x
 
 
 def _axis_values(name: str, raw, mode: str, rng, samples: int | None, integer: bool):
