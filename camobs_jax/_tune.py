@@ -31,6 +31,7 @@ from jaxtyping import Array, ArrayLike, Float
 
 from ._config import RandomScene, RunConfig, parse_config
 from ._errors import CamobsInputError
+from ._json import jsonable
 from ._options import Options, as_doc, fail, option, parse_options, table
 from ._run import build_recording, check_config_scene, config_keys, simulate_run, traced_numbers
 
@@ -391,7 +392,7 @@ def report(result: TuneResult, spec: TuneSpec) -> dict:
                      "rms_relative_error_after": rms(result.held_out_after)},
         "initial_params": {k: np.asarray(v).tolist() for k, v in result.initial_params.items()},
         "tuned_params": {k: np.asarray(v).tolist() for k, v in result.params.items()},
-        "tuned_observer": json.loads(json.dumps(observer_doc(result.config.observer), default=_jsonable)),
+        "tuned_observer": jsonable(observer_doc(result.config.observer)),
     }
     if result.held_out_error_before is not None:
         out["held_out"]["final_rms_relative_error_before"] = dict(
@@ -399,10 +400,6 @@ def report(result: TuneResult, spec: TuneSpec) -> dict:
         out["held_out"]["final_rms_relative_error_after"] = dict(
             zip(INTRINSICS, result.held_out_error_after[-1].tolist()))
     return out
-
-
-def _jsonable(x):
-    return np.asarray(x).tolist()
 
 
 # --- writing ---
