@@ -42,6 +42,11 @@ RAMP_WALK = 3.0          # px/√s
 
 _GUESS = dict(zip(("fx", "fy", "u0", "v0"), _paper.GUESS))
 
+# The number each claim's value is judged against (it holds if value <= limit; None: if
+# the time comes at all; E3-settle also needs the error below its value at 10 s).
+LIMITS = {"E1-output": 1.0, "E1-accurate": 100 * BAND, "E1-converge": None, "E2-start": 3.0, "E2-recover": 2.0,
+          "E2-accurate": 100 * BAND, "E2-output": 3.0, "E3-track": 100 * BAND, "E3-settle": 100 * BAND}
+
 # Named [observer] tables the figures and experiments can be told to draw.
 ESTIMATOR_PRESETS = {
     "diagonal": ({"kind": "fang2011", "gains": "tuned-diagonal"},
@@ -160,7 +165,7 @@ def measure_claims(runs: dict, names, output_runs: dict) -> list[dict]:
     def add(cid, fig, text, est, metric, value, holds, unit=""):
         claims.append(dict(id=cid, figure=fig, claim=text, estimator=est, metric=metric,
                            value=None if not np.isfinite(value) else float(value), unit=unit,
-                           holds=bool(holds)))
+                           holds=bool(holds), limit=LIMITS[cid]))
 
     for g in names:
         res = output_runs[(1, g)]
@@ -294,4 +299,161 @@ def claims_markdown(claims: list[dict], names, finals: dict, bound: dict | None 
               "Final estimates (fx, fy, u0, v0 at the last frame):", ""]
     for key, val in finals.items():
         lines.append(f"- {key}: {val}")
+    return "\n".join(lines) + "\n"
+
+
+# --- the paper observer with tuned gains (experiments/tuned_paper_gains.py) ---
+
+TUNED_FILE = "experiments/tuned_paper_gains.json"
+TUNED_COMMAND = ".venv/bin/python experiments/tuned_paper_gains.py"
+TUNED_FORMS = {"tuned_diagonal": "diagonal Λ", "tuned_full": "full Λ"}   # the claim record's keys
+
+
+def observer_run(number: int, observer: dict, *, start_offset: float = 0.0, keys=None, doc: dict | None = None):
+    """Experiment ``number`` (or the config ``doc``) run with the ``[observer]`` table
+    ``observer`` (eq 28's guess unless it gives ``initial``); ``keys`` = (scene, noise)
+    keys, default the config's."""
+    from ._run import run_config
+
+    doc = experiment_doc(number) if doc is None else doc
+    table = dict(observer)
+    table.setdefault("initial", doc["observer"]["initial"])
+    if start_offset:
+        table["start_offset"] = start_offset
+    return run_config(parse_config(dict(doc, observer=table)), keys=keys)
+
+
+def observer_claims(observers: dict, name: str, *, keys=None, docs: dict | None = None) -> tuple[list[dict], dict]:
+    """The section-4 claim checks of :func:`measure_claims` for ``observers[n]``, the
+    ``[observer]`` table of experiment n (1, 2, 3), named ``name``; and the runs.
+    ``docs[n]`` replaces experiment n's config (e.g. experiment 1 without its noise)."""
+    docs = docs or {}
+    runs = {(n, name): observer_run(n, observers[n], keys=keys, doc=docs.get(n)) for n in (1, 2, 3)}
+    output_runs = {(n, name): observer_run(n, observers[n], start_offset=START_OFFSET, keys=keys, doc=docs.get(n))
+                   for n in (1, 2)}
+    return measure_claims(runs, [name], output_runs), runs
+
+
+def shortfall(claim: dict) -> str:
+    """``met``, ``never`` or by how much the value misses the claim's limit."""
+    if claim["holds"]:
+        return "met"
+    if claim["value"] is None:
+        return "never"
+    limit = claim.get("limit")
+    if limit is None or claim["value"] <= limit:   # E3-settle: under 1 % but not below its value at 10 s
+        return "not below its value at 10 s" if claim["id"] == "E3-settle" else "no"
+    return f"misses by {claim['value'] - limit:.3g} {claim['unit']}".rstrip()
+
+
+def check_tuned(data, where: str = TUNED_FILE) -> dict:
+    """``data`` (the tuned-gains JSON) with every field the section reads, else an error
+    naming the file and the field."""
+    def need(obj, key, path=""):
+        if not isinstance(obj, dict) or key not in obj:
+            raise CamobsInputError(f"{where}: missing field {path}{key} (rerun {TUNED_COMMAND})")
+        return obj[key]
+
+    for key in ("file", "command"):
+        need(need(data, "produced_by"), key, "produced_by.")
+    need(data, "objective")
+    for n in ("1", "2", "3"):
+        for form in ("diagonal", "full"):
+            for key in ("observer", "objective"):
+                need(need(need(need(data, "experiments"), n, "experiments."), form, f"experiments.{n}."), key,
+                     f"experiments.{n}.{form}.")
+    claims = need(data, "claims")
+    if not isinstance(claims, list):
+        raise CamobsInputError(f"{where}: claims must be a list")
+    for i, c in enumerate(claims):
+        at = f"claims[{c.get('id', i) if isinstance(c, dict) else i}]."
+        for key in ("id", "claim", "metric", "unit", "limit", "present"):
+            need(c, key, at)
+        for form in TUNED_FORMS:
+            for key in ("value", "holds"):
+                need(need(c, form, at), key, f"{at}{form}.")
+    return data
+
+
+def _value(rec: dict, unit: str) -> str:
+    v = "never" if rec["value"] is None else f"{rec['value']:.3g} {unit}".rstrip()
+    return v if rec["holds"] else f"**{v}**"
+
+
+def _verdict(c: dict) -> str:
+    met = [TUNED_FORMS[f] for f in TUNED_FORMS if c[f]["holds"]]
+    if met:
+        return "met" + ("" if len(met) == len(TUNED_FORMS) else f" ({', '.join(met)} only)")
+    best = min(TUNED_FORMS, key=lambda f: np.inf if c[f]["value"] is None else c[f]["value"])
+    return f"{shortfall(dict(c, **c[best]))} (best: {TUNED_FORMS[best]})"
+
+
+def _gains_line(n, exp: dict) -> str:
+    parts = []
+    for form in ("diagonal", "full"):
+        e = exp[form]
+        obs = e["observer"]
+        lam = np.asarray(obs.get("lambda_matrix", np.diag(obs.get("k_param", [np.nan] * 6))), float)
+        k = np.asarray(obs.get("k_output", [obs.get("k", np.nan)]), float)
+        text = (f"{form} Λ: objective {e.get('objective_start', float('nan')):.3g} → {e['objective']:.3g}; "
+                f"K = diag({', '.join(f'{x:.3g}' for x in k)}) 1/s; ")
+        if form == "diagonal":
+            text += f"Λ = diag({', '.join(f'{x:.3g}' for x in np.diag(lam))})"
+        else:
+            text += (f"Λ's eigenvalues {', '.join(f'{x:.3g}' for x in np.linalg.eigvalsh(lam))} "
+                     f"(its diagonal {', '.join(f'{x:.3g}' for x in np.diag(lam))})")
+        parts.append(text)
+    return f"- Experiment {n}: " + "; ".join(parts) + "."
+
+
+def tuned_markdown(data: dict, rerun: dict | None = None, where: str = TUNED_FILE) -> str:
+    """CLAIMS.md's section "The paper observer with tuned gains", from the tuned-gains
+    JSON (checked by :func:`check_tuned`). ``rerun[(id, form)]`` = the value the figures
+    job measured again with the same gains: the section says whether the file still holds."""
+    check_tuned(data, where)
+    prod = data["produced_by"]
+    lines = ["## The paper observer with tuned gains", "",
+             f"Read from `{prod['file'].replace('.py', '.json')}`, written by `{prod['command']}`"
+             + (f" ({prod['seconds']:.0f} s)" if prod.get("seconds") else "") + "; `camobs-jax figures` reads it and "
+             "does not retune. The gains keep the paper's form (eqs 16-18): K = diag(k_1..k_{2N-2}) > 0 and "
+             "Λ symmetric positive definite, diagonal (the paper's Λ = diag(k_{2N-1}..k_{2N+4})) or full "
+             "(Lemma 1), tuned for each experiment on its own data. " + data["objective"], ""]
+    held = any("held_out" in c for c in data["claims"])
+    head = ["claim", "limit", "present: diagonal", "present: recommended", "tuned diagonal Λ", "tuned full Λ",
+            "tuned"]
+    if held:
+        head.insert(6, "held-out draws met (diagonal / full Λ)")
+    lines += ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for c in data["claims"]:
+        limit = "a finite time" if c["limit"] is None else f"<= {c['limit']:g} {c['unit']}".rstrip()
+        cells = [c["claim"], limit] + [_value(c["present"][p], c["unit"]) if p in c["present"] else "-"
+                                       for p in ("diagonal", "recommended")]
+        cells += [_value(c[f], c["unit"]) for f in TUNED_FORMS]
+        if held:
+            h = c.get("held_out")
+            cells.append("-" if not h else " / ".join(f"{h[f]['met']} of {h[f]['of']}" for f in TUNED_FORMS))
+        cells.append(_verdict(c))
+        lines.append("| " + " | ".join(str(x).replace("|", "\\|") for x in cells) + " |")
+    met = {f: sum(c[f]["holds"] for c in data["claims"]) for f in TUNED_FORMS}
+    lines += ["", f"Tuned diagonal Λ meets {met['tuned_diagonal']} and tuned full Λ {met['tuned_full']} of "
+                  f"{len(data['claims'])} claims (the present diagonal gains: "
+                  f"{sum(c['present'].get('diagonal', {}).get('holds', False) for c in data['claims'])}).", "",
+              "The tuned gains (each experiment its own):", ""]
+    lines += [_gains_line(n, exp) for n, exp in sorted(data["experiments"].items())]
+    if data.get("noise_cost"):
+        lines += ["", f"**What experiment 1's noise costs.** {data['noise_cost']}"]
+    if data.get("notes"):
+        lines += [""] + [f"- {x}" for x in data["notes"]]
+    if rerun is not None:
+        off = []
+        for c in data["claims"]:
+            for f in TUNED_FORMS:
+                if (c["id"], f) not in rerun:
+                    continue
+                a, b = c[f]["value"], rerun[(c["id"], f)]
+                if (a is None) != (b is None) or (a is not None and not np.isclose(a, b, rtol=1e-6, atol=1e-9)):
+                    off.append(f"{c['id']} {TUNED_FORMS[f]}: file {a}, now {b}")
+        lines += ["", "The figures job reran these gains (dashed in Figs 4, 6 and 8): "
+                  + ("every value agrees with the file." if not off else
+                     f"**the file is stale** ({'; '.join(off)}): rerun `{prod['command']}`.")]
     return "\n".join(lines) + "\n"

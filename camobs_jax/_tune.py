@@ -9,12 +9,14 @@ paper's observer). The loss is the time-weighted, normalised intrinsic error
 
 with c_j the ``[tune.weights]`` of (fx, fy, u0, v0) and w(t) zero before ``settle``
 and, after it, constant (``time_weight = "window"``) or growing linearly from 0 at
-``settle`` to its largest value at the last frame (``"ramp"``). The runs are
+``settle`` to its largest value at the last frame (``"ramp"``); or constant on the
+``[tune] windows`` ([start, stop) pairs, s) and zero elsewhere. The runs are
 ``simulate_run`` (the one pipeline) vmapped over (scene key, noise key) pairs; the
 gradient is reverse mode through the ``lax.scan`` driver (``jax.value_and_grad``);
 Adam (optax) takes the steps, on the gradient of L / L(start) so that they do not
-depend on the loss's scale. The tuned gains are the ones with the lowest training
-loss seen (Adam's last step need not be its best), written back in the kind's own
+depend on the loss's scale; the parameters named in ``[tune] fixed`` keep their start
+values (e.g. ``["lambda_lower"]``: the paper's diagonal Λ). The tuned gains are the
+ones with the lowest training loss seen (Adam's last step need not be its best), written back in the kind's own
 keys, so ``DIR/tuned.toml`` is a runnable ``simulate`` config."""
 
 from __future__ import annotations
@@ -30,7 +32,7 @@ import numpy as np
 from jaxtyping import Array, ArrayLike, Float
 
 from ._config import RandomScene, RunConfig, parse_config
-from ._errors import CamobsInputError
+from ._errors import CamobsInputError, did_you_mean
 from ._json import jsonable
 from ._options import Options, as_doc, fail, option, parse_options, table
 from ._run import build_recording, check_config_scene, config_keys, simulate_run, traced_numbers
@@ -75,11 +77,21 @@ class TuneOptions(Options):
     settle: float = option(0.0, lo=0, traced=False, unit="s", doc="frames before this time weigh 0")
     time_weight: str = option("ramp", choices=TIME_WEIGHTS, traced=False,
                               doc="w(t) after settle: ramp (∝ t - settle) or window (constant)")
+    windows: np.ndarray | None = option(None, shape=(None, 2), lo=0, traced=False, unit="s",
+                                        doc="with time_weight = \"window\", instead of settle: w constant on "
+                                            "the frames in any [start, stop) of these pairs, 0 elsewhere")
     weights: LossWeights = option(LossWeights(), doc="[tune.weights] { fx, fy, u0, v0 }: c_j")
+    fixed: str = option("", traced=False,
+                        doc="tunable parameters held at their start values (a list of names, e.g. "
+                            "[\"lambda_lower\"]: the paper observer's diagonal Λ)")
 
     @property
     def config_scene(self) -> bool:
         return self.scenes is None
+
+    @property
+    def fixed_names(self) -> tuple[str, ...]:
+        return tuple(n for n in self.fixed.split(",") if n)
 
 
 # Keys of [tune] in README order (the README's table is checked against these).
@@ -112,12 +124,29 @@ def parse_tune_spec(doc: dict) -> TuneSpec:
         raw.pop("scenes")
     elif isinstance(raw.get("scenes"), str):
         fail("tune", "scenes", f'must be a number of random scenes or "config", got {raw["scenes"]!r}')
+    if isinstance(raw.get("fixed"), (list, tuple)):
+        # a TOML list of names, kept as one static string (a jit argument's static field)
+        names = raw["fixed"]
+        if not all(isinstance(n, str) and n and "," not in n for n in names):
+            fail("tune", "fixed", f"must be a list of parameter names, got {names!r}")
+        raw["fixed"] = ",".join(names)
     opts = parse_options(TuneOptions, raw, "tune")
     if config_scene:
         opts = dataclasses.replace(opts, scenes=None)
     if not opts.config_scene and not isinstance(cfg.scene, RandomScene):
         fail("tune", "scenes", 'random training scenes need a random [scene] (n_points = ...); '
                                'give scenes = "config" to train on the config\'s points')
+    if opts.windows is not None:
+        w = np.asarray(opts.windows)
+        if opts.time_weight != "window":
+            fail("tune", "windows", 'needs time_weight = "window"')
+        if opts.settle:
+            fail("tune", "windows", "give settle or windows, not both")
+        if w.shape[0] == 0 or np.any(w[:, 0] >= w[:, 1]):
+            fail("tune", "windows", f"must be one or more [start, stop] pairs with start < stop (s), got {w.tolist()}")
+        if np.all(w[:, 0] >= cfg.motion.duration):
+            fail("tune", "windows", f"every window starts after the end of the run ([motion] duration = "
+                                    f"{cfg.motion.duration:g} s)")
     if opts.settle >= cfg.motion.duration:
         fail("tune", "settle", f"({opts.settle:g} s) must be before the end of the run "
                                f"([motion] duration = {cfg.motion.duration:g} s)")
@@ -135,12 +164,17 @@ def load_tune_spec(path) -> TuneSpec:
 
 # --- the loss ---
 
-def time_weights(ts: Float[ArrayLike, " T"], settle, kind: str = "ramp") -> Float[Array, " T"]:
+def time_weights(ts: Float[ArrayLike, " T"], settle, kind: str = "ramp", windows=None) -> Float[Array, " T"]:
     """w(t): 0 before ``settle``; after it constant (``window``) or ∝ t - settle
-    (``ramp``); normalised to Σ_t w(t) = 1."""
+    (``ramp``); normalised to Σ_t w(t) = 1. With ``windows`` ((n, 2) seconds, kind
+    ``window``): constant on the frames in any [start, stop), 0 elsewhere (a claim's
+    time windows, e.g. [[3, 6], [8, 11]]: before a disturbance and after its recovery time)."""
     ts = jnp.asarray(ts, float)
     t = ts - ts[0]
-    if kind == "window":
+    if windows is not None and kind == "window":
+        win = jnp.asarray(windows, float)
+        w = jnp.any((t[:, None] >= win[None, :, 0]) & (t[:, None] < win[None, :, 1]), axis=1).astype(float)
+    elif kind == "window":
         w = (t >= settle).astype(float)
     elif kind == "ramp":
         w = jnp.clip(t - settle, 0.0, None)
@@ -168,7 +202,7 @@ def _runs(params, cfg: RunConfig, tune: TuneOptions, scene_keys, noise_keys):
 
     def one(sk, nk):
         r = simulate_run(c, sk, nk)
-        wt = time_weights(r.measurements.ts, tune.settle, tune.time_weight)
+        wt = time_weights(r.measurements.ts, tune.settle, tune.time_weight, tune.windows)
         return (intrinsic_loss(r.solution.intrinsics, r.truth.intrinsics, wt, wk), r.solution.intrinsics,
                 r.truth.intrinsics, r.measurements.ts)
 
@@ -297,6 +331,17 @@ def initial_parameters(spec: TuneSpec, scene_key, noise_key) -> dict:
     return {k: jnp.asarray(v, float) for k, v in params.items()}
 
 
+def check_fixed(tune_opts: TuneOptions, params: dict, kind: str) -> frozenset:
+    """The ``[tune] fixed`` names, each one of ``params`` (the kind's tunable parameters)."""
+    for name in tune_opts.fixed_names:
+        if name not in params:
+            fail("tune", "fixed", f"{name!r} is not a tunable parameter of {kind!r} (its parameters: "
+                                  f"{', '.join(params)}){did_you_mean(name, list(params))}")
+    if set(tune_opts.fixed_names) == set(params):
+        fail("tune", "fixed", "fixes every tunable parameter: nothing left to tune")
+    return frozenset(tune_opts.fixed_names)
+
+
 def tune(spec: TuneSpec, *, progress: bool = True) -> TuneResult:
     """Tune the estimator's gains on the spec's training runs (see the module doc)."""
     import optax
@@ -305,6 +350,8 @@ def tune(spec: TuneSpec, *, progress: bool = True) -> TuneResult:
     cfg, t = traced_numbers(spec.config), spec.tune
     train, held = run_keys(spec)
     params0 = initial_parameters(spec, train[0][0], train[1][0])
+    fixed = check_fixed(t, params0, spec.config.observer.TAG)
+    t = dataclasses.replace(t, fixed="")   # a static field the loss does not read: one compile for both
 
     opt = optax.apply_if_finite(optax.adam(t.learning_rate), max_consecutive_errors=max(t.steps, 1))
     state = opt.init(params0)
@@ -324,7 +371,8 @@ def tune(spec: TuneSpec, *, progress: bool = True) -> TuneResult:
         # Adam sees the gradient of L / L(start): its eps (1e-8) is absolute, and the loss of an
         # accurate estimator (a squared relative error, ~1e-8 for the EKF) has gradients below it,
         # which shrank Adam's steps ~1000x. Adam is otherwise invariant to the scale.
-        grad = jax.tree_util.tree_map(lambda g: g * scale, grad)
+        # A fixed parameter's gradient is zero, so Adam's moments and steps for it stay exactly 0.
+        grad = {k: jnp.zeros_like(g) if k in fixed else g * scale for k, g in grad.items()}
         updates, state = opt.update(grad, state, params)
         params = optax.apply_updates(params, updates)
     bar.close()
@@ -378,9 +426,10 @@ def report(result: TuneResult, spec: TuneSpec) -> dict:
     out = {
         "kind": spec.config.observer.TAG,
         "loss": "mean over runs of sum_t w(t) sum_j c_j ((k_hat_j - k_j) / k_j)^2, sum_t w(t) = 1",
-        "time_weight": t.time_weight, "settle": t.settle, "weights": dict(zip(INTRINSICS, np.asarray(
+        "time_weight": t.time_weight, "settle": t.settle,
+        "windows": None if t.windows is None else np.asarray(t.windows).tolist(), "weights": dict(zip(INTRINSICS, np.asarray(
             t.weights.array()).tolist())),
-        "steps": t.steps, "learning_rate": t.learning_rate, "seed": t.seed,
+        "steps": t.steps, "learning_rate": t.learning_rate, "seed": t.seed, "fixed": list(t.fixed_names),
         "train_runs": result.n_train, "held_out_runs": result.n_held_out,
         "scenes": "config" if t.config_scene else t.scenes, "noise_draws": t.noise_draws,
         "loss_per_step": result.losses.tolist(), "best_step": result.best_step,

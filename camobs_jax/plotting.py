@@ -57,31 +57,40 @@ def _legend_below(fig, axes, ncol=None):
     return len(labels)
 
 
+def _line_styles(labels, styles=None) -> dict:
+    """Line keywords per label: ``styles[label]`` where given (e.g. a dashed overlay in
+    another line's colour), else the next colour of ``COLORS``."""
+    styles, free = styles or {}, iter(COLORS * len(labels))
+    return {lab: dict(styles[lab]) if lab in styles else {"color": next(free)} for lab in labels}
+
+
 def plot_intrinsics(ts, truth, estimates: dict, title: str, path, *, alt=None, events=(), relative=False,
-                    band=0.01):
+                    band=0.01, styles=None):
     """fx, fy, u0, v0 against time, one panel each, one legend below the panels.
 
     ``relative=False``: the estimates (px) beside the truth; the redundant principal
     point from the fy row of θ is drawn thin and dotted; the y range covers the truth
     and the estimates' 1-99 % range, clipped to truth ± 35 % (the title says when).
     ``relative=True``: |estimate - truth| / truth (%) on a log scale, with the
-    ``band`` (1 %) drawn: readable over orders of magnitude."""
+    ``band`` (1 %) drawn: readable over orders of magnitude. ``styles``: line keywords
+    for some labels (:func:`_line_styles`); ``alt`` may leave labels out."""
     fig, axes = plt.subplots(2, 2, figsize=(10, 6.8), sharex=True)
     clipped = False
+    kw = _line_styles(estimates, styles)
     for j, ax in enumerate(axes.flat):
         if relative:
-            for (label, k), c in zip(estimates.items(), COLORS):
+            for label, k in estimates.items():
                 rel = 100 * np.abs(k[:, j] - truth[:, j]) / np.abs(truth[:, j])
-                ax.semilogy(ts, np.maximum(rel, 1e-6), color=c, lw=1.1, label=label)
+                ax.semilogy(ts, np.maximum(rel, 1e-6), **{"lw": 1.1, **kw[label]}, label=label)
             ax.axhline(100 * band, color="k", lw=1.0, ls="--", label=f"{100 * band:g} % of truth")
             ax.set_ylim(1e-4, 200)
             ax.set_ylabel(rf"$|\hat{{{NAMES[j]}}} - {NAMES[j]}| / {NAMES[j]}$ (%)")
         else:
             ax.plot(ts, truth[:, j], color="k", lw=1.6, ls="--", label="truth")
-            for (label, k), c in zip(estimates.items(), COLORS):
-                ax.plot(ts, k[:, j], color=c, lw=1.2, label=label)
-                if alt is not None and j >= 2:
-                    ax.plot(ts, alt[label][:, j - 2], color=c, lw=0.7, ls=":")
+            for label, k in estimates.items():
+                ax.plot(ts, k[:, j], **{"lw": 1.2, **kw[label]}, label=label)
+                if alt is not None and label in alt and j >= 2:
+                    ax.plot(ts, alt[label][:, j - 2], color=kw[label]["color"], lw=0.7, ls=":")
             if alt is not None and j >= 2:
                 ax.plot([], [], color="0.4", lw=0.7, ls=":",
                         label="dotted, same colour: $u_0$, $v_0$ from the $f_y$ row of θ")
