@@ -27,6 +27,8 @@ from __future__ import annotations
 
 import dataclasses
 import re
+import sys
+import types
 import typing
 from collections.abc import Callable, Mapping
 from typing import Any, ClassVar
@@ -178,7 +180,7 @@ def _key_field(estimator: type, name: str, overrides: dict, mark: bool):
                    hi=meta["hi"], hi_open=meta["hi_open"], shape=shape, traced=meta["shapes"] is not None,
                    unit=meta["unit"], why=meta["why"])
     if mark:   # the estimator's field of the same name: ``EstimatorOptions.estimator_values``
-        field.metadata = dict(field.metadata, of=estimator)
+        field.metadata = types.MappingProxyType(dict(field.metadata, of=estimator))
     return (base | None if default is None else base), field
 
 
@@ -285,8 +287,6 @@ def _join(where: str, key: str) -> str:
 def _hints(cls) -> dict:
     """The field types of ``cls`` (``typing.get_type_hints``, which returns nothing for
     classes marked ``@no_type_check``, as option tables are for jaxtyping's hook)."""
-    import sys
-
     hints = {}
     for klass in reversed(cls.__mro__):
         ns = vars(sys.modules[klass.__module__]) if klass.__module__ in sys.modules else {}
@@ -331,6 +331,12 @@ def _bounds(a, where, key, meta, what="must be"):
     check_bounds(a, meta, f"[{where}] {key}:" if where else f"{key}:", what=what)
 
 
+def _traced(x) -> bool:
+    """Whether ``x`` is a JAX tracer (without importing JAX: no tracer exists before it is)."""
+    jax = sys.modules.get("jax")
+    return jax is not None and isinstance(x, jax.core.Tracer)
+
+
 def _bound_tests(meta):
     """(test(xp, a) -> bool array, what it requires) for the bounds declared in ``meta``."""
     lo, hi = meta.get("lo"), meta.get("hi")
@@ -350,9 +356,7 @@ def check_bounds(value, meta: Mapping, label: str, *, what: str = "must be"):
     within ``meta``'s bounds. A concrete value that is not raises ``CamobsInputError``
     ``"{label} must be > 0 px, got 0 (why)"``; a traced one gives the boolean (a scalar
     array), with no Python branch on it, for ``RESULTS.invalid_input``. Concrete: True."""
-    import jax
-
-    if isinstance(value, jax.core.Tracer):
+    if _traced(value):
         import jax.numpy as jnp
 
         a = jnp.asarray(value)
@@ -369,9 +373,7 @@ def require(ok, message) -> Any:
     """A check beyond bounds (symmetry, definiteness ...) for both paths: a concrete false
     ``ok`` raises ``CamobsInputError(message())`` (``message``: a string or a function
     giving it, evaluated only then); a traced ``ok`` is returned as it is. Concrete: True."""
-    import jax
-
-    if isinstance(ok, jax.core.Tracer):
+    if _traced(ok):
         return ok
     if not bool(np.all(np.asarray(ok))):
         raise CamobsInputError(message() if callable(message) else message)
