@@ -1,8 +1,10 @@
 """Online estimators: one module per estimator, each with its options class.
 
-A new estimator kind is one module (the estimator, an ``EstimatorOptions`` subclass
-with its ``TAG`` and ``design``) plus one entry in ``KINDS`` below; config, sweeps,
-``simulate``, ``estimate`` and ``figures`` reach it from there."""
+A new estimator kind is one module (the estimator, its fields declared once with
+``_options.param``: bounds, unit, doc; an ``EstimatorOptions`` subclass with its ``TAG``,
+the estimator's keys by ``keys_of`` and ``design``) plus one entry in ``KINDS`` below;
+config, sweeps, ``simulate``, ``estimate`` and ``figures`` reach it from there, and
+``tests/test_estimator_contract.py`` runs the contract every kind keeps."""
 
 from ._base import AbstractEstimator as AbstractEstimator
 from ._base import EstimatorOptions as EstimatorOptions
