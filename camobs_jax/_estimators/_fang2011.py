@@ -239,7 +239,7 @@ class _Gains(Options):
     """What every gain design shares: the output gain K = k·I, or diag(k_output)."""
 
     k: float = _output_gain(_gains.RECOMMENDED_K_OUTPUT)
-    _observer = keys_of(Fang2011Observer)    # k_output
+    _output = keys_of(Fang2011Observer)    # k_output
 
     @classmethod
     def check_table(cls, table, where):
