@@ -4,11 +4,14 @@ Computed on the device with fixed shapes, so they vmap over trajectories and onl
 a few numbers per run leave the accelerator. "Converged" uses a relative band:
 every intrinsic within ``epsilon``·|truth| (the same band for fx, fy, u0, v0)."""
 
+import dataclasses
+
 import equinox as eqx
 import jax.numpy as jnp
 from jaxtyping import Array, ArrayLike, Bool, Float, Int
 
 from ._errors import CamobsInputError
+from ._options import check_bounds, param
 from ._results import NAMES, RESULTS, as_result, result_index
 
 # Every trajectory stores its result as an index into ``STATUS_NAMES`` (0 = successful).
@@ -49,18 +52,17 @@ class MetricSpec(eqx.Module):
     the band for at least ``hold`` s before the end (0 = the bare definition, under
     which a noisy run that wanders into the band at the last frame "converged")."""
 
-    epsilon: float = eqx.field(static=True, default=0.01)
-    settle: float = eqx.field(static=True, default=5.0)
-    diverge: float = eqx.field(static=True, default=DIVERGE_BAND)
-    hold: float = eqx.field(static=True, default=0.0)
+    # Declared once (bounds, unit, doc): the sweep spec's [metrics] table takes these keys.
+    epsilon: float = param(0.01, static=True, lo=0, lo_open=True,
+                           doc='relative band for "converged" (every intrinsic within ε·truth, staying there)')
+    settle: float = param(5.0, static=True, lo=0, unit="s", doc="time before the steady-state RMS metrics")
+    diverge: float = param(DIVERGE_BAND, static=True, doc="the divergence band d (must exceed epsilon)")
+    hold: float = param(0.0, static=True, lo=0, unit="s",
+                        doc="converged only if inside the band at least this long before the end")
 
     def __check_init__(self):
-        if not (self.epsilon > 0):
-            raise CamobsInputError(f"[metrics] epsilon must be > 0, got {self.epsilon!r}")
-        if not (self.settle >= 0):
-            raise CamobsInputError(f"[metrics] settle must be >= 0 s, got {self.settle!r}")
-        if not (self.hold >= 0):
-            raise CamobsInputError(f"[metrics] hold must be >= 0 s, got {self.hold!r}")
+        for f in dataclasses.fields(self):
+            check_bounds(getattr(self, f.name), f.metadata["param"], f"[metrics] {f.name}")
         if not (self.diverge > self.epsilon):
             raise CamobsInputError(f"[metrics] diverge ({self.diverge!r}) must exceed epsilon ({self.epsilon!r})")
 

@@ -135,6 +135,21 @@ def test_plan_covers_every_item_once_and_groups_static_axes():
         ({"sweep": {"trajectories": 0}}, "trajectories"),
         ({"metrics": {"settle": 5.0}}, "settle.*shorter than the run"),
         ({"axes": {"noise.std": {"start": 0, "stop": 1}}}, "num"),
+        # the typed [sweep] and [metrics] tables (sweeps/_tables.py): bounds, choices, types, cross-field rules
+        ({"sweep": {"trajectories": 2, "mode": "gird"}}, r"\[sweep\] mode: must be one of 'grid', 'random', got "
+                                                         r"'gird' \(did you mean 'grid'\?\)"),
+        ({"sweep": {"trajectories": 2, "samples": 3}}, r"\[sweep\] samples: only applies to mode = 'random'"),
+        ({"sweep": {"trajectories": 2, "chunk_size": 0}}, r"\[sweep\] chunk_size: must be >= 1, got 0"),
+        ({"sweep": {"trajectories": 1.5}}, r"\[sweep\] trajectories: must be an integer, got 1.5"),
+        ({"sweep": {"trajectories": 2, "save_trajectories": 1}}, r"save_trajectories: must be true or false, got 1"),
+        ({"sweep": {"seed": 1}}, r"\[sweep\] is missing required key 'trajectories'"),
+        ({"axes": [1]}, r"\[sweep.axes\] must be a table"),
+        ({"sweep": {"trajectories": 2, "bogus": 1, "sed": 2}}, r"bogus, sed: unknown keys \(allowed: axes, "),
+        ({"metrics": {"epsilon": 0.0}}, r"\[metrics\] epsilon: must be > 0, got 0"),
+        ({"metrics": {"hold": -1.0}}, r"\[metrics\] hold: must be >= 0 s, got -1"),
+        ({"metrics": {"epsilon": 0.1, "diverge": 0.05}}, r"\[metrics\] diverge \(0.05\) must exceed epsilon \(0.1\)"),
+        ({"metrics": {"diverge": "big"}}, r"\[metrics\] diverge: must be a number, got 'big'"),
+        ({"metrics": 3}, r"\[metrics\] must be a table"),
     ],
 )
 def test_bad_specs_name_the_problem(change, match):
@@ -148,6 +163,24 @@ def test_bad_specs_name_the_problem(change, match):
             doc[k] = v
     with pytest.raises(CamobsInputError, match=match):
         parse_sweep(doc)
+
+
+def test_sweep_tables_are_typed_and_in_the_reference():
+    """[sweep] and [metrics] parse into typed tables whose declarations give the defaults
+    and the reference rows; [metrics] takes MetricSpec's declared keys and defaults."""
+    from camobs_jax._metrics import MetricSpec
+    from camobs_jax.sweeps._tables import MetricsOptions, SweepOptions, parse_metrics_table, sweep_reference
+
+    spec = parse_sweep(_doc(axes={"noise.std": [0.0]}))
+    assert (spec.mode, spec.seed, spec.chunk_size, spec.save_trajectories) == ("grid", 0, None, False)
+    assert spec.metrics == MetricSpec(settle=1.0)
+    assert [f.name for f in dataclasses.fields(MetricsOptions)] == [f.name for f in dataclasses.fields(MetricSpec)]
+    assert parse_metrics_table({}) == MetricSpec()
+    rows = sweep_reference()
+    keys = [("sweep", f.name) for f in dataclasses.fields(SweepOptions)] + [("metrics", k) for k in
+                                                                             ("epsilon", "settle", "diverge", "hold")]
+    assert [tuple(c.strip().strip("`[]") for c in r.split("|")[1:3]) for r in rows] == keys
+    assert "| required |" in rows[0] and '| `"grid"` |' in rows[2] and "| 0.5 |" in rows[-2]
 
 
 def test_resume_refuses_a_different_spec(tmp_path):

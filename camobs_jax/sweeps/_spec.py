@@ -22,15 +22,13 @@ import json
 import numpy as np
 
 from .._config import RunConfig, parse_config, read_toml
-from .._errors import CamobsInputError, did_you_mean
+from .._errors import CamobsInputError
 from .._json import jsonable
 from .._limits import check_budget
 from .._metrics import METRIC_FIELDS, MetricSpec
 from .._options import check_value, value_paths
+from ._tables import parse_metrics_table, parse_sweep_table
 
-_SWEEP_KEYS = {"trajectories", "seed", "mode", "samples", "axes", "chunk_size", "save_trajectories",
-               "common_random_numbers"}
-_METRIC_KEYS = {"epsilon", "settle", "diverge", "hold"}
 SEED_AXES = ("scene.seed", "noise.seed")
 
 
@@ -216,57 +214,14 @@ def parse_sweep(doc: dict) -> SweepSpec:
         _err("a sweep spec must be a table")
     if "sweep" not in doc:
         _err("missing [sweep] table (trajectories, seed, mode, [sweep.axes])")
-    sw = doc["sweep"]
-    if not isinstance(sw, dict):
-        _err("[sweep] must be a table")
-    unknown = sorted(set(sw) - _SWEEP_KEYS)
-    if unknown:
-        _err(f"[sweep] {', '.join(unknown)}: unknown key{did_you_mean(unknown[0], _SWEEP_KEYS)} "
-             f"(allowed: {', '.join(sorted(_SWEEP_KEYS))})")
-    mt = doc.get("metrics", {})
-    if not isinstance(mt, dict):
-        _err("[metrics] must be a table")
-    unknown = sorted(set(mt) - _METRIC_KEYS)
-    if unknown:
-        _err(f"[metrics] {', '.join(unknown)}: unknown key{did_you_mean(unknown[0], _METRIC_KEYS)} "
-             f"(allowed: {', '.join(sorted(_METRIC_KEYS))})")
-    for k, v in mt.items():
-        if isinstance(v, bool) or not isinstance(v, (int, float)):
-            _err(f"[metrics] {k}: must be a number, got {v!r}")
-    metrics = MetricSpec(**{k: float(v) for k, v in mt.items()})
-
-    def integer(key, lo):
-        v = sw[key]
-        if isinstance(v, bool) or not isinstance(v, int) or v < lo:
-            _err(f"[sweep] {key}: must be an integer >= {lo}, got {v!r}")
-        return v
-
-    if "trajectories" not in sw:
-        _err("[sweep] is missing required key 'trajectories' (runs per point)")
-    trajectories = integer("trajectories", 1)
-    seed = integer("seed", 0) if "seed" in sw else 0
-    mode = sw.get("mode", "grid")
-    if mode not in ("grid", "random"):
-        _err(f"[sweep] mode: must be 'grid' or 'random', got {mode!r}")
-    samples = None
-    if mode == "random":
-        if "samples" not in sw:
-            _err("[sweep] mode = 'random' needs samples = <number of random points>")
-        samples = integer("samples", 1)
-    elif "samples" in sw:
-        _err("[sweep] samples: only applies to mode = 'random'")
-    chunk_size = integer("chunk_size", 1) if "chunk_size" in sw else None
-    for key in ("save_trajectories", "common_random_numbers"):
-        if not isinstance(sw.get(key, False), bool):
-            _err(f"[sweep] {key}: must be true or false, got {sw[key]!r}")
-    axes_raw = sw.get("axes", {})
-    if not isinstance(axes_raw, dict):
-        _err("[sweep.axes] must be a table of \"dotted.key\" = [values]")
+    sw = parse_sweep_table(doc["sweep"])
+    metrics = parse_metrics_table(doc.get("metrics", {}))
+    trajectories, seed, mode, samples, axes_raw = sw.trajectories, sw.seed, sw.mode, sw.samples, sw.axes
 
     base = {k: v for k, v in doc.items() if k not in ("sweep", "metrics")}
     base_cfg = parse_config(base)   # the base config must be valid on its own
     check_sweep_size(_count_points(axes_raw, mode, samples), trajectories, len(axes_raw),
-                     base_cfg.motion.n_frames if sw.get("save_trajectories", False) is True else 0)
+                     base_cfg.motion.n_frames if sw.save_trajectories else 0)
     for name in axes_raw:
         if "." not in name or name.split(".")[0] in ("sweep", "metrics"):
             _err(f"sweep axis {name!r} must be a dotted key of the run config, such as 'scene.n_points'")
@@ -314,8 +269,8 @@ def parse_sweep(doc: dict) -> SweepSpec:
         shape = (samples,)
         points = dict(grid_values)
     spec = SweepSpec(base, axes, tuple(value_axes), points, grid_values if mode == "grid" else {}, shape, mode,
-                     trajectories, seed, bool(sw.get("common_random_numbers", False)),
-                     bool(sw.get("save_trajectories", False)), chunk_size, metrics, source=jsonable(doc))
+                     trajectories, seed, sw.common_random_numbers, sw.save_trajectories, sw.chunk_size, metrics,
+                     source=jsonable(doc))
     frames = set()
     for statics, _ in spec.groups():
         cfg = spec.group_config(statics)
