@@ -214,6 +214,7 @@ def test_gyroflow_profile_loads_and_reads_back(tmp_path, model):
     # Read back as a start: the same camera.
     prior = read_prior(path)
     assert prior.size == (1280, 720) and prior.model == model and prior.format == "gyroflow"
+    assert prior.readout == pytest.approx(0.0213, rel=RTOL)   # frame_readout_time (ms) back in s
     np.testing.assert_allclose(prior.intrinsics, K, rtol=RTOL)
     np.testing.assert_allclose(prior.coefficients, COEF[model], rtol=RTOL)
 
@@ -360,6 +361,7 @@ def test_a_real_gyroflow_profile_as_prior():
     prior = read_prior(HERO5_LINEAR)
     doc = json.loads(HERO5_LINEAR.read_text())
     assert prior.model == "kb4" and prior.size == (2704, 1520)
+    assert prior.readout == pytest.approx(doc["frame_readout_time"] / 1e3) and prior.readout > 0
     np.testing.assert_array_equal(prior.coefficients, doc["fisheye_params"]["distortion_coeffs"])
     km = doc["fisheye_params"]["camera_matrix"]
     # Not asymmetrical: Gyroflow uses the image centre as principal point, and so does the start.
@@ -424,7 +426,9 @@ def test_bad_priors(tmp_path):
     doc = json.loads(HERO5_LINEAR.read_text())
     for change, message in ((dict(calibrator_version=""), "not a lens profile Gyroflow loads"),
                             (dict(distortion_model="poly3"), "'poly3' has no model here"),
-                            (dict(digital_lens="gopro_superview"), "an in-camera warp")):
+                            (dict(digital_lens="gopro_superview"), "an in-camera warp"),
+                            (dict(frame_readout_time="fast"), "frame_readout_time must be a number"),
+                            (dict(frame_readout_time=-3.0), "frame_readout_time must be a finite number >= 0")):
         (tmp_path / "p.json").write_text(json.dumps({**doc, **change}))
         with pytest.raises(CamobsInputError, match=message):
             read_prior(tmp_path / "p.json")
