@@ -8,13 +8,18 @@
 2. the coarse sync (``camobs_jax._sync``): the offset, its correlation curve;
 3. ``camobs-jax estimate --distortion kb4 --rolling-shutter`` (IMU rotation ``auto``,
    the default for telemetry) on the whole clip, on its first 6 s and on its last 6 s,
-   and whether the halves agree within their combined std;
+   and whether the halves agree within their combined std; the same with one focal
+   length (``--square-pixels``: a pan carries no fy information), and with the lens of
+   the clip's FOV mode held (``--prior`` the HERO5 Black Medium profile ``--fix
+   distortion``);
 4. beside: OpenCV's ``calibrateRotatingCamera`` on homographies of the same tracks,
    and the three HERO5 Black Gyroflow profiles (tests/data) scaled to 854x480 — a
    reference of scale (they disagree with each other), not a truth.
 
-Writes ``experiments/gopro_karma.json`` and ``experiments/gopro_karma_sync.png``,
-and prints a table. What it cannot determine is said in the JSON's ``limits``.
+Writes ``experiments/gopro_karma.json``, ``gopro_karma_sync.png`` (the sync),
+``gopro_karma_frame.png`` (a frame with its tracks, undistorted by the clip's FOV
+mode's profile) and ``gopro_karma_estimates.png`` (every fit's estimates with their
+std), and prints a table. What it cannot determine is said in the JSON's ``limits``.
 
     PYTHONPATH=. .venv/bin/python experiments/gopro_karma.py [--work runs/karma] [--tracks 100]
 """
@@ -167,6 +172,120 @@ def sync_figure(rec, sync, path):
     plt.close(fig)
 
 
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def frame_figure(rec, path, t_frame: float | None = None):
+    """A frame of the clip with its tracks, as recorded and undistorted through the
+    HERO5 Black Medium profile (the clip's FOV mode; a reference lens, not this clip's
+    calibration): how strong the lens is, and where the tracks are."""
+    import cv2
+
+    plt = _plt()
+    ts = np.asarray(rec.ts)
+    k = int(np.argmin(np.abs(ts - (ts[-1] - 1.0 if t_frame is None else t_frame))))
+    cap = cv2.VideoCapture(CLIP)
+    cap.set(cv2.CAP_PROP_POS_FRAMES, k)
+    ok, bgr = cap.read()
+    cap.release()
+    if not ok:
+        return None
+    img = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+    with open(MEDIUM) as fh:
+        prof = json.load(fh)
+    cw, ch = prof["calib_dimension"]["w"], prof["calib_dimension"]["h"]
+    w, h = rec.image_size
+    m = np.asarray(prof["fisheye_params"]["camera_matrix"], float)
+    kk = np.array([[m[0, 0] * w / cw, 0, w / 2.0], [0, m[1, 1] * h / ch, h / 2.0], [0, 0, 1]])
+    d = np.asarray(prof["fisheye_params"]["distortion_coeffs"], float)
+    und = cv2.fisheye.undistortImage(img, kk, d, Knew=kk)
+    px = np.asarray(rec.pixels_nan())[k]
+    seen = np.all(np.isfinite(px), axis=1)
+    pu = cv2.fisheye.undistortPoints(px[seen][None].astype(np.float64), kk, d, P=kk)[0]
+    fig, axes = plt.subplots(1, 2, figsize=(13, 4.0))
+    for ax, im, pts, title in ((axes[0], img, px[seen], "as recorded"),
+                               (axes[1], und, pu, "undistorted (HERO5 Black Medium profile, scaled)")):
+        ax.imshow(im)
+        ax.plot(pts[:, 0], pts[:, 1], "o", ms=4, mfc="none", mec="yellow", mew=1.0,
+                label=f"{len(pts)} tracked points")
+        ax.set_xlim(0, w)
+        ax.set_ylim(h, 0)
+        ax.set_xlabel("u (px)")
+        ax.set_ylabel("v (px)")
+        ax.set_title(f"frame {k} (t = {ts[k]:.2f} s), {title}", fontsize=9)
+        ax.legend(loc="lower right", fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def estimates_figure(out: dict, path):
+    """The estimates with their std for each configuration and part of the clip (filled:
+    identified; hollow: not), beside the HERO5 Black profiles' focal lengths scaled to
+    the clip (a reference of scale, not a truth)."""
+    plt = _plt()
+    w, h = out["clip"]["image_size"]
+    rows = [("fx", 1.0, "fx (px)", (0.0, 1200.0)), ("u0", 1.0, "u0 (px)", (0.0, float(w))),
+            ("v0", 1.0, "v0 (px)", (0.0, float(h))), ("time_offset", 1e3, "clock offset δ (ms)", (-200.0, 60.0)),
+            ("readout", 1e3, "readout ρ (ms)", (-100.0, 700.0))]
+    sets = [("free", out["fits"])] + list((out.get("constrained_fits") or {}).items())
+    fig, axes = plt.subplots(1, len(rows), figsize=(16, 3.6))
+    parts = ("whole", "first 6 s", "last 6 s")
+    for ax, (name, scale, label, (lo, hi)) in zip(axes, rows):
+        for j, (config, fits) in enumerate(sets):
+            for i, part in enumerate(parts):
+                f = fits.get(part) or {}
+                row = (f.get("identification") or {}).get(name) or {}
+                v, sd = row.get("value"), row.get("std")
+                if v is None:
+                    continue
+                y = j + 0.22 * (i - 1)
+                filled = bool(row.get("identified"))
+                x = scale * v
+                if not lo <= x <= hi:   # off the plausible range: an arrow at the edge, its value written
+                    edge = hi if x > hi else lo
+                    ax.plot(edge, y, ">" if x > hi else "<", color=f"C{i}", ms=6)
+                    ax.text(edge, y + 0.08, f"{x:.0f}", fontsize=6, color=f"C{i}", ha="right" if x > hi else "left")
+                    continue
+                ax.errorbar(x, y, xerr=None if not sd else min(scale * sd, hi - lo), fmt="o", color=f"C{i}",
+                            mfc=f"C{i}" if filled else "white", ms=5, capsize=2,
+                            label=part if (j == 0 and name == "fx") else None)
+        if name == "fx":
+            for pname, p in out.get("gyroflow_profiles_scaled", {}).items():
+                mode = pname.split("_")[3]
+                ax.axvline(p["fx"], color="0.5", ls=":", lw=1)
+                ax.text(p["fx"], len(sets) - 0.4, mode, rotation=90, fontsize=7, color="0.35", va="top")
+            ax.axvline(out["coarse_sync"]["focal_px_per_rad"], color="C3", ls="--", lw=1)
+            ax.text(out["coarse_sync"]["focal_px_per_rad"], -0.6, "sync", fontsize=7, color="C3")
+        if name == "time_offset":
+            ax.axvline(1e3 * out["coarse_sync"]["offset"], color="C3", ls="--", lw=1, label="coarse sync")
+            ax.axvspan(-43, -23, color="0.85", zorder=0, label="-33 ± 10 ms")
+            ax.legend(loc="lower right", fontsize=7)
+        if name == "readout":
+            ax.axvspan(0, 1e3 / 29.97, color="0.85", zorder=0, label="possible: 0 to 1 frame")
+            ax.legend(loc="lower right", fontsize=7)
+        ax.set_xlabel(label)
+        ax.set_xlim(lo, hi)
+        ax.set_yticks(range(len(sets)))
+        ax.set_yticklabels([c for c, _ in sets] if name == "fx" else [""] * len(sets), fontsize=8)
+        ax.set_ylim(-0.8, len(sets) - 0.2)
+        ax.grid(axis="x", alpha=0.3)
+    axes[0].legend(loc="lower right", fontsize=7, title="filled: identified", title_fontsize=7)
+    fig.suptitle("GoPro HERO5 Black clip: estimates ± 1 std per fit (hollow: not identified; no fit here explains "
+                 "its tracks)", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser()
     ap.add_argument("--work", default="runs/karma")
@@ -174,7 +293,15 @@ def main(argv=None):
     ap.add_argument("--reuse", action="store_true", help="keep the tracks and fits already in --work")
     ap.add_argument("--pieces", type=float, default=1.0, help="--max-track-duration of the pan's fit (s)")
     ap.add_argument("--skip-pan", action="store_true", help="leave out the pan's own fit (10 GB and ~15 min here)")
+    ap.add_argument("--figures-only", action="store_true",
+                    help="redraw the frame and estimates figures from gopro_karma.json and --work's tracks")
     args = ap.parse_args(argv)
+    if args.figures_only:
+        with open(os.path.join(HERE, "gopro_karma.json")) as fh:
+            out = json.load(fh)
+        frame_figure(cj.load_tracks(os.path.join(args.work, "tracks.npz")), os.path.join(HERE, "gopro_karma_frame.png"))
+        estimates_figure(out, os.path.join(HERE, "gopro_karma_estimates.png"))
+        return
     os.makedirs(args.work, exist_ok=True)
     tracks = os.path.join(args.work, "tracks.npz")
     if not (args.reuse and os.path.exists(tracks)):
@@ -221,6 +348,8 @@ def main(argv=None):
                      "the scene has moving water and clouds, and the drone translates: both are outside the model"]
     with open(os.path.join(HERE, "gopro_karma.json"), "w") as fh:
         json.dump(out, fh, indent=1, default=float)
+    frame_figure(rec, os.path.join(HERE, "gopro_karma_frame.png"))
+    estimates_figure(out, os.path.join(HERE, "gopro_karma_estimates.png"))
     print(f"coarse sync: {1e3 * sync.offset:.2f} ms (correlation {sync.correlation:.4f}, width "
           f"{1e3 * sync.width:.1f} ms)")
     for config in CONFIGS:
