@@ -108,10 +108,10 @@ def test_plan_covers_every_item_once_and_groups_static_axes():
     spec = parse_sweep(_doc(trajectories=3, axes={"scene.n_points": [4, 5], "noise.std": [0.0, 0.2, 0.4]}))
     assert spec.static_axes == ("scene.n_points",) and spec.value_axes == ("noise.std",)
     plan = make_plan(spec, chunk_size=4)
-    assert len(plan["groups"]) == 2
-    seen = np.concatenate([chunk_items(plan, c) for c in range(plan["n_chunks"])])
+    assert len(plan.groups) == 2
+    seen = np.concatenate([chunk_items(plan, c) for c in range(plan.n_chunks)])
     np.testing.assert_array_equal(np.sort(seen), np.arange(spec.n_points * 3))
-    for c in range(plan["n_chunks"]):   # a chunk never mixes compiled groups
+    for c in range(plan.n_chunks):   # a chunk never mixes compiled groups
         pts = chunk_items(plan, c) // 3
         assert len({spec.points["scene.n_points"][p] for p in pts}) == 1
         assert len(chunk_items(plan, c)) <= 4
@@ -183,11 +183,32 @@ def test_sweep_tables_are_typed_and_in_the_reference():
     assert "| required |" in rows[0] and '| `"grid"` |' in rows[2] and "| 0.5 |" in rows[-2]
 
 
+def test_the_plan_is_a_frozen_type_that_round_trips_and_refuses_other_versions(tmp_path):
+    """The plan has named fields (no dict read by position), is frozen, survives its JSON
+    round trip with its plan id, and a plan of another version or shape is refused by name."""
+    from camobs_jax.sweeps._plan import PLAN_VERSION, SweepPlan
+
+    spec = parse_sweep(_doc(trajectories=3, axes={"scene.n_points": [4, 5], "noise.std": [0.0, 0.2]}))
+    plan = make_plan(spec, chunk_size=4)
+    assert plan.chunks[0].group == 0 and plan.groups[1].static == {"scene.n_points": 5}
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        plan.chunk_size = 8
+    doc = json.loads(json.dumps(plan.to_json()))
+    back = SweepPlan.from_json(doc, "sweep.json")
+    assert back == plan and back.plan_id == plan.plan_id == plan.digest()
+    assert make_plan(spec, chunk_size=3).plan_id != plan.plan_id      # the chunking is part of it
+    with pytest.raises(CamobsInputError, match=f"sweep.json holds a sweep plan of version 1, and this camobs-jax "
+                                               f"reads version {PLAN_VERSION}: run the sweep again with --overwrite"):
+        SweepPlan.from_json(dict(doc, version=1), "sweep.json")
+    with pytest.raises(CamobsInputError, match="sweep.json is not a sweep plan \\(no 'fields'\\)"):
+        SweepPlan.from_json({k: v for k, v in doc.items() if k != "fields"}, "sweep.json")
+
+
 def test_resume_refuses_a_different_spec(tmp_path):
     a = parse_sweep(_doc(axes={"noise.std": [0.0, 0.1]}))
     b = parse_sweep(_doc(axes={"noise.std": [0.0, 0.2]}))
     plan = _open_plan(a, tmp_path, 2, None, overwrite=False)
-    assert _open_plan(a, tmp_path, 3, None, overwrite=False)["chunk_size"] == plan["chunk_size"] == 2
+    assert _open_plan(a, tmp_path, 3, None, overwrite=False).chunk_size == plan.chunk_size == 2
     with pytest.raises(CamobsInputError, match="different sweep"):
         _open_plan(b, tmp_path, 2, None, overwrite=False)
 

@@ -21,7 +21,7 @@ import pytest
 from camobs_jax._errors import CamobsInputError
 from camobs_jax.cli import main
 from camobs_jax.sweeps import load_sweep, parse_sweep
-from camobs_jax.sweeps._dataset import chunk_path, done_chunks
+from camobs_jax.sweeps._dataset import chunk_path, done_chunks, read_plan
 from camobs_jax.sweeps._driver import _open_plan
 from camobs_jax.sweeps._lock import LOCK_NAME, STALE_AFTER_S, SweepLock
 
@@ -137,7 +137,7 @@ def test_a_second_writer_is_refused_while_the_first_runs(specs, tmp_path):
     assert "1 already done" in r.stdout
     ds = load_sweep(out)
     assert ds.attrs["complete"] and ds.attrs["seed"] == 7
-    plan = json.loads((out / "sweep.json").read_text())
+    plan = read_plan(out)
     assert done_chunks(out, plan=plan) == set(range(N_CHUNKS))   # every chunk is the first sweep's
     assert (out / LOCK_NAME).read_text() == ""                    # released
 
@@ -188,7 +188,7 @@ def test_a_foreign_chunk_is_refused_by_name(finished, tmp_path):
         assert len(err.splitlines()) == 1 and "Traceback" not in err
         assert f"chunk 1 ({chunk_path(out, 1)}) belongs to another sweep" in err
     with pytest.raises(CamobsInputError, match="chunk 1 .* belongs to another sweep"):
-        done_chunks(out, plan=json.loads((out / "sweep.json").read_text()))
+        done_chunks(out, plan=read_plan(out))
     # a chunk renamed to another id within its own sweep is refused too
     own = tmp_path / "renamed"
     shutil.copytree(finished["dir"] / "a", own)

@@ -14,6 +14,7 @@ from ._driver import SweepRun as SweepRun
 from ._driver import init_distributed as init_distributed
 from ._driver import merge_sweep as merge_sweep
 from ._driver import run_sweep as run_sweep
+from ._plan import SweepPlan as SweepPlan
 from ._plan import chunk_items as chunk_items
 from ._plan import make_plan as make_plan
 from ._spec import SweepSpec as SweepSpec

@@ -39,7 +39,7 @@ from .._camera import INTRINSIC_NAMES
 from .._errors import CamobsInputError
 from .._json import write_atomic, write_json
 from .._limits import read_npz
-from ._plan import plan_id
+from ._plan import SweepPlan
 
 DATASET_VERSION = 2
 _CHUNK_DIR = "chunks"
@@ -58,6 +58,12 @@ def read_json(path) -> dict:
     if not isinstance(obj, dict):
         raise CamobsInputError(f"{path} holds no sweep record (a JSON {type(obj).__name__}, not an object)")
     return obj
+
+
+def read_plan(out_dir) -> SweepPlan:
+    """The plan a sweep folder's ``sweep.json`` holds."""
+    path = pathlib.Path(out_dir) / "sweep.json"
+    return SweepPlan.from_json(read_json(path), path)
 
 
 def chunk_path(out_dir, chunk_id: int) -> pathlib.Path:
@@ -168,7 +174,7 @@ def chunk_problem(out_dir, chunk_id: int) -> str | None:
     return None
 
 
-def done_chunks(out_dir, *, repair: bool = False, plan: dict | None = None) -> set[int]:
+def done_chunks(out_dir, *, repair: bool = False, plan: SweepPlan | None = None) -> set[int]:
     """The chunks on disk that are sound. With ``repair``, a damaged chunk is named on
     stderr and deleted, so that the caller recomputes it. With ``plan``, a sound chunk
     of another plan (or of another id) is refused (:func:`check_belongs`)."""
@@ -177,7 +183,7 @@ def done_chunks(out_dir, *, repair: bool = False, plan: dict | None = None) -> s
         problem = chunk_problem(out_dir, cid)
         if problem is None:
             if plan is not None:
-                check_belongs(out_dir, cid, plan_id(plan))
+                check_belongs(out_dir, cid, plan.plan_id)
             good.add(cid)
         elif repair:
             path = chunk_path(out_dir, cid)
@@ -203,24 +209,24 @@ def _fill_value(dtype):
     return -1
 
 
-def assemble_arrays(out_dir, plan: dict) -> dict:
+def assemble_arrays(out_dir, plan: SweepPlan) -> dict:
     """The chunk files under ``out_dir`` merged into arrays of shape (points..., R, ...)
     (missing items: ``done`` False, NaN/False/-1 elsewhere)."""
-    n_pts, n_traj = plan["n_points"], plan["trajectories"]
-    fields = plan["fields"]
+    n_pts, n_traj = plan.n_points, plan.trajectories
+    fields = plan.fields
     n_items = n_pts * n_traj
     flat = {name: np.full((n_items, *shape), _fill_value(np.dtype(dt)), dtype=dt)
             for name, (shape, dt) in fields.items()}
     done = np.zeros(n_items, bool)
     for cid in sorted(done_chunks(out_dir, plan=plan)):
-        if cid >= plan["n_chunks"]:
+        if cid >= plan.n_chunks:
             continue
         ch = read_chunk(out_dir, cid)
         idx = ch["index"]
         for name in fields:
             flat[name][idx] = ch[name]
         done[idx] = True
-    lead = tuple(plan["point_shape"]) + (n_traj,)
+    lead = tuple(plan.point_shape) + (n_traj,)
     data = {k: v.reshape(lead + v.shape[1:]) for k, v in flat.items()}
     data["done"] = done.reshape(lead)
     return data
@@ -233,36 +239,35 @@ def _coord(values):
     return np.asarray(values)
 
 
-def to_xarray(data: dict, plan: dict):
+def to_xarray(data: dict, plan: SweepPlan):
     """Label merged arrays (``assemble_arrays``) as an ``xarray.Dataset``."""
     import xarray as xr
 
-    lead = list(plan["dims"])
-    coords = {"trajectory": np.arange(plan["trajectories"]), "intrinsic": list(INTRINSIC_NAMES)}
-    if plan["mode"] == "grid":
-        for a in plan["axes"]:
-            coords[a] = _coord(plan["coords"][a])
+    lead = list(plan.dims)
+    coords = {"trajectory": np.arange(plan.trajectories), "intrinsic": list(INTRINSIC_NAMES)}
+    if plan.mode == "grid":
+        for a in plan.axes:
+            coords[a] = _coord(plan.coords[a])
     else:
-        coords["sample"] = np.arange(plan["n_points"])
-        for a in plan["axes"]:
-            coords[a] = ("sample", _coord(plan["coords"][a]))
-    if plan.get("ts") is not None:
-        coords["time"] = np.asarray(plan["ts"])
+        coords["sample"] = np.arange(plan.n_points)
+        for a in plan.axes:
+            coords[a] = ("sample", _coord(plan.coords[a]))
+    if plan.ts is not None:
+        coords["time"] = np.asarray(plan.ts)
     variables = {}
     for name, arr in data.items():
         extra = arr.ndim - len(lead)
         dims = lead + (["intrinsic"] if extra == 1 else ["time", "intrinsic"] if extra == 2 else [])
         variables[name] = (dims, arr)
-    attrs = {"mode": plan["mode"], "axes": list(plan["axes"]), "value_axes": list(plan.get("value_axes", [])),
-             "spec": plan["spec"], "metrics": plan["metrics"], "seed": plan["seed"],
-             "common_random_numbers": plan["common_random_numbers"], "status_names": plan.get("status_names", []),
-             "complete": bool(np.all(data["done"]))}
+    attrs = {"mode": plan.mode, "axes": list(plan.axes), "value_axes": list(plan.value_axes), "spec": plan.spec,
+             "metrics": plan.metrics, "seed": plan.seed, "common_random_numbers": plan.common_random_numbers,
+             "status_names": list(plan.status_names), "complete": bool(np.all(data["done"]))}
     return xr.Dataset(variables, coords=coords, attrs=attrs)
 
 
-def save_arrays(out_dir, data: dict, plan: dict) -> None:
+def save_arrays(out_dir, data: dict, plan: SweepPlan) -> None:
     out_dir = pathlib.Path(out_dir)
-    meta = {"version": DATASET_VERSION, "plan": {k: v for k, v in plan.items() if k not in ("chunks", "groups")},
+    meta = {"version": DATASET_VERSION, "plan": plan.to_json(labels=True),
             "variables": {k: list(v.shape) for k, v in data.items()}}
     buf = io.BytesIO()
     np.savez(buf, **data)
@@ -292,9 +297,9 @@ def load_sweep(out_dir):
         meta = read_json(out_dir / "dataset.json")
         if meta.get("version") == DATASET_VERSION:
             data = read_npz(out_dir / "dataset.npz")
-            return to_xarray(data, meta["plan"])
+            return to_xarray(data, SweepPlan.from_json(meta.get("plan", {}), out_dir / "dataset.json", labels=True))
     if (out_dir / "sweep.json").is_file():
-        plan = read_json(out_dir / "sweep.json")
+        plan = read_plan(out_dir)
         return to_xarray(assemble_arrays(out_dir, plan), plan)
     raise CamobsInputError(f"{out_dir} is not a sweep directory (no dataset.json or sweep.json)")
 

@@ -25,13 +25,13 @@ from ._dataset import (
     assemble_arrays,
     check_folder,
     done_chunks,
-    read_json,
+    read_plan,
     save_arrays,
     to_xarray,
     write_chunk,
 )
 from ._lock import SweepLock
-from ._plan import auto_chunk_size, chunk_items, make_plan, plan_id
+from ._plan import SweepPlan, auto_chunk_size, chunk_items, make_plan
 from ._spec import SEED_AXES, SweepSpec
 from ._trajectory import trajectory_fn
 
@@ -71,7 +71,7 @@ def code_fingerprint() -> str:
     return h.hexdigest()[:16]
 
 
-def _open_plan(spec: SweepSpec, out_dir: pathlib.Path, chunk_size: int | None, devices, overwrite: bool) -> dict:
+def _open_plan(spec: SweepSpec, out_dir: pathlib.Path, chunk_size: int | None, devices, overwrite: bool) -> SweepPlan:
     """The stored plan when resuming, else a new one. With several processes every one
     calls the same collectives in the same order (a lone caller would hang), takes
     process 0's chunk size, and deletes only its own chunk files on ``overwrite``."""
@@ -79,21 +79,21 @@ def _open_plan(spec: SweepSpec, out_dir: pathlib.Path, chunk_size: int | None, d
     plan_path = out_dir / "sweep.json"
     stored = None
     if plan_path.is_file() and not overwrite:
-        stored = read_json(plan_path)
-        if stored.get("fingerprint") != spec.fingerprint():
+        stored = read_plan(out_dir)
+        if stored.fingerprint != spec.fingerprint():
             _err(f"{out_dir} holds a different sweep (its spec differs from this one); use another --out, "
                  "or --overwrite to discard it")
     # Resume with the stored chunking, whatever this machine would choose now.
-    size = stored["chunk_size"] if stored else (chunk_size or spec.chunk_size or auto_chunk_size(spec, devices))
+    size = stored.chunk_size if stored else (chunk_size or spec.chunk_size or auto_chunk_size(spec, devices))
     if nproc > 1:
         from jax.experimental import multihost_utils
 
         size = int(multihost_utils.broadcast_one_to_all(np.int64(size)))
-        if stored is not None and stored["chunk_size"] != size:
-            _err(f"{out_dir}: this process's stored plan has chunk_size {stored['chunk_size']} but process 0 "
+        if stored is not None and stored.chunk_size != size:
+            _err(f"{out_dir}: this process's stored plan has chunk_size {stored.chunk_size} but process 0 "
                  f"uses {size}; the processes see different sweep directories")
     if stored is not None:
-        if stored.get("code") != code_fingerprint():
+        if stored.code != code_fingerprint():
             print(f"warning: camobs_jax changed since {out_dir} was started; the finished chunks came from "
                   "the older code (use --overwrite to recompute everything)", file=sys.stderr)
         return stored
@@ -107,10 +107,9 @@ def _open_plan(spec: SweepSpec, out_dir: pathlib.Path, chunk_size: int | None, d
             for name in ("dataset.npz", "dataset.json", "summary.csv"):
                 if (out_dir / name).exists():
                     (out_dir / name).unlink()
-    plan = make_plan(spec, int(size))
-    plan["code"] = code_fingerprint()
+    plan = dataclasses.replace(make_plan(spec, int(size)), code=code_fingerprint())
     out_dir.mkdir(parents=True, exist_ok=True)
-    write_json(plan_path, plan)   # identical in every process; atomic
+    write_json(plan_path, plan.to_json())   # identical in every process; atomic
     return plan
 
 
@@ -179,30 +178,30 @@ def _run_locked(spec, out_dir, chunk_size, progress, devices, overwrite, on_chun
     if spec_text is not None and (overwrite or not (out_dir / "spec.toml").exists()):
         (out_dir / "spec.toml").write_text(spec_text)   # the spec the plan now describes
     pid, nproc = jax.process_index(), jax.process_count()
-    mine = [c for c in range(plan["n_chunks"]) if c % nproc == pid]
+    mine = [c for c in range(plan.n_chunks) if c % nproc == pid]
     have = done_chunks(out_dir, repair=True, plan=plan)   # damaged: recomputed; foreign: refused
     todo = [c for c in mine if c not in have]
     skipped = [c for c in mine if c in have]
     label = "sweep" if nproc == 1 else f"sweep[{pid}/{nproc}]"
-    sizes = [plan["chunks"][c][2] for c in mine]
+    sizes = [plan.chunks[c].count for c in mine]
     from tqdm.auto import tqdm
 
-    bar = tqdm(total=sum(sizes), initial=sum(plan["chunks"][c][2] for c in skipped), desc=label,
+    bar = tqdm(total=sum(sizes), initial=sum(plan.chunks[c].count for c in skipped), desc=label,
                unit="traj", disable=not progress, file=sys.stderr, dynamic_ncols=True, mininterval=1.0)
 
     mesh = Mesh(np.array(devices), ("batch",))
     sharding = NamedSharding(mesh, P("batch"))
-    groups = plan["groups"]
+    groups = plan.groups
     compiled: dict[int, tuple[Callable, int]] = {}
-    r = plan["trajectories"]
+    r = plan.trajectories
     ndev = len(devices)
     clock = {"first_chunk_s": 0.0, "compute_s": 0.0, "write_s": 0.0}   # wall times of this process
     for i, cid in enumerate(todo):
         t0 = time.perf_counter()
-        g = plan["chunks"][cid][0]
+        g = plan.chunks[cid].group
         if g not in compiled:
-            cfg = spec.group_config(groups[g]["static"])
-            size = min(plan["chunk_size"], len(groups[g]["points"]) * r)
+            cfg = spec.group_config(groups[g].static)
+            size = min(plan.chunk_size, len(groups[g].points) * r)
             compiled[g] = (_sharded_batch(trajectory_fn(cfg, spec), mesh), -(-size // ndev) * ndev)
         fn, batch = compiled[g]
         items = chunk_items(plan, cid)
@@ -218,7 +217,7 @@ def _run_locked(spec, out_dir, chunk_size, progress, devices, overwrite, on_chun
         arrays["index"] = items
         arrays["process"] = np.asarray(pid)
         arrays["n_devices"] = np.asarray(ndev)
-        write_chunk(out_dir, cid, arrays, plan_id(plan))
+        write_chunk(out_dir, cid, arrays, plan.plan_id)
         if lock is not None:
             lock.touch()
         clock["first_chunk_s" if i == 0 else "compute_s"] += t1 - t0   # the first one compiles
@@ -232,7 +231,7 @@ def _run_locked(spec, out_dir, chunk_size, progress, devices, overwrite, on_chun
 
         multihost_utils.sync_global_devices("camobs_jax.sweep.done")
     bar.close()
-    missing = sorted(set(range(plan["n_chunks"])) - done_chunks(out_dir, plan=plan))
+    missing = sorted(set(range(plan.n_chunks)) - done_chunks(out_dir, plan=plan))
     dataset = None
     if pid == 0 and not missing:
         t0 = time.perf_counter()
@@ -242,8 +241,8 @@ def _run_locked(spec, out_dir, chunk_size, progress, devices, overwrite, on_chun
         clock["merge_s"] = time.perf_counter() - t0
     if pid == 0 and todo:
         write_json(out_dir / "timings.json", dict(clock, chunks_run=len(todo), devices=ndev,
-                                                   trajectories_run=int(sum(plan["chunks"][c][2] for c in todo))))
-    return SweepRun(out_dir, plan["n_chunks"], todo, skipped, missing, dataset)
+                                                   trajectories_run=int(sum(plan.chunks[c].count for c in todo))))
+    return SweepRun(out_dir, plan.n_chunks, todo, skipped, missing, dataset)
 
 
 def merge_sweep(out_dir):
@@ -258,11 +257,11 @@ def merge_sweep(out_dir):
 
 
 def _merge_locked(out_dir: pathlib.Path):
-    plan = read_json(out_dir / "sweep.json")
-    missing = sorted(set(range(plan["n_chunks"])) - done_chunks(out_dir, plan=plan))
+    plan = read_plan(out_dir)
+    missing = sorted(set(range(plan.n_chunks)) - done_chunks(out_dir, plan=plan))
     if missing:
         shown = ", ".join(map(str, missing[:10])) + (" ..." if len(missing) > 10 else "")
-        _err(f"{out_dir}: {len(missing)} of {plan['n_chunks']} chunks are missing ({shown}); "
+        _err(f"{out_dir}: {len(missing)} of {plan.n_chunks} chunks are missing ({shown}); "
              "run the sweep again to resume")
     data = assemble_arrays(out_dir, plan)
     save_arrays(out_dir, data, plan)
