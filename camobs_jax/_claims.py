@@ -413,8 +413,8 @@ def tuned_markdown(data: dict, rerun: dict | None = None, where: str = TUNED_FIL
     check_tuned(data, where)
     prod = data["produced_by"]
     lines = ["## The paper observer with tuned gains", "",
-             f"Read from `{prod['file'].replace('.py', '.json')}`, written by `{prod['command']}`"
-             + (f" ({prod['seconds']:.0f} s)" if prod.get("seconds") else "") + "; `camobs-jax figures` reads it and "
+             f"Read from `{prod['file'].replace('.py', '.json')}`, written by `{prod['command']}`; "
+             "`camobs-jax figures` reads it and "
              "does not retune. The gains keep the paper's form (eqs 16-18): K = diag(k_1..k_{2N-2}) > 0 and "
              "Λ symmetric positive definite, diagonal (the paper's Λ = diag(k_{2N-1}..k_{2N+4})) or full "
              "(Lemma 1), tuned for each experiment on its own data. " + data["objective"], ""]

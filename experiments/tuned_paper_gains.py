@@ -207,7 +207,9 @@ def main():
 
     data = {
         "produced_by": {"file": "experiments/tuned_paper_gains.py", "command": _claims.TUNED_COMMAND
-                        + (" --quick" if args.quick else ""), "seconds": round(time.perf_counter() - t0, 1),
+                        + (" --quick" if args.quick else ""),
+                        # wall time of the process that wrote the file (one that resumed counts its part only)
+                        "seconds": round(time.perf_counter() - t0, 1),
                         "tuner": "camobs_jax.tune (camobs-jax tune)"},
         "objective": (
             "Objective (the tuner's loss with `time_weight = \"window\"` and `windows`): the mean over the "
