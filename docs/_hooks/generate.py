@@ -1,7 +1,8 @@
 """mkdocs hooks: the pages that are generated, not written, so that they cannot go stale.
 
 - ``<!-- generate: config-reference -->``: every config key, from the declarations
-  (``camobs_jax._config.config_reference``, the table the README carries);
+  (``camobs_jax._config.config_reference``, the table the README carries), then the
+  sweep spec's ``[sweep]`` and ``[metrics]`` keys (``camobs_jax.sweeps._tables``);
 - ``<!-- generate: cli-reference -->``: every subcommand's ``--help``, from the parser;
 - ``<!-- generate: api-reference -->``: one mkdocstrings entry per public name, in the
   groups of ``camobs_jax._API`` (the names ``camobs_jax`` exports);
@@ -28,8 +29,9 @@ def on_files(files, config):
 
 def _config_reference() -> str:
     from camobs_jax._config import config_reference
+    from camobs_jax.sweeps._tables import sweep_reference
 
-    return config_reference()
+    return "\n".join([config_reference(), *sweep_reference()])   # a sweep spec's own tables, last
 
 
 def _cli_reference() -> str:
