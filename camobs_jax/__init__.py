@@ -80,7 +80,7 @@ _API = {
     "sweeps": ("load_sweep", "run_sweep", "load_sweep_spec", "parse_sweep", "SweepSpec"),
 }
 _WHERE = {name: module for module, names in _API.items() for name in names}
-_SUBMODULES = ("cli", "plotting", "sweeps", "video")
+_SUBMODULES = ("cli", "paper", "pipeline", "plotting", "sweeps", "video")
 __all__ = sorted(_WHERE)
 
 

@@ -17,7 +17,7 @@ import numpy as np
 from ._config import RunConfig
 from ._errors import CamobsInputError
 from ._measurements import LowPassFilter, measure
-from ._metrics import MetricSpec, TrajectoryMetrics, solution_metrics
+from ._metrics import METRIC_FIELDS, MetricSpec, TrajectoryMetrics, solution_metrics
 from ._motion import ConstantIntrinsics, RampIntrinsics, ZoomIntrinsics
 from ._recording import Recording
 from ._results import RESULTS
@@ -55,14 +55,28 @@ def _lens(cfg: RunConfig) -> dict:
     return out
 
 
-def build_scenario(cfg: RunConfig, scene_key) -> tuple[Scenario, jax.Array]:
+def build_scenario(cfg: RunConfig, scene_key, points=None) -> tuple[Scenario, jax.Array]:
     """The scenario and whether its scene is valid (always, for explicit points; for a
-    random scene, whether one satisfying Assumption 1 and staying in view was found)."""
+    random scene, whether one satisfying Assumption 1 and staying in view was found).
+
+    ``points`` (N, 3), camera-frame points at t = 0 (m), replaces ``[scene]``: an array
+    argument, so that runs on different scenes (traced, vmapped) share one program."""
     omega, sched = build_omega(cfg), build_intrinsics_schedule(cfg)
     scenario = Scenario(sched, omega, jnp.zeros((cfg.n_points, 3)), cfg.image_size, cfg.motion.fps,
                         cfg.motion.duration, **_lens(cfg))
-    pts, ok = cfg.scene.build(scene_key, scenario)
+    if points is None:
+        pts, ok = cfg.scene.build(scene_key, scenario)
+    else:
+        pts, ok = _explicit_points(cfg, points), jnp.asarray(True)
     return eqx.tree_at(lambda s: s.points, scenario, pts), ok
+
+
+def _explicit_points(cfg: RunConfig, points) -> jax.Array:
+    pts = jnp.asarray(points, float)
+    if pts.shape != (cfg.n_points, 3):
+        raise CamobsInputError(f"points must have shape ({cfg.n_points}, 3) (the config's [scene] has "
+                               f"{cfg.n_points} points), got {pts.shape}")
+    return pts
 
 
 def build_noise(cfg: RunConfig):
@@ -101,24 +115,47 @@ class RunResult(eqx.Module):
         return solution_metrics(self.solution, self.truth, spec)
 
 
-def build_recording(cfg: RunConfig, scene_key, noise_key) -> tuple[Truth, Recording, jax.Array]:
+def build_recording(cfg: RunConfig, scene_key, noise_key, points=None) -> tuple[Truth, Recording, jax.Array]:
     """Scenario, truth and measurements: (truth, recording, whether the scene was
-    found and stays in view)."""
-    scenario, ok = build_scenario(cfg, scene_key)
+    found and stays in view); ``points`` as in :func:`build_scenario`."""
+    scenario, ok = build_scenario(cfg, scene_key, points)
     truth = simulate_truth(scenario)
     return truth, build_measurements(cfg, truth, noise_key), ok & jnp.all(truth.mask)
 
 
-def simulate_run(cfg: RunConfig, scene_key, noise_key) -> RunResult:
-    """The pipeline, traceable end to end (jit, vmap, traced config values). A random
-    scene that was not found gives ``RESULTS.no_scene``."""
-    truth, meas, ok = build_recording(cfg, scene_key, noise_key)
+def observe(cfg: RunConfig, rec: Recording) -> ObserverSolution:
+    """The ``[observer]`` estimator designed for ``rec`` and run over it as the table
+    says (driver, substeps, interpolation, starting pixels); never raises on a failed
+    run (its ``result`` says)."""
     ob = cfg.observer
-    est = build_estimator(cfg, meas)
-    sol = solve_observer(est, meas, ob.initial.array(), substeps=ob.substeps, interpolation=ob.interpolation,
-                         method=ob.driver, throw=False, initial_pixels=ob.initial_pixels(meas))
+    return solve_observer(build_estimator(cfg, rec), rec, ob.initial.array(), substeps=ob.substeps,
+                          interpolation=ob.interpolation, method=ob.driver, throw=False,
+                          initial_pixels=ob.initial_pixels(rec))
+
+
+def simulate_run(cfg: RunConfig, scene_key, noise_key, points=None) -> RunResult:
+    """The pipeline, traceable end to end (jit, vmap, traced config values). A random
+    scene that was not found gives ``RESULTS.no_scene``. ``points`` (N, 3), if given,
+    replaces ``[scene]`` (:func:`build_scenario`): scenes as a traced input."""
+    truth, meas, ok = build_recording(cfg, scene_key, noise_key, points)
+    sol = observe(cfg, meas)
     sol = eqx.tree_at(lambda s: s.result, sol, RESULTS.where(ok, sol.result, RESULTS.no_scene))
     return RunResult(truth, meas, sol, ok)
+
+
+def run_metrics(cfg: RunConfig, metrics: MetricSpec, scene_key, noise_key, points=None, *,
+                trajectories: bool = False) -> dict:
+    """One run's numbers as a sweep stores them: every metric field, ``scene_ok``, and
+    with ``trajectories`` the estimated and true intrinsics per frame (traceable; the
+    body of every sweep trajectory)."""
+    res = simulate_run(cfg, scene_key, noise_key, points)
+    m = res.metrics(metrics)
+    out = {k: getattr(m, k) for k in METRIC_FIELDS}
+    out["scene_ok"] = res.scene_ok
+    if trajectories:
+        out["intrinsics_hat"] = res.solution.intrinsics
+        out["intrinsics_true"] = res.truth.intrinsics
+    return out
 
 
 _simulate_run_jit = eqx.filter_jit(simulate_run)

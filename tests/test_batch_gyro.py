@@ -43,6 +43,37 @@ def offset_arrays(delta, bias, *, duration=3.0, rate=200.0, pixel_std=0.0, gyro_
     return ts, om, px, gt, g
 
 
+class _Shifted(cj.AbstractAngularVelocity):
+    """The paper's motion started ``delta`` s late: the scene clock of ``offset_arrays``'s frames."""
+
+    delta: float
+
+    def __call__(self, t):
+        return cj.PaperAngularVelocity()(t + self.delta)
+
+
+def test_measure_raw_gyro_is_the_hand_built_stream():
+    """``measure(..., raw_gyro=RawGyro(...))`` gives ``offset_arrays``'s gyro log (rate,
+    offset, bias, noise) sample for sample, and its frames' pixels; without the stream the
+    recording has none."""
+    from camobs_jax._measurements import RawGyro
+
+    delta, bias, std = 0.015, np.array([0.01, -0.006]), 0.003
+    t, _, px, gt, g = offset_arrays(delta, bias, pixel_std=SIGMA, gyro_std=std, key=4)
+    omega = _Shifted(delta)
+    scenario = cj.Scenario(cj.ConstantIntrinsics(jnp.asarray(PAPER_K)), omega, jnp.asarray(PAPER_POINTS),
+                           (780, 582), 30.0, 3.0)
+    truth = cj.simulate_truth(scenario)
+    rec = cj.measure(truth, jax.random.PRNGKey(4), pixel_noise=cj.GaussianNoise(SIGMA), gyro_std=std,
+                     gyro_bias=bias, raw_gyro=RawGyro(omega, rate=200.0, offset=delta))
+    np.testing.assert_allclose(np.asarray(rec.ts), t, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(np.asarray(rec.gyro_t), gt, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(np.asarray(rec.gyro)[:, :2], g, rtol=0, atol=1e-12)
+    assert np.all(np.asarray(rec.gyro)[:, 2] == 0.0)
+    np.testing.assert_allclose(np.asarray(rec.pixels), px, rtol=0, atol=1e-9)
+    assert cj.measure(truth, jax.random.PRNGKey(4)).gyro_t is None
+
+
 @pytest.mark.slow  # ~18 s
 def test_general_model_equals_the_default_fit(short_truth):
     """The gyro-stream model given the frame-rate gyro as a raw stream is the default

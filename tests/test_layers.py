@@ -24,7 +24,7 @@ LAYERS = [
     ("drivers and batch fits", {"_solvers", "_solve", "_scan", "_interp", "_batch", "_linear", "_crlb"}),
     ("jobs", {"_metrics", "_adequacy", "_diagnose", "_sync", "_estimate", "_export", "plotting", "_cache", "_aot",
               "_zoom"}),
-    ("configured runs", {"_config", "_run", "_claims", "_figures", "_tune"}),
+    ("configured runs", {"_config", "_run", "_claims", "_figures", "_tune", "pipeline", "paper"}),
     ("application", {"sweeps", "cli"}),
 ]
 RANK = {m: i for i, (_, mods) in enumerate(LAYERS) for m in mods}

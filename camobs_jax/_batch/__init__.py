@@ -49,6 +49,8 @@ from .._interp import STENCIL, rates_at
 from ._api import SOLVERS, calibrate_batch
 from ._covariance import gauss_newton_covariance, marginal_bound
 from ._eliminate import Eliminated, apply_c, apply_ct, cct, eliminate, frame_coupling, huu_inverse_trace
+from ._fit_frame import _build_model as frame_model  # calibrate_batch's frame-rate fit in two halves
+from ._fit_frame import _fit as fit_frame_model  # (benchmarks time the solve alone)
 from ._frame import (
     DEFAULT_SUBSTEPS,
     ReprojectionModel,
@@ -78,8 +80,8 @@ __all__ = [
     "DEFAULT_ROBUST_ROUNDS", "DEFAULT_SUBSTEPS", "LM_CONVERGED", "LM_DIVERGED", "LM_MAX_STEPS", "LM_UNSETTLED",
     "LOSSES", "LOSS_C", "RAYLEIGH_MEDIAN", "REJECT_MEDIAN", "SOLVERS", "STENCIL", "BatchResult", "Cauchy", "Eliminated",
     "GyroReprojectionModel", "GyroStream", "Huber", "Linear", "Linearization", "Loss", "ReprojectionModel", "apply_c", "apply_ct",
-    "arrow_solve", "as_loss", "calibrate_batch", "cct", "consensus_start", "eliminate", "frame_coupling", "frame_parts",
-    "gauss_newton_covariance", "gyro_stream", "huu_inverse_trace", "initial_bearings", "interpolate_rates",
+    "arrow_solve", "as_loss", "calibrate_batch", "cct", "consensus_start", "eliminate", "fit_frame_model", "frame_coupling",
+    "frame_model", "frame_parts", "gauss_newton_covariance", "gyro_stream", "huu_inverse_trace", "initial_bearings", "interpolate_rates",
     "marginal_bound", "masked_median", "place_blocks", "rates_at", "reference_frames", "remove_translation",
     "rotation_guess", "rotations_from_rates", "sampled_rotations", "stream_from_tracks",
 ]

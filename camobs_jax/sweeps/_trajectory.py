@@ -1,8 +1,8 @@
 """One sweep trajectory on the device: the run pipeline with the point's values.
 
-The function is ``_run.simulate_run`` of the group's config with the value axes
-replaced by traced values (``_options.with_values``), then the trajectory's
-metrics: nothing of the physics is written here a second time."""
+The function is ``_run.run_metrics`` (``simulate_run``, then the trajectory's
+metrics) of the group's config with the value axes replaced by traced values
+(``_options.with_values``): nothing of the physics is written here a second time."""
 
 from __future__ import annotations
 
@@ -11,9 +11,8 @@ from collections.abc import Callable
 import jax
 
 from .._config import RunConfig
-from .._metrics import METRIC_FIELDS
 from .._options import with_values
-from .._run import simulate_run
+from .._run import run_metrics
 from ._spec import SEED_AXES, SweepSpec
 
 
@@ -44,13 +43,7 @@ def trajectory_fn(cfg: RunConfig, spec: SweepSpec) -> Callable:
     def one(values, point, traj):
         values = {k: values[k] for k in names}
         scene_key, noise_key = trajectory_keys(spec, values, point, traj)
-        res = simulate_run(item_config(cfg, spec, values), scene_key, noise_key)
-        m = res.metrics(spec.metrics)
-        out = {k: getattr(m, k) for k in METRIC_FIELDS}
-        out["scene_ok"] = res.scene_ok
-        if spec.save_trajectories:
-            out["intrinsics_hat"] = res.solution.intrinsics
-            out["intrinsics_true"] = res.truth.intrinsics
-        return out
+        return run_metrics(item_config(cfg, spec, values), spec.metrics, scene_key, noise_key,
+                           trajectories=spec.save_trajectories)
 
     return one
