@@ -440,6 +440,12 @@ def tuned_markdown(data: dict, rerun: dict | None = None, where: str = TUNED_FIL
                   f"{sum(c['present'].get('diagonal', {}).get('holds', False) for c in data['claims'])}).", "",
               "The tuned gains (each experiment its own):", ""]
     lines += [_gains_line(n, exp) for n, exp in sorted(data["experiments"].items())]
+    wins = {n: exp.get("windows") for n, exp in sorted(data["experiments"].items()) if exp.get("windows")}
+    if wins:
+        first = ", ".join(f"experiment {n} before {min(a for a, _ in w):g} s" for n, w in wins.items())
+        lines += ["", "Only the objective's windows weigh: the tuned gains are not asked to be right before them "
+                      f"({first}: Figs 4, 6 and 8 show, dashed, what they do there), and the output "
+                      "claims (E1-output, E2-output) are checked, not tuned for."]
     if data.get("noise_cost"):
         lines += ["", f"**What experiment 1's noise costs.** {data['noise_cost']}"]
     if data.get("notes"):
