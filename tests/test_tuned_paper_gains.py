@@ -133,7 +133,7 @@ def test_the_claims_section_is_written_from_the_json(tmp_path):
     assert rows["claim E3-track"].endswith("| met (full Λ only) |")
     assert "Tuned diagonal Λ meets 1 and tuned full Λ 2 of 3 claims" in md and "Noise costs this much." in md
     assert "Λ = diag(0.00057, 54.9, 251, 0.0027, 1.69e+03, 405)" in md
-    assert "(experiment 1 before 4 s, experiment 2 before 5 s, experiment 3 before 6 s;" in md
+    assert "(experiment 1 before 4 s, experiment 2 before 5 s, experiment 3 before 6 s:" in md
     # the figures job's rerun: agreeing values, or a stale file named as such
     same = {(c["id"], f): c[f]["value"] for c in data["claims"] for f in _claims.TUNED_FORMS}
     assert "every value agrees with the file" in _claims.tuned_markdown(data, same)
