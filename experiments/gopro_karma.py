@@ -236,7 +236,7 @@ def estimates_figure(out: dict, path):
             ("v0", 1.0, "v0 (px)", (0.0, float(h))), ("time_offset", 1e3, "clock offset δ (ms)", (-200.0, 60.0)),
             ("readout", 1e3, "readout ρ (ms)", (-100.0, 700.0))]
     sets = [("free", out["fits"])] + list((out.get("constrained_fits") or {}).items())
-    fig, axes = plt.subplots(1, len(rows), figsize=(16, 3.6))
+    fig, axes = plt.subplots(1, len(rows), figsize=(16, 4.2))
     parts = ("whole", "first 6 s", "last 6 s")
     for ax, (name, scale, label, (lo, hi)) in zip(axes, rows):
         for j, (config, fits) in enumerate(sets):
@@ -255,8 +255,7 @@ def estimates_figure(out: dict, path):
                     ax.text(edge, y + 0.08, f"{x:.0f}", fontsize=6, color=f"C{i}", ha="right" if x > hi else "left")
                     continue
                 ax.errorbar(x, y, xerr=None if not sd else min(scale * sd, hi - lo), fmt="o", color=f"C{i}",
-                            mfc=f"C{i}" if filled else "white", ms=5, capsize=2,
-                            label=part if (j == 0 and name == "fx") else None)
+                            mfc=f"C{i}" if filled else "white", ms=5, capsize=2)
         if name == "fx":
             for pname, p in out.get("gyroflow_profiles_scaled", {}).items():
                 mode = pname.split("_")[3]
@@ -277,10 +276,14 @@ def estimates_figure(out: dict, path):
         ax.set_yticklabels([c for c, _ in sets] if name == "fx" else [""] * len(sets), fontsize=8)
         ax.set_ylim(-0.8, len(sets) - 0.2)
         ax.grid(axis="x", alpha=0.3)
-    axes[0].legend(loc="lower right", fontsize=7, title="filled: identified", title_fontsize=7)
+    from matplotlib.lines import Line2D
+
+    handles = [Line2D([], [], marker="o", ls="", color=f"C{i}", mfc="white", label=part) for i, part in enumerate(parts)]
+    fig.legend(handles=handles, loc="lower center", ncol=3, fontsize=8, title="part of the clip (hollow: not "
+               "identified)", title_fontsize=8)
     fig.suptitle("GoPro HERO5 Black clip: estimates ± 1 std per fit (hollow: not identified; no fit here explains "
                  "its tracks)", fontsize=10)
-    fig.tight_layout()
+    fig.tight_layout(rect=(0, 0.13, 1, 1))
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
@@ -330,7 +333,8 @@ def main(argv=None):
         if not (args.reuse and os.path.exists(path)):
             cj.save_tracks(path, half(rec, lo, hi), meta=meta)
         parts[name] = (path, extra)
-    out["configurations"] = {c: " ".join(flags) or "(none)" for c, flags in CONFIGS.items()}
+    out["configurations"] = {c: " ".join(os.path.relpath(f, ROOT) if os.path.isabs(f) else f for f in flags)
+                             or "(none)" for c, flags in CONFIGS.items()}
     for config, flags in CONFIGS.items():
         fits = out["fits"] if config == "free" else out.setdefault("constrained_fits", {}).setdefault(config, {})
         for name, (path, extra) in parts.items():
@@ -345,7 +349,10 @@ def main(argv=None):
     out["limits"] = ["no ground truth: agreement between halves and with references is consistency, not accuracy",
                      "pan dominates: tilt and roll are weakly excited, so fy and the IMU axes other than the pan "
                      "axis are poorly determined (see each fit's identification table)",
-                     "the scene has moving water and clouds, and the drone translates: both are outside the model"]
+                     "the scene has moving water and clouds, and the drone translates: both are outside the model",
+                     "one focal length (--square-pixels) and the clip's FOV mode's profile held (--fix distortion) "
+                     "do not make any fit explain its tracks: each is model_mismatch or a solver failure, so no row "
+                     "is identified and the halves are not compared on any"]
     with open(os.path.join(HERE, "gopro_karma.json"), "w") as fh:
         json.dump(out, fh, indent=1, default=float)
     frame_figure(rec, os.path.join(HERE, "gopro_karma_frame.png"))
