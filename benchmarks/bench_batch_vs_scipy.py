@@ -59,17 +59,16 @@ import scipy
 from scipy.optimize import least_squares
 
 import camobs_jax as cj
-from camobs_jax import _paper
-from camobs_jax._batch import (
+from camobs_jax import paper
+from camobs_jax.pipeline import (
     DEFAULT_SUBSTEPS,
-    ReprojectionModel,
-    calibrate_batch,
+    fit_frame_model,
+    frame_model,
     initial_bearings,
     rotation_guess,
 )
-from camobs_jax._batch._fit_frame import _build_model, _fit
 
-POINTS = [list(p) for p in _paper.POINTS]
+POINTS = [list(p) for p in paper.POINTS]
 SIGMA = 0.316
 TOL = 1e-10
 HERE = os.path.dirname(os.path.abspath(__file__))
@@ -92,7 +91,7 @@ def problems():
 
 
 def run_camobs(tracks):
-    res = calibrate_batch(tracks, rtol=TOL, atol=TOL)
+    res = cj.calibrate_batch(tracks, rtol=TOL, atol=TOL)
     jax.block_until_ready(res.intrinsics)
     return res
 
@@ -105,8 +104,8 @@ def camobs_answer(res):
 
 @eqx.filter_jit
 def _setup(tracks):
-    """The model, start x0 and Jacobi scaling of ``calibrate_batch`` (``_batch._fit_frame._fit``)."""
-    model = ReprojectionModel.from_tracks(tracks)
+    """The model, start x0 and Jacobi scaling of ``calibrate_batch`` (``pipeline.fit_frame_model``)."""
+    model = cj.ReprojectionModel.from_tracks(tracks)
     k0 = rotation_guess(model, tracks.image_size)
     x0 = model.pack(k0, initial_bearings(k0, model))
     col = jnp.sqrt(jnp.sum(model.jacobian(x0) ** 2, axis=0))
@@ -151,8 +150,8 @@ def bench(tracks, repeats):
     t0 = time.perf_counter()
     res = run_camobs(tracks)
     rec["camobs_lm"] = {**camobs_answer(res), "first_call_s": time.perf_counter() - t0}
-    model = _build_model(tracks, 0, DEFAULT_SUBSTEPS)
-    fit = functools.partial(_fit, model, None, tracks.image_size, 200, TOL, TOL)
+    model = frame_model(tracks, 0, DEFAULT_SUBSTEPS)
+    fit = functools.partial(fit_frame_model, model, None, tracks.image_size, 200, TOL, TOL)
     calls[("camobs_lm", "warm")] = lambda: camobs_answer(run_camobs(tracks))
     calls[("camobs_lm", "solve_only")] = lambda: camobs_answer(jax.block_until_ready(fit()))
     for method in ("lm", "trf"):
@@ -231,7 +230,7 @@ def vmapped_fit(image_size, loss):
 
     def one(ts, pixels, omega, mask):
         rec = cj.Recording(ts, pixels, omega, mask, image_size=image_size)
-        res = calibrate_batch(rec, rtol=TOL, atol=TOL, loss=loss, throw=False)
+        res = cj.calibrate_batch(rec, rtol=TOL, atol=TOL, loss=loss, throw=False)
         return {"k": res.intrinsics, "std": res.std, "steps": res.num_steps, "ok": res.successful,
                 "rejected": res.rejected_tracks}
 

@@ -45,15 +45,15 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 import camobs_jax as cj  # noqa: E402
-from camobs_jax import _paper  # noqa: E402
+from camobs_jax import paper  # noqa: E402
 from tests._numpy_ekf import NumpyEKF  # noqa: E402
 
-SIGMA = float(np.sqrt(_paper.EXP1_VARIANCE))
-GUESS = np.array(_paper.GUESS)
+SIGMA = float(np.sqrt(paper.EXP1_VARIANCE))
+GUESS = np.array(paper.GUESS)
 
 
 def recordings(batch: int, seed: int = 123):
-    truth = cj.simulate_truth(cj.paper_scenario(_paper.POINTS))
+    truth = cj.simulate_truth(cj.paper_scenario(paper.POINTS))
     keys = jax.random.split(jax.random.PRNGKey(seed), batch)
     meas = jax.jit(jax.vmap(lambda k: cj.measure(truth, k, pixel_noise=cj.GaussianNoise(SIGMA))))(keys)
     return eqx.tree_at(lambda m: m.ts, meas, truth.ts)   # one shared time axis

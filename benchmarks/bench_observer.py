@@ -41,11 +41,10 @@ import jax.numpy as jnp
 import numpy as np
 
 import camobs_jax as cj
-from camobs_jax import _paper
-from camobs_jax._estimators import recommended_observer
+from camobs_jax import paper
 
-PAPER_POINTS = _paper.POINTS
-GUESS = np.array(_paper.GUESS)  # eq 28
+PAPER_POINTS = paper.POINTS
+GUESS = np.array(paper.GUESS)  # eq 28
 SUBSTEPS = 10
 
 
@@ -65,7 +64,7 @@ def make_batch(batch: int, n_points: int = 4, seed: int = 0):
     def build(keys):
         def one(k):
             m = cj.measure(truth, k, pixel_noise=cj.PaperGlobalNoise(), filter=cj.LowPassFilter(5.0))
-            return m, recommended_observer(m, guess)
+            return m, cj.recommended_observer(m, guess)
         return jax.vmap(one)(keys)
 
     meas, obs = build(keys)

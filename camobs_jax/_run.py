@@ -67,15 +67,14 @@ def build_scenario(cfg: RunConfig, scene_key, points=None) -> tuple[Scenario, ja
     if points is None:
         pts, ok = cfg.scene.build(scene_key, scenario)
     else:
-        pts, ok = _explicit_points(cfg, points), jnp.asarray(True)
+        pts, ok = _explicit_points(points), jnp.asarray(True)
     return eqx.tree_at(lambda s: s.points, scenario, pts), ok
 
 
-def _explicit_points(cfg: RunConfig, points) -> jax.Array:
+def _explicit_points(points) -> jax.Array:
     pts = jnp.asarray(points, float)
-    if pts.shape != (cfg.n_points, 3):
-        raise CamobsInputError(f"points must have shape ({cfg.n_points}, 3) (the config's [scene] has "
-                               f"{cfg.n_points} points), got {pts.shape}")
+    if pts.ndim != 2 or pts.shape[1] != 3:
+        raise CamobsInputError(f"points must have shape (N, 3), camera-frame points at t = 0, got {pts.shape}")
     return pts
 
 

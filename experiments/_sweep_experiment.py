@@ -7,7 +7,7 @@ import argparse
 import pathlib
 
 import camobs_jax  # noqa: F401  (float64)
-from camobs_jax._config import read_toml
+from camobs_jax.pipeline import read_toml
 from camobs_jax.sweeps import parse_sweep, run_sweep
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]

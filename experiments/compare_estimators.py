@@ -7,7 +7,7 @@ Estimators (every online one from eq 28's guess (500, 510, 400, 300), the config
 - ``filtered-ls``: Kreisselmeier filters + recursive least squares (k = 2 1/s, prior 0.05 s);
 - ``ekf``: the pixel EKF on the un-differenced eq 11 (``kind = "ekf"``; quadratic gyro interpolation,
   1 RK4 step per frame, the first second relinearised), given the condition's true pixel σ and gyro σ
-  (below; what it is told of each experiment is ``_claims.ekf_model_keys``, as in the figures);
+  (below; what it is told of each experiment is ``paper.ekf_model_keys``, as in the figures);
 - ``batch``: maximum likelihood on the whole record (``calibrate_batch``, ``gyro_std=`` under gyro
   noise, σ estimated from the residuals), read at the last frame only.
 
@@ -15,14 +15,14 @@ The three observers run with the config defaults (``method="scan"``, linear inte
 substeps per frame). Conditions (``CONDITIONS``), all on section 4's camera and eq 27 motion at 30 fps:
 
 - ``white``: white Gaussian σ = 0.316 px on every pixel coordinate, exact gyro, no filter; 10 s;
-- ``exp1``: experiment 1 (``_claims.experiment_doc(1)``): variance 0.1 px² on x of points 1, 3 and y of
+- ``exp1``: experiment 1 (``paper.experiment_doc(1)``): variance 0.1 px² on x of points 1, 3 and y of
   points 2, 4, then the causal 5 Hz low-pass on pixels and gyro; the EKF gets that pattern:
-  σ_p = √0.1 px on those coordinates and 0.01 px (``_claims.NOISE_FREE_FLOOR``) on the noise-free ones;
+  σ_p = √0.1 px on those coordinates and 0.01 px (``paper.NOISE_FREE_FLOOR``) on the noise-free ones;
 - ``exp2``: experiment 2: noise-free except one frame of 3 px white noise at 6 s; the EKF gets its
   default σ_p = 0.316 px (an EKF cannot take σ = 0 and is not told about the disturbed frame);
 - ``exp3``: experiment 3: noise-free, fx, fy, u0, v0 each grow by 6 px/s from 6 s to 10 s (eq 29), run to
   14 s; errors are against the intrinsics *at each frame*; the EKF gets σ_p = 0.316 px and a random
-  walk of 3 px/√s on each intrinsic (``_claims.RAMP_WALK``);
+  walk of 3 px/√s on each intrinsic (``paper.RAMP_WALK``);
 - ``gyro``: ``white`` plus white gyro noise of 0.002 rad/s per sample on ωx, ωy (``--gyro-std``;
   the published paper-scene cell of 2026-12-16 used 0.003); the EKF and batch ML are told σ_g.
   ``--no-batch`` leaves batch ML out (with gyro noise it takes most of the time).
@@ -31,10 +31,9 @@ Scene sets: ``paper`` (the four points of section 4, fixed; only the noise chang
 random 4-point scene per run, ``cj.random_scene`` on the condition's scenario, the same scene keys in
 every condition; invalid draws are skipped).
 
-Each run is the toolkit's pipeline (``_run.build_scenario`` -> ``simulate_truth`` ->
-``_run.build_measurements`` -> ``_run.build_estimator`` -> ``solve_observer``, i.e. ``simulate_run``
-with the scene points passed as an array so that the paper and random scenes share one compiled
-program), vmapped over runs. Bounds, as functions of time (the data up to t): the full CRLB
+Each run is the toolkit's pipeline, ``camobs_jax.pipeline.simulate_run`` with the scene points passed
+as an array (``points=``) so that the paper and random scenes share one compiled program, vmapped over
+runs (batch ML: ``pipeline.build_recording``, then ``calibrate_batch``). Bounds, as functions of time (the data up to t): the full CRLB
 (``crlb_curve``: absolute pixels and gyro, unknowns intrinsics + bearings, with ``gyro_std`` under gyro
 noise) and the differenced bound (``model="differences"``: only y = p_i - p_1, what the paper's
 observer sees; u0, v0 are not identifiable from it, bound ∞). For random scenes a bound is the RMS over
@@ -44,7 +43,7 @@ scenes, sqrt(mean variance). The bounds are for white noise, so they are drawn f
 
 Statistics per (scene set, condition, estimator): RMSE against time per intrinsic (over runs whose
 estimate is finite; the count of runs that are not finite is kept); the time to within 1 % (the first
-time from which every intrinsic stays within 1 % of truth to the end, ``_metrics.settle_time``), median
+time from which every intrinsic stays within 1 % of truth to the end, ``cj.settle_time``), median
 over runs (``never`` when at least half never get there), and the fraction of runs that get there; the
 fraction of runs more than 10 % off (any intrinsic, or not finite) at t = 10 s; the filter's own std
 against its actual error: mean over runs of the reported std divided by the RMSE, at 1, 2, 5 and 10 s
@@ -82,20 +81,13 @@ import jax.numpy as jnp
 import numpy as np
 
 import camobs_jax as cj
-from camobs_jax import _paper
-from camobs_jax._batch import calibrate_batch
-from camobs_jax._cache import enable_compilation_cache
-from camobs_jax._claims import ekf_model_keys, experiment_doc
-from camobs_jax._config import parse_config
-from camobs_jax._crlb import crlb
-from camobs_jax._metrics import settle_time
-from camobs_jax._run import build_estimator, build_measurements, build_scenario
+from camobs_jax import paper, pipeline
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 OUT_DIR = os.path.join(HERE, "..", "paper_figs")
 SIGMA = 0.316
 GYRO_SIGMA = 0.002   # rad/s per sample: issue 8's gyro condition (``--gyro-std`` changes it)
-EXP1_SIGMA = math.sqrt(_paper.EXP1_VARIANCE)
+EXP1_SIGMA = math.sqrt(paper.EXP1_VARIANCE)
 ONLINE = ("diagonal", "recommended", "filtered-ls", "ekf")
 ESTIMATORS = ONLINE + ("batch",)
 LABELS = {
@@ -113,11 +105,11 @@ YMAX = 1e4  # the figures clip RMSE above this (px); the JSON has every value
 
 def _doc(cond: str) -> dict:
     if cond in ("white", "gyro"):
-        doc = experiment_doc(1)
+        doc = paper.experiment_doc(1)
         doc["noise"] = {"kind": "gaussian", "std": SIGMA,
                         **({"gyro_std": CONDITIONS["gyro"][1]} if cond == "gyro" else {})}
         return doc
-    return experiment_doc({"exp1": 1, "exp2": 2, "exp3": 3}[cond])
+    return paper.experiment_doc({"exp1": 1, "exp2": 2, "exp3": 3}[cond])
 
 
 def _gyro_condition(g: float):
@@ -144,36 +136,20 @@ def config(cond: str, est: str):
              "filtered-ls": {"kind": "filtered-ls"},
              "batch": {"kind": "filtered-ls"},  # unused: batch reads only the measurements
              "ekf": {"kind": "ekf", "pixel_std": CONDITIONS[cond][0], "gyro_std": CONDITIONS[cond][1],
-                     "interpolation": "quadratic", "substeps": 1, **ekf_model_keys(doc)}}[est]
+                     "interpolation": "quadratic", "substeps": 1, **paper.ekf_model_keys(doc)}}[est]
     if "pixel_std_per_track" in table:   # it replaces pixel_std: one of the two
         table.pop("pixel_std")
-    cfg = parse_config(dict(doc, observer=dict(table, initial=init)))
-    # Numbers as arrays (as run_config does): one compile per structure.
-    return jax.tree_util.tree_map(
-        lambda x: jnp.asarray(x) if isinstance(x, (int, float)) and not isinstance(x, bool) else x, cfg)
-
-
-def _scenario(cfg, points):
-    scenario, _ = build_scenario(cfg, jax.random.PRNGKey(0))
-    return eqx.tree_at(lambda s: s.points, scenario, points)
-
-
-def _pipeline(cfg, points, noise_key):
-    """simulate_run with the scene's points as an argument."""
-    truth = cj.simulate_truth(_scenario(cfg, points))
-    meas = build_measurements(cfg, truth, noise_key)
-    return truth, meas
+    cfg = cj.parse_config(dict(doc, observer=dict(table, initial=init)))
+    return pipeline.traced_numbers(cfg)   # numbers as arrays (as run_config does): one compile per structure
 
 
 @eqx.filter_jit
 def online_runs(cfg, points, keys):
     def one(pts, key):
-        truth, meas = _pipeline(cfg, pts, key)
-        ob = cfg.observer
-        sol = cj.solve_observer(build_estimator(cfg, meas), meas, ob.initial.array(), substeps=ob.substeps,
-                                interpolation=ob.interpolation, method="scan", throw=False)
-        return {"intrinsics": sol.intrinsics, "std": sol.std, "truth": truth.intrinsics,
-                "ok": sol.successful, "ts": truth.ts}
+        res = pipeline.simulate_run(cfg, None, key, points=pts)
+        sol = res.solution
+        return {"intrinsics": sol.intrinsics, "std": sol.std, "truth": res.truth.intrinsics,
+                "ok": sol.successful, "ts": res.truth.ts}
 
     return jax.vmap(one)(points, keys)
 
@@ -182,8 +158,8 @@ def online_runs(cfg, points, keys):
 def batch_runs(cfg, points, keys, gyro_std):
     def one(args):
         pts, key = args
-        truth, meas = _pipeline(cfg, pts, key)
-        res = calibrate_batch(meas, gyro_std=gyro_std, throw=False)
+        truth, meas, _ = pipeline.build_recording(cfg, None, key, pts)
+        res = cj.calibrate_batch(meas, gyro_std=gyro_std, throw=False)
         return {"intrinsics": res.intrinsics, "std": res.std, "truth": truth.intrinsics[-1], "ok": res.successful,
                 "steps": res.num_steps}
 
@@ -193,8 +169,8 @@ def batch_runs(cfg, points, keys, gyro_std):
 def scene_points(cond: str, kind: str, key, n: int):
     cfg = config(cond, "filtered-ls")
     if kind == "paper":
-        return jnp.broadcast_to(jnp.asarray(_paper.POINTS, float), (n, 4, 3)), 0
-    base, _ = build_scenario(cfg, key)
+        return jnp.broadcast_to(jnp.asarray(paper.POINTS, float), (n, 4, 3)), 0
+    base, _ = pipeline.build_scenario(cfg, key)
     n_draw = int(n * 1.3) + 8
     pts, ok = jax.jit(jax.vmap(lambda k: cj.random_scene(k, base, 4)))(jax.random.split(key, n_draw))
     ok = np.asarray(ok)
@@ -208,7 +184,8 @@ def scene_points(cond: str, kind: str, key, n: int):
 def _bound_std(cfg, points, sigma, gyro_std, times, model: str, noisy: bool):
     """Bound std (S, M, 4) for each scene of ``points`` (S, N, 3), one scene after another."""
     kw = {"gyro_std": gyro_std} if noisy else {}
-    return jax.lax.map(lambda p: crlb(_scenario(cfg, p), sigma, times=times, model=model, **kw).curve.std, points)
+    return jax.lax.map(lambda p: cj.crlb(pipeline.build_scenario(cfg, None, p)[0], sigma, times=times, model=model,
+                                         **kw).curve.std, points)
 
 
 def bound_curves(cond: str, points, times):
@@ -254,7 +231,7 @@ def summarise_online(cell, ts, full_bound, bound_t):
     rmse_t = np.sqrt(np.mean(e**2, axis=0)) if finite.any() else np.full(err.shape[1:], np.nan)
     rel = np.abs(err) / np.abs(truth)
     within = np.all(rel <= 0.01, axis=2) & np.all(np.isfinite(est), axis=2)
-    t1 = np.asarray(jax.vmap(lambda w: settle_time(jnp.asarray(ts), w))(jnp.asarray(within)))
+    t1 = np.asarray(jax.vmap(lambda w: cj.settle_time(jnp.asarray(ts), w))(jnp.asarray(within)))
     i10 = int(np.argmin(np.abs(ts - 10.0)))
     off10 = ~np.all(rel[:, i10] <= 0.10, axis=1)  # NaN compares False: a non-finite run counts as off
     out = {
@@ -307,20 +284,18 @@ def summarise_batch(cell, full_end):
 def time_estimators(n_big: int = 1024, repeats: int = 3) -> dict:
     """µs per frame of each online estimator at batch 1 and ``n_big`` (white, paper scene)."""
     out = {}
-    pts = jnp.broadcast_to(jnp.asarray(_paper.POINTS, float), (n_big, 4, 3))
+    pts = jnp.broadcast_to(jnp.asarray(paper.POINTS, float), (n_big, 4, 3))
     keys = jax.random.split(jax.random.PRNGKey(123), n_big)
     cfg0 = config("white", "ekf")
-    recs = jax.jit(jax.vmap(lambda p, k: _pipeline(cfg0, p, k)[1]))(pts, keys)
+    recs = jax.jit(jax.vmap(lambda p, k: pipeline.build_recording(cfg0, None, k, p)[1]))(pts, keys)
     rec1 = jax.tree_util.tree_map(lambda x: x[0] if isinstance(x, jax.Array) and x.ndim and x.shape[0] == n_big
                                   else x, recs)
     n_frames = int(rec1.ts.shape[0])
     for name in ONLINE:
         cfg = config("white", name)
-        ob = cfg.observer
 
-        def solve(rec, cfg=cfg, ob=ob):
-            return cj.solve_observer(build_estimator(cfg, rec), rec, ob.initial.array(), substeps=ob.substeps,
-                                     interpolation=ob.interpolation, method="scan", throw=False).intrinsics
+        def solve(rec, cfg=cfg):
+            return pipeline.observe(cfg, rec).intrinsics
 
         f1 = eqx.filter_jit(solve)
         fb = eqx.filter_jit(eqx.filter_vmap(solve))
@@ -353,7 +328,7 @@ def cell_runs(cond: str, kind: str, n: int, seed: int):
 def run(n: int, conditions, scene_sets, seed: int, cache, with_batch: bool = True) -> dict:
     results = {"config": {
         "runs_per_cell": n, "conditions": {c: CONDITIONS[c][3] for c in conditions}, "scene_sets": list(scene_sets),
-        "seed": seed, "guess": list(_paper.GUESS), "paper_points": [list(p) for p in _paper.POINTS],
+        "seed": seed, "guess": list(paper.GUESS), "paper_points": [list(p) for p in paper.POINTS],
         "ekf_pixel_std": {c: CONDITIONS[c][0] for c in conditions},
         "ekf_gyro_std": {c: CONDITIONS[c][1] for c in conditions},
         "bounds": {c: (None if CONDITIONS[c][2] is None else
@@ -576,7 +551,6 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     CONDITIONS["gyro"] = _gyro_condition(float(args.gyro_std))
     n = 16 if args.quick else args.trials
-    enable_compilation_cache()  # the toolkit's persistent compilation cache: a rerun skips the compiles
     out = args.out or os.path.join(OUT_DIR, "quick" if args.quick else "", "compare_estimators")
     if args.from_json:
         with open(args.from_json) as fh:

@@ -17,18 +17,15 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import sys
 import time
 
+import compare_estimators as ce  # the sibling script's runs (this script's folder is first on sys.path)
 import equinox as eqx
 import jax
 import numpy as np
 
-sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-import compare_estimators as ce  # noqa: E402
-
-import camobs_jax as cj  # noqa: E402
-from camobs_jax._batch import calibrate_batch  # noqa: E402
+import camobs_jax as cj
+from camobs_jax import pipeline
 
 TIMES = (1.0, 2.0, 5.0, 10.0)
 
@@ -38,10 +35,10 @@ def batch_upto(cfg, points, keys, n_frames: int):
     """Batch ML on the first ``n_frames`` frames of each run: (intrinsics, truth at the last of them, ok)."""
     def one(args):
         pts, key = args
-        truth, meas = ce._pipeline(cfg, pts, key)
+        truth, meas, _ = pipeline.build_recording(cfg, None, key, pts)
         rec = cj.Recording(meas.ts[:n_frames], meas.pixels[:n_frames], meas.omega[:n_frames],
                            meas.mask[:n_frames], image_size=meas.image_size)
-        res = calibrate_batch(rec, throw=False)
+        res = cj.calibrate_batch(rec, throw=False)
         return res.intrinsics, truth.intrinsics[n_frames - 1], res.successful
 
     return jax.lax.map(one, (points, keys))

@@ -18,10 +18,9 @@ import jax.numpy as jnp
 import numpy as np
 
 import camobs_jax as cj
-from camobs_jax import _paper
-from camobs_jax._estimators import EKFOptions, Intrinsics
+from camobs_jax import paper
 
-SIGMA, GYRO = float(np.sqrt(_paper.EXP1_VARIANCE)), 0.002
+SIGMA, GYRO = float(np.sqrt(paper.EXP1_VARIANCE)), 0.002
 TIMES = (2.0, 10.0)
 
 
@@ -32,8 +31,8 @@ def main(argv=None):
     args = ap.parse_args(argv)
     scene = cj.paper_scenario()
     truth = cj.simulate_truth(scene)
-    guess = jnp.asarray(_paper.GUESS)
-    opts = EKFOptions(initial=Intrinsics.of(list(_paper.GUESS)), pixel_std=SIGMA, gyro_std=GYRO)
+    guess = jnp.asarray(paper.GUESS)
+    opts = cj.EKFOptions(initial=cj.Intrinsics.of(list(paper.GUESS)), pixel_std=SIGMA, gyro_std=GYRO)
 
     @eqx.filter_jit
     def run(keys):

@@ -30,18 +30,15 @@ import argparse
 import dataclasses
 import json
 import os
-import sys
 import time
 
+import compare_estimators as ce  # the sibling script's conditions and runs (this folder is first on sys.path)
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-import compare_estimators as ce  # noqa: E402
-
-import camobs_jax as cj  # noqa: E402
-from camobs_jax._crlb import crlb  # noqa: E402
+import camobs_jax as cj
+from camobs_jax import pipeline
 
 HERO9_KB4 = (0.350, 0.031, 0.298, -0.159)
 K_SCALE = 0.5
@@ -66,7 +63,7 @@ def lens_config(filter_lens: bool):
 def scene(seed: int) -> jax.Array:
     """One random scene (N_POINTS, 3) that stays in view through the lens."""
     cfg = lens_config(False)
-    base = ce._scenario(cfg, jnp.zeros((N_POINTS, 3)))
+    base = pipeline.build_scenario(cfg, None, jnp.zeros((N_POINTS, 3)))[0]
     for i in range(20):
         pts, ok = cj.random_scene(jax.random.PRNGKey(1000 * seed + i), base, N_POINTS, region=REGION)
         if bool(ok):
@@ -77,13 +74,13 @@ def scene(seed: int) -> jax.Array:
 def bounds(points, times=TIMES) -> dict:
     """The bound std (len(times), 4) with the coefficients known and unknown."""
     cfg = lens_config(False)
-    truth = cj.simulate_truth(ce._scenario(cfg, points))
+    truth = cj.simulate_truth(pipeline.build_scenario(cfg, None, points)[0])
     rec = truth.recording()
     known, unknown = [], []
     for t in times:
         n = int(np.searchsorted(np.asarray(rec.ts), t + 1e-9, side="right"))
         part = cj.Recording(rec.ts[:n], rec.pixels[:n], rec.omega[:n], rec.mask[:n], image_size=rec.image_size)
-        r = crlb(part, ce.SIGMA, intrinsics=truth.intrinsics[0], distortion="kb4", distortion_coefficients=KB4)
+        r = cj.crlb(part, ce.SIGMA, intrinsics=truth.intrinsics[0], distortion="kb4", distortion_coefficients=KB4)
         f = np.asarray(r.fisher)
         keep = np.ones(f.shape[0], bool)
         keep[f.shape[0] - len(KB4):] = False   # the coefficients are x's last entries (no bias, offset, readout)

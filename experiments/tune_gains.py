@@ -14,18 +14,17 @@ import jax.numpy as jnp
 import numpy as np
 
 import camobs_jax as cj
-from camobs_jax import _paper
-from camobs_jax._gains import gramian_gain, regressor_gramian
-from camobs_jax._metrics import relative_error, settle_time
+from camobs_jax import paper
+from camobs_jax.pipeline import gramian_gain, regressor_gramian
 
-POINTS = _paper.POINTS
-GUESS = jnp.asarray(_paper.GUESS)
+POINTS = paper.POINTS
+GUESS = jnp.asarray(paper.GUESS)
 
 
 def score(obs_batch, meas, truth):
     sols = eqx.filter_vmap(lambda o: cj.solve_observer(o, meas, GUESS), in_axes=(eqx.if_array(0),))(obs_batch)
-    rel = jax.vmap(lambda k: relative_error(k, truth.intrinsics))(sols.intrinsics)
-    tconv = jax.vmap(lambda r: settle_time(truth.ts, jnp.all(r <= 0.01, -1)))(rel)
+    rel = jax.vmap(lambda k: cj.relative_error(k, truth.intrinsics))(sols.intrinsics)
+    tconv = jax.vmap(lambda r: cj.settle_time(truth.ts, jnp.all(r <= 0.01, -1)))(rel)
     final = rel[:, -1].max(-1)
     late = rel[:, truth.ts >= 8.0].max((1, 2))
     return np.asarray(tconv), np.asarray(final), np.asarray(late)

@@ -38,7 +38,7 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, os.path.dirname(HERE))
 
 import camobs_jax as cj  # noqa: E402
-from camobs_jax._run import build_recording, config_keys  # noqa: E402
+from camobs_jax import pipeline  # noqa: E402
 
 ONE_STEP = {
     "camera": {"fx": 700.0, "fy": 700.0, "u0": 390.0, "v0": 290.0,
@@ -60,7 +60,7 @@ def simulate(doc, noise_seed=None):
     if noise_seed is not None:
         doc["noise"]["seed"] = noise_seed
     cfg = cj.parse_config(doc)
-    truth, rec, ok = build_recording(cfg, *config_keys(cfg))
+    truth, rec, ok = pipeline.build_recording(cfg, *pipeline.config_keys(cfg))
     assert bool(ok), "the random scene left the image"
     return truth, rec
 
