@@ -1,7 +1,7 @@
 """Batch maximum likelihood under gyro noise, time offset and bias (issue 9, items 3-4).
 
 1. **Gyro noise** (the "Must show"): the paper scene (the 4 points of
-   ``camobs_jax._paper.POINTS``), eq 26 intrinsics, eq 27 motion, 10 s at 30 fps,
+   ``camobs_jax.paper.POINTS``), eq 26 intrinsics, eq 27 motion, 10 s at 30 fps,
    white pixel noise σ = 0.316 px on every coordinate, and white gyro noise
    σ_g = 0.001, 0.003, 0.01 rad/s on every frame-rate sample of ωx, ωy
    (``measure(..., gyro_std=σ_g)``); ``--runs`` runs per level (default 100), keys
@@ -37,15 +37,12 @@ import jax.numpy as jnp
 import numpy as np
 
 import camobs_jax as cj
-from camobs_jax import _paper
-from camobs_jax._batch import calibrate_batch
-from camobs_jax._crlb import crlb
-from camobs_jax._recording import recording_from_arrays
-from camobs_jax._simulate import frame_rotations
+from camobs_jax import paper
+from camobs_jax.pipeline import RawGyro
 
-POINTS = [list(p) for p in _paper.POINTS]
-K_TRUE = np.array(_paper.INTRINSICS)
-IMAGE_SIZE = _paper.IMAGE_SIZE
+POINTS = [list(p) for p in paper.POINTS]
+K_TRUE = np.array(paper.INTRINSICS)
+IMAGE_SIZE = paper.IMAGE_SIZE
 # The must-show targets.
 RMSE_OVER_CRLB_MAX = 1.2
 STD_OVER_RMSE = (0.8, 1.25)
@@ -66,7 +63,7 @@ def study_gyro_noise(levels=(0.001, 0.003, 0.01), runs=100, chunk=10, sigma=0.31
     for li, sg in enumerate(levels):
         def fit(key, modelled, sg=sg):
             meas = cj.measure(truth, key, pixel_noise=cj.GaussianNoise(sigma), gyro_std=sg)
-            res = calibrate_batch(meas, gyro_std=sg if modelled else None, throw=False)
+            res = cj.calibrate_batch(meas, gyro_std=sg if modelled else None, throw=False)
             return res.intrinsics, res.std, res.successful, res.noise_std, res.num_steps
 
         keys = jnp.stack([jax.random.PRNGKey(1000 * li + r) for r in range(runs)])
@@ -88,9 +85,9 @@ def study_gyro_noise(levels=(0.001, 0.003, 0.01), runs=100, chunk=10, sigma=0.31
                 "mean_pixel_std": float(np.mean(sig[ok])), "mean_steps": float(np.mean(steps)),
                 "compile_s": t1 - t0, "fit_s_per_run": (t2 - t1) / runs,
             }
-        bound = np.asarray(crlb(sc, sigma, gyro_std=sg).std)
+        bound = np.asarray(cj.crlb(sc, sigma, gyro_std=sg).std)
         rec["crlb_gyro"] = bound.tolist()
-        rec["crlb_exact_gyro"] = np.asarray(crlb(sc, sigma).std).tolist()
+        rec["crlb_exact_gyro"] = np.asarray(cj.crlb(sc, sigma).std).tolist()
         rec["modelled"]["rmse_over_crlb"] = (np.asarray(rec["modelled"]["rmse"]) / bound).tolist()
         rec["exact_gyro"]["rmse_over_crlb"] = (np.asarray(rec["exact_gyro"]["rmse"]) / bound).tolist()
         out.append(rec)
@@ -109,21 +106,21 @@ def _print_level(rec):
             print(f"   {key:<20}" + " ".join(f"{v:9.3f}" for v in r[key]))
 
 
-def offset_arrays(delta, bias, key, *, duration=10.0, rate=200.0, sigma=0.316, gyro_std=0.003, points=POINTS):
-    """Frames at 30 fps exposed at t_k + δ on the gyro clock; a gyro log at ``rate`` Hz
-    reading ω + bias + white noise. Returns (t, ω at frames, pixels, gyro_t, gyro)."""
-    omega = cj.PaperAngularVelocity()
-    ts = np.arange(int(round(duration * 30)) + 1) / 30.0
-    rot = np.asarray(frame_rotations(omega, jnp.asarray(ts + delta), substeps=16))
-    m = np.einsum("tij,nj->tni", rot, np.asarray(points))
-    px = np.stack([K_TRUE[0] * m[..., 0] / m[..., 2] + K_TRUE[2], K_TRUE[1] * m[..., 1] / m[..., 2] + K_TRUE[3]], -1)
-    kp, kg = jax.random.split(key)
-    px = px + sigma * np.asarray(jax.random.normal(kp, px.shape))
-    gt = np.arange(-0.1, ts[-1] + 0.1, 1 / rate)
-    g = np.asarray(jax.vmap(omega)(jnp.asarray(gt)))[:, :2] + bias
-    g = g + gyro_std * np.asarray(jax.random.normal(kg, g.shape))
-    om = np.asarray(jax.vmap(omega)(jnp.asarray(ts)))[:, :2] + bias
-    return ts, om, px, gt, g
+def late_paper_motion(delta):
+    """Eq 27's ω(t + δ), as a multisine: the scene's clock starts δ after the gyro's."""
+    w = np.array([[paper.OMEGA_FREQUENCY[0]], [paper.OMEGA_FREQUENCY[1]], [0.0]])
+    amp = np.array([[paper.OMEGA_AMPLITUDE[0]], [paper.OMEGA_AMPLITUDE[1]], [0.0]])
+    return cj.MultisineAngularVelocity(jnp.asarray(amp), jnp.asarray(w / (2 * np.pi)), jnp.asarray(w * delta))
+
+
+def offset_recording(delta, bias, key, *, duration=10.0, rate=200.0, sigma=0.316, gyro_std=0.003, points=POINTS):
+    """Frames at 30 fps exposed at t_k + δ on the gyro clock, with pixel noise σ; a raw gyro
+    log at ``rate`` Hz reading eq 27's ω + bias + white noise (``measure``'s ``raw_gyro``)."""
+    omega = late_paper_motion(delta)
+    scenario = cj.Scenario(cj.ConstantIntrinsics(jnp.asarray(K_TRUE)), omega, jnp.asarray(points, float),
+                           IMAGE_SIZE, 30.0, duration)
+    return cj.measure(cj.simulate_truth(scenario), key, pixel_noise=cj.GaussianNoise(sigma), gyro_std=gyro_std,
+                      gyro_bias=bias, raw_gyro=RawGyro(omega, rate=rate, offset=delta))
 
 
 def study_offset_bias(runs=20, delta=0.015, bias=(0.01, -0.006), gyro_std=0.003, sigma=0.316, duration=10.0):
@@ -131,11 +128,11 @@ def study_offset_bias(runs=20, delta=0.015, bias=(0.01, -0.006), gyro_std=0.003,
     rows = []
     t_fit = []
     for r in range(runs):
-        t, om, px, gt, g = offset_arrays(delta, bias, jax.random.PRNGKey(500 + r), duration=duration, sigma=sigma,
-                                         gyro_std=gyro_std)
-        tracks = recording_from_arrays(t, om, px, IMAGE_SIZE)
+        tracks = offset_recording(delta, bias, jax.random.PRNGKey(500 + r), duration=duration, sigma=sigma,
+                                  gyro_std=gyro_std)
+        gt, g = tracks.gyro_t, tracks.gyro[:, :2]
         t0 = time.perf_counter()
-        res = calibrate_batch(tracks, estimate_time_offset=True, estimate_gyro_bias=True, gyro_t=gt, gyro=g,
+        res = cj.calibrate_batch(tracks, estimate_time_offset=True, estimate_gyro_bias=True, gyro_t=gt, gyro=g,
                               gyro_std=gyro_std, throw=False)
         jax.block_until_ready(res.intrinsics)
         t_fit.append(time.perf_counter() - t0)
@@ -155,7 +152,7 @@ def study_offset_bias(runs=20, delta=0.015, bias=(0.01, -0.006), gyro_std=0.003,
         "bias_mean_reported_std": np.mean([x["bias_std"] for x in rows], axis=0).tolist(),
         "intrinsics_rmse": np.sqrt(np.mean(k_err**2, 0)).tolist(),
         "intrinsics_mean_reported_std": np.mean([x["std"] for x in rows], axis=0).tolist(),
-        "crlb": np.asarray(crlb(tracks, sigma, intrinsics=K_TRUE, estimate_gyro_bias=True, estimate_time_offset=True,
+        "crlb": np.asarray(cj.crlb(tracks, sigma, intrinsics=K_TRUE, estimate_gyro_bias=True, estimate_time_offset=True,
                                 time_offset=delta, gyro_t=gt, gyro=np.asarray(jax.vmap(cj.PaperAngularVelocity())(
                                     jnp.asarray(gt)))[:, :2], gyro_std=gyro_std).std).tolist(),
         "fit_s_first": t_fit[0], "fit_s_median_later": float(np.median(t_fit[1:])) if runs > 1 else None,
@@ -185,11 +182,11 @@ def study_user_case(levels=(0.001, 0.003, 0.01), sigma=0.5, duration=10.0):
         tracks = meas
         rec = {"gyro_std": sg}
         for name, kw in (("exact_gyro", {}), ("modelled", {"gyro_std": sg})):
-            res = calibrate_batch(tracks, throw=False, **kw)
+            res = cj.calibrate_batch(tracks, throw=False, **kw)
             err = np.asarray(res.intrinsics) - K_TRUE
             rec[name] = {"error": err.tolist(), "std": np.asarray(res.std).tolist(),
                          "error_over_std": (err / np.asarray(res.std)).tolist()}
-        rec["crlb_gyro"] = np.asarray(crlb(sc8, sigma, gyro_std=sg).std).tolist()
+        rec["crlb_gyro"] = np.asarray(cj.crlb(sc8, sigma, gyro_std=sg).std).tolist()
         out.append(rec)
         print(f"8 points, σ = {sigma} px, gyro {sg}: fy error/std exact gyro "
               f"{rec['exact_gyro']['error'][1]:+.2f}/{rec['exact_gyro']['std'][1]:.2f} px, modelled "

@@ -33,11 +33,8 @@ import jax.numpy as jnp
 import numpy as np
 
 import camobs_jax as cj
-from camobs_jax import _tune, sweeps
-from camobs_jax._config import read_toml
-from camobs_jax._results import NAMES
-from camobs_jax._run import build_scenario, simulate_run, traced_numbers
-from camobs_jax.sweeps._trajectory import trajectory_keys
+from camobs_jax import pipeline, sweeps
+from camobs_jax.pipeline import RESULT_NAMES, build_scenario, read_toml, traced_numbers
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 SIGMA = 0.1
@@ -69,45 +66,45 @@ def run_doc(doc, **observer):
 
 def test_keys(spec, n):
     """The sweep's (scene, noise) keys of trajectories 0..n-1 (common random numbers: point 0)."""
-    ks = [trajectory_keys(spec, {}, 0, t) for t in range(n)]
+    ks = [sweeps.trajectory_keys(spec, {}, 0, t) for t in range(n)]
     return jnp.stack([k[0] for k in ks]), jnp.stack([k[1] for k in ks])
 
 
 def make_evaluator(metric_spec):
+    """Runs given by their (scene, noise) keys, each a sweep trajectory's own numbers
+    (``pipeline.run_metrics``, with the intrinsics per frame), with the gains ``params``
+    (``with_tunable``; None: the config's)."""
     @jax.jit
     def ev(cfg, params, sk, nk):
         c = cfg if params is None else dataclasses.replace(cfg, observer=cfg.observer.with_tunable(params))
-
-        def one(s, n):
-            r = simulate_run(c, s, n)
-            m = r.metrics(metric_spec)
-            return dict(rms=m.rms_error, diverged=m.diverged, converged=m.converged,
-                        converge_time=m.converge_time, k_hat=r.solution.intrinsics, k_true=r.truth.intrinsics,
-                        ts=r.solution.ts, status=m.status)
-
-        return jax.vmap(one)(sk, nk)
+        return jax.vmap(lambda s, n: pipeline.run_metrics(c, metric_spec, s, n, trajectories=True))(sk, nk)
 
     return ev
 
 
-def old_band_median(out, settle=5.0, band=10.0):
+def frame_times(cfg):
+    """The frame times (T,) of every run of ``cfg``."""
+    return np.asarray(build_scenario(traced_numbers(cfg), jax.random.PRNGKey(0))[0].frame_times())
+
+
+def old_band_median(out, ts, settle=5.0, band=10.0):
     """Median RMS fx after 5 s under the divergence band of paper_figs/gain_sweep_best.json
     (2026-12-13: fx, fy within a factor 1 + 10, u0, v0 within 10·|truth|; today's band is 0.5),
     to connect these numbers with that file's; a run that failed otherwise stays diverged."""
-    k, kt, ts = (np.asarray(out[n]) for n in ("k_hat", "k_true", "ts"))
-    band_only = np.asarray(out["status"]) == NAMES.index("diverged")
-    steady = (ts >= ts[:, :1] + settle) | (np.arange(ts.shape[1]) == ts.shape[1] - 1)
+    k, kt = (np.asarray(out[n]) for n in ("intrinsics_hat", "intrinsics_true"))
+    band_only = np.asarray(out["status"]) == RESULT_NAMES.index("diverged")
+    steady = (ts >= ts[0] + settle) | (np.arange(ts.shape[0]) == ts.shape[0] - 1)
     with np.errstate(invalid="ignore", divide="ignore"):
         ratio = k[..., :2] / kt[..., :2]
         bad = (np.any((ratio > 1 + band) | (ratio < 1 / (1 + band)), -1)
                | np.any(np.abs(k[..., 2:] - kt[..., 2:]) / np.abs(kt[..., 2:]) > band, -1) | ~np.all(np.isfinite(k), -1))
     div = (np.asarray(out["diverged"]) & ~band_only) | np.any(steady & bad, -1)
-    rms = np.where(div, np.inf, np.asarray(out["rms"])[:, 0])
+    rms = np.where(div, np.inf, np.asarray(out["rms_error"])[:, 0])
     return {"band": band, "median_rms_fx_px": float(np.median(rms)), "fraction_diverged": float(div.mean())}
 
 
 def summarise(out):
-    rms = np.asarray(out["rms"])[:, 0]
+    rms = np.asarray(out["rms_error"])[:, 0]
     div = np.asarray(out["diverged"])
     conv = np.asarray(out["converged"])
     # gain_sweep.py's ranking: a diverged run is infinitely bad (np.median's interpolation, with a
@@ -181,6 +178,7 @@ def main(argv=None):
 
     grid_obs = dict(kind="fang2011", gains=gname, gain_scale=float(gscale))
     grid_cfg = cj.parse_config(run_doc(gdoc, **grid_obs))
+    ts = frame_times(grid_cfg)
     stale_obs = dict(kind="fang2011", gains="recommended", gain_scale=float(10 ** -0.5))
     ekf_obs = dict(kind="ekf")
     sets = {"A_grid_scenes": test_keys(gspec, args.test_scenes),
@@ -205,7 +203,7 @@ def main(argv=None):
             name = f"{est}:{lname}"
             doc = tune_spec(observer, LOSSES[lname])
             spec = cj.parse_tune_spec(doc)
-            train, held = _tune.run_keys(spec)
+            train, held = pipeline.tune_run_keys(spec)
             # disjoint scenes: no training scene's points equal any test scene's
             pts_tr = scene_points(traced_numbers(spec.config), train[0])
             for sname, (sk, _) in sets.items():
@@ -232,7 +230,7 @@ def main(argv=None):
                          "validation_loss_before": res.held_out_before, "validation_loss_after": res.held_out_after,
                          "initial_params": {k: np.asarray(v).tolist() for k, v in res.initial_params.items()},
                          "tuned_params": {k: np.asarray(v).tolist() for k, v in res.params.items()},
-                         "tuned_observer": json.loads(json.dumps(_tune.observer_doc(res.config.observer),
+                         "tuned_observer": json.loads(json.dumps(pipeline.observer_doc(res.config.observer),
                                                                  default=lambda x: np.asarray(x).tolist())),
                          "validation": {k: v for k, v in val_after.items() if not k.endswith("per_run")}}
                 cache.write_text(json.dumps(entry, indent=1))
@@ -262,19 +260,18 @@ def main(argv=None):
             out = ev(cfg, params, *keys)
             s = summarise(out)
             s["seconds"] = time.perf_counter() - t0
-            s["old_divergence_band"] = old_band_median(out)
+            s["old_divergence_band"] = old_band_median(out, ts)
             results[sname][rname] = s
             print(f"{sname:15s} {rname:55s} median {s['median_rms_fx_px']:9.3f} px "
                   f"[{s['q25_rms_fx_px']:.3f}, {s['q75_rms_fx_px']:.3f}]  conv {s['fraction_converged']:.3f} "
                   f"div {s['fraction_diverged']:.3f}")
             if sname == "A_grid_scenes":
-                err = np.abs(np.asarray(out["k_hat"])[..., 0] - np.asarray(out["k_true"])[..., 0])
+                err = np.abs(np.asarray(out["intrinsics_hat"])[..., 0] - np.asarray(out["intrinsics_true"])[..., 0])
                 err = np.where(np.asarray(out["diverged"])[:, None] | ~np.isfinite(err), 1e300, err)
                 q = np.quantile(err, [0.25, 0.5, 0.75], axis=0)
                 curves[rname] = np.where(q < 1e299, q, np.inf)       # a quantile touching a diverged run
-                e = np.asarray(out["k_hat"])[..., 0] - np.asarray(out["k_true"])[..., 0]
+                e = np.asarray(out["intrinsics_hat"])[..., 0] - np.asarray(out["intrinsics_true"])[..., 0]
                 ensemble[rname] = e            # signed fx error (runs, T), for the RMS over runs
-                ts = np.asarray(out["ts"])[0]
     # the sweep's own numbers for its best cell on set A must be what the evaluator gives
     a = results["A_grid_scenes"][next(iter(runs))]
     sweep_rms = np.asarray(best[gname]["rms_fx_px_per_run"])
