@@ -14,8 +14,9 @@ Measured in one run, on this machine:
    (same steps, stage times, interpolation and vector field) at batch 1024 on the
    same workload (1024 of the same random scenes), trajectories per second;
 3. a breakdown at batch 1024 on one device, each stage jitted and timed alone (min
-   of 3, warm): simulate (random scene + exact-rotation truth), measure, observe
-   (gain design + the scan observer), metrics; and the chunk writes of the sweep.
+   of 3, warm): the sweep's own steps (``camobs_jax.pipeline``): simulate (random
+   scene + exact-rotation truth), measure, observe (``pipeline.observe``: gain design
+   + the scan observer as ``[observer]`` says), metrics (the spec's ``[metrics]``).
 
     .venv/bin/python benchmarks/bench_sweep.py [--trajectories 32768]
 """
@@ -60,42 +61,37 @@ def whole_process(trajectories: int) -> dict:
 
 
 def breakdown(batch: int = 1024) -> dict:
+    """The sweep's trajectory (``pipeline.run_metrics``) cut at its stages, each its
+    public step: the same steps, substeps, interpolation and starting pixels as the
+    sweep runs, and the spec's own ``[metrics]``."""
     import jax
     import numpy as np
 
-    from camobs_jax._config import parse_config, read_toml
-    from camobs_jax._metrics import MetricSpec
-    from camobs_jax._run import build_estimator, build_measurements, build_scenario
-    from camobs_jax._simulate import simulate_truth
-    from camobs_jax._solve import solve_observer
+    import camobs_jax as cj
+    from camobs_jax import pipeline
 
-    doc = read_toml(SPEC)
-    cfg = parse_config({k: v for k, v in doc.items() if k not in ("sweep", "metrics")})
+    spec = cj.parse_sweep(pipeline.read_toml(SPEC))
+    cfg = pipeline.traced_numbers(cj.parse_config(spec.doc))
     keys = jax.random.split(jax.random.PRNGKey(0), batch)
 
     @jax.jit
     def simulate(keys):
         def one(k):
-            sc, ok = build_scenario(cfg, k)
-            return simulate_truth(sc), ok
+            sc, ok = pipeline.build_scenario(cfg, k)
+            return cj.simulate_truth(sc), ok
         return jax.vmap(one)(keys)
 
     @jax.jit
     def measure(truth, keys):
-        return jax.vmap(lambda t, k: build_measurements(cfg, t, k))(truth, keys)
+        return jax.vmap(lambda t, k: pipeline.build_measurements(cfg, t, k))(truth, keys)
 
     @jax.jit
     def observe(meas):
-        def one(m):
-            est = build_estimator(cfg, m)
-            return solve_observer(est, m, cfg.observer.initial.array(), method="scan", throw=False)
-        return jax.vmap(one)(meas)
+        return jax.vmap(lambda m: pipeline.observe(cfg, m))(meas)
 
     @jax.jit
     def metrics(sol, truth):
-        from camobs_jax._metrics import solution_metrics
-
-        return jax.vmap(lambda s, t: solution_metrics(s, t, MetricSpec()))(sol, truth)
+        return jax.vmap(lambda s, t: cj.solution_metrics(s, t, spec.metrics))(sol, truth)
 
     def timed(f, *args):
         out = jax.block_until_ready(f(*args))   # compile
@@ -124,17 +120,17 @@ def numpy_baseline(meas, sol, batch: int = 1024) -> dict:
     sys.path.insert(0, str(HERE))
     from bench_observer import numpy_rk4
 
-    from camobs_jax import _paper
-    from camobs_jax._estimators import Fang2011Observer
-    from camobs_jax._gains import EXAMPLE_K_OUTPUT, EXAMPLE_K_PARAM
+    import camobs_jax as cj
+    from camobs_jax import paper
+    from camobs_jax.pipeline import EXAMPLE_K_OUTPUT, EXAMPLE_K_PARAM
 
-    obs = Fang2011Observer(jnp.full((batch, 6), EXAMPLE_K_OUTPUT),
+    obs = cj.Fang2011Observer(jnp.full((batch, 6), EXAMPLE_K_OUTPUT),
                            jnp.broadcast_to(jnp.diag(jnp.asarray(EXAMPLE_K_PARAM)), (batch, 6, 6)))
     import equinox as eqx
 
     meas = eqx.tree_at(lambda m: m.ts, meas, meas.ts[0])   # one shared time axis, as bench_observer's
     t0 = time.perf_counter()
-    states = numpy_rk4(meas, obs, np.asarray(_paper.GUESS))
+    states = numpy_rk4(meas, obs, np.asarray(paper.GUESS))
     wall = time.perf_counter() - t0
     agree = float(np.max(np.abs(states - np.asarray(sol.state)) / np.maximum(
         np.max(np.abs(np.asarray(sol.state)), axis=1, keepdims=True), 1e-300)))
