@@ -130,7 +130,13 @@ def sync_figure(rec, sync, path):
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from camobs_jax._sync import axis_evidence, flow_rotations, image_speed, mean_rate_norm, mean_rate_vector
+    from camobs_jax.pipeline import (
+        axis_evidence,
+        flow_rotations,
+        image_speed,
+        mean_rate_norm,
+        mean_rate_vector,
+    )
 
     fig, (a, b, c) = plt.subplots(1, 3, figsize=(16, 3.8))
     a.plot(1e3 * sync.lags, sync.curve, lw=1)
@@ -313,13 +319,13 @@ def main(argv=None):
         assert cli(["track", CLIP, "--out", tracks, "--no-progress", "--max-tracks", "100",
                     "--max-output-tracks", str(args.tracks)]) == 0
     rec = cj.load_tracks(tracks)
-    from camobs_jax._sync import coarse_offset
+    from camobs_jax.pipeline import coarse_offset
 
     sync = coarse_offset(rec)
     sync_figure(rec, sync, os.path.join(HERE, "gopro_karma_sync.png"))
     out = {"clip": {"n_tracks": rec.n_points, "n_frames": rec.n_frames, "image_size": list(rec.image_size)},
            "coarse_sync": sync.to_dict(), "fits": {}}
-    from camobs_jax._tracks import tracks_metadata
+    from camobs_jax.pipeline import tracks_metadata
 
     meta = tracks_metadata(tracks)   # the halves keep "gyro from telemetry": the axes are searched
     parts = {"whole": (tracks, ())}
