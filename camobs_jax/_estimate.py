@@ -394,7 +394,8 @@ def _batch(rec, *, bias, initial, gyro_std=None, time_offset=False, loss=DEFAULT
         n_params += int(rolling_shutter)
     if square_pixels or fix:
         details["constraints"] = {"square_pixels": bool(square_pixels), "fixed": list(fix)}
-        n_params -= int(bool(square_pixels)) + 2 * int("principal_point" in fix)
+        n_params -= (2 * int("focal_length" in fix) + 2 * int("principal_point" in fix)
+                     + int(bool(square_pixels) and "focal_length" not in fix))
     from ._imu import rotate_gyro
 
     fitted_rec = rec if np.allclose(r_ci, np.eye(3)) else rotate_gyro(rec, r_ci)
@@ -685,6 +686,8 @@ def _mark_constraints(table: dict, details: dict) -> None:
     if not c:
         return
     held = set()
+    if "focal_length" in c["fixed"]:
+        held |= {"fx", "fy"}
     if "principal_point" in c["fixed"]:
         held |= {"u0", "v0"}
     if "readout" in c["fixed"]:
@@ -693,7 +696,7 @@ def _mark_constraints(table: dict, details: dict) -> None:
         held |= set(details["distortion"]["names"])
     for name in held & set(table):
         table[name].update(identified=False, held=True, why="held at its start (--fix): not estimated")
-    if c["square_pixels"] and "fy" in table and "fx" in table:
+    if c["square_pixels"] and "fy" in table and "fx" in table and "fy" not in held:
         table["fy"].update(identified=table["fx"]["identified"], tied="fx",
                            why="fy = fx (--square-pixels): one focal length")
 

@@ -152,6 +152,22 @@ def test_estimate_reports_held_and_tied_rows(pan_tracks):
         cj.estimate(pan_tracks, "linear", square_pixels=True)
 
 
+def test_everything_held_fits_the_bearings_alone():
+    """All shared parameters held (F = 0 free directions): only the bearings move, so
+    a calibration predicts other tracks from their gyro; at the truth on noise-free
+    data the prediction is exact, 2 % off in fx it is not."""
+    tracks = _tracks(cj.PaperAngularVelocity(), pixel_std=0.0)
+    all_held = ("focal_length", "principal_point")
+    res = calibrate_batch(tracks, initial_intrinsics=K_SQUARE, fix=all_held, loss="linear",
+                          gyro_t=tracks.ts, gyro=tracks.omega[:, :2])
+    np.testing.assert_array_equal(np.asarray(res.intrinsics), K_SQUARE)
+    assert np.all(np.asarray(res.std) == 0.0)
+    assert float(res.residual_rms) < 1e-6
+    off = calibrate_batch(tracks, initial_intrinsics=K_SQUARE * np.array([1.02, 1, 1, 1]), fix=all_held,
+                          loss="linear", gyro_t=tracks.ts, gyro=tracks.omega[:, :2], throw=False)
+    assert float(off.residual_rms) > 0.05
+
+
 @pytest.mark.parametrize("kwargs, words", [
     (dict(fix=("aspect",)), "unknown parameter"),
     (dict(fix=("distortion",)), "give a distortion model"),

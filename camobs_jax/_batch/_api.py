@@ -143,7 +143,8 @@ def calibrate_batch(
       ``CALIB_FIX_ASPECT_RATIO`` at 1). A pan-only recording carries no fy
       information (eq 11 under ω = (0, ω_y, 0)), so this is what lets it identify the
       focal length, u0 and v0.
-    - ``fix``: parameters held at their start, among ``"principal_point"`` (at
+    - ``fix``: parameters held at their start, among ``"focal_length"`` (fx, fy at
+      ``initial_intrinsics``'), ``"principal_point"`` (at
       ``initial_intrinsics``' u0, v0, or the image centre), ``"distortion"`` (at
       ``initial_distortion``, e.g. a lens profile's) and ``"readout"`` (a rolling
       shutter at ``initial_readout``, e.g. a profile's ``frame_readout_time``). Held

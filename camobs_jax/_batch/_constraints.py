@@ -1,7 +1,9 @@
 """Equality constraints on the shared parameters of the gyro-stream fit: square
 pixels (fy = fx) and parameters held at their start (the principal point, the lens
-coefficients, the readout), as OpenCV's ``CALIB_FIX_ASPECT_RATIO``,
-``CALIB_FIX_PRINCIPAL_POINT`` and ``CALIB_FIX_K1..K4``.
+coefficients, the readout, the focal lengths), as OpenCV's ``CALIB_FIX_ASPECT_RATIO``,
+``CALIB_FIX_PRINCIPAL_POINT``, ``CALIB_FIX_K1..K4`` and ``CALIB_FIX_FOCAL_LENGTH``.
+Holding all of them fits the bearings alone: how well a calibration predicts other
+tracks from their gyro.
 
 They are a linear map: the shared parameters g = [fx, fy, u0, v0, rest...] move as
 g = g₀ + T φ, T (G × F) built from the model's layout, φ the F free directions. The
@@ -19,7 +21,7 @@ import numpy as np
 from .._errors import CamobsInputError, did_you_mean
 
 # ``calibrate_batch(fix=...)``: what can be held at its start value.
-FIXABLE = ("principal_point", "distortion", "readout")
+FIXABLE = ("focal_length", "principal_point", "distortion", "readout")
 
 
 def check_fix(fix, distortion: str, initial_distortion, initial_readout) -> tuple[str, ...]:
@@ -38,9 +40,9 @@ def check_fix(fix, distortion: str, initial_distortion, initial_readout) -> tupl
     if "distortion" in fix and (distortion == "none" or initial_distortion is None):
         raise CamobsInputError("fix=distortion holds the lens coefficients at initial_distortion: give a "
                                "distortion model and its coefficients (estimate --prior FILE)")
-    if "readout" in fix and float(initial_readout) <= 0.0:
-        raise CamobsInputError("fix=readout holds a rolling shutter's readout at initial_readout: give it (s, > 0); "
-                               "a global shutter needs no readout at all")
+    if "readout" in fix and (float(initial_readout) == 0.0 or not np.isfinite(float(initial_readout))):
+        raise CamobsInputError("fix=readout holds a rolling shutter's readout at initial_readout: give it (s, "
+                               "finite, not 0); a global shutter needs no readout at all")
     return fix
 
 
@@ -54,6 +56,8 @@ def basis(model, square_pixels: bool, fix: tuple[str, ...]) -> np.ndarray | None
     first = 4 + 2 * model.n_points
     g = 4 + model.n_rest
     held = set()
+    if "focal_length" in fix:
+        held |= {0, 1}
     if "principal_point" in fix:
         held |= {2, 3}
     if "distortion" in fix:

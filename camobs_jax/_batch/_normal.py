@@ -80,7 +80,7 @@ def arrow_solve(blocks, gl, lam, n_rest: int, basis=None):
         t = jnp.asarray(basis, hgg.dtype)
         hgg, hgl, gg = t.T @ hgg @ t, jnp.einsum("gf,ngi->nfi", t, hgl), t.T @ gg
     dgg, dll = jnp.diagonal(hgg), jnp.diagonal(hll, axis1=1, axis2=2)
-    dmax = jnp.maximum(jnp.max(dgg), jnp.max(dll))
+    dmax = jnp.maximum(jnp.max(dgg, initial=0.0), jnp.max(dll))   # every global held: dgg is empty
     hgg = hgg + jnp.diag(jnp.where(dgg > 0, 0.0, 1.0) + lam * (dgg + 1e-30 * dmax))
     hll = hll + (jnp.where(dll > 0, 0.0, 1.0) + lam * (dll + 1e-30 * dmax))[:, :, None] * jnp.eye(2, dtype=hll.dtype)[None]
     det = hll[:, 0, 0] * hll[:, 1, 1] - hll[:, 0, 1] * hll[:, 1, 0]

@@ -77,8 +77,8 @@ def register(subparsers) -> None:
                    help="batch: one focal length, fy = fx (OpenCV's CALIB_FIX_ASPECT_RATIO at 1): what lets a "
                         "pan-only recording identify the focal length")
     p.add_argument("--fix", default="", metavar="LIST",
-                   help="batch: hold parameters at their start, a comma list of principal_point (at --initial's or "
-                        "the image centre), distortion (the --prior's coefficients), readout (the --prior's "
+                   help="batch: hold parameters at their start, a comma list of focal_length (at --initial's or "
+                        "--prior's), principal_point (at --initial's or the image centre), distortion (the --prior's coefficients), readout (the --prior's "
                         "frame_readout_time, or --readout)")
     p.add_argument("--readout", type=float, default=None, metavar="S",
                    help="batch: a rolling shutter's readout time in s, the start of --rolling-shutter or the value "
