@@ -78,7 +78,8 @@ CONFIGS = {
     "medium lens held": ("--square-pixels", "--prior", MEDIUM, "--fix", "distortion"),
 }
 SUMMARY_KEYS = ("status", "rc", "fx", "fy", "u0", "v0", "fx_std", "fy_std", "u0_std", "v0_std", "readout",
-                "readout_std", "time_offset", "time_offset_std", "imu_rotation_description", "distortion",
+                "readout_std", "time_offset", "time_offset_std", "imu_rotation", "imu_rotation_description",
+                "gyro_bias", "distortion",
                 "identification", "residual_rms", "message", "seconds", "camera_model", "tracks_split",
                 "constraints")
 
@@ -92,6 +93,33 @@ def summary(res: dict) -> dict:
         # The offset of the middle row, comparable with a by-eye alignment that has no shutter model.
         f["mid_frame_offset"] = res["time_offset"] + 0.5 * res["readout"]
     return f
+
+
+def cross_prediction(fit: dict, path: str) -> dict | None:
+    """How well a half's calibration predicts the other half's tracks from the gyro
+    alone: every shared parameter of ``fit`` held (intrinsics, lens, readout, clock
+    offset, IMU rotation, gyro bias), only the bearings fitted (``calibrate_batch``
+    with ``fix`` everything), robust as the fits themselves. Returns the residual RMS
+    over the tracks kept and how many were kept, or None when ``fit`` has no IMU
+    rotation or lens to predict with."""
+    if fit.get("imu_rotation") is None or not fit.get("distortion"):
+        return None
+    rec = cj.load_tracks(path)
+    r = np.asarray(fit["imu_rotation"], float)
+    bias = np.zeros(3)
+    bias[: len(fit.get("gyro_bias") or [])] = fit.get("gyro_bias") or []
+    gyro = np.asarray(rec.gyro, float)[:, :3] - bias
+    held = ["focal_length", "principal_point", "distortion"]
+    rho = fit.get("readout") or 0.0
+    if rho:
+        held.append("readout")
+    res = cj.calibrate_batch(rec, gyro_t=np.asarray(rec.gyro_t), gyro=gyro, imu_rotation=r,
+                             initial_intrinsics=[fit[n] for n in NAMES], distortion=fit["distortion"]["model"],
+                             initial_distortion=fit["distortion"]["coefficients"], initial_readout=rho,
+                             initial_time_offset=fit.get("time_offset") or 0.0, fix=tuple(held), loss="huber",
+                             throw=False)
+    kept = int(np.sum(~np.asarray(res.rejected_tracks)))
+    return {"residual_rms_px": float(res.residual_rms), "tracks_kept": kept, "tracks": int(rec.n_points)}
 
 
 def halves_agreement(a: dict, b: dict) -> dict:
@@ -336,8 +364,9 @@ def main(argv=None):
         halves.append((f"the pan: last 2 s, tracks in {args.pieces:g} s pieces", (dur - 2.0, dur), pieces))
     for name, (lo, hi), extra in halves:
         path = os.path.join(args.work, f"{name.split()[0].rstrip(':')}.npz")
-        if not (args.reuse and os.path.exists(path)):
-            cj.save_tracks(path, half(rec, lo, hi), meta=meta)
+        # Always written (cheap): a half must carry the telemetry tag, else estimate takes the
+        # IMU's axes for the camera's (an earlier file without it gave fits in the wrong frame).
+        cj.save_tracks(path, half(rec, lo, hi), meta=meta)
         parts[name] = (path, extra)
     out["configurations"] = {c: " ".join(os.path.relpath(f, ROOT) if os.path.isabs(f) else f for f in flags)
                              or "(none)" for c, flags in CONFIGS.items()}
@@ -348,7 +377,14 @@ def main(argv=None):
             res = estimate(path, os.path.join(args.work, f"{tag}.json"), (*extra, *flags), reuse=args.reuse)
             fits[name] = summary(res)
         fits_a, fits_b = fits["first 6 s"], fits["last 6 s"]
-        out.setdefault("halves", {})[config] = halves_agreement(fits_a, fits_b)
+        h = out.setdefault("halves", {})[config] = halves_agreement(fits_a, fits_b)
+        # Each half's calibration on the other half's tracks, against that half's own fit.
+        h["cross_prediction"] = {}
+        for (name, f), other in ((("first 6 s", fits_a), "last 6 s"), (("last 6 s", fits_b), "first 6 s")):
+            pred = cross_prediction(f, parts[other][0])
+            if pred is not None:
+                pred["own_fit_residual_rms_px"] = fits[other]["residual_rms"]
+            h["cross_prediction"][f"{name} -> {other}"] = pred
     out["halves_z"] = out["halves"]["free"]["z"]
     out["opencv_rotating_camera"] = rotating_camera(rec)
     out["gyroflow_profiles_scaled"] = profiles(rec.image_size)
@@ -375,6 +411,10 @@ def main(argv=None):
         h = out["halves"][config]
         print("   halves z:", {k: round(v, 2) for k, v in h["z"].items()}, "identified in both:",
               h["identified_in_both"], "agree within 3:", h["agree_within_3"])
+        for k, v in h["cross_prediction"].items():
+            print(f"   {k}: " + ("no IMU rotation to predict with" if v is None else
+                                 f"{v['residual_rms_px']:.2f} px RMS over {v['tracks_kept']}/{v['tracks']} tracks "
+                                 f"(its own fit: {v['own_fit_residual_rms_px']:.2f} px)"))
     print("OpenCV rotating camera:", {k: round(v, 1) if isinstance(v, float) else v
                                       for k, v in out["opencv_rotating_camera"].items()})
     for name, p in out["gyroflow_profiles_scaled"].items():
