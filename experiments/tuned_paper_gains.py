@@ -45,7 +45,10 @@ STEPS = 80
 # Adam's step in the unconstrained parameters: 0.05 (5 % of a gain) for the diagonal; the
 # full Λ's factor entries are correlations, and at 0.05 its runs rose after a few steps.
 LEARNING_RATE = {"diagonal": 0.05, "full": 0.02}
-REFINE = (40, 0.2)   # then this many steps at this fraction of the step size, from the best
+# Then, from the best so far, these many steps at these fractions of the step size (a
+# single refinement at 0.2x had left experiment 2's diagonal Λ 1.4 s short of E2-start;
+# 12 more steps at 0.4x met it).
+REFINE = ((40, 0.4), (40, 0.1))
 HELD_OUT = 8
 # The claims' windows [start, stop) in s (stops past the end take the last frame).
 WINDOWS = {
@@ -83,14 +86,14 @@ def search(n: int, starts: list[tuple[str, dict]], steps: int, lr: float, doc=No
         print(f"  start {name}: objective {loss:.4g}", flush=True)
     scored.sort(key=lambda x: x[0])
     best = None
-    runs = [(name, obs, steps, lr) for _, name, obs in scored[:N_ADAM_STARTS]] + [None]
+    runs = [(name, obs, steps, lr) for _, name, obs in scored[:N_ADAM_STARTS]] + list(REFINE)
     for run in runs:
-        refine = run is None
+        refine = len(run) == 2
         if refine:   # from the best so far, with smaller steps
             if not steps:
                 break
-            run = (f"{best['start']}, refined", {k: v for k, v in best["observer"].items() if k != "initial"},
-                   min(REFINE[0], steps), lr * REFINE[1])
+            run = (f"{best['start'].removesuffix(', refined')}, refined",
+                   {k: v for k, v in best["observer"].items() if k != "initial"}, min(run[0], steps), lr * run[1])
         name, obs, n_steps, step = run
         t0 = time.perf_counter()
         res = cj.tune(cj.parse_tune_spec(spec_doc(n, obs, n_steps, step, doc, fixed)), progress=False)
@@ -118,7 +121,7 @@ def tune_experiment(n: int, steps: int, doc=None) -> dict:
     starts.append(("the tuned diagonal Λ", {k: v for k, v in diag["observer"].items() if k != "initial"}))
     full = search(n, starts, steps, LEARNING_RATE["full"], doc)
     return {"windows": WINDOWS[n], "noise_draws": NOISE_DRAWS[n], "steps": steps, "learning_rate": LEARNING_RATE,
-            "refine": {"steps": REFINE[0], "step_size_fraction": REFINE[1]}, "diagonal": diag, "full": full}
+            "refine": [{"steps": a, "step_size_fraction": b} for a, b in REFINE], "diagonal": diag, "full": full}
 
 
 def by_id(claims, n=None):
@@ -221,7 +224,8 @@ def main():
             f"{len(DIAGONAL_GRID)} diagonal (`tuned-diagonal`, c and k) and {len(FULL_GRID)} full (`recommended`, "
             f"rate and k, and the tuned diagonal) gain sets scored by the objective; Adam ({steps} steps of "
             f"{LEARNING_RATE['diagonal']:g} diagonal, {LEARNING_RATE['full']:g} full, in the log gains and the factor "
-            f"of Λ) from the best {N_ADAM_STARTS} of each, then {REFINE[0]} steps of {REFINE[1]:g}x that from the best; "
+            f"of Λ) from the best {N_ADAM_STARTS} of each, then from the best "
+            + " and ".join(f"{a} steps of {b:g}x that" for a, b in REFINE) + "; "
             "the lowest objective kept. The check is "
             "the exact claim check of the table above on the figures' runs (noise seed 0)"
             + (f", and on {held_out} other noise draws for experiments 1 and 2" if held_out else "") + "."),
