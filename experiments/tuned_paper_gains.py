@@ -15,7 +15,7 @@ Per experiment n, on its own scene and noise model:
    Λ = c·diag(1/Ĝ_jj), K = k·I (``gains = "tuned-diagonal"``); full Λ = rate·k·Ĝ⁻¹
    (``gains = "recommended"``) and the tuned diagonal gains;
 2. Adam from the best starts (``STEPS`` steps), the lowest objective kept;
-3. the check: ``_claims.measure_claims`` (the figures' exact claim checks) on the
+3. the check: ``paper.measure_claims`` (the figures' exact claim checks) on the
    figures' own runs (noise seed 0, not a training draw), and for the noisy experiments
    on ``HELD_OUT`` other noise draws.
 
@@ -38,7 +38,7 @@ import jax
 import numpy as np
 
 import camobs_jax as cj
-from camobs_jax import _claims
+from camobs_jax import paper
 
 OUT = pathlib.Path(__file__).with_suffix(".json")
 STEPS = 80
@@ -63,7 +63,7 @@ N_ADAM_STARTS = 2
 
 
 def spec_doc(n: int, observer: dict, steps: int, lr: float, doc: dict | None = None, fixed=()) -> dict:
-    doc = dict(_claims.experiment_doc(n) if doc is None else doc)
+    doc = dict(paper.experiment_doc(n) if doc is None else doc)
     doc["observer"] = dict(doc["observer"], **observer)
     doc["tune"] = {"scenes": "config", "held_out": 0, "noise_draws": NOISE_DRAWS[n], "steps": steps,
                    "learning_rate": lr, "time_weight": "window", "windows": WINDOWS[n], "fixed": list(fixed)}
@@ -154,17 +154,17 @@ def main():
 
     exps = {n: kept(str(n), lambda n=n: tune_experiment(n, steps)) for n in (1, 2, 3)}
     tables = {form: {n: exps[n][form]["observer"] for n in exps} for form in ("diagonal", "full")}
-    presets = {p: _claims.ESTIMATOR_PRESETS[p][0] for p in ("diagonal", "recommended")}
+    presets = {p: paper.ESTIMATOR_PRESETS[p][0] for p in ("diagonal", "recommended")}
 
     print("checking the claims on the figures' runs", flush=True)
-    present = {p: by_id(_claims.observer_claims({n: presets[p] for n in (1, 2, 3)}, p)[0]) for p in presets}
-    tuned = {form: by_id(_claims.observer_claims(tables[form], f"tuned {form} Λ")[0]) for form in tables}
+    present = {p: by_id(paper.observer_claims({n: presets[p] for n in (1, 2, 3)}, p)[0]) for p in presets}
+    tuned = {form: by_id(paper.observer_claims(tables[form], f"tuned {form} Λ")[0]) for form in tables}
     # held-out noise draws (experiments 1 and 2; 3 is noise-free): the same scene, noise keys 1..HELD_OUT
     scene_key = jax.random.PRNGKey(0)
     held = {form: {} for form in tables}
     for form in tables:
         for d in range(1, held_out + 1):
-            cl = by_id(_claims.observer_claims(tables[form], form, keys=(scene_key, jax.random.PRNGKey(d)))[0])
+            cl = by_id(paper.observer_claims(tables[form], form, keys=(scene_key, jax.random.PRNGKey(d)))[0])
             for cid, c in cl.items():
                 if cid[1] in "12":
                     held[form].setdefault(cid, []).append(c)
@@ -175,7 +175,7 @@ def main():
         rec["present"] = {p: {"value": present[p][cid]["value"], "holds": present[p][cid]["holds"]} for p in present}
         for form in tables:
             t = tuned[form][cid]
-            rec[f"tuned_{form}"] = {"value": t["value"], "holds": t["holds"], "shortfall": _claims.shortfall(t)}
+            rec[f"tuned_{form}"] = {"value": t["value"], "holds": t["holds"], "shortfall": paper.shortfall(t)}
         if cid in held["diagonal"]:
             rec["held_out"] = {}
             for form in tables:
@@ -187,9 +187,9 @@ def main():
         claims.append(rec)
 
     # What experiment 1's noise costs: the same tuning on experiment 1 with the noise off.
-    clean_doc = dict(_claims.experiment_doc(1), noise={"kind": "off"})
+    clean_doc = dict(paper.experiment_doc(1), noise={"kind": "off"})
     clean = kept("1-noise-free", lambda: tune_experiment(1, steps, clean_doc))
-    clean_claims = {form: by_id(_claims.observer_claims({1: clean[form]["observer"], 2: tables[form][2],
+    clean_claims = {form: by_id(paper.observer_claims({1: clean[form]["observer"], 2: tables[form][2],
                                                          3: tables[form][3]}, form, docs={1: clean_doc})[0], 1)
                     for form in ("diagonal", "full")}
     parts = []
@@ -209,7 +209,7 @@ def main():
                   "why no gain set closes the gap.")
 
     data = {
-        "produced_by": {"file": "experiments/tuned_paper_gains.py", "command": _claims.TUNED_COMMAND
+        "produced_by": {"file": "experiments/tuned_paper_gains.py", "command": paper.TUNED_COMMAND
                         + (" --quick" if args.quick else ""),
                         # wall time of the process that wrote the file (one that resumed counts its part only)
                         "seconds": round(time.perf_counter() - t0, 1),
@@ -236,7 +236,7 @@ def main():
     }
     out.write_text(json.dumps(data, indent=1, ensure_ascii=False) + "\n")
     partial.unlink()
-    print(_claims.tuned_markdown(data))
+    print(paper.tuned_markdown(data))
     print(f"wrote {out} ({time.perf_counter() - t0:.0f} s)")
 
 
