@@ -47,8 +47,8 @@ _API = {
     "_simulate": ("Scenario", "Truth", "check_scenario", "paper_scenario", "random_scene", "simulate_truth"),
     # measurements and recordings (one type for simulated and recorded data)
     "_measurements": (
-        "AbstractPixelNoise", "GaussianNoise", "LowPassFilter", "NoNoise", "PaperGlobalNoise", "StepNoise",
-        "measure",
+        "AbstractPixelNoise", "GaussianNoise", "LowPassFilter", "NoNoise", "PaperGlobalNoise", "RawGyro",
+        "StepNoise", "measure",
     ),
     "_recording": ("Recording", "check_excitation", "recording_from_arrays", "validate_recording"),
     "_tracks": ("load_tracks", "save_tracks"),

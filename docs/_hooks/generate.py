@@ -73,6 +73,10 @@ def _api_reference() -> str:
             heading = group
         for name in names:
             parts += [f"::: camobs_jax.{module}.{name}", ""]
+    # The public faces scripts import (experiments and benchmarks use only these).
+    parts += ["## Modules for scripts", ""]
+    for module in ("pipeline", "paper"):
+        parts += [f"::: camobs_jax.{module}", "    options:", "      members: false", ""]
     return "\n".join(parts)
 
 
