@@ -421,13 +421,18 @@ def _check_fix(fix, method, distortion, initial_distortion, rolling_shutter, ini
     """``fix`` / ``square_pixels`` as ``estimate`` takes them: batch only, the readout
     either started (``rolling_shutter``) or held; the rest as ``calibrate_batch``
     checks it (:func:`~camobs_jax._batch._constraints.check_fix`)."""
-    from ._batch._constraints import check_fix
-
-    if (fix or square_pixels) and method != "batch":
-        raise CamobsInputError("fix and square_pixels (--fix, --square-pixels) constrain the batch method only")
     if initial_readout is not None and not (np.isfinite(initial_readout) and initial_readout > 0):
         raise CamobsInputError(f"initial_readout (--readout) must be a finite number > 0 (s), got {initial_readout}")
-    fix = check_fix(fix, distortion, initial_distortion, 0.0 if initial_readout is None else initial_readout)
+    if not fix and not square_pixels:
+        # Importing _batch here would load optimistix and diffrax into the command line's
+        # fast path (its kept programs run without them).
+        fix = ()
+    else:
+        from ._batch._constraints import check_fix
+
+        if method != "batch":
+            raise CamobsInputError("fix and square_pixels (--fix, --square-pixels) constrain the batch method only")
+        fix = check_fix(fix, distortion, initial_distortion, 0.0 if initial_readout is None else initial_readout)
     if "readout" in fix and rolling_shutter:
         raise CamobsInputError("fix=readout holds the readout that rolling_shutter would estimate: give one")
     if initial_readout is not None and not rolling_shutter and "readout" not in fix:

@@ -632,7 +632,7 @@ def test_kind_ekf_in_config_is_validated_and_runs():
     for bad, match in [({"pixel_std": 0.0}, r"\[observer\] pixel_std"),
                        ({"gyro_std": -1.0}, r"\[observer\] gyro_std"),
                        ({"intrinsics_prior_std": [1.0, 2.0]}, r"\[observer\] intrinsics_prior_std"),
-                       ({"pixel_std_per_track": [[0.3, 0.3]] * 3}, r"\[observer\] pixel_std_per_track: needs one"),
+                       ({"pixel_std_per_track": [[0.3, 0.3]] * 3}, r"\[observer\] pixel_std_per_track: must be 4 x 2 values"),
                        ({"pixel_std_per_track": [[0.3, 0.0]] * 4}, r"\[observer\] pixel_std_per_track"),
                        ({"relinearise_at": -1.0}, r"\[observer\] relinearise_at"),
                        ({"k": 20.0}, r"\[observer\] k")]:
