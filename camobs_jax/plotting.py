@@ -115,10 +115,35 @@ def plot_intrinsics(ts, truth, estimates: dict, title: str, path, *, alt=None, e
     plt.close(fig)
 
 
+# A figure's CSV is left as it is when the new data differ from it by round-off only: the
+# runs behind the figures move by ~1e-10 between machines and runs, and a tracked file
+# rewritten for that is noise in every diff (``make figures`` when nothing changed).
+CSV_RTOL = 1e-8
+
+
 def write_csv(path, columns: dict):
+    """The columns as CSV (``%.10g``), unless ``path`` already holds the same columns to
+    ``CSV_RTOL`` (relative to each column's largest value)."""
     names = list(columns)
     data = np.column_stack([np.asarray(columns[n], float) for n in names])
+    if _same_csv(path, names, data):
+        return
     np.savetxt(path, data, delimiter=",", header=",".join(names), comments="", fmt="%.10g")
+
+
+def _same_csv(path, names, data) -> bool:
+    try:
+        with open(path) as fh:
+            if fh.readline().strip() != ",".join(names):
+                return False
+            old = np.loadtxt(fh, delimiter=",", ndmin=2)
+    except (OSError, ValueError):
+        return False
+    if old.shape != data.shape or not np.array_equal(np.isnan(old), np.isnan(data)):
+        return False
+    scale = np.nanmax(np.abs(data), axis=0, initial=0.0)
+    ok = np.abs(old - data) <= CSV_RTOL * scale
+    return bool(np.all(ok | np.isnan(data)))
 
 
 def plot_run_file(path, out_dir=None, *, fmt: str = "png") -> list:
