@@ -490,12 +490,10 @@ def config_toml(doc: dict, header: str = "") -> str:
 def save_tune_figure(result: TuneResult, path) -> None:
     """``tune.png``: training loss per step (and held-out before/after), and the
     held-out RMS relative error of each intrinsic against time, before and after."""
-    import matplotlib
+    from matplotlib.figure import Figure  # the object API: the user's backend is left alone
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, (a, b) = plt.subplots(1, 2, figsize=(11, 4.2))
+    fig = Figure(figsize=(11, 4.2))
+    a, b = fig.subplots(1, 2)
     steps = np.arange(result.losses.shape[0])
     a.semilogy(steps, result.losses, "-o", ms=2.5, label="training loss")
     a.axvline(result.best_step, color="0.6", ls=":", label=f"tuned (step {result.best_step})")
@@ -521,4 +519,3 @@ def save_tune_figure(result: TuneResult, path) -> None:
     b.set_ylabel("RMS relative error over runs (%)")
     fig.tight_layout()
     fig.savefig(path, dpi=120)
-    plt.close(fig)

@@ -1,10 +1,10 @@
-"""Matplotlib figures, one function per figure kind. Inputs are NumPy arrays."""
+"""Matplotlib figures, one function per figure kind. Inputs are NumPy arrays.
 
-import matplotlib
+Matplotlib's object API (``Figure``, no pyplot state): importing this module does not
+switch the user's backend, and a figure is freed with its last reference."""
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+import numpy as np
+from matplotlib.figure import Figure
 
 COLORS = ("tab:orange", "tab:blue", "tab:green", "tab:red")
 NAMES = ("f_x", "f_y", "u_0", "v_0")
@@ -21,7 +21,8 @@ def plot_output_errors(ts, errors: dict, title: str, path, *, events=(), band=No
     m = next(iter(errors.values())).shape[1]
     cols = 2
     rows = int(np.ceil(m / cols))
-    fig, axes = plt.subplots(rows, cols, figsize=(10, 2.1 * rows + 0.6), sharex=True, squeeze=False)
+    fig = Figure(figsize=(10, 2.1 * rows + 0.6))
+    axes = fig.subplots(rows, cols, sharex=True, squeeze=False)
     for j, ax in enumerate(axes.flat):
         if j >= m:
             ax.axis("off")
@@ -41,7 +42,6 @@ def plot_output_errors(ts, errors: dict, title: str, path, *, events=(), band=No
     fig.suptitle(title, fontsize=11)
     fig.tight_layout(rect=(0, 0.035 * n + 0.01, 1, 0.97))
     fig.savefig(path, dpi=120)
-    plt.close(fig)
 
 
 def _legend_below(fig, axes, ncol=None):
@@ -74,7 +74,8 @@ def plot_intrinsics(ts, truth, estimates: dict, title: str, path, *, alt=None, e
     ``relative=True``: |estimate - truth| / truth (%) on a log scale, with the
     ``band`` (1 %) drawn: readable over orders of magnitude. ``styles``: line keywords
     for some labels (:func:`_line_styles`); ``alt`` may leave labels out."""
-    fig, axes = plt.subplots(2, 2, figsize=(10, 6.8), sharex=True)
+    fig = Figure(figsize=(10, 6.8))
+    axes = fig.subplots(2, 2, sharex=True)
     clipped = False
     kw = _line_styles(estimates, styles)
     for j, ax in enumerate(axes.flat):
@@ -112,7 +113,6 @@ def plot_intrinsics(ts, truth, estimates: dict, title: str, path, *, alt=None, e
     fig.suptitle(title + ("  (y axes clipped to truth ± 35 %)" if clipped else ""), fontsize=11)
     fig.tight_layout(rect=(0, 0.035 * n + 0.01, 1, 0.96))
     fig.savefig(path, dpi=120)
-    plt.close(fig)
 
 
 # A figure's CSV is left as it is when the new data differ from it by round-off only: the
