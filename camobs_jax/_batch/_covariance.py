@@ -71,16 +71,14 @@ def _covariance_pieces(el: Eliminated, tf=None):
     (S's diagonal 0) get NaN rows and columns (:func:`_info_inverse`; they do not
     enter r_g: their columns of Y_θ are 0). ``tf`` T: the parameters constrained to
     T φ (:mod:`._constraints`): Cov_θθ = T (Tᵀ S T)⁻¹ Tᵀ."""
-    y_theta = el.y[:, : el.schur.shape[0]]
-    if tf is None:
-        cov = _jacobi_inverse(_with_unit_diagonal(el.schur))
-        tr_cov_uu = huu_inverse_trace(el) + jnp.sum(cov * (y_theta.T @ y_theta))
-        return _blank_uninformed(cov, el.schur), el.wg * tr_cov_uu
-    s_r = reduce(el.schur, tf)
-    cov_r = _jacobi_inverse(_with_unit_diagonal(s_r))
-    y_r = y_theta @ jnp.asarray(tf, y_theta.dtype)
-    tr_cov_uu = huu_inverse_trace(el) + jnp.sum(cov_r * (y_r.T @ y_r))
-    return expand_covariance(_blank_uninformed(cov_r, s_r), tf), el.wg * tr_cov_uu
+    y = el.y[:, : el.schur.shape[0]]
+    s = el.schur
+    if tf is not None:   # the same algebra in the free directions φ
+        s, y = reduce(s, tf), y @ jnp.asarray(tf, y.dtype)
+    cov = _jacobi_inverse(_with_unit_diagonal(s))
+    tr_cov_uu = huu_inverse_trace(el) + jnp.sum(cov * (y.T @ y))
+    cov = _blank_uninformed(cov, s)
+    return (cov if tf is None else expand_covariance(cov, tf)), el.wg * tr_cov_uu
 
 
 def marginal_bound(fisher, structural_zero, n_interest: int = 4, rtol: float = 1e-12, null_tol: float = 1e-6):

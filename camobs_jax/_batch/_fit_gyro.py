@@ -76,13 +76,10 @@ def _lm(model, x, u, w, wg, noisy: bool, max_steps: int, tol=1e-12, lam0: float 
         # A rejected or never observed track's bearing has all-zero rows and
         # columns in S (weight 0): unit diagonal there, so the solve exists
         # (its step is 0); the raw S is kept for the covariance.
-        if tf is None:
-            su = _with_unit_diagonal(el.schur)
-            dx = _jacobi_solve(su + lam * jnp.diag(jnp.diag(su)), el.rhs)
-        else:
-            su = _with_unit_diagonal(reduce(el.schur, tf))
-            t_full = jnp.asarray(tf, su.dtype)
-            dx = t_full @ _jacobi_solve(su + lam * jnp.diag(jnp.diag(su)), t_full.T @ el.rhs)
+        s, rhs = (el.schur, el.rhs) if tf is None else (reduce(el.schur, tf), jnp.asarray(tf).T @ el.rhs)
+        su = _with_unit_diagonal(s)
+        dx = _jacobi_solve(su + lam * jnp.diag(jnp.diag(su)), rhs)
+        dx = dx if tf is None else jnp.asarray(tf, dx.dtype) @ dx
         du = (el.y[:, p] - el.y[:, :p] @ dx).reshape(u.shape)
         return (dx, du), dx @ el.grad + du.reshape(-1) @ el.grad_u
 
