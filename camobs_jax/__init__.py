@@ -56,7 +56,7 @@ _API = {
     "_estimators": (
         "KINDS", "AbstractEstimator", "EstimatorOptions", "EKFOptions", "EKFState", "Fang2011Observer",
         "Fang2011Options", "GatedFang2011Observer", "FilteredLeastSquares", "FilteredLSOptions", "Intrinsics",
-        "error_dynamics", "least_squares_estimator", "PixelEKF", "recommended_observer",
+        "error_dynamics", "gramian_observer", "least_squares_estimator", "PixelEKF",
     ),
     # drivers
     "_scan": ("scan_states",),
@@ -82,6 +82,8 @@ _API = {
 _WHERE = {name: module for module, names in _API.items() for name in names}
 _SUBMODULES = ("cli", "paper", "pipeline", "plotting", "sweeps", "video")
 __all__ = sorted(_WHERE)
+# Old names refused with the new one (not aliased: "recommended" is the EKF).
+_RENAMED = {"recommended_observer": "gramian_observer"}
 
 
 def __getattr__(name):
@@ -89,6 +91,8 @@ def __getattr__(name):
         value = getattr(importlib.import_module(f".{_WHERE[name]}", __name__), name)
     elif name in _SUBMODULES:
         value = importlib.import_module(f".{name}", __name__)
+    elif name in _RENAMED:
+        raise AttributeError(f"module 'camobs_jax' has no attribute {name!r}: it is now {_RENAMED[name]!r}")
     else:
         raise AttributeError(f"module 'camobs_jax' has no attribute {name!r}")
     globals()[name] = value   # later lookups skip this function

@@ -21,7 +21,7 @@ import numpy as np
 
 from . import _paper
 from ._config import RunConfig, parse_config
-from ._errors import CamobsInputError
+from ._errors import CamobsInputError, did_you_mean
 from ._regressor import output_from_pixels
 
 BAND = 0.01            # "converged": within 1 %
@@ -51,15 +51,26 @@ LIMITS = {"E1-output": 1.0, "E1-accurate": 100 * BAND, "E1-converge": None, "E2-
 ESTIMATOR_PRESETS = {
     "diagonal": ({"kind": "fang2011", "gains": "tuned-diagonal"},
                  "paper's observer, diagonal Λ = 1e5·diag(1/Ĝⱼⱼ), K = 100 (tuned here)"),
-    "recommended": ({"kind": "fang2011", "gains": "recommended"},
-                    "paper's observer, full Λ = 1.5·20·Ĝ⁻¹, K = 20 (designed here)"),
+    "gramian": ({"kind": "fang2011", "gains": "gramian"},
+                "paper's observer, full Λ = 1.5·20·Ĝ⁻¹, K = 20 (Gramian design, here)"),
     "example": ({"kind": "fang2011", "gains": "example"},
                 "paper's observer, weak example diagonal gains (not the paper's: it gives none)"),
     "filtered-ls": ({"kind": "filtered-ls"}, "filtered least squares (beyond the paper)"),
     "ekf": ({"kind": "ekf"}, "EKF on the un-differenced eq 11, σ_p = 0.316 px (exp. 1: its noise pattern; "
                              "exp. 3: a 3 px/√s walk; beyond the paper)"),
 }
-DEFAULT_ESTIMATORS = ("diagonal", "recommended", "ekf")
+DEFAULT_ESTIMATORS = ("diagonal", "gramian", "ekf")
+# Old preset names, refused with the new one ("recommended" is the EKF's word now).
+_RENAMED = {"recommended": "gramian"}
+
+
+def check_estimator(name: str, where: str = "estimator") -> None:
+    """Refuse ``name`` unless it is a preset, with a did-you-mean (the new name of an old one)."""
+    if name in ESTIMATOR_PRESETS:
+        return
+    hint = (f" (did you mean {_RENAMED[name]!r}? {name!r} is its old name)" if name in _RENAMED
+            else did_you_mean(name, ESTIMATOR_PRESETS))
+    raise CamobsInputError(f"{where}: unknown estimator {name!r}{hint} (choose from: {', '.join(ESTIMATOR_PRESETS)})")
 
 
 def experiment_doc(number: int) -> dict:
@@ -87,8 +98,7 @@ def experiment_doc(number: int) -> dict:
 
 def with_estimator(doc: dict, name: str, *, start_offset: float = 0.0) -> RunConfig:
     """``doc`` with the ``[observer]`` table of preset ``name`` (the initial guess kept)."""
-    if name not in ESTIMATOR_PRESETS:
-        raise CamobsInputError(f"unknown estimator {name!r}; choose from {', '.join(ESTIMATOR_PRESETS)}")
+    check_estimator(name)
     table = dict(ESTIMATOR_PRESETS[name][0], initial=doc.get("observer", {}).get("initial", dict(_GUESS)))
     if table["kind"] == "ekf":
         table.update(ekf_model_keys(doc))
@@ -419,7 +429,7 @@ def tuned_markdown(data: dict, rerun: dict | None = None, where: str = TUNED_FIL
              "Λ symmetric positive definite, diagonal (the paper's Λ = diag(k_{2N-1}..k_{2N+4})) or full "
              "(Lemma 1), tuned for each experiment on its own data. " + data["objective"], ""]
     held = any("held_out" in c for c in data["claims"])
-    head = ["claim", "limit", "present: diagonal", "present: recommended", "tuned diagonal Λ", "tuned full Λ",
+    head = ["claim", "limit", "present: diagonal", "present: gramian", "tuned diagonal Λ", "tuned full Λ",
             "tuned"]
     if held:
         head.insert(6, "held-out draws met (diagonal / full Λ)")
@@ -427,7 +437,7 @@ def tuned_markdown(data: dict, rerun: dict | None = None, where: str = TUNED_FIL
     for c in data["claims"]:
         limit = "a finite time" if c["limit"] is None else f"<= {c['limit']:g} {c['unit']}".rstrip()
         cells = [c["claim"], limit] + [_value(c["present"][p], c["unit"]) if p in c["present"] else "-"
-                                       for p in ("diagonal", "recommended")]
+                                       for p in ("diagonal", "gramian")]
         cells += [_value(c[f], c["unit"]) for f in TUNED_FORMS]
         if held:
             h = c.get("held_out")

@@ -35,7 +35,7 @@ from ._run import run_config
 # The tuned gains' file, beside the package in a checkout (absent in an installed wheel: no section then).
 TUNED_PATH = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), TUNED_FILE)
 _SPARE = {"tuned_diagonal": "tab:purple", "tuned_full": "tab:brown"}
-_TWIN = {"tuned_diagonal": "diagonal", "tuned_full": "recommended"}   # the present preset of the same form
+_TWIN = {"tuned_diagonal": "diagonal", "tuned_full": "gramian"}   # the present preset of the same form
 
 _EXPERIMENTS = {
     1: ("fig3", "fig4", "Experiment 1: global noise (σ² = 0.1 px²) + 5 Hz filter", ()),

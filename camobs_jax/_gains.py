@@ -1,7 +1,7 @@
 """Gain design for the paper's observer and the filtered least-squares estimator.
 
 The paper gives no gains. With a diagonal Λ the regression is badly conditioned
-(mean WᵀW has condition ~1e9), so the recommended constant gain is a full SPD
+(mean WᵀW has condition ~1e9), so the Gramian gain design is a full SPD
 Λ = c Ĝ⁻¹ (Lemma 1 allows any SPD Λ), where Ĝ is the regressor Gramian *predicted*
 from the first frame, the measured body rates and the initial intrinsics guess: no
 pixel after t0 is used, so the gain is causal. The estimators' option classes
@@ -24,9 +24,9 @@ EXAMPLE_K_PARAM = (2e-8, 1e-3, 1e-3, 2e-8, 1e-3, 1e-3)
 # The best diagonal gain found by experiments/tune_gains.py (data-scaled):
 # Λ = c·diag(1/Ĝ_jj), K = k·I.
 TUNED_DIAGONAL_C, TUNED_DIAGONAL_K = 1e5, 100.0
-# The recommended full gain: K = k·I, Λ = rate·k·Ĝ⁻¹.
-RECOMMENDED_K_OUTPUT = 20.0
-RECOMMENDED_RATE = 1.5
+# The Gramian full gain (gains = "gramian"): K = k·I, Λ = rate·k·Ĝ⁻¹.
+GRAMIAN_K_OUTPUT = 20.0
+GRAMIAN_RATE = 1.5
 # Filtered least squares: filter corner and the weight of the guess.
 LEAST_SQUARES_K_FILTER = 2.0        # 1/s
 LEAST_SQUARES_PRIOR_SECONDS = 0.05  # the guess weighs as much as this much data

@@ -78,6 +78,7 @@ class Variants:
     select: Callable[[dict], str] | None = None
     flatten: bool = False
     aliases: tuple[tuple[str, str], ...] = ()   # (old name, tag) pairs still accepted
+    renamed: tuple[tuple[str, str], ...] = ()   # (old name, tag) pairs refused, naming the new tag
 
     def by_tag(self) -> dict[str, type]:
         return {c.TAG: c for c in self.classes}
@@ -94,6 +95,10 @@ class Variants:
         tag = dict(self.aliases).get(tag, tag)
         if tag is None:
             fail(where, self.tag, f"is required (one of {', '.join(map(repr, tags))})")
+        if tag in dict(self.renamed):
+            # an old name that now means something else elsewhere: refused, never aliased
+            fail(where, self.tag, f"must be one of {', '.join(map(repr, tags))}, got {tag!r}"
+                 f" (did you mean {dict(self.renamed)[tag]!r}? {tag!r} is its old name)")
         if tag not in tags:
             fail(where, self.tag, f"must be one of {', '.join(map(repr, tags))}, got {tag!r}"
                  + did_you_mean(tag, tags))

@@ -3,7 +3,7 @@
 Estimators (every online one from eq 28's guess (500, 510, 400, 300), the config's defaults otherwise):
 
 - ``diagonal``: the paper's observer (eqs 16-18), ``gains = "tuned-diagonal"`` (Λ = 1e5·diag(1/Ĝⱼⱼ), K = 100 I);
-- ``recommended``: the paper's observer, ``gains = "recommended"`` (Λ = 1.5·20·Ĝ⁻¹, K = 20 I);
+- ``recommended``: the paper's observer, ``gains = "gramian"`` (Λ = 1.5·20·Ĝ⁻¹, K = 20 I);
 - ``filtered-ls``: Kreisselmeier filters + recursive least squares (k = 2 1/s, prior 0.05 s);
 - ``ekf``: the pixel EKF on the un-differenced eq 11 (``kind = "ekf"``; quadratic gyro interpolation,
   1 RK4 step per frame, the first second relinearised), given the condition's true pixel σ and gyro σ
@@ -92,7 +92,7 @@ ONLINE = ("diagonal", "recommended", "filtered-ls", "ekf")
 ESTIMATORS = ONLINE + ("batch",)
 LABELS = {
     "diagonal": "paper's observer, diagonal Λ",
-    "recommended": "paper's observer, recommended Λ",
+    "recommended": "paper's observer, Gramian Λ",
     "filtered-ls": "filtered least squares",
     "ekf": "pixel EKF (eq 11, not differenced)",
     "batch": "batch ML (whole record, at the end)",
@@ -132,7 +132,7 @@ def config(cond: str, est: str):
     doc = _doc(cond)
     init = doc["observer"]["initial"]
     table = {"diagonal": {"kind": "fang2011", "gains": "tuned-diagonal"},
-             "recommended": {"kind": "fang2011", "gains": "recommended"},
+             "recommended": {"kind": "fang2011", "gains": "gramian"},
              "filtered-ls": {"kind": "filtered-ls"},
              "batch": {"kind": "filtered-ls"},  # unused: batch reads only the measurements
              "ekf": {"kind": "ekf", "pixel_std": CONDITIONS[cond][0], "gyro_std": CONDITIONS[cond][1],

@@ -1,4 +1,4 @@
-"""Gain-tuning sweep: the diagonal (paper-form) example gains against the recommended full gain,
+"""Gain-tuning sweep: the diagonal (paper-form) example gains against the Gramian full gain,
 across gain scale factors (1e-2 … 1e4), noise-free and with σ = 0.03, 0.1, 0.316 px, on
 random 4-point scenes.
 
@@ -54,7 +54,7 @@ def main(argv=None):
                 ax.set_yscale("log")
                 ax.legend(fontsize=7)
             ax.set_title(f"pixel noise σ = {s} px, {n_traj} random scenes per point", fontsize=9)
-    fig.suptitle("Gain scale sweep: paper's diagonal Λ vs recommended Λ = 1.5·20·Ĝ⁻¹ (both × gain scale), "
+    fig.suptitle("Gain scale sweep: paper's diagonal Λ vs Gramian Λ = 1.5·20·Ĝ⁻¹ (both × gain scale), "
                  "K = 20, 10 s of eq 27 motion, initial guess eq 28")
     fig.tight_layout(rect=(0, 0, 1, 0.97))
     fig.savefig(figs / "gain_sweep_scale.png", dpi=110)

@@ -4,7 +4,7 @@ grid's metric: RMS fx error over t ≥ 5 s, median over scenes (a diverged run c
 infinitely bad), as gain_sweep.py ranks its cells.
 
 1. The grid (examples/sweep_gains.toml restricted to σ = 0.1 px: the example diagonal and the
-   recommended gains × 13 gain scales 1e-2…1e4, 64 scenes, common random numbers), re-run with the
+   Gramian gains × 13 gain scales 1e-2…1e4, 64 scenes, common random numbers), re-run with the
    current library as a resumable sweep (sweeps/tune_vs_grid/grid); its best cell is "the best grid
    gains".
 2. `cj.tune` of the paper observer (`[observer] kind = "fang2011"`) from the best grid cell, on
@@ -179,7 +179,7 @@ def main(argv=None):
     grid_obs = dict(kind="fang2011", gains=gname, gain_scale=float(gscale))
     grid_cfg = cj.parse_config(run_doc(gdoc, **grid_obs))
     ts = frame_times(grid_cfg)
-    stale_obs = dict(kind="fang2011", gains="recommended", gain_scale=float(10 ** -0.5))
+    stale_obs = dict(kind="fang2011", gains="gramian", gain_scale=float(10 ** -0.5))
     ekf_obs = dict(kind="ekf")
     sets = {"A_grid_scenes": test_keys(gspec, args.test_scenes),
             "B_fresh_scenes": test_keys(sweeps.parse_sweep(grid_doc(args.test_scenes, seed=2)), args.test_scenes)}

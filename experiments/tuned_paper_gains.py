@@ -13,7 +13,7 @@ Per experiment n, on its own scene and noise model:
 
 1. a coarse grid of starts, each scored by the objective (``steps = 0``): diagonal
    Λ = c·diag(1/Ĝ_jj), K = k·I (``gains = "tuned-diagonal"``); full Λ = rate·k·Ĝ⁻¹
-   (``gains = "recommended"``) and the tuned diagonal gains;
+   (``gains = "gramian"``) and the tuned diagonal gains;
 2. Adam from the best starts (``STEPS`` steps), the lowest objective kept;
 3. the check: ``paper.measure_claims`` (the figures' exact claim checks) on the
    figures' own runs (noise seed 0, not a training draw), and for the noisy experiments
@@ -116,7 +116,7 @@ def tune_experiment(n: int, steps: int, doc=None) -> dict:
     lam = np.asarray(diag["observer"]["lambda_matrix"])
     assert np.count_nonzero(lam - np.diag(np.diag(lam))) == 0, "the diagonal search left the diagonal"
     print(f"experiment {n}: full Λ", flush=True)
-    starts = [(f"recommended k={k:g} rate={r:g}", {"kind": "fang2011", "gains": "recommended", "k": k, "rate": r})
+    starts = [(f"gramian k={k:g} rate={r:g}", {"kind": "fang2011", "gains": "gramian", "k": k, "rate": r})
               for k, r in FULL_GRID]
     starts.append(("the tuned diagonal Λ", {k: v for k, v in diag["observer"].items() if k != "initial"}))
     full = search(n, starts, steps, LEARNING_RATE["full"], doc)
@@ -154,7 +154,7 @@ def main():
 
     exps = {n: kept(str(n), lambda n=n: tune_experiment(n, steps)) for n in (1, 2, 3)}
     tables = {form: {n: exps[n][form]["observer"] for n in exps} for form in ("diagonal", "full")}
-    presets = {p: paper.ESTIMATOR_PRESETS[p][0] for p in ("diagonal", "recommended")}
+    presets = {p: paper.ESTIMATOR_PRESETS[p][0] for p in ("diagonal", "gramian")}
 
     print("checking the claims on the figures' runs", flush=True)
     present = {p: by_id(paper.observer_claims({n: presets[p] for n in (1, 2, 3)}, p)[0]) for p in presets}
@@ -221,7 +221,7 @@ def main():
             + "; ".join(f"experiment {n}: {', '.join(f'[{a:g}, {b:g})' for a, b in w)} s" for n, w in WINDOWS.items())
             + f". Training runs: the experiment's scene with {NOISE_DRAWS[1]} noise draws (experiments 1 and 2) "
             f"from `[tune] seed = 0`, none of them the figures' draw, which is the check. Starts: a grid of "
-            f"{len(DIAGONAL_GRID)} diagonal (`tuned-diagonal`, c and k) and {len(FULL_GRID)} full (`recommended`, "
+            f"{len(DIAGONAL_GRID)} diagonal (`tuned-diagonal`, c and k) and {len(FULL_GRID)} full (`gramian`, "
             f"rate and k, and the tuned diagonal) gain sets scored by the objective; Adam ({steps} steps of "
             f"{LEARNING_RATE['diagonal']:g} diagonal, {LEARNING_RATE['full']:g} full, in the log gains and the factor "
             f"of Λ) from the best {N_ADAM_STARTS} of each, then from the best "

@@ -83,7 +83,7 @@ def test_every_documented_option_parses():
     cfg = parse_config(doc)
     assert cfg.camera.ramp.rate.tolist() == [6, 6, 6, 6]
     doc["scene"] = {"n_points": 6, "seed": 2}
-    doc["observer"] = {"gains": "recommended", "rate": 1.0, "k": 10.0}
+    doc["observer"] = {"gains": "gramian", "rate": 1.0, "k": 10.0}
     doc["motion"] = {"profile": "multisine", "amplitude": [[0.05, 0.02], [0.08, 0.01]],
                      "frequency": [[0.2, 0.5], [0.1, 0.4]]}
     cfg = parse_config(doc)
@@ -106,13 +106,13 @@ def test_ramp_config_runs(tmp_path):
 def test_option_tables_of_different_classes_are_different_pytrees():
     """Two gain designs with the same fields must not share a tree definition: with
     jax 0.10.2's ``register_dataclass`` they compared equal, and ``filter_jit`` then ran
-    the recommended gains with the compiled run of the diagonal ones (fx 496 px
+    the Gramian gains with the compiled run of the diagonal ones (fx 496 px
     instead of 704 px at 4 s of experiment 2, measured)."""
     import jax
 
-    from camobs_jax._estimators import RecommendedGains, TunedDiagonalGains
+    from camobs_jax._estimators import GramianGains, TunedDiagonalGains
 
-    a, b = RecommendedGains(), TunedDiagonalGains()
+    a, b = GramianGains(), TunedDiagonalGains()
     assert jax.tree_util.tree_structure(a) != jax.tree_util.tree_structure(b)
     back = jax.tree_util.tree_unflatten(jax.tree_util.tree_structure(a), jax.tree_util.tree_leaves(a))
-    assert type(back) is RecommendedGains and back == a
+    assert type(back) is GramianGains and back == a

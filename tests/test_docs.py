@@ -51,7 +51,7 @@ def test_every_shipped_example_parses(path):
 @pytest.mark.parametrize("number", [1, 2, 3])
 def test_shipped_experiment_configs_are_the_figures_experiments(number):
     shipped = load_config(ROOT / "examples" / f"experiment{number}.toml")
-    assert shipped.to_doc() == with_estimator(experiment_doc(number), "recommended").to_doc()
+    assert shipped.to_doc() == with_estimator(experiment_doc(number), "gramian").to_doc()
 
 
 def test_every_estimator_preset_parses():

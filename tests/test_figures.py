@@ -16,7 +16,7 @@ def _check_files(out):
     return json.loads((out / "claims.json").read_text())["claims"], (out / "CLAIMS.md").read_text()
 
 
-def test_figures_smoke_with_the_recommended_estimator(tmp_path):
+def test_figures_smoke_with_the_default_estimators(tmp_path):
     """The whole figures job (every experiment, figure, CSV and claim file) for the EKF
     alone; the default set of three estimators is the slow test below."""
     assert main(["figures", "--out", str(tmp_path), "--estimators", "ekf"]) == 0
@@ -33,7 +33,7 @@ def test_figures_smoke_with_the_recommended_estimator(tmp_path):
 def test_figures_and_claims(tmp_path):
     assert main(["figures", "--out", str(tmp_path)]) == 0
     claims, md = _check_files(tmp_path)
-    assert {c["estimator"] for c in claims} == {"diagonal", "recommended", "ekf"}
+    assert {c["estimator"] for c in claims} == {"diagonal", "gramian", "ekf"}
     assert len({c["id"] for c in claims}) == 9
     for c in claims:
         assert isinstance(c["holds"], bool) and c["metric"]
@@ -50,4 +50,4 @@ def test_figures_and_claims(tmp_path):
     assert "| never |" in md and "The paper gives no gains" in md
     # the EKF is accurate on experiment 1 where the paper's observer is not (measured)
     acc = {c["estimator"]: c for c in claims if c["id"] == "E1-accurate"}
-    assert acc["ekf"]["holds"] and not acc["recommended"]["holds"]
+    assert acc["ekf"]["holds"] and not acc["gramian"]["holds"]

@@ -156,7 +156,7 @@ def test_ekf_gate_statistic_is_the_mahalanobis_distance(rng):
 def fang_runs(truth, guess):
     clean = cj.measure(truth)
     one = {5: DRIFTS[4]}
-    obs = eqx.filter_jit(cj.recommended_observer)(clean, guess)   # one compilation, not op by op
+    obs = eqx.filter_jit(cj.gramian_observer)(clean, guess)   # one compilation, not op by op
     gated = cj.GatedFang2011Observer(obs, 0.5)
 
     def run(est, meas):

@@ -97,7 +97,7 @@ def test_tracks_outside_the_image_are_an_error(paper_file, tmp_path):
 def test_a_guess_of_the_wrong_length_is_an_error(paper_file):
     rec = cj.load_tracks(paper_file / "rad.npz")
     with pytest.raises(cj.CamobsInputError, match=r"initial_intrinsics must be \[fx, fy, u0, v0\]"):
-        cj.solve_observer(cj.recommended_observer(rec, PAPER_GUESS), rec, jnp.asarray(PAPER_GUESS[:3]))
+        cj.solve_observer(cj.gramian_observer(rec, PAPER_GUESS), rec, jnp.asarray(PAPER_GUESS[:3]))
     with pytest.raises(cj.CamobsInputError, match="--initial must be 4 finite values"):
         cj.estimate(rec, "observer", initial=[500.0, 510.0, 400.0])
 
@@ -106,7 +106,7 @@ BASE = {"camera": {"fx": 710.0, "fy": 700.0, "u0": 390.0, "v0": 290.0}, "scene":
 
 
 @pytest.mark.parametrize("table,extra,match", [
-    ("observer", {"gains": "recommended", "k_param": [1.0] * 6}, r"\[observer\] k_param: not a key of gains = 'recommended'"),
+    ("observer", {"gains": "gramian", "k_param": [1.0] * 6}, r"\[observer\] k_param: not a key of gains = 'gramian'"),
     ("observer", {"k": 10.0, "k_output": [10.0] * 6}, r"\[observer\] k: give k .* or k_output .*, not both"),
     ("noise", {"kind": "off", "std": 0.3}, r"\[noise\] std: unknown key for 'off'"),
     ("noise", {"kind": "paper", "std": 0.3}, r"\[noise\] std: unknown key for 'paper'"),
@@ -168,7 +168,7 @@ def test_wrong_but_plausible_intrinsics_do_not_explain_the_tracks(paper_file):
 
 
 def test_no_successful_status_for_a_diverged_online_estimate():
-    """The paper's observer with the recommended gain diverges in most runs under
+    """The paper's observer with the Gramian gain diverges in most runs under
     0.316 px of white noise (the estimator comparison); whatever it returns, a
     successful status comes only with an estimate within 10 % of the truth."""
     t, om, _ = scene_arrays(PAPER_POINTS, duration=10.0)

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 import camobs_jax as cj
-from camobs_jax._estimators import least_squares_estimator, recommended_observer
+from camobs_jax._estimators import gramian_observer, least_squares_estimator
 
 from ._numpy_rk4 import rk4_frames, sample
 from .helpers import PAPER_GUESS, PAPER_POINTS
@@ -81,7 +81,7 @@ def test_matches_numpy_reference_both_drivers():
 def test_converges_faster_than_the_gradient_observer_and_p_stays_spd(run):
     truth, meas, guess, est = run
     ls = cj.solve_observer(est, meas, guess, method="scan")
-    rec = cj.solve_observer(recommended_observer(meas, guess), meas, guess, method="scan")
+    rec = cj.solve_observer(gramian_observer(meas, guess), meas, guess, method="scan")
     band = lambda sol: float(cj.settle_time(truth.ts, jnp.all(cj.relative_error(sol.intrinsics, truth.intrinsics)
                                                               <= 0.01, -1)))
     t_ls, t_rec = band(ls), band(rec)

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 import camobs_jax as cj
-from camobs_jax._estimators import recommended_observer
+from camobs_jax._estimators import gramian_observer
 from camobs_jax._scan import scan_states
 
 from .helpers import PAPER_GUESS, PAPER_POINTS
@@ -53,7 +53,7 @@ def _both(obs, meas, guess, **kw):
 @pytest.mark.parametrize("noise", ["off", "paper"])
 def test_scan_equals_diffrax(truth, guess, noise):
     meas = cj.measure(truth) if noise == "off" else _noisy(truth)
-    obs = recommended_observer(meas, guess)
+    obs = gramian_observer(meas, guess)
     a, b = _both(obs, meas, guess)
     assert _rel(b.state, a.state) < RTOL
     np.testing.assert_array_equal(np.isnan(b.output_error), np.isnan(a.output_error))
@@ -69,7 +69,7 @@ def test_scan_equals_diffrax_with_dropouts(truth, guess):
     frame boundary and a frame with no track at all: the last RK stage of an
     interval sees the next interval's mask, as in FramePath."""
     meas = _noisy(truth, 3)
-    obs = recommended_observer(meas, guess)
+    obs = gramian_observer(meas, guess)
     cuts = [(slice(10, 25), 0), (slice(30, 31), 2), (slice(40, 48), [1, 3]), (slice(50, 51), slice(None)),
             (slice(52, 54), 0), (slice(53, 55), 1), (slice(59, 61), 3)]
     dropped = _with_dropouts(meas, cuts)
@@ -84,7 +84,7 @@ def test_scan_equals_diffrax_with_dropouts(truth, guess):
 @pytest.mark.slow  # ~35 s; scan = diffrax is covered by test_scan_equals_diffrax
 def test_scan_cubic_and_substeps(truth, guess):
     meas = _noisy(truth, 1)
-    obs = recommended_observer(meas, guess)
+    obs = gramian_observer(meas, guess)
     for kw in (dict(interpolation="cubic"), dict(interpolation="quadratic"), dict(substeps=3)):
         a, b = _both(obs, meas, guess, **kw)
         assert _rel(b.state, a.state) < RTOL, kw
@@ -118,7 +118,7 @@ def test_vmapped_batch_equals_diffrax_and_loop(truth, guess):
     mask = np.array(meas.mask)
     mask[1, 20:30, 0] = False  # one batch member loses point 1
     meas = eqx.tree_at(lambda m: m.mask, meas, jnp.asarray(mask))
-    obs = jax.vmap(lambda m: recommended_observer(m, guess))(meas)
+    obs = jax.vmap(lambda m: gramian_observer(m, guess))(meas)
     scan = eqx.filter_vmap(lambda o, m: cj.solve_observer(o, m, guess, method="scan"))(obs, meas)
     ref = eqx.filter_vmap(lambda o, m: cj.solve_observer(o, m, guess))(obs, meas)
     assert scan.state.shape == ref.state.shape == (3, truth.ts.shape[0], 12)
@@ -150,7 +150,7 @@ class _PyTreeObserver(cj.AbstractEstimator):
 @pytest.mark.slow  # ~18 s; pytree states: the EKF and filtered-LS tests
 def test_any_estimator_with_pytree_state(truth, guess):
     meas = _noisy(truth, 2)
-    obs = recommended_observer(meas, guess)
+    obs = gramian_observer(meas, guess)
     a, b = _both(_PyTreeObserver(obs), meas, guess)
     assert _rel(b.state, a.state) < RTOL
     ys = scan_states(_PyTreeObserver(obs), meas, _PyTreeObserver(obs).init(meas.pixels[0], meas.mask[0], guess))
@@ -160,7 +160,7 @@ def test_any_estimator_with_pytree_state(truth, guess):
 @pytest.mark.slow  # ~27 s; gradients: test_solve's finite-difference test and test_tune's
 def test_scan_is_differentiable(truth, guess):
     meas = cj.measure(truth)
-    obs = recommended_observer(meas, guess)
+    obs = gramian_observer(meas, guess)
 
     def final_fx(log_scale, method):
         o = cj.Fang2011Observer(obs.k_output, jnp.exp(log_scale) * obs.gain)
@@ -177,7 +177,7 @@ def test_scan_is_differentiable(truth, guess):
 
 def test_bad_input_errors(truth, guess):
     meas = cj.measure(truth)
-    obs = recommended_observer(meas, guess)
+    obs = gramian_observer(meas, guess)
     with pytest.raises(ValueError, match="method"):
         cj.solve_observer(obs, meas, guess, method="euler")
     with pytest.raises(ValueError, match="RK4"):

@@ -41,7 +41,7 @@ BASE = {
     "motion": {"duration": 2.0},
     "scene": {"n_points": 4},
     "noise": {"kind": "gaussian", "std": 0.0},
-    "observer": {"gains": "recommended"},
+    "observer": {"gains": "gramian"},
 }
 SPEC_TOML = """
 [camera]
@@ -456,7 +456,7 @@ def test_a_sweep_item_equals_run_config(work):
 
 _RANDOM = {"camera": {"fx": 710.0, "fy": 700.0, "u0": 390.0, "v0": 290.0}, "motion": {"duration": 1.5},
            "scene": {"n_points": 4}, "noise": {"kind": "gaussian", "std": 0.1, "gyro_std": 1e-3},
-           "observer": {"gains": "recommended"}}
+           "observer": {"gains": "gramian"}}
 _EXPLICIT = {"camera": {"fx": 710.0, "fy": 700.0, "u0": 390.0, "v0": 290.0,
                         "ramp": {"start": 0.5, "stop": 1.0, "rate": [6.0, 6.0, 6.0, 6.0]}},
              "motion": {"profile": "samples", "duration": 1.5, "t": [0.0, 0.7, 1.5],

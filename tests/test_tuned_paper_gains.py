@@ -97,7 +97,7 @@ def test_full_lambda_factor_is_spd_and_its_jacobian_matches_central_differences(
 def _claim(cid, value, holds, present=(5.67, False), unit="s"):
     c = {"id": cid, "figure": "fig6", "claim": f"claim {cid}", "metric": "m", "unit": unit,
          "limit": _claims.LIMITS[cid], "present": {"diagonal": {"value": present[0], "holds": present[1]},
-                                                    "recommended": {"value": None, "holds": False}}}
+                                                    "gramian": {"value": None, "holds": False}}}
     c["tuned_diagonal"] = {"value": value[0], "holds": holds[0]}
     c["tuned_full"] = {"value": value[1], "holds": holds[1]}
     return c

@@ -18,10 +18,10 @@ from ._fang2011 import Fang2011Observer as Fang2011Observer
 from ._fang2011 import Fang2011Options as Fang2011Options
 from ._fang2011 import GatedFang2011Observer as GatedFang2011Observer
 from ._fang2011 import GatedState as GatedState
-from ._fang2011 import RecommendedGains as RecommendedGains
+from ._fang2011 import GramianGains as GramianGains
 from ._fang2011 import TunedDiagonalGains as TunedDiagonalGains
 from ._fang2011 import error_dynamics as error_dynamics
-from ._fang2011 import recommended_observer as recommended_observer
+from ._fang2011 import gramian_observer as gramian_observer
 from ._rls import FilteredLeastSquares as FilteredLeastSquares
 from ._rls import FilteredLSOptions as FilteredLSOptions
 from ._rls import least_squares_estimator as least_squares_estimator

@@ -238,7 +238,7 @@ def _output_gain(default: float):
 class _Gains(Options):
     """What every gain design shares: the output gain K = k·I, or diag(k_output)."""
 
-    k: float = _output_gain(_gains.RECOMMENDED_K_OUTPUT)
+    k: float = _output_gain(_gains.GRAMIAN_K_OUTPUT)
     _output = keys_of(Fang2011Observer)    # k_output
 
     @classmethod
@@ -260,12 +260,12 @@ class _Gains(Options):
 
 @no_type_check   # validated by parse_options; sweeps put traced values in option tables
 @table
-class RecommendedGains(_Gains):
+class GramianGains(_Gains):
     """Λ = rate·k·Ĝ⁻¹ from the predicted regressor Gramian (``_gains.gramian_gain``):
     on the slow manifold e_y ≈ W e_θ / k the parameter error decays at ~``rate`` 1/s."""
 
-    TAG = "recommended"
-    rate: float = option(_gains.RECOMMENDED_RATE, lo=0, lo_open=True, unit="1/s", doc="design decay rate of Λ")
+    TAG = "gramian"
+    rate: float = option(_gains.GRAMIAN_RATE, lo=0, lo_open=True, unit="1/s", doc="design decay rate of Λ")
 
     def parameter_gain(self, rec, initial, k_output):
         return _gains.gramian_gain(rec, initial, self.rate * jnp.mean(k_output))
@@ -335,14 +335,14 @@ def _implied_gains(table: dict):
 @table
 class Fang2011Options(EstimatorOptions):
     """``[observer] kind = "fang2011"``: the paper's observer (eqs 16-18) with a gain
-    design chosen by ``gains`` (``recommended``, ``paper``, ``tuned-diagonal`` or
+    design chosen by ``gains`` (``gramian``, ``example``, ``tuned-diagonal`` or
     ``explicit``, implied by ``k_param``/``lambda_matrix``), times ``gain_scale``."""
 
     TAG = "fang2011"
-    gains: _Gains = variants(Variants("gains", (RecommendedGains, ExampleGains, TunedDiagonalGains, ExplicitGains),
-                                      default="recommended", implied=_implied_gains, flatten=True,
-                                      aliases=(("paper", "example"),)),
-                             default=RecommendedGains())
+    gains: _Gains = variants(Variants("gains", (GramianGains, ExampleGains, TunedDiagonalGains, ExplicitGains),
+                                      default="gramian", implied=_implied_gains, flatten=True,
+                                      aliases=(("paper", "example"),), renamed=(("recommended", "gramian"),)),
+                             default=GramianGains())
     gain_scale: float = option(1.0, lo=0, lo_open=True, doc="multiplies Λ")
     _gate = keys_of(GatedFang2011Observer)    # gate_px, drop_after
 
@@ -367,7 +367,7 @@ class Fang2011Options(EstimatorOptions):
         ``lambda_log_diag`` = log C_jj and ``lambda_lower`` = C_ij / C_ii (i > j, row by
         row), so every real value is an SPD Λ and each entry is scale free (Λ's entries
         span ~1e-8 to 1e-3). The values are those of :meth:`design` for ``rec``, so a
-        data-dependent design (``recommended``, ``tuned-diagonal``) starts the tuner at
+        data-dependent design (``gramian``, ``tuned-diagonal``) starts the tuner at
         what it gives for that recording."""
         est = self._observer(rec)
         c = jnp.linalg.cholesky(0.5 * (est.gain + est.gain.T))
@@ -393,7 +393,7 @@ def lambda_from_factor(log_diag: Float[ArrayLike, "6"], lower: Float[ArrayLike, 
     return 0.5 * (lam + lam.T)
 
 
-def recommended_observer(rec, initial, *, rate=_gains.RECOMMENDED_RATE,
-                         k_output=_gains.RECOMMENDED_K_OUTPUT) -> Fang2011Observer:
-    """K = k·I, Λ = rate·k·Ĝ⁻¹ (:class:`RecommendedGains`) for recording ``rec``."""
-    return Fang2011Options(initial=Intrinsics.of(initial), gains=RecommendedGains(k=k_output, rate=rate)).design(rec)
+def gramian_observer(rec, initial, *, rate=_gains.GRAMIAN_RATE,
+                     k_output=_gains.GRAMIAN_K_OUTPUT) -> Fang2011Observer:
+    """K = k·I, Λ = rate·k·Ĝ⁻¹ (:class:`GramianGains`) for recording ``rec``."""
+    return Fang2011Options(initial=Intrinsics.of(initial), gains=GramianGains(k=k_output, rate=rate)).design(rec)

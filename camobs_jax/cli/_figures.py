@@ -21,16 +21,14 @@ def _main(args) -> int:
 
     check_output_dir(args.out)
     names = [n.strip() for n in args.estimators.split(",") if n.strip()]
-    from .._claims import ESTIMATOR_PRESETS
-    from .._errors import CamobsInputError, did_you_mean
+    from .._claims import ESTIMATOR_PRESETS, check_estimator
+    from .._errors import CamobsInputError
 
     if not names:
         raise CamobsInputError(f"--estimators {args.estimators!r} names no estimator; give a comma-separated list "
                                f"from: {', '.join(ESTIMATOR_PRESETS)}")
     for n in names:
-        if n not in ESTIMATOR_PRESETS:
-            raise CamobsInputError(f"--estimators: unknown estimator {n!r}{did_you_mean(n, ESTIMATOR_PRESETS)} "
-                                   f"(choose from: {', '.join(ESTIMATOR_PRESETS)})")
+        check_estimator(n, "--estimators")
     res = paper_figures(args.out, names)
     print(f"wrote Figs 3-8, claims.json and CLAIMS.md to {res.out_dir}/ ({res.held}/{len(res.claims)} claim checks "
           f"hold; {res.seconds:.1f} s)")
