@@ -525,8 +525,9 @@ def plot(results, cond, path):
     fig.legend(handles, labels, loc="center left", bbox_to_anchor=(0.79, 0.5), fontsize=9.5, frameon=False)
     extra = "; grey band: the ramp" if cond == "exp3" else ""
     extra += f"; RMSE above {YMAX:g} px clipped"
-    fig.suptitle(f"RMSE of the intrinsics against time: {CONDITIONS[cond][3]}; online estimators from eq 28's "
-                 f"guess{extra}", fontsize=12)
+    # the condition as the data were made (a re-plot --from-json keeps its gyro σ, not --gyro-std's default)
+    fig.suptitle(f"RMSE of the intrinsics against time: {results['config']['conditions'][cond]}; online estimators "
+                 f"from eq 28's guess{extra}", fontsize=12)
     fig.tight_layout(rect=(0, 0, 0.785, 0.96))
     fig.savefig(path, dpi=100)
     plt.close(fig)
@@ -594,7 +595,9 @@ def main(argv=None) -> int:
         fh.write("\n".join(lines) + "\n")
     write_csv(results, out + ".csv", out + "_curves.csv")
     for cond in results["config"]["conditions"]:
-        plot(results, cond, out + ("" if cond == "white" else f"_{cond}") + ".png")
+        # the condition's suffix, unless the output name already ends with it (no "_gyro_gyro")
+        plain = cond == "white" or os.path.basename(out).endswith(f"_{cond}")
+        plot(results, cond, out + ("" if plain else f"_{cond}") + ".png")
     print(f"\nwall time {results['config']['wall_time_s']:.0f} s; wrote {out}.json, .csv, _curves.csv, _table.md, *.png")
     return 0
 
