@@ -14,6 +14,7 @@ exported program (:mod:`camobs_jax._aot`) runs without importing diffrax."""
 from __future__ import annotations
 
 import dataclasses
+import sys
 import types
 
 import jax
@@ -231,12 +232,13 @@ def _noise_options(opts, part, *, pixel_std, gyro_std, bias, given: bool):
     tracks (a median-absolute-deviation estimate from their second differences)."""
     keys = {f.name for f in dataclasses.fields(opts)}
     kind = type(opts).TAG
-    for flag, value, key in (("--pixel-std", pixel_std, "pixel_std"), ("--gyro-std", gyro_std, "gyro_std"),
-                             ("--bias", bias or None, "estimate_bias")):
+    # Errors name the arguments (``pixel_std=``); the command line words them as its flags.
+    for flag, value, key in (("pixel_std=", pixel_std, "pixel_std"), ("gyro_std=", gyro_std, "gyro_std"),
+                             ("bias=True", bias or None, "estimate_bias")):
         if value is not None and key not in keys:
             raise CamobsInputError(f"{flag} has no effect with the {kind!r} estimator (it has no noise model); "
-                                   f"use --method ekf")
-    for flag, value, lo_open in (("--pixel-std", pixel_std, True), ("--gyro-std", gyro_std, False)):
+                                   f"use method='ekf'")
+    for flag, value, lo_open in (("pixel_std=", pixel_std, True), ("gyro_std=", gyro_std, False)):
         if value is not None and not (np.isfinite(value) and (value > 0 if lo_open else value >= 0)):
             raise CamobsInputError(f"{flag} must be a finite number {'>' if lo_open else '>='} 0, got {value}")
     changes, sources = {}, {}
@@ -251,7 +253,7 @@ def _noise_options(opts, part, *, pixel_std, gyro_std, bias, given: bool):
         elif not given:
             noise = track_noise(part)
             if not np.isfinite(noise) or noise <= 0:
-                raise CamobsInputError("cannot estimate the pixel noise from these tracks; pass --pixel-std")
+                raise CamobsInputError("cannot estimate the pixel noise from these tracks; give pixel_std=")
             changes["pixel_std"] = noise
             sources["pixel_std_source"] = "estimated: MAD of the tracks' second differences / sqrt(6)"
     if "gyro_std" in keys and gyro_std is not None:
@@ -422,7 +424,7 @@ def _check_fix(fix, method, distortion, initial_distortion, rolling_shutter, ini
     either started (``rolling_shutter``) or held; the rest as ``calibrate_batch``
     checks it (:func:`~camobs_jax._batch._constraints.check_fix`)."""
     if initial_readout is not None and not (np.isfinite(initial_readout) and initial_readout > 0):
-        raise CamobsInputError(f"initial_readout (--readout) must be a finite number > 0 (s), got {initial_readout}")
+        raise CamobsInputError(f"initial_readout= must be a finite number > 0 (s), got {initial_readout}")
     if not fix and not square_pixels:
         # Importing _batch here would load optimistix and diffrax into the command line's
         # fast path (its kept programs run without them).
@@ -431,12 +433,12 @@ def _check_fix(fix, method, distortion, initial_distortion, rolling_shutter, ini
         from ._batch._constraints import check_fix
 
         if method != "batch":
-            raise CamobsInputError("fix and square_pixels (--fix, --square-pixels) constrain the batch method only")
+            raise CamobsInputError("fix= and square_pixels=True constrain method='batch' only")
         fix = check_fix(fix, distortion, initial_distortion, 0.0 if initial_readout is None else initial_readout)
     if "readout" in fix and rolling_shutter:
-        raise CamobsInputError("fix=readout holds the readout that rolling_shutter would estimate: give one")
+        raise CamobsInputError("fix=readout holds the readout that rolling_shutter=True would estimate: give one")
     if initial_readout is not None and not rolling_shutter and "readout" not in fix:
-        raise CamobsInputError("a readout time (--readout) is used by rolling_shutter (as its start) or fix=readout")
+        raise CamobsInputError("a readout time (initial_readout=) is used by rolling_shutter=True (as its start) or fix=readout")
     return fix
 
 
@@ -700,10 +702,10 @@ def _mark_constraints(table: dict, details: dict) -> None:
     if "distortion" in c["fixed"] and "distortion" in details:
         held |= set(details["distortion"]["names"])
     for name in held & set(table):
-        table[name].update(identified=False, held=True, why="held at its start (--fix): not estimated")
+        table[name].update(identified=False, held=True, why="held at its start (fix): not estimated")
     if c["square_pixels"] and "fy" in table and "fx" in table and "fy" not in held:
         table["fy"].update(identified=table["fx"]["identified"], tied="fx",
-                           why="fy = fx (--square-pixels): one focal length")
+                           why="fy = fx (square pixels): one focal length")
 
 
 def readout_problem(details: dict, ts) -> str:
@@ -838,7 +840,7 @@ def estimate(rec: Recording, method: str = "batch", *, initial=None, bias: bool 
              imu_rotation="identity", fps: float | None = None, distortion: str = "none",
              rolling_shutter: bool = False, initial_distortion=None,
              max_track_duration: float | None = None, square_pixels: bool = False, fix=(),
-             initial_readout: float | None = None) -> Estimate:
+             initial_readout: float | None = None, progress: bool = True) -> Estimate:
     """Estimate [fx, fy, u0, v0] from a validated recording, and judge it.
 
     ``method``: ``batch`` (maximum likelihood, ``calibrate_batch``; ``bias`` a
@@ -879,55 +881,56 @@ def estimate(rec: Recording, method: str = "batch", *, initial=None, bias: bool 
     errors, not silently ignored. ``fps`` (the frame rate the tracks were made at, when
     known) sharpens the diagnosis of a wrong frame rate. ``max_track_duration`` (s,
     batch only) cuts each track into pieces with bearings of their own
-    (:func:`camobs_jax._recording.split_tracks`): for a camera that also moves slowly."""
+    (:func:`camobs_jax._recording.split_tracks`): for a camera that also moves slowly.
+    ``progress``: a tqdm bar of the stages on stderr, shown once a run takes over a second."""
     if method not in METHODS:
         raise CamobsInputError(f"unknown method {method!r}; choose one of {', '.join(METHODS)}")
     if pixel_std is not None and method == "linear":
-        raise CamobsInputError("--pixel-std sets the noise of --method batch or an online filter's (ekf)")
+        raise CamobsInputError("pixel_std= sets the noise of method='batch' or an online filter's (ekf)")
     if gyro_std is not None and method == "linear":
-        raise CamobsInputError("--gyro-std (gyro noise) is modelled by --method batch or ekf, not linear")
+        raise CamobsInputError("gyro_std= (gyro noise) is modelled by method='batch' or 'ekf', not linear")
     if isinstance(gyro_std, str) and (gyro_std != "estimate" or method != "batch"):
-        raise CamobsInputError(f"--gyro-std takes a number >= 0 (rad/s), or 'estimate' with --method batch; "
+        raise CamobsInputError(f"gyro_std= takes a number >= 0 (rad/s), or 'estimate' with method='batch'; "
                                f"got {gyro_std!r}")
     if gyro_std is not None and not isinstance(gyro_std, str) and method == "batch" \
             and not (np.isfinite(gyro_std) and gyro_std >= 0):
-        raise CamobsInputError(f"--gyro-std must be a finite number >= 0, got {gyro_std}")
+        raise CamobsInputError(f"gyro_std= must be a finite number >= 0, got {gyro_std}")
     if pixel_std is not None and method == "batch" and not (np.isfinite(pixel_std) and pixel_std > 0):
-        raise CamobsInputError(f"--pixel-std must be a finite number > 0, got {pixel_std}")
+        raise CamobsInputError(f"pixel_std= must be a finite number > 0, got {pixel_std}")
     if loss is not None and method != "batch":
-        raise CamobsInputError(f"--loss (a robust loss) applies to --method batch only, not {method}")
+        raise CamobsInputError(f"loss= (a robust loss) applies to method='batch' only, not {method}")
     if loss is not None and loss not in ("linear", "huber", "cauchy"):
-        raise CamobsInputError(f"--loss must be linear, huber or cauchy, got {loss!r}")
+        raise CamobsInputError(f"loss= must be linear, huber or cauchy, got {loss!r}")
     if time_offset and method != "batch":
-        raise CamobsInputError("--time-offset (a camera-gyro time offset) is estimated by --method batch only")
+        raise CamobsInputError("time_offset=True (a camera-gyro time offset) is estimated by method='batch' only")
     if bias and method == "linear":
-        raise CamobsInputError("--bias (a gyro bias) is estimated by --method batch or ekf, not linear")
+        raise CamobsInputError("bias=True (a gyro bias) is estimated by method='batch' or 'ekf', not linear")
     if bandwidth is not None and method != "linear":
-        raise CamobsInputError("--bandwidth is only available with --method linear")
+        raise CamobsInputError("bandwidth= is only available with method='linear'")
     if bandwidth is not None and not (np.isfinite(bandwidth) and bandwidth > 0):
-        raise CamobsInputError(f"--bandwidth must be a finite number > 0 rad/s, got {bandwidth}")
+        raise CamobsInputError(f"bandwidth= must be a finite number > 0 rad/s, got {bandwidth}")
     if fps is not None and not (np.isfinite(fps) and fps > 0):
-        raise CamobsInputError(f"fps must be a finite number > 0, got {fps}")
+        raise CamobsInputError(f"fps= must be a finite number > 0, got {fps}")
     if distortion not in ("none", "kb4", "radtan"):
-        raise CamobsInputError(f"--distortion must be none, kb4 or radtan, got {distortion!r}")
+        raise CamobsInputError(f"distortion= must be none, kb4 or radtan, got {distortion!r}")
     if (distortion != "none" or rolling_shutter) and method != "batch":
-        raise CamobsInputError("--distortion and --rolling-shutter are estimated by --method batch only")
+        raise CamobsInputError("distortion= and rolling_shutter=True are estimated by method='batch' only")
     if initial_distortion is not None and distortion == "none":
-        raise CamobsInputError("initial distortion coefficients need a lens model to fit (--distortion kb4|radtan)")
+        raise CamobsInputError("initial distortion coefficients need a lens model to fit (distortion='kb4' or 'radtan')")
     if rolling_shutter and gyro_std not in (None, 0, 0.0):
-        raise CamobsInputError("--rolling-shutter is fitted with the gyro taken as exact: drop --gyro-std")
+        raise CamobsInputError("rolling_shutter=True is fitted with the gyro taken as exact: drop gyro_std=")
     fix = _check_fix(fix, method, distortion, initial_distortion, rolling_shutter, initial_readout, square_pixels)
     if initial is not None:
         initial = np.asarray(initial, float)
         if initial.shape != (4,) or not np.all(np.isfinite(initial)) or np.any(initial[:2] <= 0):
-            raise CamobsInputError(f"--initial must be 4 finite values FX FY U0 V0 with FX, FY > 0, "
+            raise CamobsInputError(f"initial= must be 4 finite values FX FY U0 V0 with FX, FY > 0, "
                                    f"got {initial.tolist()}")
         if method == "linear":
-            raise CamobsInputError("--initial has no effect with --method linear (it is closed form)")
+            raise CamobsInputError("initial= has no effect with method='linear' (it is closed form)")
     split = None
     if max_track_duration is not None:
         if method != "batch":
-            raise CamobsInputError("--max-track-duration (tracks cut into pieces) applies to --method batch only")
+            raise CamobsInputError("max_track_duration= (tracks cut into pieces) applies to method='batch' only")
         from ._recording import split_tracks
 
         n_before = rec.n_points
@@ -945,29 +948,41 @@ def estimate(rec: Recording, method: str = "batch", *, initial=None, bias: bool 
         bias = raw and has_bias
     if time_offset is None:
         time_offset = raw and method == "batch"
-    shutter = rolling_shutter or "readout" in fix
-    sync = _coarse_sync(rec) if (raw and (time_offset or shutter) and method == "batch") else None
-    search_rec = _aligned(rec, sync["offset"]) if sync is not None and sync.get("used") else None
-    cam_rec, r, refine, imu_details, note, imu_status = _resolve_imu(
-        rec, imu_rotation, method, search_rec, None if search_rec is None else sync["offset"])
-    if method == "batch":
-        # The readings in their own axes: the fit turns them by r (and refines it).
-        est, fitted = _batch(rec, bias=bias, initial=initial, gyro_std=gyro_std, time_offset=time_offset,
-                             loss=DEFAULT_BATCH_LOSS if loss is None else loss, imu=r, refine_imu=refine,
-                             pixel_std=pixel_std, distortion=distortion, rolling_shutter=rolling_shutter, sync=sync,
-                             initial_distortion=initial_distortion, square_pixels=square_pixels, fix=fix,
-                             initial_readout=initial_readout)
-    elif method == "linear":
-        est, fitted = _linear(cam_rec, bandwidth=bandwidth)
-    else:
-        est, fitted = _online(cam_rec, method, initial=initial, options=options, pixel_std=pixel_std,
-                              gyro_std=gyro_std, bias=bias)
-        if r is not None:
-            est.details["imu_rotation"] = np.asarray(r).tolist()
-    est.details.update(imu_details)
-    if split is not None:
-        est.details["tracks_split"] = split
-    est.details["defaults"] = {"bias": bool(bias), "time_offset": bool(time_offset),
-                               "reason": "raw gyro stream" if raw else "no raw gyro stream"}
-    est = dataclasses.replace(est, status=_worst(imu_status, est.status), explanation=note)
-    return _judge(est, fitted, rec.image_size, fps=fps, imu=r)
+    from tqdm.auto import tqdm
+
+    # three stages (gyro sync and IMU axes, the fit, the diagnosis); a run under a second shows no bar
+    with tqdm(total=3, desc="estimate", unit="stage", disable=not progress, file=sys.stderr, leave=False,
+              delay=1.0, dynamic_ncols=True) as bar:
+        bar.set_postfix_str("gyro sync and IMU axes")
+        shutter = rolling_shutter or "readout" in fix
+        sync = _coarse_sync(rec) if (raw and (time_offset or shutter) and method == "batch") else None
+        search_rec = _aligned(rec, sync["offset"]) if sync is not None and sync.get("used") else None
+        cam_rec, r, refine, imu_details, note, imu_status = _resolve_imu(
+            rec, imu_rotation, method, search_rec, None if search_rec is None else sync["offset"])
+        bar.update()
+        bar.set_postfix_str(f"{method} fit")
+        if method == "batch":
+            # The readings in their own axes: the fit turns them by r (and refines it).
+            est, fitted = _batch(rec, bias=bias, initial=initial, gyro_std=gyro_std, time_offset=time_offset,
+                                 loss=DEFAULT_BATCH_LOSS if loss is None else loss, imu=r, refine_imu=refine,
+                                 pixel_std=pixel_std, distortion=distortion, rolling_shutter=rolling_shutter, sync=sync,
+                                 initial_distortion=initial_distortion, square_pixels=square_pixels, fix=fix,
+                                 initial_readout=initial_readout)
+        elif method == "linear":
+            est, fitted = _linear(cam_rec, bandwidth=bandwidth)
+        else:
+            est, fitted = _online(cam_rec, method, initial=initial, options=options, pixel_std=pixel_std,
+                                  gyro_std=gyro_std, bias=bias)
+            if r is not None:
+                est.details["imu_rotation"] = np.asarray(r).tolist()
+        est.details.update(imu_details)
+        if split is not None:
+            est.details["tracks_split"] = split
+        est.details["defaults"] = {"bias": bool(bias), "time_offset": bool(time_offset),
+                                   "reason": "raw gyro stream" if raw else "no raw gyro stream"}
+        est = dataclasses.replace(est, status=_worst(imu_status, est.status), explanation=note)
+        bar.update()
+        bar.set_postfix_str("diagnosis")
+        out = _judge(est, fitted, rec.image_size, fps=fps, imu=r)
+        bar.update()
+        return out

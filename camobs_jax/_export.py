@@ -156,7 +156,7 @@ def calibration_from_result(result: dict, *, force: bool = False, where: str = "
         why = result.get("message") or ""
         raise CamobsInputError(f"{where}: the estimate's status is {status!r}, not successful"
                                + (f" ({why.strip()})" if why else "")
-                               + "; it is not to be trusted as a calibration. Pass --force to export it anyway")
+                               + "; it is not to be trusted as a calibration. Pass force=True to export it anyway")
     k = np.array([_number(result, n, where) for n in ("fx", "fy", "u0", "v0")])
     if force and not np.all(k[:2] > 0):
         raise CamobsInputError(f"{where}: fx and fy must be > 0 to make a camera matrix, got {k[:2].tolist()}")
@@ -339,7 +339,7 @@ def to_kalibr(cal: Calibration, *, force: bool = False) -> str:
         c = cal.plain_coefficients
         if c[4] != 0 and not force:
             raise CamobsInputError(f"Kalibr's radtan model has 4 coefficients (k1, k2, r1, r2) and no k3; this lens has "
-                                   f"k3 = {c[4]:.6g}: export it as opencv or ros, or pass --force to drop k3 (the "
+                                   f"k3 = {c[4]:.6g}: export it as opencv or ros, or pass force=True to drop k3 (the "
                                    "image edge then moves)")
         model, d = "radtan", c[:4]
     t = np.eye(4)
@@ -548,7 +548,7 @@ def read_prior(path) -> Prior:
     (JSON), or a RESULT.json of ``camobs-jax estimate``."""
     path = os.fspath(path)
     if not os.path.isfile(path):
-        raise CamobsInputError(f"--prior {path!r}: no such file")
+        raise CamobsInputError(f"the prior {path!r}: no such file")
     with open(path, "rb") as fh:
         head = fh.read(64).lstrip()
     if not head.startswith(b"{"):
@@ -570,11 +570,11 @@ def prior_start(prior: Prior, distortion: str, method: str) -> tuple[np.ndarray,
     ``distortion`` is the one asked for (``none``: the prior's); asking for another
     lens than the prior's is an error, and so is a lens with a method that fits none."""
     if distortion != "none" and prior.model not in ("none", distortion):
-        raise CamobsInputError(f"--prior {prior.source} is a {prior.model} lens and --distortion asks for "
-                               f"{distortion}: drop --distortion to fit the prior's model")
+        raise CamobsInputError(f"the prior {prior.source} is a {prior.model} lens and distortion='{distortion}' asks "
+                               "for another: drop distortion= to fit the prior's model")
     model = distortion if distortion != "none" else prior.model
     if model != "none" and method != "batch":
-        raise CamobsInputError(f"--prior {prior.source} has a {model} lens, which only --method batch fits; use "
-                               "--method batch, or --initial FX FY U0 V0 for an online start")
+        raise CamobsInputError(f"the prior {prior.source} has a {model} lens, which only method='batch' fits; use "
+                               "method='batch', or initial= FX FY U0 V0 for an online start")
     start = prior.coefficients if prior.model == model and model != "none" else None
     return prior.intrinsics, model, start

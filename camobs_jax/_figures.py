@@ -5,9 +5,11 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
+import sys
 import time
 
 import numpy as np
+from tqdm.auto import tqdm
 
 from . import plotting
 from ._claims import (
@@ -69,7 +71,7 @@ def load_tuned(path) -> dict | None:
     return check_tuned(data, path)
 
 
-def _tuned_runs(tuned: dict, estimators) -> tuple[dict, dict, dict]:
+def _tuned_runs(tuned: dict, estimators, bar) -> tuple[dict, dict, dict]:
     """The tuned gains rerun on the figures' runs: (runs[(n, form)], rerun claim values
     [(id, form)], line styles per form: dashed, in the colour of the present preset of the
     same form where it is drawn)."""
@@ -82,6 +84,7 @@ def _tuned_runs(tuned: dict, estimators) -> tuple[dict, dict, dict]:
         twin = _TWIN[form]
         color = plotting.COLORS[estimators.index(twin) % len(plotting.COLORS)] if twin in estimators else _SPARE[form]
         styles[form] = {"color": color, "ls": "--", "lw": 1.5}
+        bar.update()
     return runs, rerun, styles
 
 
@@ -90,14 +93,15 @@ def _tuned_label(form: str) -> str:
 
 
 def paper_figures(out_dir: str = "paper_figs", estimators=DEFAULT_ESTIMATORS, *,
-                  tuned_path: str | None = TUNED_PATH) -> FiguresResult:
+                  tuned_path: str | None = TUNED_PATH, progress: bool = True) -> FiguresResult:
     """Run experiments 1-3 with every named estimator (``_claims.ESTIMATOR_PRESETS``)
     and write Figs 3-8 (PNG + CSV), ``claims.json`` and ``CLAIMS.md`` into ``out_dir``.
 
     With the tuned-gains JSON at ``tuned_path`` (``experiments/tuned_paper_gains.py``
     writes it; it is read, not retuned), CLAIMS.md gains the section "The paper observer
     with tuned gains", and where a preset of the paper's observer is drawn, Figs 4, 6
-    and 8 draw the tuned gains' runs dashed beside it."""
+    and 8 draw the tuned gains' runs dashed beside it. ``progress``: a tqdm bar on stderr
+    (one step per tuned form, per experiment and estimator, and the claims)."""
     estimators = tuple(estimators)
     cfgs = {(n, e): with_estimator(experiment_doc(n), e) for n in _EXPERIMENTS for e in estimators}  # validate first
     out_cfgs = {(n, e): with_estimator(experiment_doc(n), e, start_offset=START_OFFSET)
@@ -105,14 +109,24 @@ def paper_figures(out_dir: str = "paper_figs", estimators=DEFAULT_ESTIMATORS, *,
     tuned = load_tuned(tuned_path)
     os.makedirs(out_dir, exist_ok=True)
     start = time.perf_counter()
+    with_tuned = tuned is not None and any(ESTIMATOR_PRESETS[e][0]["kind"] == "fang2011" for e in estimators)
+    total = len(TUNED_FORMS) * with_tuned + len(_EXPERIMENTS) * len(estimators) + 1
+    with tqdm(total=total, desc="figures", unit="step", disable=not progress, file=sys.stderr, dynamic_ncols=True,
+              leave=False) as bar:
+        return _figures(out_dir, estimators, cfgs, out_cfgs, tuned, tuned_path, with_tuned, start, bar)
+
+
+def _figures(out_dir, estimators, cfgs, out_cfgs, tuned, tuned_path, with_tuned, start, bar) -> FiguresResult:
     tuned_runs, rerun, styles = {}, None, {}
-    if tuned is not None and any(ESTIMATOR_PRESETS[e][0]["kind"] == "fang2011" for e in estimators):
-        tuned_runs, rerun, styles = _tuned_runs(tuned, estimators)
+    if with_tuned:
+        bar.set_postfix_str("tuned gains")
+        tuned_runs, rerun, styles = _tuned_runs(tuned, estimators, bar)
     runs, output_runs, finals, files = {}, {}, {}, []
     for number, (fig_out, fig_k, title, events) in _EXPERIMENTS.items():
         errs, ks, alts = {}, {}, {}
         noise = 0.0
         for name in estimators:
+            bar.set_postfix_str(f"experiment {number}, {name}")
             res = run_config(cfgs[(number, name)])
             runs[(number, name)] = res
             truth, sol = res.truth, res.solution
@@ -124,6 +138,7 @@ def paper_figures(out_dir: str = "paper_figs", estimators=DEFAULT_ESTIMATORS, *,
             ks[label(name)] = np.asarray(sol.intrinsics)
             alts[label(name)] = np.asarray(sol.principal_point_alt)
             finals[f"experiment {number}, {name}"] = np.round(ks[label(name)][-1], 2).tolist()
+            bar.update()
         ts = np.asarray(truth.ts)
         k_true = np.asarray(truth.intrinsics)
         paths = [os.path.join(out_dir, f"{f}.{ext}") for f in (fig_out, fig_k) for ext in ("png", "csv")]
@@ -154,8 +169,10 @@ def paper_figures(out_dir: str = "paper_figs", estimators=DEFAULT_ESTIMATORS, *,
             cols[f"v0_fyrow_{name}"] = alts[label(name)][:, 1]
         plotting.write_csv(paths[3], cols)
         files += paths
+    bar.set_postfix_str("claims and the bound")
     claims = measure_claims(runs, estimators, output_runs)
     bound = differenced_bound()
+    bar.update()
     with open(os.path.join(out_dir, "claims.json"), "w") as f:
         json.dump({"estimators": {n: label(n) for n in estimators}, "claims": claims,
                    "final_estimates": finals, "crlb_paper_scene": bound}, f, indent=2)

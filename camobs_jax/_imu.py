@@ -124,7 +124,7 @@ def parse_imu_rotation(value) -> str | np.ndarray:
             try:
                 value = [float(c) for c in v.replace(",", " ").split()]
             except ValueError:
-                raise CamobsInputError(f"--imu-rotation: not nine numbers: {value!r}") from None
+                raise CamobsInputError(f"imu_rotation= is not nine numbers: {value!r}") from None
         else:
             return from_axis_string(v)
     r = np.asarray(value, float)

@@ -26,7 +26,7 @@ METRIC_FIELDS = {
     "rms_error": (4,),
     "output_rms": (),
     "max_rel_error": (),
-    "diverged": (),
+    "failed": (),
     "status": (),
 }
 
@@ -78,7 +78,7 @@ class TrajectoryMetrics(eqx.Module):
     - ``output_rms``: RMS of the output error e = y − ŷ (eq 16) over observed rows of
       frames with t ≥ settle, px.
     - ``max_rel_error``: largest |relative error| of any intrinsic over the whole run.
-    - ``diverged``: the run's result was not successful (solver failure, a non-finite
+    - ``failed``: the run's result was not successful (solver failure, a non-finite
       estimate or state, an invalid traced input, no scene), or at some frame with
       t ≥ settle fx or fy was off by more than a factor 1 + ``diverge`` (either way) or
       u0, v0 by more than ``diverge``·|truth| (``RESULTS.diverged``); ``status`` is the
@@ -90,7 +90,7 @@ class TrajectoryMetrics(eqx.Module):
     rms_error: Float[Array, "4"]
     output_rms: Float[Array, ""]
     max_rel_error: Float[Array, ""]
-    diverged: Bool[Array, ""]
+    failed: Bool[Array, ""]
     status: Int[Array, ""]
 
 

@@ -234,7 +234,7 @@ def validate_arrays(t, omega, pixels, observed, image_size, *, min_frames: int =
         k, n = (int(v) for v in np.argwhere(outside)[0])
         raise CamobsInputError(
             f"track {n + 1} at frame {k} is at ({px[k, n, 0]:.1f}, {px[k, n, 1]:.1f}) px, outside the "
-            f"{w}x{h} image ({int(outside.sum())} positions are); check the image size (--image-size W H) "
+            f"{w}x{h} image ({int(outside.sum())} positions are); check the image size (image_size= W, H) "
             "and that pixels are (u, v) from the top-left corner")
     usable = usable_tracks(observed)
     if usable.sum() < 4:

@@ -34,7 +34,7 @@ from ._recording import omega_limit_problem
 
 TELEMETRY_HINT = ("reading a camera's own motion track needs telemetry-parser: pip install 'camobs-jax[telemetry]'"
                   " (CPython 3.12 or older: it has no wheel for {python}); or export the gyro with Gyroflow or "
-                  "another tool as a .gcsv or as t,omega_x,omega_y,omega_z CSV and pass it with --gyro")
+                  "another tool as a .gcsv or as t,omega_x,omega_y,omega_z CSV and pass it as gyro_csv=")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -117,7 +117,7 @@ def _read_telemetry(path) -> MotionLog:
         parser = telemetry_parser.Parser(path)
     except OSError as err:
         raise CamobsInputError(f"{path}: no motion track telemetry-parser can read ({err}); pass a gyro log "
-                               "with --gyro") from None
+                               "as gyro_csv=") from None
     imu = parser.normalized_imu()
     rows = [s for s in imu if s.get("gyro") is not None]
     if not rows:

@@ -79,7 +79,7 @@ def load_tracks(path, image_size=None) -> Recording:
         t, omega, pixels, size, gyro = _read_npz(path)
         if image_size is None:
             if size is None:
-                raise CamobsInputError(f"{path}: no 'image_size' array; give the image size (--image-size W H)")
+                raise CamobsInputError(f"{path}: no 'image_size' array; give the image size (image_size= W, H)")
             image_size = size
     elif ext == ".csv":
         try:
@@ -88,7 +88,7 @@ def load_tracks(path, image_size=None) -> Recording:
             raise CamobsInputError(f"{path}: not UTF-8 text ({e.reason} at byte {e.start}); a CSV tracks file "
                                    "is plain text") from None
         if image_size is None:
-            raise CamobsInputError(f"{path}: CSV tracks need the image size (--image-size W H)")
+            raise CamobsInputError(f"{path}: CSV tracks need the image size (image_size= W, H)")
     else:
         raise CamobsInputError(f"{path}: unknown tracks file type {ext!r} (expected .npz or .csv)")
     try:

@@ -6,7 +6,7 @@ Reads examples/sweep_gains.toml, runs it as a resumable sweep (sweeps/gain_sweep
 and writes into paper_figs/:
 
 - gain_sweep_scale.png    RMS error of fx and u0 after 5 s, the fraction converged to
-                          ±1 % and the fraction diverged, against the gain scale
+                          ±1 % and the fraction failed (not successful), against the gain scale
                           (median, 25-75 % and 5-95 %; one row per noise level)
 - gain_sweep_heatmap.png  median RMS fx error over (gain scale × noise) per gain design
 - gain_sweep_summary.csv  the sweep's summary table
@@ -40,7 +40,7 @@ def main(argv=None):
     noise = ds["noise.std"].values.tolist()
     gains = ds["observer.gains"].values.tolist()
     n_traj = ds.sizes["trajectory"]
-    metrics = ("rms_error.fx", "rms_error.u0", "converged", "diverged")
+    metrics = ("rms_error.fx", "rms_error.u0", "converged", "failed")
     fig = Figure(figsize=(20, 4.0 * len(noise)))
     for i, s in enumerate(noise):
         sub = sweeps.select(ds, {"noise.std": s})
@@ -68,7 +68,7 @@ def main(argv=None):
         ax = plot_heatmap(sweeps.select(ds, {"observer.gains": g}), "rms_error.fx", "observer.gain_scale", "noise.std",
                           ax=fig.add_subplot(1, 2, k + 1), norm=norm)
         ax.set_title(f"{g} gains: median RMS fx error after 5 s (px), {n_traj} scenes per cell "
-                     "(diverged runs left out; grey: % diverged)", fontsize=9)
+                     "(failed runs left out; grey: % failed)", fontsize=9)
     fig.tight_layout()
     fig.savefig(figs / "gain_sweep_heatmap.png", dpi=110)
     shutil.copy(out / "summary.csv", figs / "gain_sweep_summary.csv")
@@ -78,15 +78,15 @@ def main(argv=None):
         for s in noise:
             sub = sweeps.select(ds, {"observer.gains": g, "noise.std": s})
             scales = sub["observer.gain_scale"].values.tolist()
-            div, conv_all = sub["diverged"].values, sub["converged"].values
-            # median over all runs, a diverged run counting as infinitely bad
-            rms = np.where(div, np.inf, sub["rms_error"].sel(intrinsic="fx").values)
+            fail, conv_all = sub["failed"].values, sub["converged"].values
+            # median over all runs, a failed run counting as infinitely bad
+            rms = np.where(fail, np.inf, sub["rms_error"].sel(intrinsic="fx").values)
             med = np.median(rms, axis=-1)
             i = int(np.argmin(med))
             best[f"{g}, sigma={s}"] = {
                 "best_gain_scale": scales[i], "median_rms_fx_px": float(med[i]),
                 "fraction_converged": float(conv_all[i].mean()),
-                "fraction_diverged": float(div[i].mean())}
+                "fraction_failed": float(fail[i].mean())}
             conv = conv_all.mean(axis=-1)
             j = int(np.argmax(conv))
             tc = sub["converge_time"].values[j][conv_all[j]]

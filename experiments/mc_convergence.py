@@ -7,7 +7,7 @@ Reads examples/sweep_mc_convergence.toml, runs it as a resumable sweep
 
 - mc_convergence_hist.png    histograms of the time to converge to ±1 % per noise level
 - mc_convergence_errors.png  RMS error of fx, fy, u0, v0 after 5 s, fraction converged
-                             and fraction diverged against σ (median, 25-75 %, 5-95 %)
+                             and fraction failed against σ (median, 25-75 %, 5-95 %)
 - mc_convergence_summary.csv the sweep's summary table, mc_convergence.json key numbers
 
     .venv/bin/python experiments/mc_convergence.py [--quick] [--trajectories R]
@@ -51,7 +51,7 @@ def main(argv=None):
         ax.set_yscale("log")
         ax.legend(fontsize=7)
     plot_metric_vs_axis(ds, "converged", "noise.std", ax=fig.add_subplot(2, 3, 5))
-    plot_metric_vs_axis(ds, "diverged", "noise.std", ax=fig.add_subplot(2, 3, 6))
+    plot_metric_vs_axis(ds, "failed", "noise.std", ax=fig.add_subplot(2, 3, 6))
     fig.suptitle(f"Monte Carlo: {n} random scenes per noise level (the same scenes at every level), "
                  "errors over 5-10 s of the runs that did not diverge")
     fig.tight_layout(rect=(0, 0, 1, 0.96))
@@ -61,13 +61,13 @@ def main(argv=None):
     key = {}
     for s in ds["noise.std"].values.tolist():
         sub = sweeps.select(ds, {"noise.std": s})
-        ok = ~sub["diverged"].values
+        ok = ~sub["failed"].values
         tc = sub["converge_time"].values[sub["converged"].values]
         key[f"sigma={s}"] = {
             "scenes": int(sub["done"].values.sum()),
             "valid_scenes": float(sub["scene_ok"].values.mean()),
             "fraction_converged": float(sub["converged"].values.mean()),
-            "fraction_diverged": float(sub["diverged"].values.mean()),
+            "fraction_failed": float(sub["failed"].values.mean()),
             "converge_time_median_s": float(np.median(tc)) if tc.size else None,
             "converge_time_p90_s": float(np.percentile(tc, 90)) if tc.size else None,
             **{f"rms_{c}_median_px": float(np.median(sub["rms_error"].sel(intrinsic=c).values[ok])) if ok.any() else None

@@ -98,14 +98,14 @@ def old_band_median(out, ts, settle=5.0, band=10.0):
         ratio = k[..., :2] / kt[..., :2]
         bad = (np.any((ratio > 1 + band) | (ratio < 1 / (1 + band)), -1)
                | np.any(np.abs(k[..., 2:] - kt[..., 2:]) / np.abs(kt[..., 2:]) > band, -1) | ~np.all(np.isfinite(k), -1))
-    div = (np.asarray(out["diverged"]) & ~band_only) | np.any(steady & bad, -1)
+    div = (np.asarray(out["failed"]) & ~band_only) | np.any(steady & bad, -1)
     rms = np.where(div, np.inf, np.asarray(out["rms_error"])[:, 0])
     return {"band": band, "median_rms_fx_px": float(np.median(rms)), "fraction_diverged": float(div.mean())}
 
 
 def summarise(out):
     rms = np.asarray(out["rms_error"])[:, 0]
-    div = np.asarray(out["diverged"])
+    div = np.asarray(out["failed"])
     conv = np.asarray(out["converged"])
     # gain_sweep.py's ranking: a diverged run is infinitely bad (np.median's interpolation, with a
     # quantile that touches a diverged run = inf)
@@ -125,7 +125,7 @@ def grid_best(ds):
     for g in ds["observer.gains"].values.tolist():
         sub = sweeps.select(ds, {"observer.gains": g, "noise.std": SIGMA})
         scales = sub["observer.gain_scale"].values.tolist()
-        div = sub["diverged"].values
+        div = sub["failed"].values
         rms = np.where(div, np.inf, sub["rms_error"].sel(intrinsic="fx").values)
         med = np.median(rms, axis=-1)
         i = int(np.argmin(med))
@@ -267,7 +267,7 @@ def main(argv=None):
                   f"div {s['fraction_diverged']:.3f}")
             if sname == "A_grid_scenes":
                 err = np.abs(np.asarray(out["intrinsics_hat"])[..., 0] - np.asarray(out["intrinsics_true"])[..., 0])
-                err = np.where(np.asarray(out["diverged"])[:, None] | ~np.isfinite(err), 1e300, err)
+                err = np.where(np.asarray(out["failed"])[:, None] | ~np.isfinite(err), 1e300, err)
                 q = np.quantile(err, [0.25, 0.5, 0.75], axis=0)
                 curves[rname] = np.where(q < 1e299, q, np.inf)       # a quantile touching a diverged run
                 e = np.asarray(out["intrinsics_hat"])[..., 0] - np.asarray(out["intrinsics_true"])[..., 0]

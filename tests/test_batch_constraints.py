@@ -148,7 +148,7 @@ def test_estimate_reports_held_and_tied_rows(pan_tracks):
     assert res.status == "successful", res.message
     with pytest.raises(CamobsInputError, match="did you mean 'readout'"):
         cj.estimate(pan_tracks, "batch", fix="reedout")
-    with pytest.raises(CamobsInputError, match="batch method only"):
+    with pytest.raises(CamobsInputError, match="constrain method='batch' only"):
         cj.estimate(pan_tracks, "linear", square_pixels=True)
 
 

@@ -207,11 +207,11 @@ def test_estimate_cli_gyro_noise_time_offset_and_bias(tmp_path):
                  "--out", str(out)]) in (0, 1)
     assert not {"time_offset", "gyro_bias", "gyro_std"} & set(json.loads(out.read_text()))
     rec = recording_from_arrays(t, om, px, (780, 582))
-    with pytest.raises(CamobsInputError, match="--time-offset .*batch only"):
+    with pytest.raises(CamobsInputError, match="time_offset=True .*batch' only"):
         cj.estimate(rec, "linear", time_offset=True)
-    with pytest.raises(CamobsInputError, match="--gyro-std .*not linear"):
+    with pytest.raises(CamobsInputError, match="gyro_std= .*not linear"):
         cj.estimate(rec, "linear", gyro_std=0.003)
-    with pytest.raises(CamobsInputError, match="--gyro-std must be a finite number >= 0"):
+    with pytest.raises(CamobsInputError, match="gyro_std= must be a finite number >= 0"):
         cj.estimate(rec, "batch", gyro_std=-1.0)
 
 

@@ -676,13 +676,13 @@ def test_estimate_ekf_writes_history_and_estimates_the_noise(tmp_path):
                  "--gyro-std", "0.001", "--out", str(out)]) == 0
     res = json.loads(out.read_text())
     assert res["pixel_std"] == 0.5 and res["gyro_std"] == 0.001 and res["pixel_std_source"] == "given"
-    with pytest.raises(cj.CamobsInputError, match="--pixel-std has no effect with the 'fang2011'"):
+    with pytest.raises(cj.CamobsInputError, match="pixel_std= has no effect with the 'fang2011'"):
         cj.estimate(rec, "fang2011", pixel_std=0.3)
-    with pytest.raises(cj.CamobsInputError, match="--pixel-std must be a finite number > 0"):
+    with pytest.raises(cj.CamobsInputError, match="pixel_std= must be a finite number > 0"):
         cj.estimate(rec, "ekf", pixel_std=-1.0)
-    with pytest.raises(cj.CamobsInputError, match="--pixel-std sets the noise of --method batch or an online"):
+    with pytest.raises(cj.CamobsInputError, match="pixel_std= sets the noise of method='batch' or an online"):
         cj.estimate(rec, "linear", pixel_std=0.3)
-    with pytest.raises(cj.CamobsInputError, match="--pixel-std must be a finite number > 0"):
+    with pytest.raises(cj.CamobsInputError, match="pixel_std= must be a finite number > 0"):
         cj.estimate(rec, "batch", pixel_std=0.0)
-    with pytest.raises(cj.CamobsInputError, match="--gyro-std .*not linear"):
+    with pytest.raises(cj.CamobsInputError, match="gyro_std= .*not linear"):
         cj.estimate(rec, "linear", gyro_std=0.01)   # the batch fit models gyro noise (test_batch_gyro)

@@ -297,7 +297,7 @@ def test_bad_results_are_refused_with_their_reason(tmp_path):
     bad = result(status="model_mismatch", message="the fit does not explain the tracks")
     for fmt in FORMATS:
         with pytest.raises(CamobsInputError, match="status is 'model_mismatch', not successful .*does not explain"
-                                                   ".*--force"):
+                                                   ".*force=True"):
             export_calibration(bad, fmt, out)
     assert not out.exists()
     export_calibration(bad, "opencv", out, force=True)
@@ -374,9 +374,9 @@ def test_a_real_gyroflow_profile_as_prior():
         prior.scaled_to((640, 480))
     initial, model, start = prior_start(small, "none", "batch")
     assert model == "kb4" and start is small.coefficients and initial is small.intrinsics
-    with pytest.raises(CamobsInputError, match="is a kb4 lens and --distortion asks for radtan"):
+    with pytest.raises(CamobsInputError, match="is a kb4 lens and distortion='radtan' asks for another"):
         prior_start(small, "radtan", "batch")
-    with pytest.raises(CamobsInputError, match="kb4 lens, which only --method batch fits"):
+    with pytest.raises(CamobsInputError, match="kb4 lens, which only method='batch' fits"):
         prior_start(small, "none", "ekf")
 
 
@@ -486,7 +486,7 @@ def test_estimate_export_and_prior_are_checked_before_compute(pinhole_tracks, tm
             (["--export", f"ros:{out}"], "is written twice"),
             (["--export", f"ros:{tmp_path / 'a.yaml'}", "--export", f"opencv:{tmp_path / 'a.yaml'}"],
              "is written twice"),
-            (["--export", f"ros:{tmp_path / 'no' / 'x.yaml'}"], "does not exist"),
+            (["--export", f"ros:{pinhole_tracks / 'x.yaml'}"], "is a file, not a folder"),
             (["--prior", str(HERO5_LINEAR), "--initial", "700", "700", "390", "290"], "both give the start"),
             (["--prior", str(HERO5_LINEAR)], "calibrated at 2704x1520, the tracks are 780x582"),
             (["--prior", str(tmp_path / "none.json")], "no such file")):

@@ -87,7 +87,7 @@ def test_an_estimate_that_never_moves_is_not_converged(paper_file):
 
 
 def test_tracks_outside_the_image_are_an_error(paper_file, tmp_path):
-    with pytest.raises(cj.CamobsInputError, match=r"outside the 400x300 image.*--image-size"):
+    with pytest.raises(cj.CamobsInputError, match=r"outside the 400x300 image.*image_size="):
         cj.load_tracks(paper_file / "rad.npz", image_size=(400, 300))
     rc = main(["estimate", str(paper_file / "rad.npz"), "--image-size", "400", "300", "--out",
                str(tmp_path / "x.json")])
@@ -98,7 +98,7 @@ def test_a_guess_of_the_wrong_length_is_an_error(paper_file):
     rec = cj.load_tracks(paper_file / "rad.npz")
     with pytest.raises(cj.CamobsInputError, match=r"initial_intrinsics must be \[fx, fy, u0, v0\]"):
         cj.solve_observer(cj.gramian_observer(rec, PAPER_GUESS), rec, jnp.asarray(PAPER_GUESS[:3]))
-    with pytest.raises(cj.CamobsInputError, match="--initial must be 4 finite values"):
+    with pytest.raises(cj.CamobsInputError, match="initial= must be 4 finite values"):
         cj.estimate(rec, "observer", initial=[500.0, 510.0, 400.0])
 
 
@@ -127,7 +127,7 @@ def test_bad_out_paths_fail_before_any_compute(tmp_path, capsys):
     cfg = tmp_path / "c.toml"
     cfg.write_text(pathlib.Path("examples/paper_noise_off.toml").read_text())
     (tmp_path / "folder").mkdir()
-    for out, msg in ((tmp_path / "folder", "is a folder"), (tmp_path / "missing" / "run.npz", "does not exist")):
+    for out, msg in ((tmp_path / "folder", "is a folder"), (cfg / "run.npz", "is a file, not a folder")):
         rc = main(["simulate", str(cfg), "--out", str(out)])
         err = capsys.readouterr().err
         assert rc == 2 and msg in err, err

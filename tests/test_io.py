@@ -253,16 +253,16 @@ def test_estimate_observer_survives_loss_of_point_1(tmp_path, method):
 
 
 def test_estimate_rejects_bad_options(dropout_files, tmp_path):
-    with pytest.raises(cj.CamobsInputError, match="--bias .*estimated by --method batch or ekf"):
+    with pytest.raises(cj.CamobsInputError, match="bias=True .*estimated by method='batch' or 'ekf'"):
         run_estimate([str(dropout_files / "tracks.npz"), "--method", "linear", "--bias", "--out",
                       str(tmp_path / "x.json")])
     with pytest.raises(cj.CamobsInputError, match="CSV tracks need the image size"):
         run_estimate([str(dropout_files / "tracks.csv"), "--out", str(tmp_path / "x.json")])
     npz = str(dropout_files / "tracks.npz")
     for bad in ("-1", "0", "nan"):   # a negative λ makes the filter unstable: a wrong "success"
-        with pytest.raises(cj.CamobsInputError, match="--bandwidth must be a finite number > 0"):
+        with pytest.raises(cj.CamobsInputError, match="bandwidth= must be a finite number > 0"):
             run_estimate([npz, "--method", "linear", "--bandwidth", bad, "--out", str(tmp_path / "x.json")])
-    with pytest.raises(cj.CamobsInputError, match="--bandwidth is only available with --method linear"):
+    with pytest.raises(cj.CamobsInputError, match="bandwidth= is only available with method='linear'"):
         run_estimate([npz, "--method", "batch", "--bandwidth", "3", "--out", str(tmp_path / "x.json")])
 
 

@@ -58,7 +58,7 @@ def test_never_converged_is_inf_and_not_converged():
     est = _decay(rate=0.1)                  # 0.3 e^{-1} = 11 % at the end
     m = _run(est)
     assert not m.converged and np.isinf(m.converge_time)
-    assert not m.diverged and m.status == STATUS_OK
+    assert not m.failed and m.status == STATUS_OK
 
 
 def test_final_and_rms_errors_and_output_rms():
@@ -93,7 +93,7 @@ def test_divergence_flags(case, status):
         est[10:20, 0] = TRUTH[0] * 30.0     # before settle, then recovers
     m = _run(est, ok=ok)
     assert m.status == status
-    assert bool(m.diverged) == (status != STATUS_OK)
+    assert bool(m.failed) == (status != STATUS_OK)
     if case == "huge_transient":
         assert m.converged and m.max_rel_error == pytest.approx(29.0)
 
@@ -131,17 +131,17 @@ def test_hold_requires_time_in_band_before_the_end():
         MetricSpec(hold=-1.0)
 
 
-def test_focal_length_collapse_and_blown_up_state_count_as_diverged():
+def test_focal_length_collapse_and_blown_up_state_count_as_failed():
     est = _decay()
     est[200:, 0] = 1e-300                  # θ1 ~ 1e300: fx reads ~0, a relative error of "only" 100 %
     m = _run(est)
-    assert m.diverged and m.status == STATUS_HUGE_ERROR
+    assert m.failed and m.status == STATUS_HUGE_ERROR
     est = _decay()
     state = np.zeros((TS.size, 14))
     state[100, 9] = np.inf                 # the state blew up although the intrinsics look finite
     truth = np.broadcast_to(TRUTH, est.shape)
     m = trajectory_metrics(TS, est, truth, np.zeros((TS.size, 6)), None, MetricSpec(), state)
-    assert m.diverged and int(m.status) == STATUS_NON_FINITE
+    assert m.failed and int(m.status) == STATUS_NON_FINITE
 
 
 def test_no_frame_after_settle_gives_nan_not_zero():

@@ -45,7 +45,7 @@ def test_bad_durations_are_refused():
             split_tracks(rec, bad)
     with pytest.raises(CamobsInputError, match="no track has 3 frames"):
         split_tracks(rec, 0.05)
-    with pytest.raises(CamobsInputError, match="--method batch only"):
+    with pytest.raises(CamobsInputError, match="method='batch' only"):
         cj.estimate(rec, "linear", max_track_duration=1.0)
 
 

@@ -198,7 +198,7 @@ def test_the_plan_is_a_frozen_type_that_round_trips_and_refuses_other_versions(t
     assert back == plan and back.plan_id == plan.plan_id == plan.digest()
     assert make_plan(spec, chunk_size=3).plan_id != plan.plan_id      # the chunking is part of it
     with pytest.raises(CamobsInputError, match=f"sweep.json holds a sweep plan of version 1, and this camobs-jax "
-                                               f"reads version {PLAN_VERSION}: run the sweep again with --overwrite"):
+                                               f"reads version {PLAN_VERSION}: run the sweep again with overwrite=True"):
         SweepPlan.from_json(dict(doc, version=1), "sweep.json")
     with pytest.raises(CamobsInputError, match="sweep.json is not a sweep plan \\(no 'fields'\\)"):
         SweepPlan.from_json({k: v for k, v in doc.items() if k != "fields"}, "sweep.json")
@@ -394,7 +394,7 @@ def test_plots_of_a_sweep(work, tmp_path):
             "heatmap_noise_std__observer_gain_scale.png"} <= names
     assert all(p.stat().st_size > 10_000 for p in paths)
     rms = ref["rms_error"].sel(intrinsic="fx").values
-    div = ref["diverged"].values
+    div = ref["failed"].values
     ax = plot_heatmap(ref, "rms_error.fx", "observer.gain_scale", "noise.std")
     cells = np.ma.filled(ax.images[0].get_array(), np.nan)
     for i in range(2):
@@ -451,7 +451,7 @@ def test_a_sweep_item_equals_run_config(work):
     m = _item_reference(doc, spec, {"noise.std": 0.5, "observer.gain_scale": 2.0}, point=3, traj=1)
     for name in ("final_error", "rms_error", "converge_time", "output_rms", "max_rel_error"):
         np.testing.assert_allclose(np.asarray(getattr(m, name)), ref[name].values[1, 1, 1], rtol=1e-12, err_msg=name)
-    assert bool(m.diverged) == bool(ref["diverged"].values[1, 1, 1])
+    assert bool(m.failed) == bool(ref["failed"].values[1, 1, 1])
 
 
 _RANDOM = {"camera": {"fx": 710.0, "fy": 700.0, "u0": 390.0, "v0": 290.0}, "motion": {"duration": 1.5},
@@ -581,10 +581,10 @@ def test_a_check_that_cannot_run_under_tracing_sets_a_status():
     fn = jax.jit(jax.vmap(trajectory_fn(spec.group_config({}), spec)))
     out = fn({"observer.k_param[1]": np.array([1e-3, -1e-3])}, np.zeros(2, np.uint32), np.zeros(2, np.uint32))
     names = [STATUS_NAMES[int(c)] for c in out["status"]]
-    assert names[0] != "invalid_input" and names[1] == "invalid_input" and bool(out["diverged"][1])
+    assert names[0] != "invalid_input" and names[1] == "invalid_input" and bool(out["failed"][1])
     ds = xr.Dataset({k: (("sample", "trajectory") + ("intrinsic",) * (np.ndim(v) - 1), np.asarray(v)[:, None])
                      for k, v in out.items()} | {"done": (("sample", "trajectory"), np.ones((2, 1), bool))},
                     attrs={"axes": [], "mode": "random", "status_names": list(STATUS_NAMES)})
     rows = sweeps.summary(ds)
     assert [r["status_counts"] for r in rows] == [{names[0]: 1}, {"invalid_input": 1}]
-    assert [r["diverged"] for r in rows] == [float(out["diverged"][0]), 1.0]
+    assert [r["failed"] for r in rows] == [float(out["failed"][0]), 1.0]

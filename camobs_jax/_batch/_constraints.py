@@ -38,10 +38,10 @@ def check_fix(fix, distortion: str, initial_distortion, initial_readout) -> tupl
         raise CamobsInputError(f"fix: unknown parameter {bad[0]!r}{did_you_mean(bad[0], FIXABLE)}; "
                                f"choose among {', '.join(FIXABLE)}")
     if "distortion" in fix and (distortion == "none" or initial_distortion is None):
-        raise CamobsInputError("fix=distortion holds the lens coefficients at initial_distortion: give a "
-                               "distortion model and its coefficients (estimate --prior FILE)")
+        raise CamobsInputError("fix=distortion holds the lens coefficients at initial_distortion=: give a "
+                               "distortion model and its coefficients (distortion=, initial_distortion=)")
     if "readout" in fix and (float(initial_readout) == 0.0 or not np.isfinite(float(initial_readout))):
-        raise CamobsInputError("fix=readout holds a rolling shutter's readout at initial_readout: give it (s, "
+        raise CamobsInputError("fix=readout holds a rolling shutter's readout at initial_readout=: give it (s, "
                                "finite, not 0); a global shutter needs no readout at all")
     return fix
 

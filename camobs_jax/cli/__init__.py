@@ -38,6 +38,8 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True)
     for name in _COMMANDS:
         importlib.import_module(f"camobs_jax.cli.{name}").register(sub)
+    for p in sub.choices.values():   # the handler words library errors as this command's flags
+        p.set_defaults(_parser=p)
     return parser
 
 
@@ -62,7 +64,10 @@ def _run(argv) -> int:
         sys.stdout.flush()      # a closed pipe shows here, not at interpreter exit
         return code
     except CamobsInputError as err:
-        print(f"camobs-jax {args.command}: error: {err}", file=sys.stderr)
+        from ._io import flag_words
+
+        message = flag_words(str(err), args._parser, getattr(args, "library_flags", None))
+        print(f"camobs-jax {args.command}: error: {message}", file=sys.stderr)
         return 2
     except BrokenPipeError:
         raise

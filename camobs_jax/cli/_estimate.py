@@ -98,7 +98,9 @@ def register(subparsers) -> None:
                    help="also write the calibration as opencv, gyroflow, ros or kalibr (repeatable; as `camobs-jax "
                         "export`; only a successful estimate is written)")
     p.add_argument("--out", required=True, help="result JSON path")
-    p.set_defaults(func=run)
+    p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr (shown after 1 s)")
+    # cj.estimate's arguments whose flag is not their name (errors name the flag)
+    p.set_defaults(func=run, library_flags={"initial_readout": "--readout", "initial_distortion": "--prior"})
 
 
 def identification_table(res) -> str:
@@ -151,7 +153,7 @@ def run(args) -> int:
                    imu_rotation=imu_rotation, distortion=distortion,
                    rolling_shutter=args.rolling_shutter, initial_distortion=initial_distortion,
                    max_track_duration=args.max_track_duration, square_pixels=args.square_pixels, fix=args.fix,
-                   initial_readout=readout)
+                   initial_readout=readout, progress=not args.no_progress)
     out = {"method": res.method}
     for i, name in enumerate(INTRINSIC_NAMES):
         out[name] = float(res.intrinsics[i])

@@ -13,6 +13,7 @@ def register(sub):
     p.add_argument("--estimators", default=",".join(DEFAULT_ESTIMATORS),
                    help=f"comma-separated estimators to draw, from: {', '.join(ESTIMATOR_PRESETS)} "
                         f"(default {','.join(DEFAULT_ESTIMATORS)})")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
     p.set_defaults(func=_main)
 
 
@@ -29,7 +30,7 @@ def _main(args) -> int:
                                f"from: {', '.join(ESTIMATOR_PRESETS)}")
     for n in names:
         check_estimator(n, "--estimators")
-    res = paper_figures(args.out, names)
+    res = paper_figures(args.out, names, progress=not args.no_progress)
     print(f"wrote Figs 3-8, claims.json and CLAIMS.md to {res.out_dir}/ ({res.held}/{len(res.claims)} claim checks "
           f"hold; {res.seconds:.1f} s)")
     return 0

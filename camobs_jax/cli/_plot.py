@@ -12,7 +12,7 @@ def register(sub):
     p.add_argument("--out", default=None, help="figure directory (default: DIR/figures, or beside RUN.npz)")
     p.add_argument("--metric", action="append", default=None,
                    help="sweep: metric to plot against each axis (repeatable; default: converge_time, converged, "
-                        "rms_error.fx, rms_error.u0, output_rms, diverged)")
+                        "rms_error.fx, rms_error.u0, output_rms, failed)")
     p.add_argument("--select", action="append", default=[], metavar="AXIS=VALUE",
                    help="sweep: fix an axis to one value before plotting (repeatable)")
     p.add_argument("--format", default="png", choices=("png", "pdf", "svg"))

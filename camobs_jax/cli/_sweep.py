@@ -32,7 +32,7 @@ def register(sub):
     g.add_argument("--process-id", type=int, default=None)
     g.add_argument("--init-timeout", type=int, default=300,
                    help="seconds to wait for all processes (a missing peer aborts the process)")
-    p.set_defaults(func=_main)
+    p.set_defaults(func=_main, library_flags={"out_dir": "--out"})   # run_sweep's argument
 
 
 def use_all_cores() -> None:

@@ -29,7 +29,7 @@ def register(sub):
     p.add_argument("--fb-threshold", type=float, default=0.5,
                    help="forward-backward error above which a track ends, px (default 0.5)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
-    p.set_defaults(func=_main)
+    p.set_defaults(func=_main, library_flags={"gyro_csv": "--gyro"})   # track_video's argument
 
 
 def _main(args) -> int:

@@ -54,7 +54,7 @@ def read_json(path) -> dict:
             obj = json.load(f)
     except (UnicodeDecodeError, json.JSONDecodeError) as err:
         raise CamobsInputError(f"{path} is not a readable JSON file ({err}); the sweep folder is damaged: "
-                               "start it again with --overwrite") from None
+                               "start it again with overwrite=True") from None
     if not isinstance(obj, dict):
         raise CamobsInputError(f"{path} holds no sweep record (a JSON {type(obj).__name__}, not an object)")
     return obj
@@ -120,7 +120,7 @@ def check_folder(out_dir, *, writing: bool) -> None:
                                "empty folder (nothing in it was changed)")
     for d in (out_dir, chunk_dir):
         if d.is_dir() and not _writable(d):
-            raise CamobsInputError(f"the sweep folder {d} is read-only; make it writable or give another --out")
+            raise CamobsInputError(f"the sweep folder {d} is read-only; make it writable or give another out_dir=")
 
 
 def _writable(folder: pathlib.Path) -> bool:
@@ -142,10 +142,10 @@ def check_belongs(out_dir, chunk_id: int, plan_id: str | None) -> None:
         cid = int(z["chunk_id"]) if "chunk_id" in z.files else None
     if plan_id is not None and theirs is None:
         raise CamobsInputError(f"chunk {chunk_id} ({path}) carries no plan id (written by an older version of "
-                               "camobs-jax); run the sweep again with --overwrite")
+                               "camobs-jax); run the sweep again with overwrite=True")
     if theirs != plan_id:
         raise CamobsInputError(f"chunk {chunk_id} ({path}) belongs to another sweep (plan {theirs}, this sweep's "
-                               f"is {plan_id}); remove it, or run with --overwrite to recompute everything")
+                               f"is {plan_id}); remove it, or run with overwrite=True to recompute everything")
     if cid != chunk_id:
         raise CamobsInputError(f"{path} holds chunk {cid}, not chunk {chunk_id} (renamed or copied over "
                                "another); remove it")
@@ -328,7 +328,7 @@ def point_view(ds):
 def summary(ds) -> list[dict]:
     """One row per point: axis values and Monte Carlo statistics (see README)."""
     coords, flat, n_points = point_view(ds)
-    done, div, conv = flat("done"), flat("diverged"), flat("converged")
+    done, fail, conv = flat("done"), flat("failed"), flat("converged")
     tconv = flat("converge_time")
     fin, rms, out = np.abs(flat("final_error")), flat("rms_error"), flat("output_rms")
     ok = flat("scene_ok")
@@ -338,11 +338,11 @@ def summary(ds) -> list[dict]:
     for p in range(n_points):
         row = {a: coords[a][p] for a in coords}
         d = done[p]
-        good = d & ~div[p]
+        good = d & ~fail[p]
         n = int(d.sum())
         row["n"] = n
         row["scene_ok"] = _frac(ok[p][d])
-        row["diverged"] = _frac(div[p][d])
+        row["failed"] = _frac(fail[p][d])
         row["converged"] = _frac(conv[p][d])
         c = tconv[p][d & conv[p]]
         row["t_conv_median_s"] = float(np.median(c)) if c.size else float("inf")
@@ -365,9 +365,9 @@ def summary_text(ds, max_rows: int = 40) -> str:
     rows = summary(ds)
     if not rows:
         return "(empty sweep)"
-    cols = list(ds.attrs["axes"]) + ["n", "diverged", "converged", "t_conv_median_s",
+    cols = list(ds.attrs["axes"]) + ["n", "failed", "converged", "t_conv_median_s",
                                      "abs_final_fx_median_px", "rms_fx_median_px", "rms_u0_median_px"]
-    head = {"diverged": "div", "converged": "conv", "t_conv_median_s": "t_conv(s)",
+    head = {"failed": "fail", "converged": "conv", "t_conv_median_s": "t_conv(s)",
             "abs_final_fx_median_px": "|fx_end|", "rms_fx_median_px": "rms_fx", "rms_u0_median_px": "rms_u0"}
     table = [[head.get(c, c) for c in cols]]
     for r in rows[:max_rows]:

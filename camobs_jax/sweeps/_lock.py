@@ -67,7 +67,7 @@ class SweepLock:
         self._close()
         raise CamobsInputError(
             f"{self.out_dir} is in use by another {self.what} ({_describe(holder) if holder else 'its holder'}"
-            f"{why}); wait for it to finish or give another --out")
+            f"{why}); wait for it to finish or give another out_dir=")
 
     def acquire(self) -> SweepLock:
         import fcntl

@@ -98,7 +98,7 @@ class SweepPlan:
         refused by name (never read by position)."""
         if doc.get("version") != PLAN_VERSION:
             raise CamobsInputError(f"{where} holds a sweep plan of version {doc.get('version')!r}, and this "
-                                   f"camobs-jax reads version {PLAN_VERSION}: run the sweep again with --overwrite")
+                                   f"camobs-jax reads version {PLAN_VERSION}: run the sweep again with overwrite=True")
         try:
             kw = {f.name: doc[f.name] for f in dataclasses.fields(cls)
                   if f.name not in ("groups", "chunks", "plan_id", "code")}
@@ -110,10 +110,10 @@ class SweepPlan:
             kw["ts"] = None if kw["ts"] is None else tuple(kw["ts"])
         except KeyError as err:
             raise CamobsInputError(f"{where} is not a sweep plan (no {err.args[0]!r}); run the sweep again with "
-                                   "--overwrite") from None
+                                   "overwrite=True") from None
         except (TypeError, ValueError, AttributeError):
             raise CamobsInputError(f"{where} is not a sweep plan (a malformed entry); run the sweep again "
-                                   "with --overwrite") from None
+                                   "with overwrite=True") from None
         plan = cls(**kw, groups=groups, chunks=chunks, code=doc.get("code", ""))
         return dataclasses.replace(plan, plan_id=doc.get("plan_id") or plan.digest())
 
@@ -128,13 +128,13 @@ def make_plan(spec: SweepSpec, chunk_size: int) -> SweepPlan:
     groups = spec.groups()
     n_chunks = sum(-(-len(pts) * r // chunk_size) for _, pts in groups)
     check_budget(f"the sweep's plan ({n_chunks} chunks of {chunk_size} runs)", PLAN_BYTES_PER_CHUNK * n_chunks,
-                 "use a larger --chunk-size")
+                 "use a larger chunk_size=")
     chunks = []
     for g, (_, pts) in enumerate(groups):
         n_items = len(pts) * r
         for start in range(0, n_items, chunk_size):
             chunks.append(Chunk(g, start, min(chunk_size, n_items - start)))
-    fields = {k: (s, "bool" if k in ("converged", "diverged") else ("int32" if k == "status" else "float64"))
+    fields = {k: (s, "bool" if k in ("converged", "failed") else ("int32" if k == "status" else "float64"))
               for k, s in METRIC_FIELDS.items()}
     fields["scene_ok"] = ((), "bool")
     ts = None

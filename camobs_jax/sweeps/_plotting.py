@@ -2,7 +2,7 @@
 
 - :func:`plot_metric_vs_axis`: a metric against one axis; median and Monte Carlo
   spread (25–75 % and 5–95 % bands) over trajectories and the other axes, one line
-  per value of an optional ``by`` axis; fractions (converged, diverged) with 95 %
+  per value of an optional ``by`` axis; fractions (converged, failed) with 95 %
   Wilson intervals.
 - :func:`plot_heatmap`: a statistic of a metric over two axes of a grid.
 - :func:`plot_convergence_histogram`: histograms of the time to converge.
@@ -72,12 +72,12 @@ _AXIS_LABELS = {
 _METRIC_LABELS = {
     "converge_time": "time to converge (s)",
     "converged": "fraction converged",
-    "diverged": "fraction diverged",
+    "failed": "fraction failed (not successful)",
     "scene_ok": "fraction of valid scenes",
     "output_rms": "output-error RMS after settle (px)",
     "max_rel_error": "max relative error over the run",
 }
-_FRACTIONS = ("converged", "diverged", "scene_ok")
+_FRACTIONS = ("converged", "failed", "scene_ok")
 
 
 def axis_label(axis: str) -> str:
@@ -160,12 +160,12 @@ def _logscale(values) -> bool:
 
 
 def plot_metric_vs_axis(ds, metric: str, axis: str, *, by: str | None = None, ax=None,
-                        exclude_diverged: bool = True, min_runs: int = 3, min_fraction: float = 0.1):
+                        exclude_failed: bool = True, min_runs: int = 3, min_fraction: float = 0.1):
     """Median and spread of ``metric`` against ``axis`` (one line per ``by`` value).
 
-    Quantiles are over finite values of the trajectories that did not diverge (see the
-    ``diverged`` metric for those); a point is left out when fewer than ``min_runs``
-    or ``min_fraction`` of its runs remain. How many non-diverged runs had no finite
+    Quantiles are over finite values of the trajectories that did not fail (see the
+    ``failed`` metric for those); a point is left out when fewer than ``min_runs``
+    or ``min_fraction`` of its runs remain. How many runs that did not fail had no finite
     value (for ``converge_time``: never converged) is written next to each point."""
     ds = _view(ds)
     if ax is None:
@@ -192,12 +192,12 @@ def plot_metric_vs_axis(ds, metric: str, axis: str, *, by: str | None = None, ax
                 q75.append(hi)
                 continue
             n_all = v.size
-            if exclude_diverged:
-                v = v[~_values(ds, "diverged", m)]
+            if exclude_failed:
+                v = v[~_values(ds, "failed", m)]
             fin = v[np.isfinite(v)]
             left.append(v.size - fin.size if v.size else 0)
             if fin.size < max(min_runs, min_fraction * n_all) or fin.size == 0:
-                # too few runs left (the rest diverged) for a median to mean anything
+                # too few runs left (the rest failed) for a median to mean anything
                 med.append(np.nan)
                 q25.append(np.nan)
                 q75.append(np.nan)
@@ -227,7 +227,7 @@ def plot_metric_vs_axis(ds, metric: str, axis: str, *, by: str | None = None, ax
     pos = [x for x in xs_all if numeric and x > 0]
     if numeric and _logscale(xs_all):
         ax.set_xscale("log")
-        ax.set_xlim(min(xs_all) / 1.5, max(xs_all) * 1.5)   # the whole axis, even where all runs diverged
+        ax.set_xlim(min(xs_all) / 1.5, max(xs_all) * 1.5)   # the whole axis, even where all runs failed
     elif numeric and min(xs_all) == 0 and _logscale(pos):
         # 0 plus values over decades (noise σ = 0, 0.01, ..., 1): logarithmic above the smallest one
         ax.set_xscale("symlog", linthresh=min(pos), linscale=0.5)
@@ -258,31 +258,31 @@ def plot_metric_vs_axis(ds, metric: str, axis: str, *, by: str | None = None, ax
 
 def heatmap_values(ds, metric: str, x_axis: str, y_axis: str, stat: str | None = None,
                    min_runs: int = 3, min_fraction: float = 0.1):
-    """The cells of :func:`plot_heatmap`: ``(z (ny, nx), diverged fraction (ny, nx),
+    """The cells of :func:`plot_heatmap`: ``(z (ny, nx), failed fraction (ny, nx),
     x groups, y groups, stat)``; an error-metric cell is NaN when fewer than
-    ``min_runs`` or ``min_fraction`` of its runs did not diverge."""
+    ``min_runs`` or ``min_fraction`` of its runs did not fail."""
     ds = _view(ds)
     is_frac = metric in _FRACTIONS
     stat = stat or ("mean" if is_frac else "median")
     gx, _ = _axis_groups(ds, x_axis)
     gy, _ = _axis_groups(ds, y_axis)
     z = np.full((len(gy), len(gx)), np.nan)
-    div_frac = np.zeros(z.shape)
+    fail_frac = np.zeros(z.shape)
     for i, (_, my) in enumerate(gy):
         for j, (_, mx) in enumerate(gx):
             m = mx & my
             v = _values(ds, metric, m).astype(float)
-            div = _values(ds, "diverged", m)
-            div_frac[i, j] = div.mean() if div.size else np.nan
+            fail = _values(ds, "failed", m)
+            fail_frac[i, j] = fail.mean() if fail.size else np.nan
             if not is_frac and metric != "converge_time":   # as plot_metric_vs_axis
                 n_all = v.size
-                v = v[~div]
+                v = v[~fail]
                 v = v[np.isfinite(v)]
                 if v.size < max(min_runs, min_fraction * n_all):
                     continue
             if v.size:
                 z[i, j] = np.mean(v) if stat == "mean" else np.median(v)
-    return z, div_frac, gx, gy, stat
+    return z, fail_frac, gx, gy, stat
 
 
 def _tick(v) -> str:
@@ -297,14 +297,14 @@ def plot_heatmap(ds, metric: str, x_axis: str, y_axis: str, *, stat: str | None 
                  norm=None):
     """``stat`` (median; mean for fractions) of ``metric`` on the (x_axis, y_axis) grid,
     pooled over other axes and trajectories; cells print their value. Error metrics
-    leave diverged runs out, and a cell where fewer than 10 % (or 3) runs are left
-    prints the diverged percentage instead. For ``converge_time`` the median counts
+    leave failed runs out, and a cell where fewer than 10 % (or 3) runs are left
+    prints the failed percentage instead. For ``converge_time`` the median counts
     every run, those that never converged as ∞ (grey cells). Pass a shared ``norm``
     to compare panels."""
     ds = _view(ds)
     if ax is None:
         ax = Figure(figsize=(6, 4.5)).add_subplot()
-    z, div_frac, gx, gy, stat = heatmap_values(ds, metric, x_axis, y_axis, stat)
+    z, fail_frac, gx, gy, stat = heatmap_values(ds, metric, x_axis, y_axis, stat)
     finite = np.where(np.isfinite(z), z, np.nan)
     if norm is None:
         from matplotlib.colors import LogNorm, Normalize
@@ -313,7 +313,7 @@ def plot_heatmap(ds, metric: str, x_axis: str, y_axis: str, *, stat: str | None 
         log = metric not in _FRACTIONS and _logscale(vals)
         norm = LogNorm() if log else Normalize()
     im = ax.imshow(np.ma.masked_invalid(finite), origin="lower", aspect="auto", cmap="viridis", norm=norm)
-    ax.set_facecolor("0.8")   # ∞ / empty / diverged cells
+    ax.set_facecolor("0.8")   # ∞ / empty / failed cells
     for i in range(z.shape[0]):
         for j in range(z.shape[1]):
             if np.isfinite(z[i, j]):
@@ -321,7 +321,7 @@ def plot_heatmap(ds, metric: str, x_axis: str, y_axis: str, *, stat: str | None 
             elif np.isinf(z[i, j]):
                 t, col = "∞", "k"
             else:
-                t, col = (f"{100 * div_frac[i, j]:.0f}%\ndiv." if div_frac[i, j] > 0 else "–"), "k"
+                t, col = (f"{100 * fail_frac[i, j]:.0f}%\nfailed" if fail_frac[i, j] > 0 else "–"), "k"
             ax.text(j, i, t, ha="center", va="center", fontsize=7, color=col)
     rot = 45 if len(gx) > 8 else 0
     ax.set_xticks(range(len(gx)), [_tick(g[0]) for g in gx], rotation=rot)
@@ -366,7 +366,7 @@ def plot_convergence_histogram(ds, *, by: str | None = None, ax=None, bins: int 
     return ax
 
 
-DEFAULT_METRICS = ("converge_time", "converged", "rms_error.fx", "rms_error.u0", "output_rms", "diverged")
+DEFAULT_METRICS = ("converge_time", "converged", "rms_error.fx", "rms_error.u0", "output_rms", "failed")
 
 
 def plot_sweep(sweep_dir, out_dir=None, *, metrics=None, fmt: str = "png", select=None) -> list[pathlib.Path]:

@@ -97,7 +97,7 @@ class _Frames:
             if not names:
                 raise CamobsInputError(f"{source}: empty folder: no images ({', '.join(IMAGE_SUFFIXES)})")
             if fps is None:
-                raise CamobsInputError(f"{source} is a folder of images: give its frame rate (fps, --fps)")
+                raise CamobsInputError(f"{source} is a folder of images: give its frame rate (fps=)")
             self.files = [os.path.join(source, n) for n in names]
             self.n_hint = len(names)
             self.container_fps = None
@@ -169,7 +169,7 @@ class _Frames:
             return ms / 1000, "container timestamps", None
         if cfps is not None:
             return k / cfps, "container frame rate", cfps
-        raise CamobsInputError(f"{self.source}: the container has no usable frame times; give fps (--fps)")
+        raise CamobsInputError(f"{self.source}: the container has no usable frame times; give fps=")
 
 
 class _Raised:
