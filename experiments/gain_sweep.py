@@ -23,7 +23,7 @@ from matplotlib.colors import LogNorm
 from matplotlib.figure import Figure
 
 from camobs_jax import sweeps
-from camobs_jax.sweeps import heatmap_values, plot_heatmap, plot_metric_vs_axis
+from camobs_jax.plotting import heatmap_values, plot_heatmap, plot_metric_vs_axis
 
 
 def _quick(doc):

@@ -21,7 +21,7 @@ from _sweep_experiment import run_experiment
 from matplotlib.figure import Figure
 
 from camobs_jax import sweeps
-from camobs_jax.sweeps import plot_convergence_histogram, plot_metric_vs_axis
+from camobs_jax.plotting import plot_convergence_histogram, plot_metric_vs_axis
 
 ESTIMATOR = "pixel EKF (σ_p = 0.316 px)"   # examples/sweep_mc_convergence.toml
 

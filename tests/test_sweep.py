@@ -385,10 +385,11 @@ def test_two_processes_equal_one_process(work):
 
 
 def test_plots_of_a_sweep(work, tmp_path):
-    from camobs_jax.sweeps._plotting import plot_heatmap, plot_sweep
+    from camobs_jax.plotting import plot_heatmap, plot_sweep
+    from camobs_jax.sweeps import select
 
     ref = work["ref"]
-    paths = plot_sweep(work["dir"] / "reference", tmp_path)
+    paths = plot_sweep(ref, tmp_path, name="reference")
     names = {p.name for p in paths}
     assert {"vs_noise_std.png", "vs_observer_gain_scale.png", "convergence_time_hist.png",
             "heatmap_noise_std__observer_gain_scale.png"} <= names
@@ -407,7 +408,7 @@ def test_plots_of_a_sweep(work, tmp_path):
     for i in range(2):
         for j in range(2):
             np.testing.assert_allclose(cells[i, j], ref["converged"].values[i, j].mean(), rtol=1e-12)
-    sel = plot_sweep(work["dir"] / "reference", tmp_path / "sel", select={"noise.std": 0.5})
+    sel = plot_sweep(select(ref, {"noise.std": 0.5}), tmp_path / "sel")
     assert {p.name for p in sel} >= {"vs_observer_gain_scale.png", "convergence_time_hist.png"}
 
 
@@ -421,7 +422,7 @@ def test_plot_command_selects_and_names_pooled_axes(work, tmp_path, capsys):
     # nothing converged in this 2 s noise-free sweep of the weak example gains: the figures still draw
     ref = work["ref"]
     assert not ref["converged"].values.any()
-    from camobs_jax.sweeps._plotting import plot_metric_vs_axis
+    from camobs_jax.plotting import plot_metric_vs_axis
 
     ax = plot_metric_vs_axis(ref, "converge_time", "noise.std")
     lo, hi = ax.get_ylim()

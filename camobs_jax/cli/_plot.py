@@ -51,10 +51,16 @@ def _main(args) -> int:
 
         paths = plotting.plot_run_file(args.source, args.out, fmt=args.format)
     else:
-        from ..sweeps._plotting import plot_sweep
+        from ..plotting import plot_sweep
+        from ..sweeps import load_sweep, select
 
-        paths = plot_sweep(args.source, args.out, metrics=args.metric, fmt=args.format,
-                           select=_parse_select(args.select))
+        ds = load_sweep(args.source)
+        selection = _parse_select(args.select)
+        if selection:
+            ds = select(ds, selection)
+        out = args.out if args.out is not None else os.path.join(args.source, "figures")
+        paths = plot_sweep(ds, out, name=os.path.basename(os.path.normpath(args.source)), metrics=args.metric,
+                           fmt=args.format)
     for p in paths:
         print(f"wrote {p}")
     return 0

@@ -22,7 +22,8 @@ def register(sub):
 
 
 def _main(args) -> int:
-    from .._tune import config_toml, load_tune_spec, report, save_tune_figure, tune
+    from .. import plotting
+    from .._tune import config_toml, load_tune_spec, report, tune
 
     check_not_input(args.out, args.spec, writes=WRITES)
     check_output_dir(args.out)
@@ -35,7 +36,7 @@ def _main(args) -> int:
     with open(os.path.join(args.out, "tuned.toml"), "w") as fh:
         fh.write(config_toml(res.doc, header))
     write_json(os.path.join(args.out, "report.json"), report(res, spec))
-    save_tune_figure(res, os.path.join(args.out, "tune.png"))
+    plotting.save_tune_figure(res, os.path.join(args.out, "tune.png"))
     line = f"training loss {res.train_before:.4g} -> {res.train_after:.4g}"
     if res.held_out_before is not None:
         line += f"; held-out loss {res.held_out_before:.4g} -> {res.held_out_after:.4g}"

@@ -22,14 +22,3 @@ from ._spec import load_sweep_spec as load_sweep_spec
 from ._spec import parse_sweep as parse_sweep
 from ._trajectory import trajectory_fn as trajectory_fn
 from ._trajectory import trajectory_keys as trajectory_keys
-
-# A sweep's figures (``_plotting``), loaded on first use: they import matplotlib.
-_FIGURES = ("heatmap_values", "plot_convergence_histogram", "plot_heatmap", "plot_metric_vs_axis", "plot_sweep")
-
-
-def __getattr__(name):
-    if name in _FIGURES:
-        from . import _plotting
-
-        return getattr(_plotting, name)
-    raise AttributeError(f"module 'camobs_jax.sweeps' has no attribute {name!r}")

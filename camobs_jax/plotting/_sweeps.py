@@ -1,4 +1,4 @@
-"""Figures of a sweep (matplotlib object API, no pyplot state, any backend).
+"""Figures of a sweep's dataset (``cj.load_sweep``).
 
 - :func:`plot_metric_vs_axis`: a metric against one axis; median and Monte Carlo
   spread (25–75 % and 5–95 % bands) over trajectories and the other axes, one line
@@ -6,7 +6,7 @@
   Wilson intervals.
 - :func:`plot_heatmap`: a statistic of a metric over two axes of a grid.
 - :func:`plot_convergence_histogram`: histograms of the time to converge.
-- :func:`plot_sweep`: the standard set of the above for a sweep directory."""
+- :func:`plot_sweep`: the standard set of the above, written into a folder."""
 
 import pathlib
 
@@ -15,7 +15,7 @@ from matplotlib.figure import Figure
 
 from .._camera import INTRINSIC_NAMES
 from .._errors import CamobsInputError
-from ._dataset import load_sweep, point_view
+from .._sweep_view import point_view
 
 
 class _View:
@@ -369,23 +369,18 @@ def plot_convergence_histogram(ds, *, by: str | None = None, ax=None, bins: int 
 DEFAULT_METRICS = ("converge_time", "converged", "rms_error.fx", "rms_error.u0", "output_rms", "failed")
 
 
-def plot_sweep(sweep_dir, out_dir=None, *, metrics=None, fmt: str = "png", select=None) -> list[pathlib.Path]:
-    """The standard figures of a sweep directory (``select``: axes fixed to a value
-    first, see ``_dataset.select``); returns the files written. Each figure's title
-    says which axes it fixed and which it pooled."""
-    from ._dataset import select as _select
-
-    raw = load_sweep(sweep_dir) if isinstance(sweep_dir, (str, pathlib.Path)) else sweep_dir
-    if select:
-        raw = _select(raw, select)
-    ds = _view(raw)
+def plot_sweep(ds, out_dir, *, name: str = "sweep", metrics=None, fmt: str = "png") -> list[pathlib.Path]:
+    """The standard figures of a sweep's dataset (``cj.load_sweep(DIR)``, after
+    ``sweeps.select`` where axes are fixed) into ``out_dir``; returns the files written.
+    Each figure's title starts with ``name`` and says which axes it fixed and pooled."""
+    ds = _view(ds)
     fixed = ", ".join(f"{a} = {v}" for a, v in ds.attrs.get("fixed", {}).items())
-    out = pathlib.Path(out_dir) if out_dir is not None else pathlib.Path(sweep_dir) / "figures"
+    out = pathlib.Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     metrics = list(metrics or DEFAULT_METRICS)
     for m in metrics:
         if m not in ds:
-            raise CamobsInputError(f"no metric {m!r} in {sweep_dir} (have: {', '.join(ds.metric_names())})")
+            raise CamobsInputError(f"no metric {m!r} in {name} (have: {', '.join(ds.metric_names())})")
     levels = {a: len(_axis_groups(ds, a)[0]) for a in ds.axes}
     varied = [a for a in ds.axes if levels[a] > 1]
     written = []
@@ -405,7 +400,7 @@ def plot_sweep(sweep_dir, out_dir=None, *, metrics=None, fmt: str = "png", selec
         for i, m in enumerate(metrics):
             plot_metric_vs_axis(ds, m, axis, by=by, ax=fig.add_subplot(nrow, ncol, i + 1))
         pooled = [a for a in varied if a not in (axis, by)]
-        fig.suptitle(f"{pathlib.Path(sweep_dir).name}: metrics vs {axis}"
+        fig.suptitle(f"{name}: metrics vs {axis}"
                      + (f" by {by}" if by else "") + f" ({ds.n_trajectories} trajectories per point"
                      + (f"; pooled over {', '.join(pooled)}" if pooled else "")
                      + (f"; fixed {fixed}" if fixed else "") + ")")

@@ -1,7 +1,5 @@
-"""Matplotlib figures, one function per figure kind. Inputs are NumPy arrays.
-
-Matplotlib's object API (``Figure``, no pyplot state): importing this module does not
-switch the user's backend, and a figure is freed with its last reference."""
+"""Figures of runs: the output errors and the intrinsics against time (the paper's Figs
+3-8, one ``camobs-jax simulate`` RUN.npz), and their CSVs. Inputs are NumPy arrays."""
 
 import numpy as np
 from matplotlib.figure import Figure
@@ -152,8 +150,8 @@ def plot_run_file(path, out_dir=None, *, fmt: str = "png") -> list:
     import json
     import os
 
-    from ._errors import CamobsInputError
-    from ._limits import npz_headers, read_npz
+    from .._errors import CamobsInputError
+    from .._limits import npz_headers, read_npz
 
     headers = npz_headers(path)   # shapes and dtypes only: nothing is decompressed yet
     need = {"t", "intrinsics_hat", "intrinsics_true", "output_error"}
