@@ -54,8 +54,8 @@ def main(argv=None):
                 ax.set_yscale("log")
                 ax.legend(fontsize=7)
             ax.set_title(f"pixel noise σ = {s} px, {n_traj} random scenes per point", fontsize=9)
-    fig.suptitle("Gain scale sweep: paper's diagonal Λ vs Gramian Λ = 1.5·20·Ĝ⁻¹ (both × gain scale), "
-                 "K = 20, 10 s of eq 27 motion, initial guess eq 28")
+    fig.suptitle("Gain scale sweep: the example diagonal Λ (the paper's form; the paper gives no values) vs the "
+                 "Gramian Λ = 1.5·20·Ĝ⁻¹ (both × gain scale), K = 20, 10 s of eq 27 motion, initial guess eq 28")
     fig.tight_layout(rect=(0, 0, 1, 0.97))
     fig.savefig(figs / "gain_sweep_scale.png", dpi=110)
 

@@ -248,7 +248,7 @@ def main(argv=None):
 
     # --- 3. test ---
     runs = {f"grid best: {gname} x {gscale:.3g}": (traced_numbers(grid_cfg), None),
-            "grid best (stale gain_sweep_best.json): recommended x 0.316":
+            "grid best (stale gain_sweep_best.json): gramian x 0.316":
                 (traced_numbers(cj.parse_config(run_doc(gdoc, **stale_obs))), None),
             **runs,
             "EKF default (pixel_std 0.316 px)": (traced_numbers(cj.parse_config(run_doc(gdoc, **ekf_obs))), None)}
@@ -318,7 +318,7 @@ def main(argv=None):
             "epsilon": metric_spec.epsilon, "settle": metric_spec.settle, "hold": metric_spec.hold,
             "diverge": metric_spec.diverge},
         "grid": {"spec": gdoc, "best_per_design": best, "best": {"gains": gname, "gain_scale": gscale},
-                 "stale_gain_sweep_best_json": stale.get(f"recommended, sigma={SIGMA}"), "seconds":
+                 "stale_gain_sweep_best_json": stale.get(f"gramian, sigma={SIGMA}"), "seconds":
                  timings["grid_sweep_s"]},
         "grid_evaluator_check_max_abs_diff_px": check,
         "tuning": tuned, "loss_picked_on_validation": best_loss, "ekf_tune_spec": ekf_doc,
