@@ -344,6 +344,53 @@ def test_walk_term_is_formed_only_where_the_walk_can_be_nonzero(truth, guess):
     assert not bool(stale.valid()) and bool(cj.PixelEKF(pixel_std=0.3).valid())
 
 
+def test_gyro_term_is_formed_only_where_the_gyro_noise_can_be_nonzero(truth, guess):
+    """A concrete zero gyro_std drops G Q_ω Gᵀ from Ṗ (exactly zero there); a traced one
+    keeps it (vmap), with the same Ṗ at zero and G Q_ω Gᵀ on the pixel block otherwise;
+    a gyro noise put in by tree_at behind the flag's back makes the estimator invalid."""
+    assert not cj.PixelEKF(pixel_std=0.3).gyro_term
+    assert cj.PixelEKF(pixel_std=0.3, gyro_std=0.002).gyro_term
+    meas = cj.measure(truth)
+    y = cj.PixelEKF(pixel_std=0.3).init(meas.pixels[0], meas.mask[0], guess)
+    args = (jnp.asarray(0.3), y, meas.pixels[9], meas.omega[9], meas.mask[9])
+
+    def field(gyro):
+        ekf = cj.PixelEKF(pixel_std=0.3, gyro_std=gyro)
+        return ekf.gyro_term, ekf.vector_field(*args).cov
+
+    skipped, d0 = field(0.0)
+    formed, d1 = eqx.filter_vmap(field)(jnp.zeros(1))
+    assert not skipped and formed
+    np.testing.assert_array_equal(np.asarray(d1[0]), np.asarray(d0))
+    _, d2 = field(0.01)
+    ekf = cj.PixelEKF(pixel_std=0.3)
+    from camobs_jax._estimators._ekf import omega3
+
+    w = meas.omega[9]
+    jw = ekf._point_jacobians(0.3, y.mean, omega3(w), 4)[3].reshape(8, 3)[:, : w.shape[-1]]
+    gqg = 0.01**2 * ekf.sample_period * np.asarray(jw @ jw.T)    # noise on the measured axes
+    np.testing.assert_allclose(np.asarray(d2 - d0)[:8, :8], gqg, rtol=1e-9, atol=1e-12 * np.max(np.abs(gqg)))
+    np.testing.assert_array_equal(np.asarray(d2 - d0)[8:], 0.0)
+    stale = eqx.tree_at(lambda e: e.gyro_std, cj.PixelEKF(pixel_std=0.3), jnp.asarray(0.01))
+    assert not bool(stale.valid()) and bool(cj.PixelEKF(pixel_std=0.3).valid())
+
+
+def test_written_out_jacobians_are_forward_mode_of_eq_11():
+    """The prediction's F and G blocks (``rotational_pixel_jacobians``) against ``jax.jacfwd``
+    of eq 9's rotational pixel velocity in (p, k, ω), at random pixels and rates."""
+    from camobs_jax._estimators._ekf import rotational_pixel_jacobians, rotational_pixel_velocity
+
+    rng = np.random.default_rng(3)
+    k = jnp.asarray([820.0, 790.0, 400.0, 280.0])
+    for p, w in zip(rng.uniform([20.0, 20.0], [760.0, 560.0], (20, 2)), rng.normal(0.0, 0.6, (20, 3))):
+        z = jnp.concatenate([jnp.asarray(p), k, jnp.asarray(w)])
+        want = np.asarray(jax.jacfwd(lambda z: rotational_pixel_velocity(z[2:6], z[:2], z[6:9]))(z))
+        rate, jp, jk, jw = rotational_pixel_jacobians(k, jnp.asarray(p), jnp.asarray(w))
+        got = np.concatenate([np.asarray(jp), np.asarray(jk), np.asarray(jw)], axis=1)
+        assert np.max(np.abs(got - want)) <= 1e-12 * np.max(np.abs(want))
+        np.testing.assert_allclose(rate, rotational_pixel_velocity(k, jnp.asarray(p), jnp.asarray(w)), rtol=1e-14)
+
+
 def test_per_track_noise_and_experiment_keys_reach_the_filter():
     """``pixel_std_per_track`` and ``start_offset`` reach ``PixelEKF``; the per-track σ
     replaces ``pixel_std`` (not both), is tunable and written back under its own key;

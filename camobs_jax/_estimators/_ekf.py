@@ -161,6 +161,30 @@ def rotational_pixel_velocity(
                       fy * ((1 + y * y) * omega[0] - x * y * omega[1] - x * omega[2])])
 
 
+def rotational_pixel_jacobians(
+    k: Float[Array, "4"], p: Float[Array, "2"], omega: Float[Array, "3"]
+) -> tuple[Float[Array, "2"], Float[Array, "2 2"], Float[Array, "2 4"], Float[Array, "2 3"]]:
+    """:func:`rotational_pixel_velocity` ṗ with its Jacobians ∂ṗ/∂p, ∂ṗ/∂(fx, fy, u0, v0)
+    and ∂ṗ/∂ω, written out (with d = p - (u0, v0): ∂ṗ/∂(u0, v0) = -∂ṗ/∂p, and ∂ṗ/∂ω
+    is eq 9's rotational columns). Equal to ``jax.jacfwd`` of it (tested to 1e-12);
+    under vmap over runs the forward-mode Jacobian of the 9-vector compiled to a
+    tensor laid out tangent-first, read with a transpose by every product of F P,
+    and the filter's prediction ran 1.6x slower with it."""
+    fx, fy, u0, v0 = k[0], k[1], k[2], k[3]
+    wx, wy, wz = omega[0], omega[1], omega[2]
+    dx, dy = p[0] - u0, p[1] - v0
+    x, y = dx / fx, dy / fy
+    rate = jnp.stack([fx * (x * y * wx - (1 + x * x) * wy + y * wz), fy * ((1 + y * y) * wx - x * y * wy - x * wz)])
+    jp = jnp.stack([jnp.stack([y * wx - 2 * x * wy, x * wx * fx / fy + wz * fx / fy]),
+                    jnp.stack([-y * wy * fy / fx - wz * fy / fx, 2 * y * wx - x * wy])])
+    d_fx = jnp.stack([-(1 - x * x) * wy + y * wz, x * y * wy * fy / fx + x * wz * fy / fx])
+    d_fy = jnp.stack([-x * y * wx * fx / fy - y * wz * fx / fy, (1 - y * y) * wx - x * wz])
+    jk = jnp.stack([d_fx, d_fy, -jp[:, 0], -jp[:, 1]], axis=1)
+    jw = jnp.stack([jnp.stack([fx * x * y, -fx * (1 + x * x), fx * y]),
+                    jnp.stack([fy * (1 + y * y), -fy * x * y, -fy * x])])
+    return rate, jp, jk, jw
+
+
 def camera_pixel_velocity(
     camera: CameraModel, p: Float[Array, "2"], omega: Float[Array, "3"]
 ) -> Float[Array, "2"]:
@@ -290,6 +314,8 @@ class PixelEKF(AbstractEstimator):
     # set at construction, False where the walk is concrete and zero, True where it is
     # traced (a sweep axis, a gradient). Not an option; ``valid`` flags a stale False.
     walk_term: bool = eqx.field(static=True, default=True, repr=False)
+    # Likewise for the gyro noise's G Q_ω Gᵀ (False where ``gyro_std`` is concrete and zero).
+    gyro_term: bool = eqx.field(static=True, default=True, repr=False)
     lens: Any = eqx.field(static=True, default=Pinhole)   # a CameraModel subclass (checked: a clear error)
     distortion: Float[Array, " D"] | None = eqx.field(converter=_optional_f64, default=None)
 
@@ -297,11 +323,16 @@ class PixelEKF(AbstractEstimator):
     joins_late_tracks: ClassVar[bool] = True
 
     def __post_init__(self):
+        # before the converter: any array-like; a tracer (TypeError) is decided at run time,
+        # so its term stays
         try:
-            walk = np.asarray(self.intrinsics_walk, float)   # before the converter: any array-like
-        except TypeError:   # a tracer: decided at run time, so the term stays
-            return
-        self.walk_term = bool(np.any(walk != 0))
+            self.walk_term = bool(np.any(np.asarray(self.intrinsics_walk, float) != 0))
+        except TypeError:
+            pass
+        try:
+            self.gyro_term = bool(np.any(np.asarray(self.gyro_std, float) != 0))
+        except TypeError:
+            pass
 
     def __check_init__(self):
         if not (isinstance(self.lens, type) and issubclass(self.lens, CameraModel)):
@@ -326,7 +357,8 @@ class PixelEKF(AbstractEstimator):
                                    f"got {_shown(d)}")
         # a walk put in by tree_at past ``__post_init__`` (not an input error: a flag)
         walk = jnp.asarray(self.walk_term) | jnp.all(self.intrinsics_walk == 0)
-        return lens & walk
+        gyro = jnp.asarray(self.gyro_term) | jnp.all(self.gyro_std == 0)
+        return lens & walk & gyro
 
     def check(self, n_points: int) -> None:
         super().check(n_points)
@@ -384,26 +416,25 @@ class PixelEKF(AbstractEstimator):
         ``reference_intrinsics`` and f is its first-order expansion about k_r (the
         relinearised pass); otherwise k_r = k̂ and the expansion term is exactly 0.
 
-        (One jacfwd in the stacked 9-vector (p_i, k, ω): on CPU it compiles to far
-        fewer kernels than ``jacfwd(..., argnums=(0, 1, 2))``, and runs ~10x faster.)"""
+        (The pinhole's by :func:`rotational_pixel_jacobians`; a lens's by one jacfwd in the
+        stacked 9-vector (p_i, k, ω): on CPU that compiles to far fewer kernels than
+        ``jacfwd(..., argnums=(0, 1, 2))``, and runs ~10x faster.)"""
         pix = mean[: 2 * n].reshape(n, 2)
         k = mean[2 * n : 2 * n + 4]
         w = omega - mean[2 * n + 4 : 2 * n + 7] if self.estimate_bias else omega
         k_lin = jnp.where(t < self.reference_until, self.reference_intrinsics, k)
 
-        if self.lens is Pinhole:   # the paper's eq 11 written out (the fast default)
-            def one(z):
-                return rotational_pixel_velocity(z[2:6], z[:2], z[6:9])
+        if self.lens is Pinhole:   # the paper's eq 11 and its Jacobians written out (the fast default)
+            rates, jp, jk, jw = jax.vmap(rotational_pixel_jacobians, (None, 0, None))(k_lin, pix, w)
         else:
             def one(z):
                 return camera_pixel_velocity(self.lens(z[2:6], self.coefficients), z[:2], z[6:9])
 
-        z = jnp.concatenate([pix, jnp.broadcast_to(k_lin, (n, 4)), jnp.broadcast_to(w, (n, 3))], axis=1)
-        jac = jax.vmap(jax.jacfwd(one))(z)                   # (N, 2, 9)
-        jk = jac[..., 2:6]
+            z = jnp.concatenate([pix, jnp.broadcast_to(k_lin, (n, 4)), jnp.broadcast_to(w, (n, 3))], axis=1)
+            jac = jax.vmap(jax.jacfwd(one))(z)                   # (N, 2, 9)
+            rates, jp, jk, jw = jax.vmap(one)(z), jac[..., :2], jac[..., 2:6], jac[..., 6:9]
         dk = k - k_lin
-        rates = jax.vmap(one)(z) + sum(jk[..., c] * dk[c] for c in range(4))
-        return rates, jac[..., :2], jk, jac[..., 6:9]
+        return rates + sum(jk[..., c] * dk[c] for c in range(4)), jp, jk, jw
 
     # -- the two-pass drivers' protocol (``_solve.solve_observer``) ------------------
 
@@ -446,12 +477,14 @@ class PixelEKF(AbstractEstimator):
         fp = jnp.concatenate([fp_top.reshape(2 * n, m), jnp.zeros((m - 2 * n, m), p.dtype)])
         axes = omega.shape[-1] if self.measures_omega_z is None else (3 if self.measures_omega_z else 2)
         q_omega, q_rw = self._process_noise(axes, p.dtype)
-        g = jw.reshape(2 * n, 3)
-        gqg = sum(q_omega[a] * g[:, a : a + 1] * g[None, :, a] for a in range(3))   # G Q_ω Gᵀ
+        noise = jnp.zeros((m, m), p.dtype)
+        if self.gyro_term:
+            g = jw.reshape(2 * n, 3)
+            gqg = sum(q_omega[a] * g[:, a : a + 1] * g[None, :, a] for a in range(3))   # G Q_ω Gᵀ
+            noise = jnp.pad(gqg, ((0, m - 2 * n), (0, m - 2 * n)))
         # The intrinsics' walk moves the pixels with them (p_i = K m_i at fixed normalised
         # m_i): B = [∂p_i/∂k; I_4; 0] and the noise B diag(q_k) Bᵀ. (On the k rows alone
         # the pixels would not follow, and the gate would drop every track on a ramp.)
-        noise = jnp.pad(gqg, ((0, m - 2 * n), (0, m - 2 * n)))
         if self.walk_term:   # exactly zero without a walk, and a third of the prediction's cost
             def walk(noise):
                 pix, k = state.mean[: 2 * n].reshape(n, 2), state.mean[2 * n : 2 * n + 4]
@@ -513,21 +546,17 @@ class PixelEKF(AbstractEstimator):
         r_rows = self._pixel_var(n).reshape(-1)
         use_track = (tested & passed).astype(state.cov.dtype)
 
-        def one_track(i, carry):
+        mean, cov = state.mean, state.cov
+        for i in range(n):
             # rows a = 2i, b = 2i + 1: S = P[ab, ab] + R, K = P[:, ab] S⁻¹ (2x2 inverse written out)
-            mean, p = carry
-            c = jax.lax.dynamic_slice_in_dim(p, 2 * i, 2, axis=1)                 # (M, 2)
-            ci = jax.lax.dynamic_slice_in_dim(c, 2 * i, 2, axis=0)                # P[ab, ab]
-            ra, rb = r_rows[2 * i], r_rows[2 * i + 1]
-            saa, sbb, sab = ci[0, 0] + ra, ci[1, 1] + rb, 0.5 * (ci[0, 1] + ci[1, 0])
+            a, b = 2 * i, 2 * i + 1
+            ca, cb = cov[:, a], cov[:, b]
+            saa, sbb, sab = ca[a] + r_rows[a], cb[b] + r_rows[b], 0.5 * (ca[b] + cb[a])
             g = use_track[i] / (saa * sbb - sab * sab)
-            ka = (c[:, 0] * sbb - c[:, 1] * sab) * g
-            kb = (c[:, 1] * saa - c[:, 0] * sab) * g
-            nu = jax.lax.dynamic_slice_in_dim(z, 2 * i, 2) - jax.lax.dynamic_slice_in_dim(mean, 2 * i, 2)
-            mean = mean + ka * nu[0] + kb * nu[1]
-            return mean, p - ka[:, None] * c[None, :, 0] - kb[:, None] * c[None, :, 1]
-
-        mean, cov = jax.lax.fori_loop(0, n, one_track, (state.mean, state.cov))
+            ka = (ca * sbb - cb * sab) * g
+            kb = (cb * saa - ca * sab) * g
+            mean = mean + ka * (z[a] - mean[a]) + kb * (z[b] - mean[b])
+            cov = cov - ka[:, None] * ca[None, :] - kb[:, None] * cb[None, :]
         cov = 0.5 * (cov + cov.T)
         # late tracks join
         m = mean.shape[0]
