@@ -53,7 +53,7 @@ def main(argv=None):
     plot_metric_vs_axis(ds, "converged", "noise.std", ax=fig.add_subplot(2, 3, 5))
     plot_metric_vs_axis(ds, "failed", "noise.std", ax=fig.add_subplot(2, 3, 6))
     fig.suptitle(f"Monte Carlo: {n} random scenes per noise level (the same scenes at every level), "
-                 "errors over 5-10 s of the runs that did not diverge")
+                 "errors over 5-10 s of the runs that did not fail")
     fig.tight_layout(rect=(0, 0, 1, 0.96))
     fig.savefig(figs / "mc_convergence_errors.png", dpi=110)
     shutil.copy(out / "summary.csv", figs / "mc_convergence_summary.csv")
