@@ -16,10 +16,12 @@ def _check_files(out):
     return json.loads((out / "claims.json").read_text())["claims"], (out / "CLAIMS.md").read_text()
 
 
-def test_figures_smoke_with_the_default_estimators(tmp_path):
+def test_figures_smoke_with_the_recommended_estimator(tmp_path, capsys):
     """The whole figures job (every experiment, figure, CSV and claim file) for the EKF
-    alone; the default set of three estimators is the slow test below."""
+    alone; the default set of three estimators is the slow test below. Its progress
+    goes to stderr (one step per experiment, and the claims)."""
     assert main(["figures", "--out", str(tmp_path), "--estimators", "ekf"]) == 0
+    assert re.search(r"figures: +\d+%\|.*\| [0-4]/4 \[", capsys.readouterr().err)
     claims, md = _check_files(tmp_path)
     assert {c["estimator"] for c in claims} == {"ekf"} and len({c["id"] for c in claims}) == 9
     assert all(isinstance(c["holds"], bool) and c["metric"] for c in claims)
