@@ -353,7 +353,8 @@ def _batch(rec, *, bias, initial, gyro_std=None, time_offset=False, loss=DEFAULT
         check_budget(f"the batch fit with a gyro model ({rec.n_points} tracks x {rec.n_frames} frames, "
                      f"{n_gyro} gyro samples)", estimate_batch_bytes(rec.n_frames, rec.n_points, n_gyro,
                                                                      gyro_model=True),
-                     "keep fewer tracks (e.g. `camobs-jax track --max-output-tracks 200`) or frames")
+                     "keep fewer tracks (when tracking: max_output_tracks=200, `camobs-jax track "
+                     "--max-output-tracks 200`) or frames")
 
         res = calibrate_batch(rec, estimate_gyro_bias=bias, initial_intrinsics=initial, throw=False, loss=loss,
                               **options)

@@ -134,7 +134,8 @@ def check_tracks_budget(n_frames: int, n_tracks: int, what: str = "these tracks"
     need = estimate_batch_bytes(n_frames, n_tracks)
     check_budget(f"{what} ({n_tracks} tracks x {n_frames} frames; the batch fit forms "
                  f"{BATCH_DENSE_MATRICES} dense {4 + 2 * n_tracks}x{4 + 2 * n_tracks} matrices)", need,
-                 "keep fewer tracks (e.g. `camobs-jax track --max-output-tracks 200`) or fewer frames")
+                 "keep fewer tracks (when tracking: max_output_tracks=200, `camobs-jax track --max-output-tracks 200`) "
+                 "or fewer frames")
 
 
 # Simulated run, float64. Measured (peak RSS above a 10 s run's ~0.61-0.64 GB, random
