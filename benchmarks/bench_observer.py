@@ -64,7 +64,7 @@ def make_batch(batch: int, n_points: int = 4, seed: int = 0):
     def build(keys):
         def one(k):
             m = cj.measure(truth, k, pixel_noise=cj.PaperGlobalNoise(), filter=cj.LowPassFilter(5.0))
-            return m, cj.recommended_observer(m, guess)
+            return m, cj.gramian_observer(m, guess)
         return jax.vmap(one)(keys)
 
     meas, obs = build(keys)
@@ -309,7 +309,7 @@ def main(argv=None):
     print(f"device: {info['platform']} {info['device_kind']} x{info['device_count']} (batch sharded over them), "
           f"{info['cpu_count']} CPUs, jax {info['jax']}, float64={info['x64']}")
     results = {"device": info, "workload": {"scenario": "paper (10 s, 30 fps, 301 frames)", "noise": "paper exp. 1",
-               "gain": "recommended", "substeps": SUBSTEPS, "interpolation": "linear"},
+               "gain": "gramian", "substeps": SUBSTEPS, "interpolation": "linear"},
                "scipy": {}, "batch": [], "points": []}
 
     # SciPy: a few trajectories, per-trajectory throughput.
