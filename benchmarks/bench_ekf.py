@@ -13,17 +13,21 @@ Measured in one process, on the same recordings, float64:
   (batch B) over the runs on their shared time axis, as the NumPy EKF takes it (the
   frame times are not a batched input: the first pass's stop at the relinearisation
   frame is then a real skip, not a select); best of ``--repeats`` warm calls. Also, at
-  batch B, the times given per run (``ts per run``: the first pass then does all the
-  work, masked);
+  batch B, the runs in chunks of ``--chunk`` (``jax.lax.map(..., batch_size=C)``: a scan
+  over chunks, each chunk vmapped; its state, C covariances, stays in the core's cache
+  for the whole recording, where the batch's 1024 do not fit), and the times given per
+  run (``ts per run``: the first pass then does all the work, masked);
 - NumPy: ``tests/_numpy_ekf.py`` (the same filter, structure of arrays with the batch
   last, one ndarray operation per term for the whole batch; tested against the JAX
-  filter to 1e-8 in ``tests/test_numpy_ekf.py``); best of ``--repeats`` (1 at batch >= 1024).
+  filter to 1e-12 in ``tests/test_numpy_ekf.py``); best of ``--repeats`` (1 at batch >= 1024).
 
-It prints µs per frame per run for both and their ratio NumPy / JAX, and the largest
+It prints µs per frame per run for both (the process's CPU time, or ``--clock wall``) and
+their ratio NumPy / JAX, and the largest
 relative difference of the intrinsics (every frame, every run). One core is the
 comparison the README quotes: ``taskset -c 0 .venv/bin/python benchmarks/bench_ekf.py``.
 
-    .venv/bin/python benchmarks/bench_ekf.py [--batch 1 1024] [--repeats 3] [--walk 0] [--out FILE.json]
+    .venv/bin/python benchmarks/bench_ekf.py [--batch 1 1024] [--repeats 3] [--walk 0] [--chunk 64]
+        [--out FILE.json]
 """
 
 from __future__ import annotations
@@ -64,17 +68,24 @@ def options(walk: float) -> dict:
                 measures_omega_z=False)
 
 
+# The clock (``--clock``): the process's CPU time by default. On a shared machine the wall
+# clock also counts the time other processes held the core (the runs here are single-core:
+# ``taskset -c 0``); the CPU time counts this process's work only, its threads together.
+CLOCKS = {"cpu": time.process_time, "wall": time.perf_counter}
+clock = CLOCKS["cpu"]
+
+
 def _best(fn, repeats):
     out = jax.block_until_ready(fn())
     best = np.inf
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0 = clock()
         out = jax.block_until_ready(fn())
-        best = min(best, time.perf_counter() - t0)
+        best = min(best, clock() - t0)
     return best, out
 
 
-def bench(batch: int, meas_all, walk: float, repeats: int) -> dict:
+def bench(batch: int, meas_all, walk: float, repeats: int, chunk: int) -> dict:
     opts = options(walk)
     meas = jax.tree_util.tree_map(lambda a: a[:batch] if a.ndim and a.shape[0] == meas_all.pixels.shape[0] else a,
                                   meas_all)
@@ -84,6 +95,7 @@ def bench(batch: int, meas_all, walk: float, repeats: int) -> dict:
         return cj.solve_observer(cj.PixelEKF(**opts), m, guess, method="scan", substeps=1,
                                  interpolation="quadratic", throw=False).intrinsics
 
+    chunked_s = None
     if batch == 1:
         one = jax.tree_util.tree_map(lambda a: a[0] if a.ndim and a.shape[0] == 1 else a, meas)
         f = eqx.filter_jit(solve)
@@ -107,6 +119,13 @@ def bench(batch: int, meas_all, walk: float, repeats: int) -> dict:
         per_run = eqx.filter_jit(eqx.filter_vmap(solve, in_axes=(eqx.if_array(0),)))
         per_run_s, k_per_run = _best(lambda: per_run(vm), repeats)
         assert np.array_equal(np.asarray(k_per_run), k_jax) or np.allclose(k_per_run, k_jax, rtol=1e-12)
+        if 1 < chunk < batch:
+            @eqx.filter_jit
+            def chunked(m, ts):
+                return jax.lax.map(lambda one: solve_shared(one, ts), m, batch_size=chunk)
+
+            chunked_s, k_chunked = _best(lambda: chunked(vm, meas.ts), repeats)
+            assert np.allclose(np.asarray(k_chunked), k_jax, rtol=1e-12)
     args = [np.asarray(a) for a in (meas.ts, meas.pixels, meas.omega, meas.mask)]
     ekf = NumpyEKF(batch, int(args[1].shape[2]), **opts)
     np_s, ref = _best(lambda: ekf.run(*args, GUESS, substeps=1, interpolation="quadratic"),
@@ -115,8 +134,11 @@ def bench(batch: int, meas_all, walk: float, repeats: int) -> dict:
     n_frames = int(args[0].shape[0])
     us = lambda s: 1e6 * s / (batch * n_frames)
     per_run_us = us(per_run_s) if batch > 1 else None
+    chunked_us = None if chunked_s is None else us(chunked_s)
     return {"batch": batch, "frames": n_frames, "jax_compile_s": compile_s, "jax_s": jax_s, "numpy_s": np_s,
             "jax_us_per_frame": us(jax_s), "jax_ts_per_run_us_per_frame": per_run_us,
+            "chunk": chunk, "jax_chunked_us_per_frame": chunked_us,
+            "numpy_over_jax_chunked": None if chunked_s is None else np_s / chunked_s,
             "numpy_us_per_frame": us(np_s), "numpy_over_jax": np_s / jax_s,
             "max_rel_diff": float(np.max(np.abs(k_jax - k_np) / np.max(np.abs(k_np), axis=1, keepdims=True)))}
 
@@ -126,23 +148,35 @@ def main(argv=None):
     ap.add_argument("--batch", type=int, nargs="+", default=[1, 1024])
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--walk", type=float, default=0.0, help="random walk on each intrinsic (px/√s)")
+    ap.add_argument("--clock", choices=tuple(CLOCKS), default="cpu",
+                    help="cpu: the process's CPU time (default; robust to other load), wall: elapsed time")
+    ap.add_argument("--chunk", type=int, default=64, help="also run the batch in chunks of this many runs (0: not)")
     ap.add_argument("--out", type=pathlib.Path, help="write the rows as JSON")
     args = ap.parse_args(argv)
+    global clock
+    clock = CLOCKS[args.clock]
     meas = recordings(max(args.batch))
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
     print(f"EKF, paper scene, 301 frames, walk {args.walk} px/√s; jax {jax.__version__} {jax.default_backend()}, "
-          f"numpy {np.__version__}, {cores} of {os.cpu_count()} cores ({platform.processor() or platform.machine()})")
-    print(f"{'batch':>6} {'compile s':>9} {'JAX µs/frame':>12} {'ts per run':>10} {'NumPy µs/frame':>14} "
-          f"{'NumPy/JAX':>9} {'max rel diff':>12}")
+          f"numpy {np.__version__}, {cores} of {os.cpu_count()} cores ({platform.processor() or platform.machine()}), "
+          f"{args.clock} time, load {os.getloadavg()[0]:.1f}")
+    chunks = f"chunks {args.chunk}"
+    print(f"{'batch':>6} {'compile s':>9} {'JAX µs/frame':>12} {chunks:>10} {'ts per run':>10} {'NumPy µs/frame':>14} "
+          f"{'NumPy/JAX':>9} {'/chunked':>8} {'max rel diff':>12}")
     rows = []
     for b in args.batch:
-        r = bench(b, meas, args.walk, args.repeats)
+        r = bench(b, meas, args.walk, args.repeats, args.chunk)
         rows.append(r)
-        per_run = "-" if r["jax_ts_per_run_us_per_frame"] is None else f"{r['jax_ts_per_run_us_per_frame']:.2f}"
-        print(f"{b:>6} {r['jax_compile_s']:>9.1f} {r['jax_us_per_frame']:>12.2f} {per_run:>10} "
-              f"{r['numpy_us_per_frame']:>14.2f} {r['numpy_over_jax']:>9.1f} {r['max_rel_diff']:>12.1e}", flush=True)
+
+        def cell(x, fmt=".2f"):
+            return "-" if x is None else format(x, fmt)
+
+        print(f"{b:>6} {r['jax_compile_s']:>9.1f} {r['jax_us_per_frame']:>12.2f} "
+              f"{cell(r['jax_chunked_us_per_frame']):>10} {cell(r['jax_ts_per_run_us_per_frame']):>10} "
+              f"{r['numpy_us_per_frame']:>14.2f} {r['numpy_over_jax']:>9.1f} {cell(r['numpy_over_jax_chunked'], '.1f'):>8} "
+              f"{r['max_rel_diff']:>12.1e}", flush=True)
     if args.out:
-        args.out.write_text(json.dumps({"walk": args.walk, "cores": cores, "jax": jax.__version__,
+        args.out.write_text(json.dumps({"walk": args.walk, "cores": cores, "jax": jax.__version__, "clock": args.clock,
                                         "rows": rows}, indent=1))
 
 

@@ -31,7 +31,7 @@ def _jax(opts, batched, meas, guess, p0=None, **kw):
     return eqx.filter_vmap(one)(batched, meas, p0)
 
 
-def _agree(sol, ref, tol=1e-8):
+def _agree(sol, ref, tol=1e-12):   # measured: 1e-13 (mean), 3e-14 (cov, std)
     st = sol.estimator_state
     assert np.all(np.isfinite(ref["mean"])) and np.all(np.isfinite(ref["cov"]))
     assert _rel(st.mean, ref["mean"]) < tol
