@@ -17,7 +17,7 @@ State x = (p_1, …, p_N, fx, fy, u0, v0[, b]) with p_i the current pixel of tra
   with J_ω the rotational (last three) columns of eq 9's image Jacobian; with
   ω = (ωx, ωy, 0) this is eq 11. The intrinsics (and b) are constant. The
   covariance follows :math:`\dot P = F P + P F^T + G Q_\omega G^T + Q_{rw}`,
-  F = ∂f/∂x and G = ∂f/∂ω by ``jax.jacfwd``, symmetrised.
+  F = ∂f/∂x and G = ∂f/∂ω (written out for the pinhole, ``jax.jacfwd`` through a lens), symmetrised.
 - **Update** (discrete, ``update``, at each frame t_1..t_{T-1}): z = the observed
   pixels, H = [I 0] on the rows of observed, active tracks, R = diag(σ_p²) (one σ_p,
   or one per track and axis), :math:`P^+ = P - P H^T S^{-1} H P`, symmetrised,
@@ -409,7 +409,7 @@ class PixelEKF(AbstractEstimator):
         return EKFState(jnp.concatenate(parts), jnp.diag(jnp.concatenate(var)), mask0.astype(pix.dtype), zeros, zeros)
 
     def _point_jacobians(self, t, mean, omega, n):
-        """Per track: ṗ_i = f(p_i, k, ω̃ - b) and its ``jax.jacfwd`` Jacobians
+        """Per track: ṗ_i = f(p_i, k, ω̃ - b) and its Jacobians
         ∂f/∂p_i (N, 2, 2), ∂f/∂k (N, 2, 4), ∂f/∂ω (N, 2, 3). F = ∂f/∂x is block
         structured: [[blockdiag(∂f/∂p_i), ∂f/∂k, -∂f/∂ω], [0, 0, 0]], G = [∂f/∂ω; 0].
         Before ``reference_until`` all of them are taken at k_r =
