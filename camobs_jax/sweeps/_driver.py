@@ -40,11 +40,50 @@ def _err(msg):
     raise CamobsInputError(msg)
 
 
-def _sharded_batch(fn: Callable, mesh: Mesh) -> Callable:
-    """vmap over the batch, each device running its own slice (no communication)."""
-    mapped = jax.shard_map(jax.vmap(fn), mesh=mesh, in_specs=P("batch"), out_specs=P("batch"),
+# At most this many trajectories are vmapped together on a CPU device. A vmapped RK4
+# step over a whole chunk (up to 2048 per device) works on arrays (B x 6 x 6 regressor
+# blocks) that outgrow the core's cache; in blocks of a few hundred (``lax.map`` over
+# blocks, vmap within one) the sweep's program ran 1.35x faster in CPU time
+# (benchmarks/bench_sweep.py). A GPU wants the whole chunk at once.
+CPU_BLOCK = 256
+
+# XLA's older CPU fusion emitter compiles the sweep's program in 5.4 s of CPU against
+# 8.4 s and runs it 7 % faster (the same operations, the same results).
+CPU_COMPILER_OPTIONS = {"xla_cpu_use_fusion_emitters": False}
+
+
+def blocking(per_device: int, platform: str) -> tuple[int, int]:
+    """(trajectories per device, block) for ``per_device`` trajectories per device: on a
+    CPU, equal blocks of at most ``CPU_BLOCK``, the batch padded to a whole number of
+    them (a remainder block would be a second program to compile); elsewhere one block."""
+    if platform != "cpu" or per_device <= CPU_BLOCK:
+        return per_device, per_device
+    n_blocks = -(-per_device // CPU_BLOCK)
+    block = -(-per_device // n_blocks)
+    return n_blocks * block, block
+
+
+def blocked(fn: Callable, block: int) -> Callable:
+    """``vmap(fn)`` over the leading axis, run ``block`` trajectories at a time (each is
+    computed on its own, so the results do not depend on the blocking)."""
+    def batch(*args):
+        if jax.tree_util.tree_leaves(args)[0].shape[0] <= block:
+            return jax.vmap(fn)(*args)
+        return jax.lax.map(lambda a: fn(*a), args, batch_size=block)
+
+    return batch
+
+
+def compiler_options(platform: str) -> dict | None:
+    return CPU_COMPILER_OPTIONS if platform == "cpu" else None
+
+
+def _sharded_batch(fn: Callable, mesh: Mesh, block: int) -> Callable:
+    """The batch over the mesh, each device running its own slice (no communication)
+    in blocks of ``block``."""
+    mapped = jax.shard_map(blocked(fn, block), mesh=mesh, in_specs=P("batch"), out_specs=P("batch"),
                            check_vma=False)
-    return jax.jit(mapped)
+    return jax.jit(mapped, compiler_options=compiler_options(mesh.devices.flat[0].platform))
 
 
 # --- the driver ---
@@ -202,7 +241,8 @@ def _run_locked(spec, out_dir, chunk_size, progress, devices, overwrite, on_chun
         if g not in compiled:
             cfg = spec.group_config(groups[g].static)
             size = min(plan.chunk_size, len(groups[g].points) * r)
-            compiled[g] = (_sharded_batch(trajectory_fn(cfg, spec), mesh), -(-size // ndev) * ndev)
+            per_device, block = blocking(-(-size // ndev), devices[0].platform)
+            compiled[g] = (_sharded_batch(trajectory_fn(cfg, spec), mesh, block), per_device * ndev)
         fn, batch = compiled[g]
         items = chunk_items(plan, cid)
         padded = np.concatenate([items, np.full(batch - items.size, items[-1])])
