@@ -7,7 +7,8 @@ Structure of arrays, the batch last: mean (M, B), covariance (M, M, B), per-trac
 arrays (N, ..., B), so that every term is one ndarray operation for the whole batch
 (as ``NumpyObserver`` in ``benchmarks/bench_observer.py``). Everything the filter
 does is here, written from its docstring: the prediction of eq 9 with v = 0 (hand
-Jacobians), Ṗ = FP + PFᵀ + G Q_ω Gᵀ + the walks' noise, classic RK4 with the scan
+Jacobians), Ṗ = FP + PFᵀ + G Q_ω Gᵀ + the bias walk's noise (the intrinsics' walk once
+per frame interval, before the update), classic RK4 with the scan
 driver's stage times and interpolation (linear or the causal quadratic), the χ²
 gate with consecutive-failure drops, the update one track at a time (rank 2),
 late tracks joining, a gyro bias in the state, and the relinearised second pass
@@ -66,7 +67,8 @@ class NumpyEKF:
             self.r = _batch_last(std, (n, 2), b) ** 2                         # σ_p² (N, 2, B)
         else:
             self.r = np.broadcast_to(_batch_last(std, (), b) ** 2, (n, 2, b)).copy()
-        self.gyro_var = _batch_last(gyro_std, (), b) ** 2 * _batch_last(sample_period, (), b)   # Q_ω per axis
+        self.h = _batch_last(sample_period, (), b)                          # the frame interval of the walk
+        self.gyro_var = _batch_last(gyro_std, (), b) ** 2 * self.h           # Q_ω per axis
         self.offset2 = _batch_last(start_offset, (), b) ** 2
         self.k_prior = _batch_last(intrinsics_prior_std, (4,), b) ** 2
         self.k_walk = _batch_last(intrinsics_walk, (4,), b) ** 2
@@ -111,15 +113,6 @@ class NumpyEKF:
             g = jw.reshape(2 * n, 3, -1)
             gqg = sum(g[:, None, a] * g[None, :, a] for a in range(3 if axes == 3 else 2))
             dcov[: 2 * n, : 2 * n] += self.gyro_var * gqg
-        if self.any_k_walk:   # B diag(q_k) Bᵀ, B = [∂p_i/∂k; I_4; 0] at the current estimate
-            xn = (pix[:, 0] - k[2]) / k[0]
-            yn = (pix[:, 1] - k[3]) / k[1]
-            bm = np.zeros((m, 4) + xn.shape[1:])
-            bm[0 : 2 * n : 2, 0], bm[0 : 2 * n : 2, 2] = xn * active, active
-            bm[1 : 2 * n : 2, 1], bm[1 : 2 * n : 2, 3] = yn * active, active
-            bm[2 * n : 2 * n + 4] = np.eye(4)[..., None]
-            for c in range(4):
-                dcov += self.k_walk[c] * (bm[:, None, c] * bm[None, :, c])
         if self.any_b_walk:
             idx = np.arange(2 * n + 4, 2 * n + 7)
             dcov[idx, idx] += self.b_walk
@@ -132,7 +125,18 @@ class NumpyEKF:
     def update(self, mean, cov, active, fails, dropped, pixels, mask):
         """Gate, the update one track at a time (rank 2), late tracks join. ``pixels``
         (N, 2, B), ``mask`` (N, B) bool. Returns the new (mean, cov, active, fails, dropped)."""
-        n = self.n
+        n, m = self.n, self.m
+        if self.any_k_walk:   # h B diag(q_k) Bᵀ once per frame interval, B = [∂p_i/∂k; I_4; 0] at the prediction
+            k = mean[2 * n : 2 * n + 4]
+            xn = (mean[0 : 2 * n : 2] - k[2]) / k[0]
+            yn = (mean[1 : 2 * n : 2] - k[3]) / k[1]
+            bm = np.zeros((m, 4) + xn.shape[1:])
+            bm[0 : 2 * n : 2, 0], bm[0 : 2 * n : 2, 2] = xn * active, active
+            bm[1 : 2 * n : 2, 1], bm[1 : 2 * n : 2, 3] = yn * active, active
+            bm[2 * n : 2 * n + 4] = np.eye(4)[..., None]
+            cov = cov.copy()
+            for c in range(4):
+                cov += (self.k_walk[c] * self.h) * (bm[:, None, c] * bm[None, :, c])
         pix_hat = mean[: 2 * n].reshape(n, 2, -1)
         z = np.where(mask[:, None], pixels, pix_hat).reshape(2 * n, -1)
         nu = np.where(mask[:, None], pixels, 0.0) - np.where(mask[:, None], pix_hat, 0.0)

@@ -83,8 +83,6 @@ def _np_ekf(ts, pixels, omega, mask, k0, opts, substeps=10):
             w = w - mean[2 * n + 4 :]
         F = np.zeros((m, m))
         G = np.zeros((m, 3))
-        B = np.zeros((m, 4))          # how the intrinsics' walk moves the state: p_i = K m_i
-        B[2 * n : 2 * n + 4] = np.eye(4)
         dmean = np.zeros(m)
         for i in range(n):
             if not active[i]:
@@ -97,9 +95,7 @@ def _np_ekf(ts, pixels, omega, mask, k0, opts, substeps=10):
             if bias:
                 F[r, 2 * n + 4 :] = -jw
             G[r] = jw
-            xn, yn = (mean[2 * i] - k[2]) / k[0], (mean[2 * i + 1] - k[3]) / k[1]
-            B[r] = [[xn, 0, 1, 0], [0, yn, 0, 1]]
-        dp = F @ p + p @ F.T + G @ np.diag(q_w) @ G.T + B @ np.diag(q_rw[:4]) @ B.T
+        dp = F @ p + p @ F.T + G @ np.diag(q_w) @ G.T
         dp[2 * n + 4 :, 2 * n + 4 :] += np.diag(q_rw[4:])
         return np.concatenate([dmean, dp.ravel()])
 
@@ -107,6 +103,12 @@ def _np_ekf(ts, pixels, omega, mask, k0, opts, substeps=10):
     for j in range(len(ts) - 1):
         z = rk4_frames(ts[j : j + 2], f, np.concatenate([x, cov.ravel()]), substeps)[-1]
         x, cov = z[:m], z[m:].reshape(m, m)
+        B = np.zeros((m, 4))          # the intrinsics' walk over the interval moves the pixels: p_i = K m_i
+        B[2 * n : 2 * n + 4] = np.eye(4)
+        k = x[2 * n : 2 * n + 4]
+        for i in np.nonzero(active)[0]:
+            B[2 * i : 2 * i + 2] = [[(x[2 * i] - k[2]) / k[0], 0, 1, 0], [0, (x[2 * i + 1] - k[3]) / k[1], 0, 1]]
+        cov = cov + opts["sample_period"] * B @ np.diag(q_rw[:4]) @ B.T
         obs = np.nonzero(mask[j + 1] & active)[0]
         rows = np.concatenate([[2 * i, 2 * i + 1] for i in obs]).astype(int) if len(obs) else np.zeros(0, int)
         if len(rows):
@@ -320,26 +322,31 @@ def test_relinearised_prediction_against_numpy(truth, guess):
 
 
 def test_walk_term_is_formed_only_where_the_walk_can_be_nonzero(truth, guess):
-    """A concrete zero walk drops the B diag(q) Bᵀ term from Ṗ (it is exactly zero); a
-    traced walk keeps it; the two give the same Ṗ; a walk put in later by tree_at
-    behind the flag's back makes the estimator invalid rather than silently wrong."""
+    """A concrete zero walk drops the h B diag(q) Bᵀ term (it is exactly zero); a traced
+    walk keeps it; the two give the same update; the walk is not in Ṗ but added once per
+    frame interval by the update; a walk put in later by tree_at behind the flag's back
+    makes the estimator invalid rather than silently wrong."""
     assert not cj.PixelEKF(pixel_std=0.3).walk_term
     assert cj.PixelEKF(pixel_std=0.3, intrinsics_walk=(0.0, 0.0, 0.1, 0.0)).walk_term
     meas = cj.measure(truth)
     y = cj.PixelEKF(pixel_std=0.3, gyro_std=0.002).init(meas.pixels[0], meas.mask[0], guess)
-    args = (jnp.asarray(0.3), y, meas.pixels[9], meas.omega[9], meas.mask[9])
+    none = jnp.zeros_like(meas.mask[9])   # no track observed: the update is the walk alone
 
-    def field(walk):
+    def step(walk):
         ekf = cj.PixelEKF(pixel_std=0.3, gyro_std=0.002, intrinsics_walk=walk)
-        return ekf.walk_term, ekf.vector_field(*args).cov
+        field = ekf.vector_field(jnp.asarray(0.3), y, meas.pixels[9], meas.omega[9], meas.mask[9]).cov
+        return ekf.walk_term, field, ekf.update(jnp.asarray(0.3), y, meas.pixels[9], none).cov
 
-    skipped, d0 = field(jnp.zeros(4))
-    formed, d1 = eqx.filter_vmap(field)(jnp.zeros((1, 4)))
+    skipped, f0, u0 = step(jnp.zeros(4))
+    formed, f1, u1 = eqx.filter_vmap(step)(jnp.zeros((1, 4)))
     assert not skipped and formed
-    np.testing.assert_array_equal(np.asarray(d1[0]), np.asarray(d0))
-    assert np.any(np.asarray(d0) != 0)
-    _, d2 = field(jnp.full(4, 0.5))
-    np.testing.assert_allclose(np.diagonal(np.asarray(d2 - d0))[8:12], 0.25, rtol=1e-12)   # q on the k rows
+    np.testing.assert_array_equal(np.asarray(u1[0]), np.asarray(u0))
+    np.testing.assert_array_equal(np.asarray(u0), np.asarray(y.cov))
+    _, f2, u2 = step(jnp.full(4, 0.5))
+    np.testing.assert_array_equal(np.asarray(f2), np.asarray(f0))   # Ṗ has no walk term
+    assert np.any(np.asarray(f0) != 0)
+    # h q on the k rows (P there is 200² px²: the difference keeps ~1e-12 px²)
+    np.testing.assert_allclose(np.diagonal(np.asarray(u2 - u0))[8:12], 0.25 / 30, rtol=0, atol=1e-10)
     stale = eqx.tree_at(lambda e: e.intrinsics_walk, cj.PixelEKF(pixel_std=0.3), jnp.full(4, 0.5))
     assert not bool(stale.valid()) and bool(cj.PixelEKF(pixel_std=0.3).valid())
 
@@ -532,9 +539,11 @@ def test_every_estimator_accepts_two_or_three_gyro_axes(truth, guess):
         rates.append(r)
         F[2 * i : 2 * i + 2, 2 * i : 2 * i + 2], F[2 * i : 2 * i + 2, 8:], G[2 * i : 2 * i + 2] = jp, jk, jw
         B[2 * i : 2 * i + 2] = [[(q[0] - u0) / fx, 0, 1, 0], [0, (q[1] - v0) / fy, 0, 1]]
-    dp = F + F.T + 0.01**2 / 30 * G @ G.T + B @ np.diag([0.01, 0.04, 0.09, 0.16]) @ B.T
+    dp = F + F.T + 0.01**2 / 30 * G @ G.T           # the walk is not in Ṗ: once per interval, below
     np.testing.assert_allclose(d.mean[:8], np.ravel(rates), rtol=1e-12)
     np.testing.assert_allclose(d.cov, dp, rtol=1e-10, atol=1e-12 * np.max(np.abs(dp)))
+    walked = B @ np.diag([0.01, 0.04, 0.09, 0.16]) @ B.T / 30       # h B diag(q) Bᵀ, h = 1/30 s
+    np.testing.assert_allclose(ekf_q._walk_noise(y_eye) - np.eye(12), walked, rtol=1e-12, atol=1e-15)
     # the continuous observers report no std, the EKF its prior
     np.testing.assert_array_equal(np.isnan(fang.intrinsics_std(None)), True)
     np.testing.assert_allclose(ekf.intrinsics_std(y), [200.0, 200.0, 50.0, 50.0])

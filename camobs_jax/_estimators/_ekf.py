@@ -16,7 +16,8 @@ State x = (p_1, …, p_N, fx, fy, u0, v0[, b]) with p_i the current pixel of tra
 
   with J_ω the rotational (last three) columns of eq 9's image Jacobian; with
   ω = (ωx, ωy, 0) this is eq 11. The intrinsics (and b) are constant. The
-  covariance follows :math:`\dot P = F P + P F^T + G Q_\omega G^T + Q_{rw}`,
+  covariance follows :math:`\dot P = F P + P F^T + G Q_\omega G^T` (+ the bias walk;
+  the intrinsics' walk is added once per frame interval, below),
   F = ∂f/∂x and G = ∂f/∂ω (written out for the pinhole, ``jax.jacfwd`` through a lens), symmetrised.
 - **Update** (discrete, ``update``, at each frame t_1..t_{T-1}): z = the observed
   pixels, H = [I 0] on the rows of observed, active tracks, R = diag(σ_p²) (one σ_p,
@@ -93,9 +94,12 @@ its distorted normalised coordinates to pixels by p = K x_d.
 Random walks: ``intrinsics_walk`` (px/√s; e.g. for the eq 29 ramp of 6 px/s) and
 ``bias_walk`` (rad/s/√s). The bias walk adds diag(walk²) to Ṗ on its rows. The
 intrinsics' walk moves the pixels with the intrinsics, since a point's pixel is
-p_i = K m_i with its normalised coordinates m_i fixed by the rotation alone: it adds
-B diag(walk²) Bᵀ with B = [∂p_i/∂k; I_4; 0], ∂p_x/∂(fx, fy, u0, v0) = (x, 0, 1, 0)
-and ∂p_y/∂(…) = (0, y, 0, 1), x = (p_x - u0)/fx, y = (p_y - v0)/fy.
+p_i = K m_i with its normalised coordinates m_i fixed by the rotation alone: its
+noise is B diag(walk²) Bᵀ with B = [∂p_i/∂k; I_4; 0], ∂p_x/∂(fx, fy, u0, v0) = (x, 0, 1, 0)
+and ∂p_y/∂(…) = (0, y, 0, 1), x = (p_x - u0)/fx, y = (p_y - v0)/fy, added once per frame
+interval, h B diag(walk²) Bᵀ (h = ``sample_period``) at the predicted mean before the
+frame's update, rather than to Ṗ at every RK4 stage (the same to O(h²) of the interval's
+walk; experiment 3's cells moved by < 2e-5 of themselves).
 """
 
 import dataclasses
@@ -310,7 +314,7 @@ class PixelEKF(AbstractEstimator):
     # (A finite placeholder, not NaN: JAX_DEBUG_NANS must stay usable; -inf switches it off.)
     reference_intrinsics: Float[Array, "4"] = eqx.field(converter=_f64, default=(0.0,) * 4)
     reference_until: Float[Array, ""] = eqx.field(converter=_f64, default=-np.inf)
-    # Whether Ṗ has the intrinsics' walk term (an M x M sum formed at every RK4 stage):
+    # Whether the update adds the intrinsics' walk (an M x M sum, ``_walk_noise``):
     # set at construction, False where the walk is concrete and zero, True where it is
     # traced (a sweep axis, a gradient). Not an option; ``valid`` flags a stale False.
     walk_term: bool = eqx.field(static=True, default=True, repr=False)
@@ -448,7 +452,8 @@ class PixelEKF(AbstractEstimator):
 
     def _process_noise(self, n_axes: int, dtype) -> tuple[Float[Array, "3"], Float[Array, " C"]]:
         """Diagonal Q_ω (rad²/s; z only if the gyro measures it) and the random-walk
-        densities of the constant rows (intrinsics[, bias])."""
+        densities of the constant rows (intrinsics[, bias]; Ṗ takes the bias's only, the
+        intrinsics' walk is added once per frame interval, ``_walk_noise``)."""
         q = self.gyro_std**2 * self.sample_period
         q_omega = q * jnp.array([1.0, 1.0, 1.0 if n_axes == 3 else 0.0], dtype)
         rw = [self.intrinsics_walk**2]
@@ -457,7 +462,7 @@ class PixelEKF(AbstractEstimator):
         return q_omega, jnp.concatenate(rw)
 
     def vector_field(self, t, state: EKFState, pixels, omega, mask) -> EKFState:
-        """Mean by eq 9 (v = 0) driven by ω̃ - b; Ṗ = FP + PFᵀ + G Q_ω Gᵀ + Q_rw.
+        """Mean by eq 9 (v = 0) driven by ω̃ - b; Ṗ = FP + PFᵀ + G Q_ω Gᵀ (+ the bias walk).
         Inactive tracks are held (zero rows of f, F, G). ``pixels``/``mask`` unused.
         F P is formed from F's blocks (O(N·M) work instead of a dense O(M³) product)."""
         n = pixels.shape[0]
@@ -482,22 +487,6 @@ class PixelEKF(AbstractEstimator):
             g = jw.reshape(2 * n, 3)
             gqg = sum(q_omega[a] * g[:, a : a + 1] * g[None, :, a] for a in range(3))   # G Q_ω Gᵀ
             noise = jnp.pad(gqg, ((0, m - 2 * n), (0, m - 2 * n)))
-        # The intrinsics' walk moves the pixels with them (p_i = K m_i at fixed normalised
-        # m_i): B = [∂p_i/∂k; I_4; 0] and the noise B diag(q_k) Bᵀ. (On the k rows alone
-        # the pixels would not follow, and the gate would drop every track on a ramp.)
-        if self.walk_term:   # exactly zero without a walk, and a third of the prediction's cost
-            def walk(noise):
-                pix, k = state.mean[: 2 * n].reshape(n, 2), state.mean[2 * n : 2 * n + 4]
-                one, zero = jnp.ones(n, p.dtype), jnp.zeros(n, p.dtype)
-                xn, yn = (pix[:, 0] - k[2]) / k[0], (pix[:, 1] - k[3]) / k[1]
-                bp = jnp.stack([jnp.stack([xn, zero, one, zero], -1), jnp.stack([zero, yn, zero, one], -1)], 1) * act
-                b = jnp.concatenate([bp.reshape(2 * n, 4), jnp.eye(4, dtype=p.dtype),
-                                     jnp.zeros((m - 2 * n - 4, 4), p.dtype)])
-                return noise + sum(q_rw[c] * b[:, c : c + 1] * b[None, :, c] for c in range(4))
-
-            # A traced walk (a sweep axis, a gradient) that is zero at run time skips the term
-            # too (a real branch where its value is not batched under vmap; a select where it is).
-            noise = jax.lax.cond(jnp.any(q_rw[:4] != 0), walk, lambda x: x, noise)
         if self.estimate_bias:   # the bias walk, on the bias rows
             noise = noise + jnp.diag(jnp.concatenate([jnp.zeros(2 * n + 4, p.dtype), q_rw[4:]]))
         # P Fᵀ is taken as (F P)ᵀ, so Ṗ is symmetric to the last bit (x + y = y + x,
@@ -506,6 +495,33 @@ class PixelEKF(AbstractEstimator):
         dmean = jnp.concatenate([rates.reshape(-1), jnp.zeros(m - 2 * n, p.dtype)])
         zeros = jnp.zeros_like(state.active)
         return EKFState(dmean, dcov, zeros, zeros, zeros)
+
+    def _walk_noise(self, state: EKFState) -> Float[Array, "M M"]:
+        """P + h B diag(q_k) Bᵀ: the intrinsics' walk over one frame interval h
+        (``sample_period``), added once, before the frame's update. The walk moves the
+        pixels with the intrinsics (p_i = K m_i at fixed normalised m_i): B = [∂p_i/∂k;
+        I_4; 0] at the predicted mean. (On the k rows alone the pixels would not follow,
+        and the gate would drop every track on a ramp.) Once per interval, not in Ṗ at
+        every RK4 stage: the terms it leaves out are O(h²) of the interval's walk, and on
+        experiment 3's cells (200 runs, paper and random scenes) no RMSE, std or median
+        error moved by more than 2e-5 of itself, at a fifth of the filter's cost with a walk."""
+        n = self.n_tracks(state)
+        p = state.cov
+        m = p.shape[0]
+        q = self.intrinsics_walk**2 * self.sample_period
+
+        def walk(cov):
+            pix, k = state.mean[: 2 * n].reshape(n, 2), state.mean[2 * n : 2 * n + 4]
+            one, zero = jnp.ones(n, p.dtype), jnp.zeros(n, p.dtype)
+            xn, yn = (pix[:, 0] - k[2]) / k[0], (pix[:, 1] - k[3]) / k[1]
+            bp = jnp.stack([jnp.stack([xn, zero, one, zero], -1), jnp.stack([zero, yn, zero, one], -1)], 1)
+            bp = bp * state.active[:, None, None]
+            b = jnp.concatenate([bp.reshape(2 * n, 4), jnp.eye(4, dtype=p.dtype), jnp.zeros((m - 2 * n - 4, 4), p.dtype)])
+            return cov + sum(q[c] * b[:, c : c + 1] * b[None, :, c] for c in range(4))
+
+        # A traced walk (a sweep axis, a gradient) that is zero at run time skips the term
+        # too (a real branch where its value is not batched under vmap; a select where it is).
+        return jax.lax.cond(jnp.any(q != 0), walk, lambda x: x, p)
 
     def gate(self, state: EKFState, pixels: Float[Array, "N 2"], mask) -> tuple:
         """Each track's squared Mahalanobis distance d² = νᵀ S⁻¹ ν of its innovation
@@ -538,6 +554,8 @@ class PixelEKF(AbstractEstimator):
         is decided on the prior P for every track at once, so the order of the tracks
         does not matter."""
         n = pixels.shape[0]
+        if self.walk_term:   # exactly zero without a walk
+            state = eqx.tree_at(lambda s: s.cov, state, self._walk_noise(state))
         active = state.active > 0.5
         pix_hat = state.mean[: 2 * n].reshape(n, 2)
         z = jnp.where(mask[:, None], pixels, pix_hat).reshape(-1)   # NaN-safe where missing
