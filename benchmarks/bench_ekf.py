@@ -12,8 +12,10 @@ Measured in one process, on the same recordings, float64:
 - JAX: ``solve_observer(..., method="scan")``, jitted (batch 1) and ``filter_vmap``-ed
   (batch B) over the runs on their shared time axis, as the NumPy EKF takes it (the
   frame times are not a batched input: the first pass's stop at the relinearisation
-  frame is then a real skip, not a select); best of ``--repeats`` warm calls. Also, at
-  batch B, the runs in chunks of ``--chunk`` (``jax.lax.map(..., batch_size=C)``: a scan
+  frame is then a real skip, not a select); best of ``--repeats`` warm calls. Also
+  compiled with XLA's older CPU fusion emitter (``old emitter``: the jit's
+  ``compiler_options={"xla_cpu_use_fusion_emitters": False}``, as the sweeps compile on CPU),
+  and, at batch B, that with the runs in chunks of ``--chunk`` (``jax.lax.map(..., batch_size=C)``: a scan
   over chunks, each chunk vmapped; its state, C covariances, stays in the core's cache
   for the whole recording, where the batch's 1024 do not fit), and the times given per
   run (``ts per run``: the first pass then does all the work, masked);
@@ -85,6 +87,18 @@ def _best(fn, repeats):
     return best, out
 
 
+# XLA's older CPU fusion emitter (as the sweeps compile with on CPU): the EKF's loop fusions
+# run faster with it (same results to round-off).
+OLD_EMITTER = {"xla_cpu_use_fusion_emitters": False}
+
+
+def _compiled(fn, *args, compiler_options=None):
+    """``fn(*args)`` jitted with these XLA options (the arrays traced, the rest static)."""
+    dyn, static = eqx.partition(args, eqx.is_array)
+    f = jax.jit(lambda d: fn(*eqx.combine(d, static)), compiler_options=compiler_options).lower(dyn).compile()
+    return lambda: f(dyn)
+
+
 def bench(batch: int, meas_all, walk: float, repeats: int, chunk: int) -> dict:
     opts = options(walk)
     meas = jax.tree_util.tree_map(lambda a: a[:batch] if a.ndim and a.shape[0] == meas_all.pixels.shape[0] else a,
@@ -104,6 +118,8 @@ def bench(batch: int, meas_all, walk: float, repeats: int, chunk: int) -> dict:
         compile_s = time.perf_counter() - t0
         jax_s, k_jax = _best(lambda: f(one), repeats)
         k_jax = np.asarray(k_jax)[None]
+        old_s, k_old = _best(_compiled(solve, one, compiler_options=OLD_EMITTER), repeats)
+        assert np.allclose(np.asarray(k_old)[None], k_jax, rtol=1e-12)
     else:
         vm = eqx.tree_at(lambda m: m.ts, meas, jnp.broadcast_to(meas.ts, (batch,) + meas.ts.shape))
 
@@ -116,15 +132,17 @@ def bench(batch: int, meas_all, walk: float, repeats: int, chunk: int) -> dict:
         compile_s = time.perf_counter() - t0
         jax_s, k_jax = _best(lambda: shared(vm, meas.ts), repeats)
         k_jax = np.asarray(k_jax)
+        old_s, k_old = _best(_compiled(eqx.filter_vmap(solve_shared, in_axes=(eqx.if_array(0), None)), vm, meas.ts,
+                                       compiler_options=OLD_EMITTER), repeats)
+        assert np.allclose(np.asarray(k_old), k_jax, rtol=1e-12)
         per_run = eqx.filter_jit(eqx.filter_vmap(solve, in_axes=(eqx.if_array(0),)))
         per_run_s, k_per_run = _best(lambda: per_run(vm), repeats)
         assert np.array_equal(np.asarray(k_per_run), k_jax) or np.allclose(k_per_run, k_jax, rtol=1e-12)
         if 1 < chunk < batch:
-            @eqx.filter_jit
             def chunked(m, ts):
                 return jax.lax.map(lambda one: solve_shared(one, ts), m, batch_size=chunk)
 
-            chunked_s, k_chunked = _best(lambda: chunked(vm, meas.ts), repeats)
+            chunked_s, k_chunked = _best(_compiled(chunked, vm, meas.ts, compiler_options=OLD_EMITTER), repeats)
             assert np.allclose(np.asarray(k_chunked), k_jax, rtol=1e-12)
     args = [np.asarray(a) for a in (meas.ts, meas.pixels, meas.omega, meas.mask)]
     ekf = NumpyEKF(batch, int(args[1].shape[2]), **opts)
@@ -135,10 +153,12 @@ def bench(batch: int, meas_all, walk: float, repeats: int, chunk: int) -> dict:
     us = lambda s: 1e6 * s / (batch * n_frames)
     per_run_us = us(per_run_s) if batch > 1 else None
     chunked_us = None if chunked_s is None else us(chunked_s)
+    best_s = min(s for s in (jax_s, old_s, chunked_s) if s is not None)
     return {"batch": batch, "frames": n_frames, "jax_compile_s": compile_s, "jax_s": jax_s, "numpy_s": np_s,
             "jax_us_per_frame": us(jax_s), "jax_ts_per_run_us_per_frame": per_run_us,
-            "chunk": chunk, "jax_chunked_us_per_frame": chunked_us,
-            "numpy_over_jax_chunked": None if chunked_s is None else np_s / chunked_s,
+            "jax_old_emitter_us_per_frame": us(old_s),
+            "chunk": chunk, "jax_chunked_old_emitter_us_per_frame": chunked_us,
+            "numpy_over_jax_best": np_s / best_s,
             "numpy_us_per_frame": us(np_s), "numpy_over_jax": np_s / jax_s,
             "max_rel_diff": float(np.max(np.abs(k_jax - k_np) / np.max(np.abs(k_np), axis=1, keepdims=True)))}
 
@@ -160,9 +180,9 @@ def main(argv=None):
     print(f"EKF, paper scene, 301 frames, walk {args.walk} px/√s; jax {jax.__version__} {jax.default_backend()}, "
           f"numpy {np.__version__}, {cores} of {os.cpu_count()} cores ({platform.processor() or platform.machine()}), "
           f"{args.clock} time, load {os.getloadavg()[0]:.1f}")
-    chunks = f"chunks {args.chunk}"
-    print(f"{'batch':>6} {'compile s':>9} {'JAX µs/frame':>12} {chunks:>10} {'ts per run':>10} {'NumPy µs/frame':>14} "
-          f"{'NumPy/JAX':>9} {'/chunked':>8} {'max rel diff':>12}")
+    chunks = f"+chunks {args.chunk}"
+    print(f"{'batch':>6} {'compile s':>9} {'JAX µs/frame':>12} {'old emitter':>11} {chunks:>10} {'ts per run':>10} "
+          f"{'NumPy µs/frame':>14} {'NumPy/JAX':>9} {'/best':>6} {'max rel diff':>12}")
     rows = []
     for b in args.batch:
         r = bench(b, meas, args.walk, args.repeats, args.chunk)
@@ -171,9 +191,9 @@ def main(argv=None):
         def cell(x, fmt=".2f"):
             return "-" if x is None else format(x, fmt)
 
-        print(f"{b:>6} {r['jax_compile_s']:>9.1f} {r['jax_us_per_frame']:>12.2f} "
-              f"{cell(r['jax_chunked_us_per_frame']):>10} {cell(r['jax_ts_per_run_us_per_frame']):>10} "
-              f"{r['numpy_us_per_frame']:>14.2f} {r['numpy_over_jax']:>9.1f} {cell(r['numpy_over_jax_chunked'], '.1f'):>8} "
+        print(f"{b:>6} {r['jax_compile_s']:>9.1f} {r['jax_us_per_frame']:>12.2f} {r['jax_old_emitter_us_per_frame']:>11.2f} "
+              f"{cell(r['jax_chunked_old_emitter_us_per_frame']):>10} {cell(r['jax_ts_per_run_us_per_frame']):>10} "
+              f"{r['numpy_us_per_frame']:>14.2f} {r['numpy_over_jax']:>9.1f} {r['numpy_over_jax_best']:>6.1f} "
               f"{r['max_rel_diff']:>12.1e}", flush=True)
     if args.out:
         args.out.write_text(json.dumps({"walk": args.walk, "cores": cores, "jax": jax.__version__, "clock": args.clock,
