@@ -18,8 +18,8 @@ Measured in one run, on this machine:
    ``_driver.CPU_BLOCK`` trajectories, the driver's compiler options): the sweep's own
    steps (``camobs_jax.pipeline``): simulate (random scene + exact-rotation truth),
    measure, observe (``pipeline.observe``: gain design + the scan observer as
-   ``[observer]`` says), metrics (the spec's ``[metrics]``); and the whole program's
-   compile time.
+   ``[observer]`` says), metrics (the spec's ``[metrics]``). The sweep's compile time
+   is its first chunk less an average chunk (``compile_estimate_s``).
 
 Wall and CPU time (``process_time``, which other processes' load does not inflate) are
 both recorded, with the load average: the machine is shared, so ratios in one run are
@@ -69,6 +69,9 @@ def whole_process(trajectories: int) -> dict:
     timings = json.loads((work / "out" / "timings.json").read_text())
     shutil.rmtree(work)
     cpu = (r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime)
+    later = timings["chunks_run"] - 1
+    if later > 0:   # the first chunk traces and compiles the program
+        timings["compile_estimate_s"] = timings["first_chunk_s"] - timings["compute_s"] / later
     return {"wall_s": wall, "cpu_s": cpu, "trajectories_per_s": trajectories / wall,
             "cpu_ms_per_trajectory": 1e3 * cpu / trajectories, "load_average_before": load,
             "load_average_after": os.getloadavg()[0], "sweep_timings": timings}
@@ -85,7 +88,6 @@ def breakdown(batch: int = 1024) -> dict:
     import camobs_jax as cj
     from camobs_jax import pipeline
     from camobs_jax.sweeps._driver import blocked, blocking, compiler_options
-    from camobs_jax.sweeps._trajectory import trajectory_fn
 
     spec = cj.parse_sweep(pipeline.read_toml(SPEC))
     cfg = spec.group_config({})
@@ -119,23 +121,11 @@ def breakdown(batch: int = 1024) -> dict:
     meas, t_meas, c_meas = timed(measure, truth, keys)
     sol, t_obs, c_obs = timed(observe, meas)
     _, t_met, c_met = timed(metrics, sol, truth)
-    # the whole trajectory program as the driver builds it, compiled from scratch
-    one = trajectory_fn(cfg, spec)
-    args = ({}, np.zeros(batch, np.uint32), np.arange(batch, dtype=np.uint32))
-    lowered = jax.jit(blocked(one, block), compiler_options=opts).lower(*args)
-    cached = jax.config.jax_enable_compilation_cache
-    jax.config.update("jax_enable_compilation_cache", False)   # a fresh compile, as the benchmark's sweep
-    try:
-        c0 = time.process_time()
-        lowered.compile()
-        compile_cpu = time.process_time() - c0
-    finally:
-        jax.config.update("jax_enable_compilation_cache", cached)
     total, total_cpu = t_sim + t_meas + t_obs + t_met, c_sim + c_meas + c_obs + c_met
     return {"batch": batch, "block": block, "devices": 1, "simulate_s": t_sim, "measure_s": t_meas,
             "observe_s": t_obs, "metrics_s": t_met, "total_s": total,
             "cpu_s": {"simulate": c_sim, "measure": c_meas, "observe": c_obs, "metrics": c_met,
-                      "total": total_cpu, "compile_program": compile_cpu},
+                      "total": total_cpu},
             "observer_fraction_cpu": c_obs / total_cpu,
             "trajectories_per_s_one_device": batch / total}, (meas, sol, truth)
 
