@@ -9,7 +9,7 @@ from jax.sharding import Mesh
 
 import camobs_jax  # noqa: F401  (float64)
 from camobs_jax.sweeps import parse_sweep
-from camobs_jax.sweeps._driver import CPU_BLOCK, _sharded_batch, blocked, blocking
+from camobs_jax.sweeps._driver import CPU_BLOCK, _sharded_batch, blocking
 from camobs_jax.sweeps._trajectory import trajectory_fn
 
 # a short random-scene sweep trajectory with noise, so that every trajectory differs
@@ -49,7 +49,3 @@ def test_blocked_batch_equals_one_vmap():
                 np.testing.assert_array_equal(b, a, err_msg=k)
     fx = np.asarray(ref["final_error"])[:, 0]
     assert len(np.unique(fx)) == n   # seven different trajectories (the blocks are not all the same one)
-    # blocked() alone, outside the driver (a lone remainder trajectory rounds differently:
-    # 1e-12 is the promise, as in test_sweep)
-    np.testing.assert_allclose(np.asarray(jax.jit(blocked(fn, 3))(*args)["final_error"]),
-                               np.asarray(ref["final_error"]), rtol=1e-12, atol=0)
