@@ -22,6 +22,17 @@ os.environ.pop("JAX_COMPILATION_CACHE_DIR", None)
 # equinox raising: the library calls diffrax/optimistix/lineax with throw=False and
 # raises its own errors from concrete results. Equinox reads it at import (checked below).
 os.environ.setdefault("EQX_ON_ERROR", "nan")
+# The suite is mostly XLA compiling programs that then run for milliseconds. Two
+# compile-time options for the tests (measured 2026-12-20, test_batch_constraints.py
+# on a loaded 2-core machine: 122 s at XLA's defaults, 76-103 s with LLVM at -O0,
+# 73 s with the older CPU fusion emitter as well): no fast-math either way, so the
+# arithmetic is IEEE's; the older emitter agrees to round-off (the sweep's programs
+# use it already). Read when the backend starts (after this), inherited by the CLI
+# subprocesses; a flag the user set wins. Outside the tests, XLA keeps its defaults.
+_FLAGS = {"xla_backend_optimization_level": "0", "xla_cpu_use_fusion_emitters": "false"}
+for _name, _value in _FLAGS.items():
+    if _name not in os.environ.get("XLA_FLAGS", ""):
+        os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} --{_name}={_value}".strip()
 
 import jax  # noqa: E402
 import numpy as np  # noqa: E402

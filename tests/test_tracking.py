@@ -298,6 +298,10 @@ def test_calibrate_batch_on_clean_clip(clean, tmp_path):
     assert np.all(np.abs(est[2:] - K_TRUE[2:]) < 10.0)
 
 
+# slow (98 s of the default run on CI, 2026-12-20): its parts are in the default run, the video to tracks
+# to a batch fit (test_calibrate_batch_on_clean_clip) and the offset and bias from a raw gyro through the
+# CLI's defaults (test_batch_gyro.py::test_estimate_cli_gyro_noise_time_offset_and_bias).
+@pytest.mark.slow
 def test_offset_and_bias_recovered_from_a_tracked_clip(tmp_path_factory, tmp_path):
     """Video file with a 15 ms camera-gyro clock offset and a gyro bias of ~0.01 rad/s
     (no moving object) -> ``camobs-jax track`` -> ``estimate --method batch --bias
