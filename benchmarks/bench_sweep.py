@@ -87,7 +87,7 @@ def breakdown(batch: int = 1024) -> dict:
 
     import camobs_jax as cj
     from camobs_jax import pipeline
-    from camobs_jax.sweeps._driver import blocked, blocking, compiler_options
+    from camobs_jax.sweeps import blocked, blocking, compiler_options
 
     spec = cj.parse_sweep(pipeline.read_toml(SPEC))
     cfg = spec.group_config({})

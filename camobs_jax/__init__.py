@@ -59,9 +59,9 @@ _API = {
         "error_dynamics", "gramian_observer", "least_squares_estimator", "PixelEKF",
     ),
     # drivers
-    "_scan": ("scan_states",),
-    "_solve": ("FramePath", "ObserverSolution", "solve_observer"),
-    "_solvers": ("RK4",),
+    "_scan_driver": ("scan_states",),
+    "_diffrax_driver": ("FramePath", "ObserverSolution", "solve_observer"),
+    "_rk4": ("RK4",),
     # batch fits and the bound
     "_batch": ("BatchResult", "Cauchy", "Huber", "Linear", "ReprojectionModel", "calibrate_batch"),
     "_crlb": ("CRLBCurve", "CRLBResult", "crlb", "crlb_curve"),

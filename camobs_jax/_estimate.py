@@ -564,7 +564,7 @@ def _solved(est, part, guess, opts, bias: bool):
     from ._results import result_index
 
     def run(e, p, g):
-        from ._solve import solve_observer
+        from ._diffrax_driver import solve_observer
 
         sol = solve_observer(e, p, g, substeps=opts.substeps, interpolation=opts.interpolation,
                              method=opts.driver, throw=False, save_state=bias)

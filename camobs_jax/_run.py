@@ -15,6 +15,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._config import RunConfig
+from ._diffrax_driver import ObserverSolution, solve_observer
 from ._errors import CamobsInputError
 from ._measurements import LowPassFilter, measure
 from ._metrics import METRIC_FIELDS, MetricSpec, TrajectoryMetrics, solution_metrics
@@ -22,7 +23,6 @@ from ._motion import ConstantIntrinsics, RampIntrinsics, ZoomIntrinsics
 from ._recording import Recording
 from ._results import RESULTS
 from ._simulate import Scenario, Truth, check_scenario, simulate_truth
-from ._solve import ObserverSolution, solve_observer
 
 
 def build_omega(cfg: RunConfig):

@@ -211,7 +211,7 @@ class NumpyEKF:
                 def rate_at(t, k=k, ta=ta, h=h):
                     s = (t - ta) / h
                     return (1 - s) * om[k] + s * om[k + 1]
-            else:   # _scan.quadratic_weights: the causal parabola through t_{k-1}, t_k, t_{k+1}
+            else:   # _scan_driver.quadratic_weights: the causal parabola through t_{k-1}, t_k, t_{k+1}
                 g = ta - ts[k - 1]
 
                 def rate_at(t, k=k, ta=ta, h=h, g=g):

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 import camobs_jax as cj
-from camobs_jax._scan import scan_states
+from camobs_jax._scan_driver import scan_states
 
 from ._numpy_rk4 import rk4_frames, sample
 from .helpers import PAPER_GUESS, PAPER_K, PAPER_POINTS, tree_allclose

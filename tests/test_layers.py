@@ -21,7 +21,7 @@ LAYERS = [
     ("scenario", {"_motion", "_simulate"}),
     ("measurements", {"_measurements", "_tracks", "_gyro_log", "_telemetry", "video"}),
     ("estimators", {"_gains", "_estimators"}),
-    ("drivers and batch fits", {"_solvers", "_solve", "_scan", "_interp", "_batch", "_linear", "_crlb"}),
+    ("drivers and batch fits", {"_rk4", "_diffrax_driver", "_scan_driver", "_interp", "_batch", "_linear", "_crlb"}),
     ("jobs", {"_metrics", "_adequacy", "_diagnose", "_sync", "_estimate", "_export", "plotting", "_sweep_view",
               "_cache", "_aot", "_zoom"}),
     ("configured runs", {"_config", "_run", "_claims", "_figures", "_tune", "pipeline", "paper"}),

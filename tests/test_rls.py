@@ -23,7 +23,7 @@ def run():
 
 
 def _states(est, meas, guess):
-    from camobs_jax._scan import scan_states
+    from camobs_jax._scan_driver import scan_states
 
     y0 = est.init(meas.pixels[0], meas.mask[0], guess)
     return scan_states(est, meas, y0)

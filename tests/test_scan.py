@@ -9,7 +9,7 @@ import pytest
 
 import camobs_jax as cj
 from camobs_jax._estimators import gramian_observer
-from camobs_jax._scan import scan_states
+from camobs_jax._scan_driver import scan_states
 
 from .helpers import PAPER_GUESS, PAPER_POINTS
 

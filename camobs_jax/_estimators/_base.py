@@ -1,7 +1,7 @@
 """The estimator interface: a value that the drivers integrate (and update).
 
 An estimator is continuous-time between frames (``vector_field``, integrated by the
-diffrax driver of ``_solve.py`` or the ``lax.scan`` driver of ``_scan.py``) and may
+diffrax driver of ``_diffrax_driver.py`` or the ``lax.scan`` driver of ``_scan_driver.py``) and may
 have a discrete step at every frame time after the first (``update``): a
 continuous-discrete filter. Frame 0 is consumed by ``init``."""
 

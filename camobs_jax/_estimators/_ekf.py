@@ -271,7 +271,7 @@ class PixelEKF(AbstractEstimator):
 
     Drivers: run it with ``interpolation="quadratic"`` (linear interpolation of the
     gyro biases fx by about fx·b²h²/12 = 0.17 px on the paper's motion, see
-    ``_scan.quadratic_weights``). Its ODE is smooth, so ``substeps=1`` is enough:
+    ``_scan_driver.quadratic_weights``). Its ODE is smooth, so ``substeps=1`` is enough:
     on the paper scene 10 substeps moved the estimates by < 2e-5 of their std
     (measured), at a tenth of the cost."""
 

@@ -11,6 +11,9 @@ from ._dataset import select as select
 from ._dataset import summary as summary
 from ._dataset import summary_text as summary_text
 from ._driver import SweepRun as SweepRun
+from ._driver import blocked as blocked
+from ._driver import blocking as blocking
+from ._driver import compiler_options as compiler_options
 from ._driver import init_distributed as init_distributed
 from ._driver import merge_sweep as merge_sweep
 from ._driver import run_sweep as run_sweep

@@ -53,7 +53,7 @@ _GROUPS = {
     "_regressor": "Regression (eqs 13-15)", "_motion": "Motion and intrinsics schedules (eqs 27, 29)",
     "_scene": "Scenario", "_simulate": "Scenario", "_measurements": "Measurements and recordings",
     "_recording": "Measurements and recordings", "_tracks": "Measurements and recordings",
-    "_estimators": "Online estimators", "_scan": "Drivers", "_solve": "Drivers", "_solvers": "Drivers",
+    "_estimators": "Online estimators", "_scan_driver": "Drivers", "_diffrax_driver": "Drivers", "_rk4": "Drivers",
     "_batch": "Batch fits and the bound", "_crlb": "Batch fits and the bound", "_linear": "Batch fits and the bound",
     "_zoom": "Batch fits and the bound", "_config": "Runs, estimates, metrics and tuning",
     "_estimate": "Runs, estimates, metrics and tuning", "_metrics": "Runs, estimates, metrics and tuning",

@@ -13,7 +13,7 @@ is solved interval by interval: a ``lax.scan`` over the frame intervals, each on
 t_{k+1} with frame k+1's samples. Without an update it is one solve, as before.
 
 ``method="scan"`` integrates the same scheme (RK4, the same step and stage times,
-the same path and masks) as a ``lax.scan`` over frames (``_scan.py``): the same
+the same path and masks) as a ``lax.scan`` over frames (``_scan_driver.py``): the same
 answer to round-off, 1.6-2.2x faster on CPU (benchmarks/bench_observer.py), and
 what the sweeps use."""
 
@@ -29,9 +29,9 @@ from ._estimators import AbstractEstimator
 from ._recording import Recording, is_traced, validate_recording
 from ._regressor import output_from_pixels, split_state
 from ._results import RESULTS, judge, raise_if_failed
-from ._scan import check_interpolation, quadratic_weights, scan_states
+from ._rk4 import RK4
+from ._scan_driver import check_interpolation, quadratic_weights, scan_states
 from ._scene import check_assumption_1
-from ._solvers import RK4
 
 METHODS = ("diffrax", "scan")
 
@@ -269,7 +269,7 @@ def solve_observer(
     finite differences (see docs).
 
     ``method="scan"`` runs the same RK4 scheme as a ``lax.scan`` over frames (see
-    ``_scan.py``; same answer to round-off, faster, for any estimator). It
+    ``_scan_driver.py``; same answer to round-off, faster, for any estimator). It
     integrates with classic RK4 only (``solver`` must be ``RK4``); ``adjoint`` does not
     apply (JAX differentiates the scan directly, forward or reverse).
 

@@ -1,6 +1,6 @@
 """The fast observer integrator: classic RK4 as a ``lax.scan`` over frames.
 
-It integrates exactly what the diffrax driver of ``_solve.py`` integrates with its
+It integrates exactly what the diffrax driver of ``_diffrax_driver.py`` integrates with its
 defaults (``RK4``, ``diffrax.StepTo`` onto ``substeps`` equal steps per frame
 interval, the ``FramePath`` interpolation, saves at frame times), for any
 ``AbstractEstimator``, but without diffrax's general machinery: the scan walks the
