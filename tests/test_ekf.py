@@ -280,8 +280,8 @@ def test_relinearised_second_pass(truth, guess):
 
     a, b = run(plain), run(two)
     i = 30                                              # t = 1 s
-    np.testing.assert_array_equal(np.asarray(b.state[:i]), np.asarray(a.state[:i]))
-    np.testing.assert_array_equal(np.asarray(b.std[:i]), np.asarray(a.std[:i]))
+    # two programs: equal to round-off (the order XLA sums in may differ between them)
+    assert _rel(b.state[:i], a.state[:i]) < 1e-14 and _rel(b.std[:i], a.std[:i]) < 1e-14
     ref = run(plain.with_reference(a.intrinsics[i], meas.ts[i]))
     assert _rel(b.state[i:], ref.state[i:]) < 1e-12 and _rel(b.std[i:], ref.std[i:]) < 1e-12
     shift = np.abs(np.asarray(b.intrinsics[-1] - a.intrinsics[-1])) / np.asarray(b.std[-1])
@@ -509,7 +509,7 @@ def test_every_estimator_accepts_two_or_three_gyro_axes(truth, guess):
         y = est.init(meas.pixels[0], meas.mask[0], guess)
         call = vf if isinstance(est, cj.PixelEKF) else (lambda e, y, w: e.vector_field(0.1, y, p, w, m))
         a, b = call(est, y, w2), call(est, y, w3)
-        assert tree_allclose(a, b, rtol=0, atol=0)
+        assert tree_allclose(a, b, rtol=1e-14, atol=1e-14)   # two programs (w of 2 and 3): round-off apart
         assert any(np.any(np.asarray(u) != 0) for u in jax.tree_util.tree_leaves(a))
     # its pixel motion is eq 9's rotational columns, and eq 11 for ωz = 0
     from camobs_jax._estimators._ekf import rotational_pixel_velocity
