@@ -3,7 +3,7 @@
 Estimators (every online one from eq 28's guess (500, 510, 400, 300), the config's defaults otherwise):
 
 - ``diagonal``: the paper's observer (eqs 16-18), ``gains = "tuned-diagonal"`` (Λ = 1e5·diag(1/Ĝⱼⱼ), K = 100 I);
-- ``recommended``: the paper's observer, ``gains = "gramian"`` (Λ = 1.5·20·Ĝ⁻¹, K = 20 I);
+- ``gramian``: the paper's observer, ``gains = "gramian"`` (Λ = 1.5·20·Ĝ⁻¹, K = 20 I);
 - ``filtered-ls``: Kreisselmeier filters + recursive least squares (k = 2 1/s, prior 0.05 s);
 - ``ekf``: the pixel EKF on the un-differenced eq 11 (``kind = "ekf"``; quadratic gyro interpolation,
   1 RK4 step per frame, the first second relinearised), given the condition's true pixel σ and gyro σ
@@ -88,16 +88,16 @@ OUT_DIR = os.path.join(HERE, "..", "paper_figs")
 SIGMA = 0.316
 GYRO_SIGMA = 0.002   # rad/s per sample: issue 8's gyro condition (``--gyro-std`` changes it)
 EXP1_SIGMA = math.sqrt(paper.EXP1_VARIANCE)
-ONLINE = ("diagonal", "recommended", "filtered-ls", "ekf")
+ONLINE = ("diagonal", "gramian", "filtered-ls", "ekf")
 ESTIMATORS = ONLINE + ("batch",)
 LABELS = {
     "diagonal": "paper's observer, diagonal Λ",
-    "recommended": "paper's observer, Gramian Λ",
+    "gramian": "paper's observer, Gramian Λ",
     "filtered-ls": "filtered least squares",
     "ekf": "pixel EKF (eq 11, not differenced)",
     "batch": "batch ML (whole record, at the end)",
 }
-COLORS = {"diagonal": "tab:green", "recommended": "tab:red", "filtered-ls": "tab:purple", "ekf": "tab:blue",
+COLORS = {"diagonal": "tab:green", "gramian": "tab:red", "filtered-ls": "tab:purple", "ekf": "tab:blue",
           "batch": "black"}
 REPORT_TIMES = (1.0, 2.0, 5.0, 10.0)
 YMAX = 1e4  # the figures clip RMSE above this (px); the JSON has every value
@@ -132,7 +132,7 @@ def config(cond: str, est: str):
     doc = _doc(cond)
     init = doc["observer"]["initial"]
     table = {"diagonal": {"kind": "fang2011", "gains": "tuned-diagonal"},
-             "recommended": {"kind": "fang2011", "gains": "gramian"},
+             "gramian": {"kind": "fang2011", "gains": "gramian"},
              "filtered-ls": {"kind": "filtered-ls"},
              "batch": {"kind": "filtered-ls"},  # unused: batch reads only the measurements
              "ekf": {"kind": "ekf", "pixel_std": CONDITIONS[cond][0], "gyro_std": CONDITIONS[cond][1],
