@@ -122,9 +122,9 @@ def _interval_steps(ts, substeps: int) -> Float[Array, "I K"]:
 
 def _saver(estimator, save_state):
     """What is kept per frame: the paper's state, the reported std, [the state], the
-    dropped tracks (None without a gate)."""
+    dropped tracks (None without a gate), whether the estimator explains the data so far."""
     return lambda y: (estimator.paper_state(y), estimator.intrinsics_std(y), y if save_state else None,
-                      estimator.dropped_tracks(y))
+                      estimator.dropped_tracks(y), estimator.explains(y))
 
 
 def _passes(estimator, ts, run):
@@ -231,12 +231,13 @@ def _solve_scan(estimator, meas, intrinsics0, pixels0, substeps, interpolation, 
     return _solution(estimator, meas, *saved, result, num_steps)
 
 
-def _solution(estimator, meas, state, std, full, dropped, result, num_steps) -> "ObserverSolution":
+def _solution(estimator, meas, state, std, full, dropped, explained, result, num_steps) -> "ObserverSolution":
     y_hat, theta, k, alt = split_state(state)
     rows = jnp.repeat(meas.mask[:, 1:] & meas.mask[:, :1], 2, axis=1)
     y_meas = jax.vmap(output_from_pixels)(meas.pixels)
     err = jnp.where(rows, y_meas - y_hat, jnp.nan)
     result = judge(result, k, state)
+    result = RESULTS.where((result == RESULTS.successful) & ~explained[-1], RESULTS.model_mismatch, result)
     result = RESULTS.where(estimator.valid(), result, RESULTS.invalid_input)
     return ObserverSolution(meas.ts, state, theta, k, alt, err, result, num_steps, std, full, dropped)
 

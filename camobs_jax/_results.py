@@ -30,8 +30,9 @@ class RESULTS(diffrax.RESULTS):  # pyright: ignore
         "(fx, fy outside [truth / (1 + d), truth·(1 + d)], u0, v0 more than d·|truth| off)"
     )
     model_mismatch = (
-        "the estimate does not explain the tracks: its residual is far above the tracks' own noise (the model is "
-        "wrong for this data, or an online or linear estimate is far from what the data say)"
+        "the estimate does not explain the tracks: its residual is far above the tracks' own noise, or a filter's "
+        "innovations far above the noise it was told (the model is wrong for this data, or an online or linear "
+        "estimate is far from what the data say)"
     )
     not_identified = (
         "the recording does not identify the calibration: an intrinsic's std exceeds the documented fraction of "

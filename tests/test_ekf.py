@@ -742,3 +742,25 @@ def test_estimate_ekf_writes_history_and_estimates_the_noise(tmp_path):
         cj.estimate(rec, "batch", pixel_std=0.0)
     with pytest.raises(cj.CamobsInputError, match="gyro_std= .*not linear"):
         cj.estimate(rec, "linear", gyro_std=0.01)   # the batch fit models gyro noise (test_batch_gyro)
+
+
+def test_a_filter_told_too_small_a_noise_is_a_model_mismatch(truth, guess):
+    """The innovation check (``PixelEKF.explains``): on σ = 0.316 px tracks, told σ_p =
+    0.316 or 1.0 px (right, or conservative) the result is successful; told 0.2 or 0.1
+    px (1.6x, 3.2x too small) it is model_mismatch, and the mean capped d² says why."""
+    from camobs_jax._estimators._ekf import NIS_EXPECTED
+
+    meas = cj.measure(truth, jax.random.PRNGKey(3), pixel_noise=cj.GaussianNoise(SIGMA))
+    out = {}
+    for told in (0.316, 1.0, 0.2, 0.1):
+        sol = cj.solve_observer(cj.PixelEKF(pixel_std=jnp.asarray(told), relinearise_at=1.0), meas, guess,
+                                method="scan", substeps=1, interpolation="quadratic", save_state=True, throw=False)
+        nis = np.asarray(sol.estimator_state.nis[-1])
+        out[told] = (cj.result_name(sol.result), nis[0] / nis[1] / NIS_EXPECTED)
+    assert out[0.316][0] == "successful" and 0.8 < out[0.316][1] < 1.2, out
+    assert out[1.0][0] == "successful" and out[1.0][1] < 0.2, out
+    assert out[0.2][0] == "model_mismatch" and out[0.2][1] > 2.0, out
+    assert out[0.1][0] == "model_mismatch" and out[0.1][1] > 4.0, out
+    with pytest.raises(cj.EstimationError, match="model_mismatch"):
+        cj.solve_observer(cj.PixelEKF(pixel_std=0.1), meas, guess, method="scan", substeps=1,
+                          interpolation="quadratic")

@@ -57,7 +57,7 @@ def _ekf_run(meas, guess, gate_probability, method="scan"):
     so gated and ungated runs share one compilation)."""
     ekf = cj.PixelEKF(pixel_std=SIGMA, gate_probability=gate_probability)
     return cj.solve_observer(ekf, meas, guess, method=method, substeps=1, interpolation="quadratic",
-                             save_state=True)
+                             save_state=True, throw=False)
 
 
 @pytest.fixture(scope="module")
@@ -94,6 +94,8 @@ def test_ekf_gate_drops_drifting_tracks_and_keeps_the_estimate(ekf_runs):
     assert not np.any(np.asarray(off.dropped))
     assert np.max(_rel_err(off)) > 0.2, _rel_err(off)
     assert np.max(_rel_err(off)) > 20 * np.max(_rel_err(gated))
+    # and says so: its innovations are far above the noise it was told (PixelEKF.explains)
+    assert cj.result_name(off.result) == "model_mismatch"
 
 
 def test_ekf_gate_on_clean_data_drops_nothing_and_barely_moves_the_estimate(ekf_runs):
@@ -101,6 +103,7 @@ def test_ekf_gate_on_clean_data_drops_nothing_and_barely_moves_the_estimate(ekf_
     rejections, no drop, and the estimate moves by a small fraction of its std
     (measured over 100 runs of 10 s: median 0.05 std, max 0.31)."""
     gated, off = ekf_runs[("clean", "gate")], ekf_runs[("clean", "off")]
+    assert bool(gated.successful) and bool(off.successful)
     assert not np.any(np.asarray(gated.dropped))
     fails = np.asarray(gated.estimator_state.fails)
     rejected = int(np.sum(fails > 0))
@@ -132,7 +135,7 @@ def test_ekf_gate_statistic_is_the_mahalanobis_distance(rng):
     ekf = cj.PixelEKF(pixel_std=0.4, gate_probability=0.99)
     a = rng.normal(size=(2 * n + 4, 2 * n + 4))
     state = cj.EKFState(jnp.asarray(rng.normal(size=2 * n + 4)), jnp.asarray(a @ a.T), jnp.ones(n),
-                        jnp.zeros(n), jnp.asarray([0.0, 0.0, 1.0]))
+                        jnp.zeros(n), jnp.asarray([0.0, 0.0, 1.0]), jnp.zeros(2))
     pixels = jnp.asarray(rng.normal(size=(n, 2)) * 3)
     mask = jnp.asarray([True, False, True])
     d2, tested, passed = ekf.gate(state, pixels, mask)

@@ -188,6 +188,12 @@ class AbstractEstimator(eqx.Module):
         """The tracks dropped by the estimator's gate (None: it has no gate)."""
         return None
 
+    def explains(self, state: PyTree) -> Bool[Array, ""]:
+        """Whether the estimator's own statistics say its model explains the data so far
+        (a filter's innovations against the noise it was told); False makes the
+        result ``RESULTS.model_mismatch``. Without such statistics: True."""
+        return jnp.asarray(True)
+
     def relinearise_time(self) -> float:
         """Two-pass estimators: the time t_r (s after the first frame) up to which a
         second pass is linearised about the first pass's intrinsics at t_r (see

@@ -125,6 +125,17 @@ DEFAULT_SAMPLE_PERIOD = 1.0 / 30.0
 DEFAULT_GATE_PROBABILITY = 0.999
 # [observer] kind = "ekf": relinearise the first second (module docstring).
 DEFAULT_RELINEARISE_AT = 1.0
+# The innovation consistency check (PixelEKF.explains): each test's d² capped at the
+# χ²(2) 0.999 quantile (so a track that slipped, until dropped, weighs as a bounded
+# outlier), their mean against its value for a filter told the right noise,
+# 2 (1 - e^{-cap/2}). The filter's noise model does not explain the tracks when the
+# mean is above NIS_LIMIT times that and above it by NIS_SIGNIFICANCE standard errors
+# (a capped χ²₂ has std <= 2). Measured on the paper's motion, 5 seeds: told the right
+# σ_p 0.92-1.00, σ_p 1.58x too small 2.25-2.46, 3.16x too small 4.98-5.71.
+NIS_CAP = float(-2.0 * np.log(1e-3))
+NIS_EXPECTED = float(2.0 * (1.0 - np.exp(-NIS_CAP / 2)))
+NIS_LIMIT = 1.5
+NIS_SIGNIFICANCE = 5.0
 
 
 def _f64(x):
@@ -227,13 +238,16 @@ class EKFState(eqx.Module):
     """``mean`` (2N+4[+3],): pixels (point-major), fx, fy, u0, v0[, bias];
     ``cov`` its covariance; ``active`` (N,) 1.0 once a track has joined; ``fails``
     (N,) the track's consecutive failed gate tests; ``dropped`` (N,) 1.0 once it has
-    been dropped (floats so that they integrate like the rest, with rate 0)."""
+    been dropped (floats so that they integrate like the rest, with rate 0); ``nis``
+    (2,) the sum of every gate test's d², capped at ``NIS_CAP``, and the number of
+    tests (:meth:`PixelEKF.explains`)."""
 
     mean: Float[Array, " M"]
     cov: Float[Array, "M M"]
     active: Float[Array, " N"]
     fails: Float[Array, " N"]
     dropped: Float[Array, " N"]
+    nis: Float[Array, " 2"]
 
 
 class PixelEKF(AbstractEstimator):
@@ -410,7 +424,8 @@ class PixelEKF(AbstractEstimator):
             parts.append(jnp.zeros(3, pix.dtype))
             var.append(jnp.broadcast_to(self.bias_prior_std**2, (3,)))
         zeros = jnp.zeros(n, pix.dtype)
-        return EKFState(jnp.concatenate(parts), jnp.diag(jnp.concatenate(var)), mask0.astype(pix.dtype), zeros, zeros)
+        return EKFState(jnp.concatenate(parts), jnp.diag(jnp.concatenate(var)), mask0.astype(pix.dtype), zeros, zeros,
+                        jnp.zeros(2, pix.dtype))
 
     def _point_jacobians(self, t, mean, omega, n):
         """Per track: ṗ_i = f(p_i, k, ω̃ - b) and its Jacobians
@@ -494,7 +509,7 @@ class PixelEKF(AbstractEstimator):
         dcov = fp + fp.T + noise
         dmean = jnp.concatenate([rates.reshape(-1), jnp.zeros(m - 2 * n, p.dtype)])
         zeros = jnp.zeros_like(state.active)
-        return EKFState(dmean, dcov, zeros, zeros, zeros)
+        return EKFState(dmean, dcov, zeros, zeros, zeros, jnp.zeros_like(state.nis))
 
     def _walk_noise(self, state: EKFState) -> Float[Array, "M M"]:
         """P + h B diag(q_k) Bᵀ: the intrinsics' walk over one frame interval h
@@ -559,7 +574,9 @@ class PixelEKF(AbstractEstimator):
         active = state.active > 0.5
         pix_hat = state.mean[: 2 * n].reshape(n, 2)
         z = jnp.where(mask[:, None], pixels, pix_hat).reshape(-1)   # NaN-safe where missing
-        _, tested, passed = self.gate(state, pixels, mask)
+        d2, tested, passed = self.gate(state, pixels, mask)
+        capped = jnp.where(tested, jnp.minimum(d2, NIS_CAP), 0.0)
+        nis = state.nis + jnp.stack([jnp.sum(capped), jnp.sum(tested.astype(capped.dtype))])
         fails, dropped = count_gate_failures(tested, passed, state.fails, state.dropped > 0.5, self.drop_after)
         r_rows = self._pixel_var(n).reshape(-1)
         use_track = (tested & passed).astype(state.cov.dtype)
@@ -583,7 +600,18 @@ class PixelEKF(AbstractEstimator):
         r_all = jnp.concatenate([r_rows, jnp.zeros(m - 2 * n, r_rows.dtype)])
         cov = jnp.where(new[:, None] | new[None, :], 0.0, cov) + jnp.diag(jnp.where(new, r_all, 0.0))
         dt = state.active.dtype
-        return EKFState(mean, cov, (active | mask).astype(dt), fails, dropped.astype(dt))
+        return EKFState(mean, cov, (active | mask).astype(dt), fails, dropped.astype(dt), nis)
+
+    def explains(self, state: EKFState) -> Bool[Array, ""]:
+        """Whether the filter's noise model explains the tracks it was given: the mean of
+        the gate tests' d² = νᵀ S⁻¹ ν (each capped at ``NIS_CAP``) is at most ``NIS_LIMIT``
+        times its value for a consistent filter (χ²₂ capped: 2 (1 - e^{-cap/2})), or
+        not significantly above it (``NIS_SIGNIFICANCE`` standard errors). A filter told
+        a σ_p 1.6x too small or less fails it; its std is then no promise, and the
+        result is ``model_mismatch``."""
+        n = jnp.maximum(state.nis[1], 1.0)
+        excess = state.nis[0] / n - NIS_EXPECTED
+        return (excess <= (NIS_LIMIT - 1.0) * NIS_EXPECTED) | (excess <= NIS_SIGNIFICANCE * 2.0 / jnp.sqrt(n))
 
     def dropped_tracks(self, state: EKFState) -> Bool[Array, " N"]:
         return state.dropped > 0.5
