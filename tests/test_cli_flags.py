@@ -49,3 +49,18 @@ def test_flag_words_translates_only_the_commands_arguments():
     msg = "pixel_std= sets the noise of method='batch'; bias=True; fx = 3; other=4; initial_readout= too"
     assert flag_words(msg, p, {"initial_readout": "--readout"}) == (
         "--pixel-std sets the noise of --method batch; --bias; fx = 3; other=4; --readout too")
+
+
+def test_the_sweep_drivers_errors_in_the_commands_words():
+    """run_sweep and init_distributed name their arguments; `camobs-jax sweep` says its flags."""
+    import re
+
+    from camobs_jax.cli import build_parser
+    from camobs_jax.sweeps import init_distributed
+
+    with pytest.raises(cj.CamobsInputError, match=re.escape("process_id= must be in [0, 2), got 5")) as exc:
+        init_distributed("localhost:1", 2, 5)
+    args = build_parser().parse_args(["sweep", "x.toml", "--out", "o"])
+    assert flag_words(str(exc.value), args._parser, args.library_flags) == "--process-id must be in [0, 2), got 5"
+    msg = "o holds a different sweep (its spec differs from this one); use another out_dir=, or overwrite=True to discard it"
+    assert flag_words(msg, args._parser, args.library_flags).endswith("use another --out, or --overwrite to discard it")

@@ -121,8 +121,8 @@ def _open_plan(spec: SweepSpec, out_dir: pathlib.Path, chunk_size: int | None, d
     if plan_path.is_file() and not overwrite:
         stored = read_plan(out_dir)
         if stored.fingerprint != spec.fingerprint():
-            _err(f"{out_dir} holds a different sweep (its spec differs from this one); use another --out, "
-                 "or --overwrite to discard it")
+            _err(f"{out_dir} holds a different sweep (its spec differs from this one); use another out_dir=, "
+                 "or overwrite=True to discard it")
     # Resume with the stored chunking, whatever this machine would choose now.
     size = stored.chunk_size if stored else (chunk_size or spec.chunk_size or auto_chunk_size(spec, devices))
     if nproc > 1:
@@ -314,6 +314,6 @@ def init_distributed(coordinator: str, num_processes: int, process_id: int, time
 
     A process whose peers never arrive aborts (SIGABRT) after ``timeout_s``."""
     if num_processes < 1 or not 0 <= process_id < num_processes:
-        _err(f"--process-id must be in [0, {num_processes}), got {process_id}")
+        _err(f"process_id= must be in [0, {num_processes}), got {process_id}")
     jax.distributed.initialize(coordinator, num_processes=num_processes, process_id=process_id,
                                initialization_timeout=int(timeout_s))
