@@ -349,7 +349,9 @@ def plot_convergence_histogram(ds, *, by: str | None = None, ax=None, bins: int 
     for si, (sval, m) in enumerate(series):
         t = _values(ds, "converge_time", m)
         conv = t[np.isfinite(t)]
-        name = "all runs" if sval is None else f"{by} = {sval:.3g}" if _is_num(sval) else f"{by} = {sval}"
+        # the axis by its label, unit included ("pixel noise σ (px) = 0.316")
+        name = "all runs" if sval is None else f"{axis_label(by)} = {sval:.3g}" if _is_num(sval) \
+            else f"{axis_label(by)} = {sval}"
         lab = f"{name}: {100 * conv.size / max(t.size, 1):.0f} % of {t.size} converged"
         if conv.size:
             lab += f", median {np.median(conv):.2f} s"
