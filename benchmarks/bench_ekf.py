@@ -51,7 +51,7 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 import camobs_jax as cj  # noqa: E402
-from camobs_jax import paper  # noqa: E402
+from camobs_jax import paper, sweeps  # noqa: E402
 from tests._numpy_ekf import NumpyEKF  # noqa: E402
 
 SIGMA = float(np.sqrt(paper.EXP1_VARIANCE))
@@ -87,9 +87,9 @@ def _best(fn, repeats):
     return best, out
 
 
-# XLA's older CPU fusion emitter (as the sweeps compile with on CPU): the EKF's loop fusions
-# run faster with it (same results to round-off).
-OLD_EMITTER = {"xla_cpu_use_fusion_emitters": False}
+# XLA's older CPU fusion emitter, the sweeps' CPU options: the EKF's loop fusions run faster
+# with it (same results to round-off).
+OLD_EMITTER = sweeps.compiler_options("cpu")
 
 
 def _compiled(fn, *args, compiler_options=None):

@@ -132,7 +132,7 @@ DEFAULT_RELINEARISE_AT = 1.0
 # mean is above NIS_LIMIT times that and above it by NIS_SIGNIFICANCE standard errors
 # (a capped χ²₂ has std <= 2). Measured on the paper's motion, 5 seeds: told the right
 # σ_p 0.92-1.00, σ_p 1.58x too small 2.25-2.46, 3.16x too small 4.98-5.71.
-NIS_CAP = float(-2.0 * np.log(1e-3))
+NIS_CAP = float(-2.0 * np.log1p(-DEFAULT_GATE_PROBABILITY))   # chi2_2dof_threshold(0.999), without JAX at import
 NIS_EXPECTED = float(2.0 * (1.0 - np.exp(-NIS_CAP / 2)))
 NIS_LIMIT = 1.5
 NIS_SIGNIFICANCE = 5.0

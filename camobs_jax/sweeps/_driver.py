@@ -75,7 +75,7 @@ def blocked(fn: Callable, block: int) -> Callable:
 
 
 def compiler_options(platform: str) -> dict | None:
-    """The sweep's XLA compiler options on ``platform`` (``jax.jit(...).lower(...).compile(...)``)."""
+    """The sweep's XLA compiler options on ``platform`` (``jax.jit``'s ``compiler_options``)."""
     return CPU_COMPILER_OPTIONS if platform == "cpu" else None
 
 
